@@ -1,0 +1,72 @@
+cmake_minimum_required(VERSION 3.20)
+project(grevit VERSION 0.1.0 LANGUAGES CXX)
+
+# Release unless asked otherwise: every number this project reports is an optimised build.
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(GREVIT_NATIVE "Compile for the host CPU (-march=native)" ON)
+option(GREVIT_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(GREVIT_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(GREVIT_BUILD_EXAMPLES "Build the example programs (grevit CLI, demos)" ON)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+
+# Warnings and optimisation flags for the project's own targets only (not for consumers).
+add_library(grevit_build_flags INTERFACE)
+# -Wno-maybe-uninitialized: GCC 12 reports false positives inside its own AVX-512 intrinsics
+# headers when Eigen inlines them (GCC bug 105593); every other warning stays on.
+target_compile_options(grevit_build_flags INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wno-maybe-uninitialized)
+if(GREVIT_NATIVE)
+  target_compile_options(grevit_build_flags INTERFACE -march=native)
+endif()
+
+include(GNUInstallDirs)
+include(cmake/GrevitLayer.cmake)
+
+add_subdirectory(tensor)
+add_subdirectory(autograd)
+add_subdirectory(nn)
+add_subdirectory(rl)
+add_subdirectory(bpp)
+
+if(GREVIT_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+if(GREVIT_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  add_subdirectory(bench)
+endif()
+if(GREVIT_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()
+
+# --- Packaging: headers, libraries and a CMake package config for find_package(grevit).
+include(CMakePackageConfigHelpers)
+install(TARGETS grevit_tensor grevit_autograd grevit_nn grevit_rl grevit_bpp grevit_agent
+        EXPORT grevitTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+foreach(layer tensor autograd nn rl bpp)
+  install(DIRECTORY ${layer}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/grevit/${layer}
+          FILES_MATCHING PATTERN "*.h")
+endforeach()
+install(EXPORT grevitTargets NAMESPACE grevit:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)
+configure_package_config_file(cmake/grevitConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/grevitConfig.cmake
+  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/grevitConfigVersion.cmake
+  COMPATIBILITY SameMajorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/grevitConfig.cmake ${CMAKE_CURRENT_BINARY_DIR}/grevitConfigVersion.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)

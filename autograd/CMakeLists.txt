@@ -1,0 +1,1 @@
+grevit_add_layer(autograd DEPS grevit_tensor)

@@ -1,0 +1,109 @@
+#include "autograd/variable.h"
+
+#include <stdexcept>
+#include <unordered_map>
+
+#include "tensor/ops.h"
+
+namespace grevit::autograd {
+
+namespace {
+thread_local bool g_grad_enabled = true;
+}
+
+bool grad_enabled() { return g_grad_enabled; }
+NoGradGuard::NoGradGuard() : previous_(g_grad_enabled) { g_grad_enabled = false; }
+NoGradGuard::~NoGradGuard() { g_grad_enabled = previous_; }
+
+Variable::Variable(Tensor value, bool requires_grad) : impl_(std::make_shared<Impl>()) {
+  impl_->value = std::move(value);
+  impl_->requires_grad = requires_grad;
+}
+
+Variable Variable::from_op(Tensor value, std::shared_ptr<Node> node) {
+  Variable v(std::move(value), true);
+  v.impl_->node = std::move(node);
+  return v;
+}
+
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op) {
+  bool needs = false;
+  if (grad_enabled())
+    for (const Variable& in : inputs) needs = needs || in.requires_grad();
+  if (!needs) return Variable(std::move(value), false);
+  auto node = std::make_shared<Node>();
+  node->inputs = std::move(inputs);
+  node->backward = std::move(backward);
+  node->op = op;
+  return Variable::from_op(std::move(value), std::move(node));
+}
+
+void run_backward(const Variable& root, const Tensor& grad_output) {
+  using Impl = Variable::Impl;
+  if (!root.defined()) throw std::logic_error("backward: undefined variable");
+  if (root.impl_->consumed)
+    throw std::logic_error("backward: the graph of this result was already freed by an earlier backward");
+  if (!root.requires_grad()) throw std::logic_error("backward: the result does not depend on any variable that requires a gradient");
+  if (grad_output.shape() != root.shape())
+    throw tensor::ShapeError("backward: gradient shape " + tensor::shape_string(grad_output.shape()) +
+                             " differs from the result's " + tensor::shape_string(root.shape()));
+
+  // Reverse topological order by an iterative depth-first search (graphs can be deep).
+  std::vector<Impl*> order;
+  std::unordered_map<Impl*, bool> visited;
+  std::vector<std::pair<Impl*, size_t>> stack{{root.impl_.get(), 0}};
+  visited[root.impl_.get()] = true;
+  while (!stack.empty()) {
+    auto& [impl, next] = stack.back();
+    if (impl->node && next < impl->node->inputs.size()) {
+      Impl* child = impl->node->inputs[next++].impl_.get();
+      if (child && child->requires_grad && !visited[child]) {
+        visited[child] = true;
+        stack.push_back({child, 0});
+      }
+    } else {
+      order.push_back(impl);
+      stack.pop_back();
+    }
+  }
+
+  root.impl_->grad = grad_output;
+  for (auto it = order.rbegin(); it != order.rend(); ++it) {
+    Impl* impl = *it;
+    if (!impl->node) continue;  // a leaf: its gradient stays
+    std::shared_ptr<Node> node = std::move(impl->node);
+    impl->consumed = true;
+    Tensor grad = std::move(impl->grad);  // intermediate gradients are not kept
+    if (!grad.defined()) continue;        // no path from the root reached it
+    std::vector<Tensor> grads = node->backward(grad);
+    if (grads.size() != node->inputs.size())
+      throw std::logic_error(std::string("backward of ") + node->op + " returned the wrong number of gradients");
+    for (size_t i = 0; i < grads.size(); ++i) {
+      Impl* in = node->inputs[i].impl_.get();
+      if (!in || !in->requires_grad || !grads[i].defined()) continue;
+      if (grads[i].shape() != in->value.shape())
+        throw std::logic_error(std::string("backward of ") + node->op + " gave gradient " +
+                               tensor::shape_string(grads[i].shape()) + " for input " +
+                               tensor::shape_string(in->value.shape()));
+      if (!in->grad.defined()) {
+        // A leaf keeps a private buffer: an op may hand the same tensor to several inputs, and
+        // optimisers or clipping later change leaf gradients in place.
+        in->grad = in->node ? std::move(grads[i]) : grads[i].clone();
+      } else {
+        in->grad = tensor::add(in->grad, grads[i]);
+      }
+    }
+    // node goes out of scope here: its inputs and saved tensors are released.
+  }
+}
+
+void Variable::backward() const {
+  if (!defined() || impl_->value.numel() != 1)
+    throw tensor::ShapeError("backward(): needs a one-element result; pass the gradient for shape " +
+                             (defined() ? tensor::shape_string(shape()) : std::string("(undefined)")));
+  run_backward(*this, Tensor::full(shape(), 1.0f));
+}
+
+void Variable::backward(const Tensor& grad_output) const { run_backward(*this, grad_output); }
+
+}  // namespace grevit::autograd

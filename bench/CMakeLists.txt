@@ -1,0 +1,7 @@
+# One Google Benchmark program per bench/bench_*.cpp.
+file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
+foreach(src ${sources})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE grevit_agent benchmark::benchmark grevit_build_flags)
+endforeach()

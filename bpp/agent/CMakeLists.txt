@@ -1,0 +1,11 @@
+file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+if(sources)
+  add_library(grevit_agent STATIC ${sources})
+  add_library(grevit::agent ALIAS grevit_agent)
+  set_target_properties(grevit_agent PROPERTIES EXPORT_NAME agent)
+  target_link_libraries(grevit_agent PUBLIC grevit_bpp grevit_rl PRIVATE $<BUILD_INTERFACE:grevit_build_flags>)
+else()
+  # Until the agent has sources it is an interface target over the layers it will use.
+  add_library(grevit_agent INTERFACE)
+  target_link_libraries(grevit_agent INTERFACE grevit_bpp grevit_rl)
+endif()

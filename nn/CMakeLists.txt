@@ -1,0 +1,1 @@
+grevit_add_layer(nn DEPS grevit_autograd)

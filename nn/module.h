@@ -1,0 +1,66 @@
+// grevit::nn — modules: named parameters, sub-modules, train/eval, parameter copies.
+#pragma once
+
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "autograd/variable.h"
+#include "tensor/random.h"
+
+namespace grevit::nn {
+
+using autograd::Variable;
+using tensor::Rng;
+using tensor::Shape;
+using tensor::Tensor;
+
+using NamedTensors = std::vector<std::pair<std::string, Tensor>>;
+
+class Module {
+ public:
+  Module() = default;
+  virtual ~Module() = default;
+  // Modules own their parameters; copying one would silently share them. Use clone_parameters_from.
+  Module(const Module&) = delete;
+  Module& operator=(const Module&) = delete;
+
+  // Parameters of this module and its children, named "child.grandchild.param".
+  std::vector<std::pair<std::string, Variable>> named_parameters() const;
+  std::vector<Variable> parameters() const;
+  int64_t parameter_count() const;
+  void zero_grad();
+
+  void train(bool on = true);
+  void eval() { train(false); }
+  bool is_training() const { return training_; }
+
+  // Values of every parameter (shared buffers: clone to keep a snapshot).
+  NamedTensors state() const;
+  // Copies values in by name. Every parameter must be present with its shape, and no extra
+  // names may appear; a mismatch throws std::runtime_error naming the tensor and `origin`
+  // (e.g. the file it came from).
+  void load_state(const std::map<std::string, Tensor>& values, const std::string& origin);
+  // Copies every parameter's value from a module of the same structure (target networks).
+  void copy_parameters_from(const Module& other);
+  // target = (1 - tau) target + tau source, parameter by parameter (Polyak averaging).
+  void polyak_update_from(const Module& source, float tau);
+
+ protected:
+  Variable register_parameter(const std::string& name, Tensor value);
+  template <typename M>
+  std::shared_ptr<M> register_module(const std::string& name, std::shared_ptr<M> module) {
+    children_.emplace_back(name, module);
+    return module;
+  }
+
+ private:
+  void collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out) const;
+  std::vector<std::pair<std::string, Variable>> params_;
+  std::vector<std::pair<std::string, std::shared_ptr<Module>>> children_;
+  bool training_ = true;
+};
+
+}  // namespace grevit::nn

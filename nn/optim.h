@@ -1,0 +1,51 @@
+// Optimisers over a list of parameters, and gradient-norm clipping.
+#pragma once
+
+#include <vector>
+
+#include "nn/module.h"
+
+namespace grevit::nn {
+
+struct AdamOptions {
+  float lr = 1e-3f;
+  float beta1 = 0.9f;
+  float beta2 = 0.999f;
+  float eps = 1e-8f;
+  // Adam: L2 penalty added to the gradient. AdamW: decoupled decay p -= lr * wd * p.
+  float weight_decay = 0.0f;
+  bool decoupled = false;
+};
+
+// Adam (Kingma & Ba) with bias correction; AdamW (Loshchilov & Hutter) when decoupled.
+// Parameters without a gradient this step are left untouched.
+class Adam {
+ public:
+  Adam(std::vector<Variable> params, AdamOptions options);
+  void step();
+  void zero_grad();
+  int64_t steps() const { return t_; }
+  AdamOptions& options() { return options_; }
+
+  // Moments and step count, for checkpoints: "m.<i>", "v.<i>" and "t" (one element).
+  NamedTensors state() const;
+  // Refuses state of another size or shape, naming the tensor and `origin`.
+  void load_state(const std::map<std::string, Tensor>& values, const std::string& origin);
+
+ private:
+  std::vector<Variable> params_;
+  std::vector<Tensor> m_, v_;
+  AdamOptions options_;
+  int64_t t_ = 0;
+};
+
+class AdamW : public Adam {
+ public:
+  AdamW(std::vector<Variable> params, AdamOptions options)
+      : Adam(std::move(params), (options.decoupled = true, options)) {}
+};
+
+// Scales all gradients so their joint L2 norm is at most max_norm; returns the norm before.
+float clip_grad_norm(const std::vector<Variable>& params, float max_norm);
+
+}  // namespace grevit::nn

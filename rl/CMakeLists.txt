@@ -1,0 +1,1 @@
+grevit_add_layer(rl DEPS grevit_nn)

@@ -1,0 +1,803 @@
+#include "tensor/ops.h"
+
+#include <omp.h>
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+namespace grevit::tensor {
+
+namespace {
+
+using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using ConstMapMatrix = Eigen::Map<const RowMatrix>;
+using MutMapMatrix = Eigen::Map<RowMatrix>;
+
+// Below this many elements a loop runs on one thread: forking costs more than it saves.
+constexpr int64_t kParallelGrain = int64_t{1} << 15;
+
+// The device seam: every kernel below is a CPU kernel; a tensor on another device must not reach it.
+void check_cpu(const Tensor& t, const char* op) {
+  if (!t.defined()) throw ShapeError(std::string(op) + ": undefined tensor");
+  if (t.device() != Device::CPU) throw ShapeError(std::string(op) + ": only the CPU device is implemented");
+}
+
+int normalise_dim(int dim, int ndim, const char* op) {
+  const int d = dim < 0 ? dim + ndim : dim;
+  if (d < 0 || d >= ndim)
+    throw ShapeError(std::string(op) + ": dimension " + std::to_string(dim) + " out of range for " +
+                     std::to_string(ndim) + "-d tensor");
+  return d;
+}
+
+template <typename F>
+Tensor unary(const Tensor& a, const char* op, F f) {
+  check_cpu(a, op);
+  Tensor out = Tensor::empty(a.shape());
+  const float* x = a.data();
+  float* y = out.data();
+  const int64_t n = a.numel();
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+  for (int64_t i = 0; i < n; ++i) y[i] = f(x[i]);
+  return out;
+}
+
+// Broadcast strides of `shape` seen as `out` (leading dims padded; broadcast dims stride 0).
+std::vector<int64_t> broadcast_strides(const Shape& shape, const Shape& out) {
+  std::vector<int64_t> strides(out.size(), 0);
+  int64_t stride = 1;
+  for (int i = static_cast<int>(shape.size()) - 1, j = static_cast<int>(out.size()) - 1; i >= 0; --i, --j) {
+    strides[static_cast<size_t>(j)] = shape[static_cast<size_t>(i)] == 1 ? 0 : stride;
+    stride *= shape[static_cast<size_t>(i)];
+  }
+  return strides;
+}
+
+bool is_suffix(const Shape& small, const Shape& big) {
+  if (small.size() > big.size()) return false;
+  return std::equal(small.begin(), small.end(), big.end() - static_cast<std::ptrdiff_t>(small.size()));
+}
+
+template <typename F>
+Tensor binary(const Tensor& a, const Tensor& b, const char* op, F f) {
+  check_cpu(a, op);
+  check_cpu(b, op);
+  const Shape out_shape = broadcast_shapes(a.shape(), b.shape());
+  Tensor out = Tensor::empty(out_shape);
+  const float* x = a.data();
+  const float* y = b.data();
+  float* z = out.data();
+  const int64_t n = out.numel();
+  if (a.shape() == b.shape()) {
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+    for (int64_t i = 0; i < n; ++i) z[i] = f(x[i], y[i]);
+  } else if (b.numel() == 1 && a.shape() == out_shape) {
+    const float s = y[0];
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+    for (int64_t i = 0; i < n; ++i) z[i] = f(x[i], s);
+  } else if (a.numel() == 1 && b.shape() == out_shape) {
+    const float s = x[0];
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+    for (int64_t i = 0; i < n; ++i) z[i] = f(s, y[i]);
+  } else if (a.shape() == out_shape && is_suffix(b.shape(), out_shape)) {
+    // b repeats over the leading dimensions of a (bias-like).
+    const int64_t inner = b.numel(), outer = n / std::max<int64_t>(inner, 1);
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+    for (int64_t r = 0; r < outer; ++r)
+      for (int64_t i = 0; i < inner; ++i) z[r * inner + i] = f(x[r * inner + i], y[i]);
+  } else if (b.shape() == out_shape && is_suffix(a.shape(), out_shape)) {
+    const int64_t inner = a.numel(), outer = n / std::max<int64_t>(inner, 1);
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+    for (int64_t r = 0; r < outer; ++r)
+      for (int64_t i = 0; i < inner; ++i) z[r * inner + i] = f(x[i], y[r * inner + i]);
+  } else {
+    // General case: walk the output with an index counter over broadcast strides.
+    const auto sa = broadcast_strides(a.shape(), out_shape);
+    const auto sb = broadcast_strides(b.shape(), out_shape);
+    const int nd = static_cast<int>(out_shape.size());
+    std::vector<int64_t> idx(static_cast<size_t>(nd), 0);
+    int64_t ia = 0, ib = 0;
+    for (int64_t i = 0; i < n; ++i) {
+      z[i] = f(x[ia], y[ib]);
+      for (int d = nd - 1; d >= 0; --d) {
+        const auto du = static_cast<size_t>(d);
+        ++idx[du];
+        ia += sa[du];
+        ib += sb[du];
+        if (idx[du] < out_shape[du]) break;
+        ia -= sa[du] * idx[du];
+        ib -= sb[du] * idx[du];
+        idx[du] = 0;
+      }
+    }
+  }
+  return out;
+}
+
+// Split [0, n) into fixed chunks so that reductions do not depend on the thread count.
+constexpr int64_t kRowChunk = 256;
+
+}  // namespace
+
+Shape broadcast_shapes(const Shape& a, const Shape& b) {
+  const size_t n = std::max(a.size(), b.size());
+  Shape out(n);
+  for (size_t i = 0; i < n; ++i) {
+    const int64_t da = i < n - a.size() ? 1 : a[i - (n - a.size())];
+    const int64_t db = i < n - b.size() ? 1 : b[i - (n - b.size())];
+    if (da != db && da != 1 && db != 1)
+      throw ShapeError("cannot broadcast shapes " + shape_string(a) + " and " + shape_string(b));
+    out[i] = da == 1 ? db : da;
+  }
+  return out;
+}
+
+Tensor add(const Tensor& a, const Tensor& b) { return binary(a, b, "add", [](float x, float y) { return x + y; }); }
+Tensor sub(const Tensor& a, const Tensor& b) { return binary(a, b, "sub", [](float x, float y) { return x - y; }); }
+Tensor mul(const Tensor& a, const Tensor& b) { return binary(a, b, "mul", [](float x, float y) { return x * y; }); }
+Tensor div(const Tensor& a, const Tensor& b) { return binary(a, b, "div", [](float x, float y) { return x / y; }); }
+Tensor maximum(const Tensor& a, const Tensor& b) {
+  return binary(a, b, "maximum", [](float x, float y) { return x > y ? x : y; });
+}
+Tensor minimum(const Tensor& a, const Tensor& b) {
+  return binary(a, b, "minimum", [](float x, float y) { return x < y ? x : y; });
+}
+Tensor add_scalar(const Tensor& a, float s) { return unary(a, "add_scalar", [s](float x) { return x + s; }); }
+Tensor mul_scalar(const Tensor& a, float s) { return unary(a, "mul_scalar", [s](float x) { return x * s; }); }
+Tensor neg(const Tensor& a) { return unary(a, "neg", [](float x) { return -x; }); }
+Tensor exp(const Tensor& a) { return unary(a, "exp", [](float x) { return std::exp(x); }); }
+Tensor log(const Tensor& a) { return unary(a, "log", [](float x) { return std::log(x); }); }
+Tensor sqrt(const Tensor& a) { return unary(a, "sqrt", [](float x) { return std::sqrt(x); }); }
+Tensor tanh(const Tensor& a) { return unary(a, "tanh", [](float x) { return std::tanh(x); }); }
+Tensor sigmoid(const Tensor& a) {
+  return unary(a, "sigmoid", [](float x) { return 1.0f / (1.0f + std::exp(-x)); });
+}
+Tensor relu(const Tensor& a) { return unary(a, "relu", [](float x) { return x > 0.0f ? x : 0.0f; }); }
+Tensor abs(const Tensor& a) { return unary(a, "abs", [](float x) { return std::fabs(x); }); }
+Tensor clamp(const Tensor& a, float lo, float hi) {
+  return unary(a, "clamp", [lo, hi](float x) { return x < lo ? lo : (x > hi ? hi : x); });
+}
+Tensor pow(const Tensor& a, float e) { return unary(a, "pow", [e](float x) { return std::pow(x, e); }); }
+
+namespace {
+constexpr float kInvSqrt2 = 0.70710678118654752f;
+constexpr float kInvSqrt2Pi = 0.39894228040143268f;
+}  // namespace
+
+Tensor gelu(const Tensor& a) {
+  return unary(a, "gelu", [](float x) { return 0.5f * x * (1.0f + std::erf(x * kInvSqrt2)); });
+}
+
+Tensor gelu_backward(const Tensor& x, const Tensor& grad) {
+  return binary(x, grad, "gelu_backward", [](float v, float g) {
+    const float cdf = 0.5f * (1.0f + std::erf(v * kInvSqrt2));
+    const float pdf = kInvSqrt2Pi * std::exp(-0.5f * v * v);
+    return g * (cdf + v * pdf);
+  });
+}
+
+Tensor relu_backward(const Tensor& x, const Tensor& grad) {
+  return binary(x, grad, "relu_backward", [](float v, float g) { return v > 0.0f ? g : 0.0f; });
+}
+
+Tensor sum_to_shape(const Tensor& a, const Shape& shape) {
+  check_cpu(a, "sum_to_shape");
+  if (a.shape() == shape) return a;
+  const Shape& out_shape = a.shape();
+  if (broadcast_shapes(shape, out_shape) != out_shape)
+    throw ShapeError("sum_to_shape: " + shape_string(shape) + " does not broadcast to " + shape_string(out_shape));
+  Tensor out = Tensor::zeros(shape);
+  float* o = out.data();
+  const float* x = a.data();
+  const int64_t n = a.numel();
+  if (is_suffix(shape, out_shape)) {
+    // Sum over leading rows: fixed chunks, partial sums added in order (thread-count independent).
+    const int64_t inner = out.numel(), outer = n / std::max<int64_t>(inner, 1);
+    const int64_t chunks = (outer + kRowChunk - 1) / kRowChunk;
+    std::vector<float> partial(static_cast<size_t>(chunks * inner), 0.0f);
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+    for (int64_t c = 0; c < chunks; ++c) {
+      float* p = partial.data() + c * inner;
+      for (int64_t r = c * kRowChunk; r < std::min(outer, (c + 1) * kRowChunk); ++r)
+        for (int64_t i = 0; i < inner; ++i) p[i] += x[r * inner + i];
+    }
+    for (int64_t c = 0; c < chunks; ++c)
+      for (int64_t i = 0; i < inner; ++i) o[i] += partial[static_cast<size_t>(c * inner + i)];
+    return out;
+  }
+  const auto so = broadcast_strides(shape, out_shape);
+  const int nd = static_cast<int>(out_shape.size());
+  std::vector<int64_t> idx(static_cast<size_t>(nd), 0);
+  int64_t io = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    o[io] += x[i];
+    for (int d = nd - 1; d >= 0; --d) {
+      const auto du = static_cast<size_t>(d);
+      ++idx[du];
+      io += so[du];
+      if (idx[du] < out_shape[du]) break;
+      io -= so[du] * idx[du];
+      idx[du] = 0;
+    }
+  }
+  return out;
+}
+
+namespace {
+
+// View a along `dim` as [outer, len, inner].
+struct Axis {
+  int64_t outer = 1, len = 1, inner = 1;
+};
+Axis split_axis(const Shape& s, int d) {
+  Axis ax;
+  for (int i = 0; i < d; ++i) ax.outer *= s[static_cast<size_t>(i)];
+  ax.len = s[static_cast<size_t>(d)];
+  for (size_t i = static_cast<size_t>(d) + 1; i < s.size(); ++i) ax.inner *= s[i];
+  return ax;
+}
+
+Shape reduced_shape(const Shape& s, int d, bool keepdim) {
+  Shape out = s;
+  if (keepdim)
+    out[static_cast<size_t>(d)] = 1;
+  else
+    out.erase(out.begin() + d);
+  return out;
+}
+
+}  // namespace
+
+Tensor sum(const Tensor& a, int dim, bool keepdim) {
+  check_cpu(a, "sum");
+  const int d = normalise_dim(dim, a.ndim(), "sum");
+  const Axis ax = split_axis(a.shape(), d);
+  Tensor out = Tensor::empty(reduced_shape(a.shape(), d, keepdim));
+  const float* x = a.data();
+  float* y = out.data();
+#pragma omp parallel for schedule(static) if (a.numel() > kParallelGrain)
+  for (int64_t o = 0; o < ax.outer; ++o) {
+    float* row = y + o * ax.inner;
+    std::fill_n(row, ax.inner, 0.0f);
+    for (int64_t l = 0; l < ax.len; ++l) {
+      const float* src = x + (o * ax.len + l) * ax.inner;
+      for (int64_t i = 0; i < ax.inner; ++i) row[i] += src[i];
+    }
+  }
+  return out;
+}
+
+Tensor mean(const Tensor& a, int dim, bool keepdim) {
+  const int d = normalise_dim(dim, a.ndim(), "mean");
+  const int64_t len = a.shape()[static_cast<size_t>(d)];
+  if (len == 0) throw ShapeError("mean: empty dimension in " + shape_string(a.shape()));
+  return mul_scalar(sum(a, dim, keepdim), 1.0f / static_cast<float>(len));
+}
+
+Tensor sum_all(const Tensor& a) {
+  check_cpu(a, "sum_all");
+  // Chunked double accumulation: accurate and independent of the thread count.
+  const int64_t n = a.numel(), chunk = 4096, chunks = (n + chunk - 1) / chunk;
+  std::vector<double> partial(static_cast<size_t>(std::max<int64_t>(chunks, 1)), 0.0);
+  const float* x = a.data();
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+  for (int64_t c = 0; c < chunks; ++c) {
+    double s = 0.0;
+    for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) s += x[i];
+    partial[static_cast<size_t>(c)] = s;
+  }
+  double total = 0.0;
+  for (double p : partial) total += p;
+  return Tensor::scalar(static_cast<float>(total));
+}
+
+Tensor mean_all(const Tensor& a) {
+  if (a.numel() == 0) throw ShapeError("mean_all: empty tensor");
+  return Tensor::scalar(sum_all(a).item() / static_cast<float>(a.numel()));
+}
+
+MaxResult max(const Tensor& a, int dim, bool keepdim) {
+  check_cpu(a, "max");
+  const int d = normalise_dim(dim, a.ndim(), "max");
+  const Axis ax = split_axis(a.shape(), d);
+  if (ax.len == 0) throw ShapeError("max: empty dimension in " + shape_string(a.shape()));
+  MaxResult r{Tensor::empty(reduced_shape(a.shape(), d, keepdim)),
+              std::vector<int64_t>(static_cast<size_t>(ax.outer * ax.inner))};
+  const float* x = a.data();
+  float* y = r.values.data();
+  for (int64_t o = 0; o < ax.outer; ++o)
+    for (int64_t i = 0; i < ax.inner; ++i) {
+      int64_t best = 0;
+      float v = x[o * ax.len * ax.inner + i];
+      for (int64_t l = 1; l < ax.len; ++l) {
+        const float c = x[(o * ax.len + l) * ax.inner + i];
+        if (c > v) {
+          v = c;
+          best = l;
+        }
+      }
+      y[o * ax.inner + i] = v;
+      r.indices[static_cast<size_t>(o * ax.inner + i)] = best;
+    }
+  return r;
+}
+
+namespace {
+
+// Shared by softmax and log_softmax. mask entry 0 = masked.
+Tensor masked_softmax_impl(const Tensor& a, const Tensor& mask, bool log_form) {
+  const char* op = log_form ? "log_softmax" : "softmax";
+  check_cpu(a, op);
+  if (a.ndim() == 0) throw ShapeError(std::string(op) + ": needs at least one dimension");
+  const int64_t n = a.dim(-1), rows = n == 0 ? 0 : a.numel() / n;
+  int64_t mask_rows = 0;
+  if (mask.defined()) {
+    check_cpu(mask, op);
+    if (!is_suffix(mask.shape(), a.shape()) || mask.ndim() == 0)
+      throw ShapeError(std::string(op) + ": mask shape " + shape_string(mask.shape()) +
+                       " must equal the trailing dimensions of " + shape_string(a.shape()));
+    mask_rows = mask.numel() / n;
+  }
+  Tensor out = Tensor::empty(a.shape());
+  const float* x = a.data();
+  const float* m = mask.defined() ? mask.data() : nullptr;
+  float* y = out.data();
+  constexpr float kNegInf = -std::numeric_limits<float>::infinity();
+#pragma omp parallel for schedule(static) if (a.numel() > kParallelGrain)
+  for (int64_t r = 0; r < rows; ++r) {
+    const float* xr = x + r * n;
+    const float* mr = m ? m + (r % mask_rows) * n : nullptr;
+    float* yr = y + r * n;
+    float mx = kNegInf;
+    for (int64_t i = 0; i < n; ++i)
+      if (!mr || mr[i] != 0.0f) mx = std::max(mx, xr[i]);
+    if (mx == kNegInf) {  // empty row: nothing allowed
+      std::fill_n(yr, n, log_form ? kNegInf : 0.0f);
+      continue;
+    }
+    float s = 0.0f;
+    for (int64_t i = 0; i < n; ++i) {
+      const float e = (!mr || mr[i] != 0.0f) ? std::exp(xr[i] - mx) : 0.0f;
+      yr[i] = e;
+      s += e;
+    }
+    if (log_form) {
+      const float lse = mx + std::log(s);
+      for (int64_t i = 0; i < n; ++i) yr[i] = (!mr || mr[i] != 0.0f) ? xr[i] - lse : kNegInf;
+    } else {
+      const float inv = 1.0f / s;
+      for (int64_t i = 0; i < n; ++i) yr[i] *= inv;
+    }
+  }
+  return out;
+}
+
+}  // namespace
+
+Tensor softmax(const Tensor& a, const Tensor& mask) { return masked_softmax_impl(a, mask, false); }
+Tensor log_softmax(const Tensor& a, const Tensor& mask) { return masked_softmax_impl(a, mask, true); }
+
+Tensor softmax_backward(const Tensor& y, const Tensor& dy) {
+  check_cpu(y, "softmax_backward");
+  if (y.shape() != dy.shape()) throw ShapeError("softmax_backward: shape mismatch");
+  const int64_t n = y.dim(-1), rows = n == 0 ? 0 : y.numel() / n;
+  Tensor dx = Tensor::empty(y.shape());
+  const float* py = y.data();
+  const float* pg = dy.data();
+  float* pd = dx.data();
+#pragma omp parallel for schedule(static) if (y.numel() > kParallelGrain)
+  for (int64_t r = 0; r < rows; ++r) {
+    float dot = 0.0f;
+    for (int64_t i = 0; i < n; ++i) dot += py[r * n + i] * pg[r * n + i];
+    for (int64_t i = 0; i < n; ++i) pd[r * n + i] = py[r * n + i] * (pg[r * n + i] - dot);
+  }
+  return dx;
+}
+
+Tensor log_softmax_backward(const Tensor& y, const Tensor& dy) {
+  check_cpu(y, "log_softmax_backward");
+  if (y.shape() != dy.shape()) throw ShapeError("log_softmax_backward: shape mismatch");
+  const int64_t n = y.dim(-1), rows = n == 0 ? 0 : y.numel() / n;
+  Tensor dx = Tensor::empty(y.shape());
+  const float* py = y.data();
+  const float* pg = dy.data();
+  float* pd = dx.data();
+  constexpr float kNegInf = -std::numeric_limits<float>::infinity();
+#pragma omp parallel for schedule(static) if (y.numel() > kParallelGrain)
+  for (int64_t r = 0; r < rows; ++r) {
+    float s = 0.0f;
+    for (int64_t i = 0; i < n; ++i)
+      if (py[r * n + i] != kNegInf) s += pg[r * n + i];
+    for (int64_t i = 0; i < n; ++i) {
+      const float v = py[r * n + i];
+      pd[r * n + i] = v == kNegInf ? 0.0f : pg[r * n + i] - std::exp(v) * s;
+    }
+  }
+  return dx;
+}
+
+// ---- Matrix products.
+
+namespace {
+
+// C[M,N] = op(A) op(B) for row-major buffers; lda/ldb are the row lengths as stored.
+void gemm(const float* A, const float* B, float* C, int64_t M, int64_t N, int64_t K, bool ta, bool tb) {
+  MutMapMatrix c(C, M, N);
+  if (!ta && !tb)
+    c.noalias() = ConstMapMatrix(A, M, K) * ConstMapMatrix(B, K, N);
+  else if (!ta && tb)
+    c.noalias() = ConstMapMatrix(A, M, K) * ConstMapMatrix(B, N, K).transpose();
+  else if (ta && !tb)
+    c.noalias() = ConstMapMatrix(A, K, M).transpose() * ConstMapMatrix(B, K, N);
+  else
+    c.noalias() = ConstMapMatrix(A, K, M).transpose() * ConstMapMatrix(B, N, K).transpose();
+}
+
+}  // namespace
+
+Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
+  check_cpu(a, "matmul");
+  check_cpu(b, "matmul");
+  const bool batched = a.ndim() == 3;
+  if (!((a.ndim() == 2 && b.ndim() == 2) || (a.ndim() == 3 && (b.ndim() == 3 || b.ndim() == 2))))
+    throw ShapeError("matmul: unsupported shapes " + shape_string(a.shape()) + " x " + shape_string(b.shape()));
+  const int64_t M = trans_a ? a.dim(-1) : a.dim(-2), Ka = trans_a ? a.dim(-2) : a.dim(-1);
+  const int64_t Kb = trans_b ? b.dim(-1) : b.dim(-2), N = trans_b ? b.dim(-2) : b.dim(-1);
+  if (Ka != Kb || (batched && b.ndim() == 3 && a.dim(0) != b.dim(0)))
+    throw ShapeError("matmul: shapes " + shape_string(a.shape()) + (trans_a ? "^T" : "") + " x " +
+                     shape_string(b.shape()) + (trans_b ? "^T" : "") + " do not match");
+  if (!batched) {
+    Tensor out = Tensor::empty({M, N});
+    gemm(a.data(), b.data(), out.data(), M, N, Ka, trans_a, trans_b);
+    return out;
+  }
+  const int64_t B = a.dim(0);
+  Tensor out = Tensor::empty({B, M, N});
+  const int64_t sa = M * Ka, sb = b.ndim() == 3 ? Kb * N : 0, so = M * N;
+  // Many small products: one per thread. Few large ones: let Eigen thread each product.
+  if (B >= omp_get_max_threads() && so < (int64_t{1} << 16)) {
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < B; ++i)
+      gemm(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
+  } else {
+    for (int64_t i = 0; i < B; ++i)
+      gemm(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
+  }
+  return out;
+}
+
+namespace {
+
+// Rows per block in linear(): an output block of a few hundred rows stays in L2 while its
+// bias is added, instead of a second pass over the whole output.
+constexpr int64_t kLinearRowBlock = 256;
+
+void check_linear(const Tensor& x, const Tensor& w, const Tensor& b, const char* op) {
+  check_cpu(x, op);
+  check_cpu(w, op);
+  if (w.ndim() != 2 || x.ndim() < 1 || x.dim(-1) != w.dim(1))
+    throw ShapeError(std::string(op) + ": input " + shape_string(x.shape()) + " and weight " +
+                     shape_string(w.shape()) + " do not match (weight is [out, in])");
+  if (b.defined() && (b.ndim() != 1 || b.dim(0) != w.dim(0)))
+    throw ShapeError(std::string(op) + ": bias " + shape_string(b.shape()) + " must be [" +
+                     std::to_string(w.dim(0)) + "]");
+}
+
+}  // namespace
+
+Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
+  check_linear(x, weight, bias, "linear");
+  const int64_t K = weight.dim(1), N = weight.dim(0), M = x.numel() / std::max<int64_t>(K, 1);
+  Shape out_shape = x.shape();
+  out_shape.back() = N;
+  Tensor out = Tensor::empty(out_shape);
+  const int64_t blocks = (M + kLinearRowBlock - 1) / kLinearRowBlock;
+  const float* px = x.data();
+  const float* pw = weight.data();
+  const float* pb = bias.defined() ? bias.data() : nullptr;
+  float* py = out.data();
+  ConstMapMatrix W(pw, N, K);
+#pragma omp parallel for schedule(static) if (blocks > 1)
+  for (int64_t blk = 0; blk < blocks; ++blk) {
+    const int64_t r0 = blk * kLinearRowBlock, rows = std::min(kLinearRowBlock, M - r0);
+    MutMapMatrix Y(py + r0 * N, rows, N);
+    Y.noalias() = ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
+    if (pb) Y.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(pb, N);
+  }
+  return out;
+}
+
+LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor& dy, bool need_dx, bool has_bias) {
+  check_linear(x, weight, Tensor(), "linear_backward");
+  const int64_t K = weight.dim(1), N = weight.dim(0), M = x.numel() / std::max<int64_t>(K, 1);
+  if (dy.numel() != M * N) throw ShapeError("linear_backward: output gradient has the wrong size");
+  LinearGrads g;
+  const float* px = x.data();
+  const float* pg = dy.data();
+  ConstMapMatrix W(weight.data(), N, K);
+  if (need_dx) {
+    g.dx = Tensor::empty(x.shape());
+    float* pdx = g.dx.data();
+    const int64_t blocks = (M + kLinearRowBlock - 1) / kLinearRowBlock;
+#pragma omp parallel for schedule(static) if (blocks > 1)
+    for (int64_t blk = 0; blk < blocks; ++blk) {
+      const int64_t r0 = blk * kLinearRowBlock, rows = std::min(kLinearRowBlock, M - r0);
+      MutMapMatrix(pdx + r0 * K, rows, K).noalias() = ConstMapMatrix(pg + r0 * N, rows, N) * W;
+    }
+  }
+  // dW = dY^T X and db = colsum(dY): a reduction over M, done in fixed chunks whose partial
+  // results are added in order, so the result does not depend on the thread count.
+  const int64_t chunk = 2048, chunks = (M + chunk - 1) / chunk;
+  std::vector<RowMatrix> partial_w(static_cast<size_t>(chunks));
+  std::vector<Eigen::RowVectorXf> partial_b(static_cast<size_t>(has_bias ? chunks : 0));
+#pragma omp parallel for schedule(static) if (chunks > 1)
+  for (int64_t c = 0; c < chunks; ++c) {
+    const int64_t r0 = c * chunk, rows = std::min(chunk, M - r0);
+    ConstMapMatrix G(pg + r0 * N, rows, N);
+    partial_w[static_cast<size_t>(c)].noalias() = G.transpose() * ConstMapMatrix(px + r0 * K, rows, K);
+    if (has_bias) partial_b[static_cast<size_t>(c)] = G.colwise().sum();
+  }
+  g.dweight = Tensor::zeros(weight.shape());
+  MutMapMatrix dW(g.dweight.data(), N, K);
+  for (const auto& p : partial_w) dW += p;
+  if (has_bias) {
+    g.dbias = Tensor::zeros({N});
+    Eigen::Map<Eigen::RowVectorXf> db(g.dbias.data(), N);
+    for (const auto& p : partial_b) db += p;
+  }
+  return g;
+}
+
+// ---- LayerNorm.
+
+LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& beta, float eps) {
+  check_cpu(x, "layer_norm");
+  const int64_t D = x.dim(-1), rows = D == 0 ? 0 : x.numel() / D;
+  if (gamma.numel() != D || beta.numel() != D)
+    throw ShapeError("layer_norm: gamma/beta must have " + std::to_string(D) + " entries");
+  Shape stat_shape(x.shape().begin(), x.shape().end() - 1);
+  LayerNormResult r{Tensor::empty(x.shape()), Tensor::empty(stat_shape), Tensor::empty(stat_shape)};
+  const float* px = x.data();
+  const float* pgm = gamma.data();
+  const float* pbt = beta.data();
+  float* py = r.y.data();
+  float* pm = r.mean.data();
+  float* ps = r.rstd.data();
+#pragma omp parallel for schedule(static) if (x.numel() > kParallelGrain)
+  for (int64_t i = 0; i < rows; ++i) {
+    const float* xr = px + i * D;
+    float m = 0.0f;
+    for (int64_t j = 0; j < D; ++j) m += xr[j];
+    m /= static_cast<float>(D);
+    float v = 0.0f;
+    for (int64_t j = 0; j < D; ++j) v += (xr[j] - m) * (xr[j] - m);
+    v /= static_cast<float>(D);
+    const float rs = 1.0f / std::sqrt(v + eps);
+    float* yr = py + i * D;
+    for (int64_t j = 0; j < D; ++j) yr[j] = (xr[j] - m) * rs * pgm[j] + pbt[j];
+    pm[i] = m;
+    ps[i] = rs;
+  }
+  return r;
+}
+
+LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const Tensor& mean, const Tensor& rstd,
+                                   const Tensor& dy) {
+  check_cpu(x, "layer_norm_backward");
+  const int64_t D = x.dim(-1), rows = D == 0 ? 0 : x.numel() / D;
+  LayerNormGrads g{Tensor::empty(x.shape()), Tensor::zeros({D}), Tensor::zeros({D})};
+  const float* px = x.data();
+  const float* pgm = gamma.data();
+  const float* pm = mean.data();
+  const float* ps = rstd.data();
+  const float* pg = dy.data();
+  float* pdx = g.dx.data();
+  const int64_t chunks = (rows + kRowChunk - 1) / kRowChunk;
+  std::vector<float> partial(static_cast<size_t>(chunks * 2 * D), 0.0f);
+#pragma omp parallel for schedule(static) if (x.numel() > kParallelGrain)
+  for (int64_t c = 0; c < chunks; ++c) {
+    float* pdg = partial.data() + c * 2 * D;
+    float* pdb = pdg + D;
+    for (int64_t i = c * kRowChunk; i < std::min(rows, (c + 1) * kRowChunk); ++i) {
+      const float* xr = px + i * D;
+      const float* gr = pg + i * D;
+      const float m = pm[i], rs = ps[i];
+      // dx = rs * (g*gamma - mean(g*gamma) - xhat * mean(g*gamma*xhat))
+      float s1 = 0.0f, s2 = 0.0f;
+      for (int64_t j = 0; j < D; ++j) {
+        const float xhat = (xr[j] - m) * rs;
+        const float gg = gr[j] * pgm[j];
+        s1 += gg;
+        s2 += gg * xhat;
+        pdg[j] += gr[j] * xhat;
+        pdb[j] += gr[j];
+      }
+      s1 /= static_cast<float>(D);
+      s2 /= static_cast<float>(D);
+      float* dxr = pdx + i * D;
+      for (int64_t j = 0; j < D; ++j) {
+        const float xhat = (xr[j] - m) * rs;
+        dxr[j] = rs * (gr[j] * pgm[j] - s1 - xhat * s2);
+      }
+    }
+  }
+  float* dgamma = g.dgamma.data();
+  float* dbeta = g.dbeta.data();
+  for (int64_t c = 0; c < chunks; ++c)
+    for (int64_t j = 0; j < D; ++j) {
+      dgamma[j] += partial[static_cast<size_t>(c * 2 * D + j)];
+      dbeta[j] += partial[static_cast<size_t>(c * 2 * D + D + j)];
+    }
+  return g;
+}
+
+// ---- Indexing and layout.
+
+namespace {
+
+void check_index(const Tensor& a, int d, const std::vector<int64_t>& index, const Shape& index_shape,
+                 const char* op) {
+  if (index_shape.size() != a.shape().size())
+    throw ShapeError(std::string(op) + ": index shape " + shape_string(index_shape) + " must have the rank of " +
+                     shape_string(a.shape()));
+  for (size_t i = 0; i < index_shape.size(); ++i)
+    if (static_cast<int>(i) != d && index_shape[i] != a.shape()[i])
+      throw ShapeError(std::string(op) + ": index shape " + shape_string(index_shape) + " differs from " +
+                       shape_string(a.shape()) + " outside dimension " + std::to_string(d));
+  if (static_cast<int64_t>(index.size()) != shape_numel(index_shape))
+    throw ShapeError(std::string(op) + ": index holds " + std::to_string(index.size()) + " values, shape " +
+                     shape_string(index_shape) + " needs " + std::to_string(shape_numel(index_shape)));
+  const int64_t len = a.shape()[static_cast<size_t>(d)];
+  for (int64_t v : index)
+    if (v < 0 || v >= len)
+      throw ShapeError(std::string(op) + ": index " + std::to_string(v) + " out of range [0, " +
+                       std::to_string(len) + ")");
+}
+
+}  // namespace
+
+Tensor gather(const Tensor& a, int dim, const std::vector<int64_t>& index, const Shape& index_shape) {
+  check_cpu(a, "gather");
+  const int d = normalise_dim(dim, a.ndim(), "gather");
+  check_index(a, d, index, index_shape, "gather");
+  const Axis src = split_axis(a.shape(), d);
+  const Axis dst = split_axis(index_shape, d);
+  Tensor out = Tensor::empty(index_shape);
+  const float* x = a.data();
+  float* y = out.data();
+  for (int64_t o = 0; o < dst.outer; ++o)
+    for (int64_t l = 0; l < dst.len; ++l)
+      for (int64_t i = 0; i < dst.inner; ++i) {
+        const int64_t at = (o * dst.len + l) * dst.inner + i;
+        y[at] = x[(o * src.len + index[static_cast<size_t>(at)]) * src.inner + i];
+      }
+  return out;
+}
+
+Tensor scatter_add(const Shape& shape, int dim, const std::vector<int64_t>& index, const Tensor& src) {
+  check_cpu(src, "scatter_add");
+  Tensor out = Tensor::zeros(shape);
+  const int d = normalise_dim(dim, out.ndim(), "scatter_add");
+  check_index(out, d, index, src.shape(), "scatter_add");
+  const Axis dst = split_axis(shape, d);
+  const Axis from = split_axis(src.shape(), d);
+  const float* x = src.data();
+  float* y = out.data();
+  for (int64_t o = 0; o < from.outer; ++o)
+    for (int64_t l = 0; l < from.len; ++l)
+      for (int64_t i = 0; i < from.inner; ++i) {
+        const int64_t at = (o * from.len + l) * from.inner + i;
+        y[(o * dst.len + index[static_cast<size_t>(at)]) * dst.inner + i] += x[at];
+      }
+  return out;
+}
+
+Tensor transpose(const Tensor& a, int dim0, int dim1) {
+  check_cpu(a, "transpose");
+  int d0 = normalise_dim(dim0, a.ndim(), "transpose"), d1 = normalise_dim(dim1, a.ndim(), "transpose");
+  if (d0 == d1) return a.clone();
+  if (d0 > d1) std::swap(d0, d1);
+  // View as [A, n0, B, n1, C] and swap n0 and n1.
+  const Shape& s = a.shape();
+  int64_t A = 1, Bm = 1, C = 1;
+  for (int i = 0; i < d0; ++i) A *= s[static_cast<size_t>(i)];
+  for (int i = d0 + 1; i < d1; ++i) Bm *= s[static_cast<size_t>(i)];
+  for (int i = d1 + 1; i < a.ndim(); ++i) C *= s[static_cast<size_t>(i)];
+  const int64_t n0 = s[static_cast<size_t>(d0)], n1 = s[static_cast<size_t>(d1)];
+  Shape out_shape = s;
+  std::swap(out_shape[static_cast<size_t>(d0)], out_shape[static_cast<size_t>(d1)]);
+  Tensor out = Tensor::empty(out_shape);
+  const float* x = a.data();
+  float* y = out.data();
+#pragma omp parallel for collapse(2) schedule(static) if (a.numel() > kParallelGrain)
+  for (int64_t ia = 0; ia < A; ++ia)
+    for (int64_t i1 = 0; i1 < n1; ++i1)
+      for (int64_t ib = 0; ib < Bm; ++ib)
+        for (int64_t i0 = 0; i0 < n0; ++i0) {
+          const float* src = x + (((ia * n0 + i0) * Bm + ib) * n1 + i1) * C;
+          float* dst = y + (((ia * n1 + i1) * Bm + ib) * n0 + i0) * C;
+          std::memcpy(dst, src, static_cast<size_t>(C) * sizeof(float));
+        }
+  return out;
+}
+
+Tensor slice(const Tensor& a, int dim, int64_t begin, int64_t end) {
+  check_cpu(a, "slice");
+  const int d = normalise_dim(dim, a.ndim(), "slice");
+  const Axis ax = split_axis(a.shape(), d);
+  if (begin < 0 || end < begin || end > ax.len)
+    throw ShapeError("slice: range [" + std::to_string(begin) + ", " + std::to_string(end) + ") out of range for " +
+                     "dimension " + std::to_string(dim) + " of " + shape_string(a.shape()));
+  Shape out_shape = a.shape();
+  out_shape[static_cast<size_t>(d)] = end - begin;
+  Tensor out = Tensor::empty(out_shape);
+  const int64_t w = (end - begin) * ax.inner;
+  for (int64_t o = 0; o < ax.outer; ++o)
+    std::memcpy(out.data() + o * w, a.data() + (o * ax.len + begin) * ax.inner, static_cast<size_t>(w) * sizeof(float));
+  return out;
+}
+
+Tensor concat(const std::vector<Tensor>& parts, int dim) {
+  if (parts.empty()) throw ShapeError("concat: no tensors");
+  const int d = normalise_dim(dim, parts[0].ndim(), "concat");
+  Shape out_shape = parts[0].shape();
+  int64_t total = 0;
+  for (const Tensor& p : parts) {
+    check_cpu(p, "concat");
+    Shape s = p.shape();
+    if (s.size() != out_shape.size()) throw ShapeError("concat: rank mismatch");
+    s[static_cast<size_t>(d)] = out_shape[static_cast<size_t>(d)];
+    if (s != out_shape)
+      throw ShapeError("concat: shapes " + shape_string(parts[0].shape()) + " and " + shape_string(p.shape()) +
+                       " differ outside dimension " + std::to_string(dim));
+    total += p.shape()[static_cast<size_t>(d)];
+  }
+  out_shape[static_cast<size_t>(d)] = total;
+  Tensor out = Tensor::empty(out_shape);
+  int64_t at = 0;
+  for (const Tensor& p : parts) {
+    copy_into_slice(out, d, at, p);
+    at += p.shape()[static_cast<size_t>(d)];
+  }
+  return out;
+}
+
+void copy_into_slice(Tensor& dst, int dim, int64_t begin, const Tensor& src) {
+  check_cpu(dst, "copy_into_slice");
+  check_cpu(src, "copy_into_slice");
+  const int d = normalise_dim(dim, dst.ndim(), "copy_into_slice");
+  const Axis big = split_axis(dst.shape(), d);
+  const Axis small = split_axis(src.shape(), d);
+  if (small.outer != big.outer || small.inner != big.inner || begin < 0 || begin + small.len > big.len)
+    throw ShapeError("copy_into_slice: " + shape_string(src.shape()) + " does not fit into " +
+                     shape_string(dst.shape()) + " at " + std::to_string(begin));
+  const int64_t w = small.len * small.inner;
+  for (int64_t o = 0; o < big.outer; ++o)
+    std::memcpy(dst.data() + (o * big.len + begin) * big.inner, src.data() + o * w,
+                static_cast<size_t>(w) * sizeof(float));
+}
+
+bool allclose(const Tensor& a, const Tensor& b, float rtol, float atol) {
+  if (a.shape() != b.shape()) return false;
+  const float* x = a.data();
+  const float* y = b.data();
+  for (int64_t i = 0; i < a.numel(); ++i) {
+    if (std::isnan(x[i]) || std::isnan(y[i])) return false;
+    if (x[i] == y[i]) continue;  // equal infinities
+    if (std::fabs(x[i] - y[i]) > atol + rtol * std::fabs(y[i])) return false;
+  }
+  return true;
+}
+
+float max_abs_diff(const Tensor& a, const Tensor& b) {
+  if (a.shape() != b.shape())
+    throw ShapeError("max_abs_diff: shapes " + shape_string(a.shape()) + " and " + shape_string(b.shape()));
+  float m = 0.0f;
+  for (int64_t i = 0; i < a.numel(); ++i) m = std::max(m, std::fabs(a.data()[i] - b.data()[i]));
+  return m;
+}
+
+}  // namespace grevit::tensor

@@ -1,0 +1,196 @@
+#include "tensor/tensor.h"
+
+#include <algorithm>
+#include <cstdlib>
+#include <cstring>
+#include <map>
+#include <mutex>
+#include <sstream>
+
+namespace grevit::tensor {
+
+namespace {
+
+// Caching allocator: freed buffers are kept in a free list per exact size and handed out again.
+// Training repeats its shapes every step, so exact sizes hit almost always; a cap on the cached
+// bytes keeps a program that changes shapes from growing without bound.
+class BufferCache {
+ public:
+  static BufferCache& instance() {
+    static BufferCache* cache = new BufferCache();  // never destroyed: tensors may outlive main
+    return *cache;
+  }
+
+  float* acquire(int64_t size) {
+    const size_t bytes = byte_size(size);
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      auto it = free_.find(bytes);
+      if (it != free_.end() && !it->second.empty()) {
+        float* p = it->second.back();
+        it->second.pop_back();
+        cached_bytes_ -= static_cast<int64_t>(bytes);
+        ++hits_;
+        return p;
+      }
+      ++fresh_;
+    }
+    void* p = std::aligned_alloc(64, bytes);
+    if (p == nullptr) throw std::bad_alloc();
+    return static_cast<float*>(p);
+  }
+
+  void release(float* p, int64_t size) {
+    const size_t bytes = byte_size(size);
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (cached_bytes_ + static_cast<int64_t>(bytes) > kMaxCachedBytes) {
+      std::free(p);
+      return;
+    }
+    free_[bytes].push_back(p);
+    cached_bytes_ += static_cast<int64_t>(bytes);
+  }
+
+  AllocatorStats stats() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return {fresh_, hits_, cached_bytes_};
+  }
+
+  void clear() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (auto& [bytes, list] : free_)
+      for (float* p : list) std::free(p);
+    free_.clear();
+    cached_bytes_ = 0;
+  }
+
+ private:
+  static constexpr int64_t kMaxCachedBytes = int64_t{6} << 30;
+  static size_t byte_size(int64_t size) {
+    // aligned_alloc wants a multiple of the alignment; an empty tensor still gets a buffer.
+    size_t bytes = static_cast<size_t>(std::max<int64_t>(size, 1)) * sizeof(float);
+    return (bytes + 63) / 64 * 64;
+  }
+  std::mutex mutex_;
+  std::map<size_t, std::vector<float*>> free_;
+  int64_t cached_bytes_ = 0, fresh_ = 0, hits_ = 0;
+};
+
+}  // namespace
+
+Storage::Storage(int64_t size, Device device)
+    : data_(BufferCache::instance().acquire(size)), size_(size), device_(device) {}
+
+Storage::~Storage() { BufferCache::instance().release(data_, size_); }
+
+AllocatorStats allocator_stats() { return BufferCache::instance().stats(); }
+void release_cached_buffers() { BufferCache::instance().clear(); }
+
+std::string shape_string(const Shape& shape) {
+  std::ostringstream os;
+  os << '[';
+  for (size_t i = 0; i < shape.size(); ++i) os << (i ? ", " : "") << shape[i];
+  os << ']';
+  return os.str();
+}
+
+int64_t shape_numel(const Shape& shape) {
+  int64_t n = 1;
+  for (int64_t s : shape) {
+    if (s < 0) throw ShapeError("negative dimension in shape " + shape_string(shape));
+    n *= s;
+  }
+  return n;
+}
+
+Tensor Tensor::empty(const Shape& shape, Device device) {
+  Tensor t;
+  t.numel_ = shape_numel(shape);
+  t.shape_ = shape;
+  t.storage_ = std::make_shared<Storage>(t.numel_, device);
+  return t;
+}
+
+Tensor Tensor::zeros(const Shape& shape) {
+  Tensor t = empty(shape);
+  std::memset(t.data(), 0, static_cast<size_t>(t.numel_) * sizeof(float));
+  return t;
+}
+
+Tensor Tensor::full(const Shape& shape, float value) {
+  Tensor t = empty(shape);
+  std::fill_n(t.data(), t.numel_, value);
+  return t;
+}
+
+Tensor Tensor::from_vector(const Shape& shape, const std::vector<float>& values) {
+  if (shape_numel(shape) != static_cast<int64_t>(values.size()))
+    throw ShapeError("from_vector: shape " + shape_string(shape) + " holds " +
+                     std::to_string(shape_numel(shape)) + " values, got " + std::to_string(values.size()));
+  Tensor t = empty(shape);
+  std::copy(values.begin(), values.end(), t.data());
+  return t;
+}
+
+int64_t Tensor::dim(int i) const {
+  const int n = ndim();
+  const int j = i < 0 ? i + n : i;
+  if (j < 0 || j >= n)
+    throw ShapeError("dimension " + std::to_string(i) + " out of range for shape " + shape_string(shape_));
+  return shape_[static_cast<size_t>(j)];
+}
+
+float Tensor::item() const {
+  if (numel_ != 1) throw ShapeError("item() needs one element, shape is " + shape_string(shape_));
+  return *data();
+}
+
+std::vector<float> Tensor::to_vector() const {
+  if (!defined()) return {};
+  return std::vector<float>(data(), data() + numel_);
+}
+
+Tensor Tensor::reshape(const Shape& shape) const {
+  Shape out = shape;
+  int64_t known = 1;
+  int infer = -1;
+  for (size_t i = 0; i < out.size(); ++i) {
+    if (out[i] == -1) {
+      if (infer >= 0) throw ShapeError("reshape: more than one -1 in " + shape_string(shape));
+      infer = static_cast<int>(i);
+    } else {
+      if (out[i] < 0) throw ShapeError("reshape: negative size in " + shape_string(shape));
+      known *= out[i];
+    }
+  }
+  if (infer >= 0) {
+    if (known == 0 || numel_ % known != 0)
+      throw ShapeError("reshape: cannot reshape " + shape_string(shape_) + " into " + shape_string(shape));
+    out[static_cast<size_t>(infer)] = numel_ / known;
+  }
+  if (shape_numel(out) != numel_)
+    throw ShapeError("reshape: cannot reshape " + shape_string(shape_) + " into " + shape_string(shape));
+  Tensor t = *this;
+  t.shape_ = out;
+  return t;
+}
+
+Tensor Tensor::rows(int64_t begin, int64_t end) const {
+  if (ndim() == 0 || begin < 0 || end < begin || end > shape_[0])
+    throw ShapeError("rows(" + std::to_string(begin) + ", " + std::to_string(end) + ") out of range for shape " +
+                     shape_string(shape_));
+  const int64_t row = shape_[0] == 0 ? 0 : numel_ / shape_[0];
+  Tensor t = *this;
+  t.shape_[0] = end - begin;
+  t.offset_ += begin * row;
+  t.numel_ = (end - begin) * row;
+  return t;
+}
+
+Tensor Tensor::clone() const {
+  Tensor t = empty(shape_, device());
+  std::memcpy(t.data(), data(), static_cast<size_t>(numel_) * sizeof(float));
+  return t;
+}
+
+}  // namespace grevit::tensor
