@@ -1,0 +1,181 @@
+// The online 3D bin packing environment of the paper (section III) with the stability rule of
+// Zhao et al. (REFERENCE section 1).
+//
+// * Bin (X, Y, Z), every side 1..32 cells. State = heightmap h[x*Y + y], values 0..Z.
+// * Block (a, b, c). Orientation convention "paired": o0=(a,b,c) o1=(b,a,c) o2=(a,c,b) o3=(c,a,b)
+//   o4=(b,c,a) o5=(c,b,a), each triple = (w along x, l along y, h along z). Two-orientation mode
+//   uses o0, o1 only. A 90-degree turn of the bin maps o -> o ^ 1.
+// * Action index = o*X*Y + x*Y + y, (x, y) the min-corner cell of the footprint.
+// * A placement rests at z = max height over its footprint. It is feasible iff x+w <= X, y+l <= Y,
+//   z+h <= Z and, with s = (footprint cells at height z)/(w*l) and k = number of the 4 corner
+//   cells at height z (the four corner look-ups (x,y), (x+w-1,y), (x,y+l-1), (x+w-1,y+l-1),
+//   counted as four even when w or l is 1):  s > 0.95, or (k >= 3 and s > 0.85), or
+//   (k == 4 and s > 0.50). All thresholds strict; evaluated in exact integer arithmetic.
+// * After placing, every footprint cell becomes z + h.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "bpp/error.h"
+
+namespace grevit::bpp {
+
+constexpr int kMaxBinSide = 32;
+constexpr int kMaxCells = kMaxBinSide * kMaxBinSide;
+constexpr int kNumOrientations = 6;
+
+struct Bin {
+  int X = 10, Y = 10, Z = 10;
+  int cells() const { return X * Y; }
+  int volume() const { return X * Y * Z; }
+  // Size of the action space (and of every mask): all six orientations, always.
+  int num_actions() const { return kNumOrientations * X * Y; }
+  bool operator==(const Bin&) const = default;
+};
+
+// Throws InputError unless every side is in 1..32.
+void validate_bin(const Bin& bin);
+// "X,Y,Z" -> Bin (validated). Throws InputError naming the text and what was expected.
+Bin parse_bin(const std::string& text);
+std::string to_string(const Bin& bin);
+
+// A block as it arrives: its three sides (x, y, z as written in a sequence file).
+struct Block {
+  int x = 1, y = 1, z = 1;
+  int volume() const { return x * y * z; }
+  bool operator==(const Block&) const = default;
+};
+
+// An oriented block: footprint w (along x) by l (along y), height h.
+struct Dims {
+  int w = 1, l = 1, h = 1;
+  bool operator==(const Dims&) const = default;
+};
+
+// The extents of `block` in orientation o (0..5), paired convention.
+Dims oriented(const Block& block, int o);
+
+// True iff orientation o is offered for `block` with `num_orientations` (2 or 6) allowed: o is below
+// the count and no lower orientation gives the same (w, l, h) triple.
+bool orientation_offered(const Block& block, int o, int num_orientations);
+
+// Throws InputError unless num_orientations is 2 or 6.
+void validate_orientations(int num_orientations);
+
+struct Action {
+  int o = 0, x = 0, y = 0;
+};
+inline int encode_action(const Bin& bin, int o, int x, int y) { return (o * bin.X + x) * bin.Y + y; }
+inline Action decode_action(const Bin& bin, int action) {
+  const int xy = bin.X * bin.Y;
+  return {action / xy, (action % xy) / bin.Y, action % bin.Y};
+}
+
+// The heightmap state. A trivially copyable value type (about 1 KiB): copy it freely for search.
+struct State {
+  Bin bin;
+  std::array<uint8_t, kMaxCells> h{};  // h[x*Y + y]; entries past X*Y stay 0
+
+  State() = default;
+  explicit State(const Bin& b) : bin(b) { validate_bin(b); }
+
+  int height(int x, int y) const { return h[x * bin.Y + y]; }
+  void set_height(int x, int y, int v) { h[x * bin.Y + y] = static_cast<uint8_t>(v); }
+  // Sum of all heights (= occupied volume including lost voids).
+  long height_sum() const;
+  bool operator==(const State& o) const { return bin == o.bin && h == o.h; }
+};
+
+// Geometry of one placement of oriented extents d with min corner (x, y).
+struct PlacementCheck {
+  bool inside = false;   // x, y >= 0, x+w <= X, y+l <= Y (and w, l, h >= 1)
+  int z = 0;             // resting height = max over the footprint (0 when not inside)
+  int cells = 0;         // w*l
+  int supported = 0;     // footprint cells whose height equals z
+  int corners = 0;       // of the four corner look-ups, how many have height z
+  double support = 0.0;  // supported / cells
+  bool fits_height = false;  // z + h <= Z
+  bool stable = false;       // the support rule above
+  bool feasible = false;     // inside && fits_height && stable
+};
+
+// Evaluates one placement (any extents; no orientation or duplicate logic).
+PlacementCheck evaluate_placement(const State& state, const Dims& d, int x, int y);
+// Same for block in orientation o (0..5).
+PlacementCheck evaluate_placement(const State& state, const Block& block, int o, int x, int y);
+
+// The stability rule alone, exact: `supported` of `cells` footprint cells at z, `corners` of 4.
+bool support_rule(int supported, int cells, int corners);
+
+// Writes the feasibility of all 6*X*Y actions of `block` into mask[0 .. 6*X*Y) (1 feasible, 0 not);
+// orientations >= num_orientations and duplicate orientations are 0. When z_out is not null it
+// receives the resting height of every action whose footprint fits inside the bin (others 0).
+// Returns the number of feasible actions. No allocation; a few microseconds for a 10x10 bin.
+int feasibility_mask(const State& state, const Block& block, int num_orientations, uint8_t* mask,
+                     uint8_t* z_out = nullptr);
+// Convenience wrapper returning a vector.
+std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations);
+
+// A placed block: min corner (x, y, z) and placed extents (dx, dy, dz), with the action taken.
+struct Placement {
+  int x = 0, y = 0, z = 0;
+  int dx = 0, dy = 0, dz = 0;
+  int orientation = 0;
+  int action = 0;
+  bool operator==(const Placement&) const = default;
+};
+
+// Places extents d at (x, y) (no feasibility check beyond the footprint being inside the bin: the
+// caller has checked it) and returns the placement; every footprint cell becomes z + h.
+Placement apply_placement(State& state, const Dims& d, int x, int y);
+// Places block by action index (checked: throws std::invalid_argument when infeasible).
+Placement apply_action(State& state, const Block& block, int action, int num_orientations);
+
+// One episode: a block sequence played in arrival order on one bin.
+class Environment {
+ public:
+  explicit Environment(const Bin& bin = Bin{}, int num_orientations = kNumOrientations);
+
+  // Starts an episode on `sequence` (blocks in arrival order). Blocks are not required to fit the
+  // bin: a block with no feasible placement simply ends the episode.
+  void reset(std::vector<Block> sequence);
+
+  const Bin& bin() const { return state_.bin; }
+  int num_orientations() const { return num_orientations_; }
+  int num_actions() const { return state_.bin.num_actions(); }
+  const State& state() const { return state_; }
+  const std::vector<Block>& sequence() const { return sequence_; }
+  // Index of the current block in the sequence (= number of blocks placed).
+  size_t step_index() const { return placements_.size(); }
+  // True when the sequence is exhausted or the current block has no feasible action.
+  bool done() const { return done_; }
+  // The block to place now; throws std::logic_error when the sequence is exhausted.
+  const Block& current_block() const;
+  // Feasibility mask of the current block (6*X*Y entries; all 0 once done).
+  const std::vector<uint8_t>& mask() const { return mask_; }
+  int num_feasible() const { return num_feasible_; }
+  // Places the current block; returns the reward (block volume / bin volume). Throws
+  // std::logic_error when done and std::invalid_argument when the action is not feasible.
+  double step(int action);
+  // Placed volume / bin volume.
+  double ratio() const { return static_cast<double>(placed_volume_) / state_.bin.volume(); }
+  long placed_volume() const { return placed_volume_; }
+  const std::vector<Placement>& placements() const { return placements_; }
+
+ private:
+  void refresh();
+
+  State state_;
+  int num_orientations_;
+  std::vector<Block> sequence_;
+  std::vector<Placement> placements_;
+  std::vector<uint8_t> mask_;
+  int num_feasible_ = 0;
+  long placed_volume_ = 0;
+  bool done_ = true;
+};
+
+}  // namespace grevit::bpp

@@ -1,0 +1,108 @@
+// Heuristic placement policies of the paper's Table I (REFERENCE section 3): CP, EP, EMS, HM, DBL.
+// All are deterministic; each documents its rule and tie-breaks. Every comparison ends in the lower
+// action index, so equal scores never depend on iteration details.
+//
+// HM  (height-map minimisation, Wang & Hauser 2019): the feasible (o, x, y) that least increases the
+//     sum of the heightmap, i.e. minimises w*l*(z+h) - sum of H over the footprint; ties: smaller
+//     x + y, then lower action index.
+// DBL (deepest-bottom-left, Karabulut & Inceoglu 2004): the feasible (o, x, y) with the lowest
+//     resting z; ties: smaller x + y, then lower action index (PCT's x + y + 100 z score).
+// CP  (corner points, Martello, Pisinger & Vigo 2000): recomputed from the heightmap at every step.
+//     For each level z in {0} u {heights present} (ascending), the packed envelope is the staircase
+//     E_z = {(x, y): some cell (i, j) with i >= x, j >= y has H > z} (everything behind a packed
+//     column counts as used, as in Martello's staircase). Corner points of level z are the cells not
+//     in E_z whose -x neighbour and -y neighbour are each in E_z or a wall. A block may go at a corner
+//     point (x, y) of level z in any offered orientation when the placement is feasible and rests
+//     exactly at z (placed at the point, not dropped below it). Choice: lowest level z, then smaller
+//     x + y, then lower action index (first fit, bottom-up).
+// EP  (extreme points, Crainic, Perboli & Tadei 2008): a list of 3D extreme points kept across steps,
+//     starting with (0,0,0). Placing a block (x,y,z,dx,dy,dz) removes the points inside its column
+//     [x,x+dx)x[y,y+dy)x[0,z+dz) and adds the six projections of its three outer corners:
+//     (x+dx, y, z) along -y (at level z, up to the first column higher than z, or the wall) and
+//     along -z (dropped onto the heightmap); (x, y+dy, z) along -x and along -z; (x, y, z+dz) along
+//     -x and along -y (at level z+dz). Points outside the bin are dropped, duplicates merged. A block
+//     is dropped onto the heightmap at a point's (x, y) in each offered orientation; among feasible
+//     ones the "residual space" merit of Crainic et al. is minimised:
+//     (RSx - w) + (RSy - l) + (Z - z - h), with RSx / RSy the free run from (x, y) along +x / +y at
+//     the resting height z (cells with H <= z, up to the wall). Ties: lower z, smaller x + y, lower
+//     action index.
+// EMS (empty maximal spaces, Ha et al. 2017): a list of empty maximal spaces kept across steps,
+//     starting with the whole bin. A placed block removes its column [x,x+dx)x[y,y+dy)x[0,z+dz) (the
+//     heightmap loses voids under a block): every space it cuts is replaced by its up to five
+//     remainders (left/right of it in x, in y, above it), and spaces inside another space are
+//     removed. A block may go at the min corner of a space, in any offered orientation that fits
+//     inside that space and is feasible. Choice (the paper's description): the placement after which
+//     the largest empty maximal space (by volume) is largest; ties: lower z, smaller x + y, lower
+//     action index.
+// CP, EP and EMS fall back to the DBL rule on the rare steps where none of their candidates is
+// feasible but some action is (so no heuristic ends an episode early by construction).
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/policy.h"
+
+namespace grevit::bpp {
+
+class HeightmapMinimization : public PlacementPolicy {
+ public:
+  std::string name() const override { return "hm"; }
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+};
+
+class DeepestBottomLeft : public PlacementPolicy {
+ public:
+  std::string name() const override { return "dbl"; }
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+};
+
+class CornerPoints : public PlacementPolicy {
+ public:
+  std::string name() const override { return "cp"; }
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+};
+
+class ExtremePoints : public PlacementPolicy {
+ public:
+  struct Point {
+    int x, y, z;
+    bool operator==(const Point&) const = default;
+  };
+  std::string name() const override { return "ep"; }
+  void reset(const Bin& bin, int num_orientations) override;
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+  void observe(const State& after, const Placement& placement) override;
+  const std::vector<Point>& points() const { return points_; }
+
+ private:
+  std::vector<Point> points_{{0, 0, 0}};
+};
+
+class EmptyMaximalSpaces : public PlacementPolicy {
+ public:
+  struct Space {
+    int x1, y1, z1, x2, y2, z2;  // half-open [x1,x2) x [y1,y2) x [z1,z2)
+    long volume() const { return static_cast<long>(x2 - x1) * (y2 - y1) * (z2 - z1); }
+    bool operator==(const Space&) const = default;
+  };
+  std::string name() const override { return "ems"; }
+  void reset(const Bin& bin, int num_orientations) override;
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+  void observe(const State& after, const Placement& placement) override;
+  const std::vector<Space>& spaces() const { return spaces_; }
+
+ private:
+  std::vector<Space> spaces_;
+  bool initialised_ = false;
+};
+
+// The DBL choice over all feasible actions (also the fallback of CP / EP / EMS).
+int choose_dbl(const State& state, const Block& block, const uint8_t* mask);
+
+// "cp" | "ep" | "ems" | "hm" | "dbl". Throws InputError listing the valid names.
+std::unique_ptr<PlacementPolicy> make_heuristic(const std::string& name);
+const std::vector<std::string>& heuristic_names();
+
+}  // namespace grevit::bpp

@@ -1,0 +1,23 @@
+#include "bpp/policy.h"
+
+#include <stdexcept>
+
+namespace grevit::bpp {
+
+EpisodeResult run_episode(PlacementPolicy& policy, const Bin& bin, const std::vector<Block>& sequence,
+                          int num_orientations) {
+  Environment env(bin, num_orientations);
+  env.reset(sequence);
+  policy.reset(bin, num_orientations);
+  while (!env.done()) {
+    const int a = policy.choose(env.state(), env.current_block(), env.mask().data());
+    if (a < 0 || a >= env.num_actions() || !env.mask()[static_cast<size_t>(a)]) {
+      throw std::logic_error("policy '" + policy.name() + "' chose infeasible action " + std::to_string(a));
+    }
+    env.step(a);
+    policy.observe(env.state(), env.placements().back());
+  }
+  return {env.ratio(), env.placements()};
+}
+
+}  // namespace grevit::bpp

@@ -1,0 +1,43 @@
+// The placement-policy interface shared by the heuristics, the learned GREViT policy and planners,
+// and a small episode runner.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "bpp/environment.h"
+
+namespace grevit::bpp {
+
+class PlacementPolicy {
+ public:
+  virtual ~PlacementPolicy() = default;
+  virtual std::string name() const = 0;
+  // Called at the start of every sequence, before the first choose().
+  virtual void reset(const Bin& bin, int num_orientations) {
+    (void)bin;
+    (void)num_orientations;
+  }
+  // Returns an action index (o*X*Y + x*Y + y) whose mask entry is 1. `mask` has 6*X*Y entries and
+  // at least one of them is 1.
+  virtual int choose(const State& state, const Block& block, const uint8_t* mask) = 0;
+  // Told of every placement right after it is made (`after` = the state with the block placed), so
+  // that stateful policies (candidate-point lists, EMS lists) can update.
+  virtual void observe(const State& after, const Placement& placement) {
+    (void)after;
+    (void)placement;
+  }
+};
+
+struct EpisodeResult {
+  double ratio = 0.0;
+  std::vector<Placement> placements;
+};
+
+// Plays one sequence with `policy` (reset, then choose/step/observe until done). Throws
+// std::logic_error if the policy returns an action that is not feasible.
+EpisodeResult run_episode(PlacementPolicy& policy, const Bin& bin, const std::vector<Block>& sequence,
+                          int num_orientations = kNumOrientations);
+
+}  // namespace grevit::bpp

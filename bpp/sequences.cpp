@@ -1,0 +1,271 @@
+#include "bpp/sequences.h"
+
+#include <algorithm>
+#include <fstream>
+#include <istream>
+#include <ostream>
+#include <sstream>
+
+#include "bpp/rng.h"
+
+namespace grevit::bpp {
+
+Dataset parse_dataset(const std::string& name) {
+  if (name == "random") return Dataset::Random;
+  if (name == "cut1" || name == "cut-1") return Dataset::Cut1;
+  if (name == "cut2" || name == "cut-2") return Dataset::Cut2;
+  throw InputError("dataset '" + name + "': expected one of random, cut1, cut2");
+}
+
+std::string dataset_name(Dataset d) {
+  switch (d) {
+    case Dataset::Random: return "random";
+    case Dataset::Cut1: return "cut1";
+    case Dataset::Cut2: return "cut2";
+  }
+  return "?";
+}
+
+std::string dataset_display_name(Dataset d) {
+  switch (d) {
+    case Dataset::Random: return "Random";
+    case Dataset::Cut1: return "CUT-1";
+    case Dataset::Cut2: return "CUT-2";
+  }
+  return "?";
+}
+
+int max_block_side(const Bin& bin) {
+  validate_bin(bin);
+  const int m = std::min({bin.X, bin.Y, bin.Z}) / 2;
+  if (m < 2) {
+    throw InputError("bin " + to_string(bin) +
+                     ": block sides run 2..floor(min side / 2), so every bin side must be at least 4");
+  }
+  return m;
+}
+
+int random_sequence_length(const Bin& bin) { return (bin.volume() + 7) / 8; }
+
+std::vector<Block> generate_random(const Bin& bin, uint64_t seed) {
+  const int smax = max_block_side(bin);
+  Rng rng(seed);
+  std::vector<Block> seq(static_cast<size_t>(random_sequence_length(bin)));
+  for (auto& b : seq) {
+    b.x = rng.uniform_int(2, smax);
+    b.y = rng.uniform_int(2, smax);
+    b.z = rng.uniform_int(2, smax);
+  }
+  return seq;
+}
+
+namespace {
+
+// A length splits into sides of 2..smax iff it is >= 2, and even when smax is 2.
+bool decomposable(int len, int smax) { return len >= 2 && (smax >= 3 || len % 2 == 0); }
+
+std::vector<CutPiece> cut_bin(const Bin& bin, int smax, Rng& rng) {
+  const int sides[3] = {bin.X, bin.Y, bin.Z};
+  for (int a = 0; a < 3; ++a) {
+    if (!decomposable(sides[a], smax)) {
+      throw InputError("bin " + to_string(bin) + ": a side of " + std::to_string(sides[a]) +
+                       " cannot be cut into pieces of 2.." + std::to_string(smax) +
+                       " (with a max side of 2 every bin side must be even)");
+    }
+  }
+  std::vector<CutPiece> done;
+  std::vector<CutPiece> work{CutPiece{0, 0, 0, bin.X, bin.Y, bin.Z, false}};
+  while (!work.empty()) {
+    CutPiece p = work.back();
+    work.pop_back();
+    int* ext[3] = {&p.dx, &p.dy, &p.dz};
+    int axes[3], na = 0;
+    for (int a = 0; a < 3; ++a)
+      if (*ext[a] > smax) axes[na++] = a;
+    if (na == 0) {
+      done.push_back(p);
+      continue;
+    }
+    const int axis = axes[rng.below(static_cast<uint64_t>(na))];
+    const int len = *ext[axis];
+    int cuts[kMaxBinSide], nc = 0;
+    for (int c = 2; c <= len - 2; ++c)
+      if (decomposable(c, smax) && decomposable(len - c, smax)) cuts[nc++] = c;
+    const int c = cuts[rng.below(static_cast<uint64_t>(nc))];
+    CutPiece lo = p, hi = p;
+    int* lo_ext[3] = {&lo.dx, &lo.dy, &lo.dz};
+    int* hi_ext[3] = {&hi.dx, &hi.dy, &hi.dz};
+    int* hi_pos[3] = {&hi.x, &hi.y, &hi.z};
+    *lo_ext[axis] = c;
+    *hi_ext[axis] = len - c;
+    *hi_pos[axis] += c;
+    work.push_back(hi);
+    work.push_back(lo);  // processed first
+  }
+  return done;
+}
+
+}  // namespace
+
+std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t seed) {
+  if (dataset == Dataset::Random) throw std::invalid_argument("generate_cut: dataset must be cut1 or cut2");
+  const int smax = max_block_side(bin);
+  Rng rng(seed);
+  std::vector<CutPiece> pieces = cut_bin(bin, smax, rng);
+  if (dataset == Dataset::Cut1) {
+    std::stable_sort(pieces.begin(), pieces.end(), [](const CutPiece& a, const CutPiece& b) { return a.z < b.z; });
+    return pieces;
+  }
+  // CUT-2: random stacking order.
+  std::vector<int> hmap(static_cast<size_t>(bin.cells()), 0);
+  std::vector<char> emitted(pieces.size(), 0);
+  std::vector<CutPiece> order;
+  order.reserve(pieces.size());
+  std::vector<size_t> cand;
+  while (order.size() < pieces.size()) {
+    cand.clear();
+    for (size_t i = 0; i < pieces.size(); ++i) {
+      if (emitted[i]) continue;
+      const CutPiece& p = pieces[i];
+      bool ready = true;
+      for (int x = p.x; x < p.x + p.dx && ready; ++x)
+        for (int y = p.y; y < p.y + p.dy && ready; ++y) ready = hmap[static_cast<size_t>(x * bin.Y + y)] == p.z;
+      if (ready) cand.push_back(i);
+    }
+    // The lowest unemitted piece touching the lowest column is always ready, so cand is never empty.
+    const size_t pick = cand[rng.below(cand.size())];
+    CutPiece p = pieces[pick];
+    emitted[pick] = 1;
+    for (int x = p.x; x < p.x + p.dx; ++x)
+      for (int y = p.y; y < p.y + p.dy; ++y) hmap[static_cast<size_t>(x * bin.Y + y)] = p.z + p.dz;
+    p.swapped = rng.coin();
+    order.push_back(p);
+  }
+  return order;
+}
+
+std::vector<Block> generate_sequence(Dataset dataset, const Bin& bin, uint64_t seed) {
+  if (dataset == Dataset::Random) return generate_random(bin, seed);
+  std::vector<CutPiece> pieces = generate_cut(bin, dataset, seed);
+  std::vector<Block> seq;
+  seq.reserve(pieces.size());
+  for (const auto& p : pieces) seq.push_back(p.block());
+  return seq;
+}
+
+std::vector<std::vector<Block>> generate_sequences(Dataset dataset, const Bin& bin, int count, uint64_t seed) {
+  if (count < 1) throw InputError("count = " + std::to_string(count) + ": expected a positive integer");
+  std::vector<std::vector<Block>> set;
+  set.reserve(static_cast<size_t>(count));
+  for (int i = 0; i < count; ++i) set.push_back(generate_sequence(dataset, bin, sequence_seed(seed, static_cast<uint64_t>(i))));
+  return set;
+}
+
+void write_sequences(std::ostream& out, const SequenceSet& set) {
+  out << "sequence,x,y,z\n";
+  for (size_t s = 0; s < set.size(); ++s)
+    for (const Block& b : set[s]) out << s << ',' << b.x << ',' << b.y << ',' << b.z << '\n';
+}
+
+void write_sequences_file(const std::string& path, const SequenceSet& set) {
+  std::ofstream out(path);
+  if (!out) throw InputError(path + ": cannot open for writing");
+  write_sequences(out, set);
+  out.flush();
+  if (!out) throw InputError(path + ": write failed");
+}
+
+namespace {
+
+// Parses a non-negative decimal integer (no sign, no spaces); false on anything else or overflow.
+bool parse_uint(const std::string& s, long& v) {
+  if (s.empty() || s.size() > 9) return false;
+  v = 0;
+  for (char c : s) {
+    if (c < '0' || c > '9') return false;
+    v = v * 10 + (c - '0');
+  }
+  return true;
+}
+
+}  // namespace
+
+SequenceSet read_sequences(std::istream& in, const std::string& source, const std::optional<Bin>& bin) {
+  SequenceSet set;
+  std::string line;
+  long line_no = 0;
+  auto fail = [&](const std::string& what) -> InputError {
+    return InputError(source + ":" + std::to_string(line_no) + ": " + what);
+  };
+  if (!std::getline(in, line)) {
+    line_no = 1;
+    throw fail("empty file: expected the header 'sequence,x,y,z'");
+  }
+  line_no = 1;
+  if (!line.empty() && line.back() == '\r') line.pop_back();
+  if (line.size() >= 3 && static_cast<unsigned char>(line[0]) == 0xEF) line.erase(0, 3);  // UTF-8 BOM
+  if (line != "sequence,x,y,z") throw fail("header '" + line + "': expected 'sequence,x,y,z'");
+  std::vector<int> bin_sorted;
+  if (bin) bin_sorted = {bin->X, bin->Y, bin->Z};
+  std::sort(bin_sorted.begin(), bin_sorted.end());
+  while (std::getline(in, line)) {
+    ++line_no;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line.empty()) continue;  // blank lines (e.g. at the end) are ignored
+    std::vector<std::string> fields;
+    size_t pos = 0;
+    while (true) {
+      const size_t c = line.find(',', pos);
+      fields.push_back(line.substr(pos, c == std::string::npos ? std::string::npos : c - pos));
+      if (c == std::string::npos) break;
+      pos = c + 1;
+    }
+    if (fields.size() != 4) {
+      throw fail("'" + line + "' has " + std::to_string(fields.size()) + " fields: expected 4 (sequence,x,y,z)");
+    }
+    long v[4];
+    const char* names[4] = {"sequence", "x", "y", "z"};
+    for (int i = 0; i < 4; ++i) {
+      if (!parse_uint(fields[static_cast<size_t>(i)], v[i])) {
+        throw fail(std::string(names[i]) + " = '" + fields[static_cast<size_t>(i)] + "': expected " +
+                   (i == 0 ? "a non-negative integer" : "a positive integer"));
+      }
+    }
+    for (int i = 1; i < 4; ++i) {
+      if (v[i] < 1 || v[i] > kMaxBinSide) {
+        throw fail(std::string(names[i]) + " = " + std::to_string(v[i]) + ": expected a block side in 1.." +
+                   std::to_string(kMaxBinSide));
+      }
+    }
+    const long expected_new = static_cast<long>(set.size());
+    if (v[0] == expected_new) {
+      set.emplace_back();
+    } else if (set.empty() || v[0] != expected_new - 1) {
+      throw fail("sequence id " + std::to_string(v[0]) + ": expected " +
+                 (set.empty() ? std::string("0 (ids start at 0)")
+                              : std::to_string(expected_new - 1) + " or " + std::to_string(expected_new) +
+                                    " (ids are contiguous and non-decreasing)"));
+    }
+    Block b{static_cast<int>(v[1]), static_cast<int>(v[2]), static_cast<int>(v[3])};
+    if (bin) {
+      int s[3] = {b.x, b.y, b.z};
+      std::sort(s, s + 3);
+      if (s[0] > bin_sorted[0] || s[1] > bin_sorted[1] || s[2] > bin_sorted[2]) {
+        throw fail("block " + std::to_string(b.x) + "x" + std::to_string(b.y) + "x" + std::to_string(b.z) +
+                   " does not fit the bin " + to_string(*bin) + " in any orientation");
+      }
+    }
+    set.back().push_back(b);
+  }
+  if (in.bad()) throw fail("read error");
+  if (set.empty()) throw fail("no blocks: expected at least one row after the header");
+  return set;
+}
+
+SequenceSet read_sequences_file(const std::string& path, const std::optional<Bin>& bin) {
+  std::ifstream in(path);
+  if (!in) throw InputError(path + ": cannot open the sequence file");
+  return read_sequences(in, path, bin);
+}
+
+}  // namespace grevit::bpp

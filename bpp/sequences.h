@@ -1,0 +1,71 @@
+// Block sequences (paper section VI-A; REFERENCE section 2): Random, CUT-1 and CUT-2 generators and
+// the sequence file format.
+//
+// Sides are drawn from 2..floor(min(X, Y, Z) / 2) (2..5 for a 10x10x10 bin).
+// * Random: i.i.d. blocks, each side uniform in the range; ceil(X*Y*Z / 8) blocks per sequence, so a
+//   sequence cannot run out before the bin is full (no block is smaller than 8 cells).
+// * CUT-1 / CUT-2: the full bin is cut recursively. While a piece has a side longer than the max
+//   side, one of those axes is picked uniformly and cut at a uniform position that leaves both
+//   parts decomposable (>= 2 cells; and even when the max side is 2, since then only even lengths
+//   split into sides of 2). CUT-1 emits the pieces sorted by the z of their min corner (stable in
+//   creation order). CUT-2 emits a random stacking order: a piece is a candidate once every cell
+//   under its footprint is filled exactly up to its bottom z; the next one is drawn uniformly from
+//   the candidates, and its x and y sides are swapped with probability 1/2.
+//   Total volume = bin volume exactly.
+// Every sequence i of a set generated from seed S uses its own stream, sequence_seed(S, i).
+//
+// Sequence file: CSV, header "sequence,x,y,z", one row per block in arrival order; sequence ids are
+// 0-based, contiguous and non-decreasing.
+#pragma once
+
+#include <cstdint>
+#include <iosfwd>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "bpp/environment.h"
+
+namespace grevit::bpp {
+
+enum class Dataset { Random, Cut1, Cut2 };
+
+// "random" | "cut1" | "cut2" (also "cut-1", "cut-2"). Throws InputError listing the valid names.
+Dataset parse_dataset(const std::string& name);
+std::string dataset_name(Dataset d);          // "random", "cut1", "cut2"
+std::string dataset_display_name(Dataset d);  // "Random", "CUT-1", "CUT-2"
+
+// Largest block side for the bin: floor(min side / 2). Throws InputError when below 2.
+int max_block_side(const Bin& bin);
+
+// A piece of a cut bin: min corner and extents in the bin frame, and the block as emitted (extents,
+// x and y swapped when `swapped`).
+struct CutPiece {
+  int x = 0, y = 0, z = 0;
+  int dx = 0, dy = 0, dz = 0;
+  bool swapped = false;
+  Block block() const { return swapped ? Block{dy, dx, dz} : Block{dx, dy, dz}; }
+};
+
+// Number of blocks of a Random sequence for the bin: ceil(X*Y*Z / 8).
+int random_sequence_length(const Bin& bin);
+
+std::vector<Block> generate_random(const Bin& bin, uint64_t seed);
+// CUT-1 / CUT-2 pieces in emission order (dataset must be Cut1 or Cut2). Throws InputError when the
+// bin cannot be cut into blocks of the side range.
+std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t seed);
+// One sequence of the dataset from a sequence seed.
+std::vector<Block> generate_sequence(Dataset dataset, const Bin& bin, uint64_t seed);
+// `count` sequences: sequence i from sequence_seed(seed, i).
+std::vector<std::vector<Block>> generate_sequences(Dataset dataset, const Bin& bin, int count, uint64_t seed);
+
+using SequenceSet = std::vector<std::vector<Block>>;
+
+void write_sequences(std::ostream& out, const SequenceSet& set);
+void write_sequences_file(const std::string& path, const SequenceSet& set);
+// Parses a sequence file; `source` names it in error messages. With a bin, every block must fit the
+// bin in some orientation (every side <= the largest bin side, and sorted sides <= sorted bin sides).
+SequenceSet read_sequences(std::istream& in, const std::string& source, const std::optional<Bin>& bin = {});
+SequenceSet read_sequences_file(const std::string& path, const std::optional<Bin>& bin = {});
+
+}  // namespace grevit::bpp

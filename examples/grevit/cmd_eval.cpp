@@ -1,0 +1,189 @@
+// grevit eval: packing ratio of one or more policies on one or more sequence sets.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+#include <thread>
+
+#include "bpp/policy.h"
+#include "bpp/sequences.h"
+#include "commands.h"
+#include "flags.h"
+#include "policies.h"
+
+namespace grevit::cli {
+
+namespace {
+
+struct SetToEval {
+  std::string label;  // column title
+  std::string path;
+  bpp::SequenceSet sequences;
+};
+
+struct CellResult {
+  double mean = 0, stddev = 0, seconds = 0;
+  size_t n = 0;
+  std::vector<bpp::EpisodeResult> episodes;
+};
+
+CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bin& bin, const bpp::SequenceSet& set,
+                    int orientations, int threads, bool keep_placements) {
+  CellResult r;
+  r.n = set.size();
+  r.episodes.resize(set.size());
+  const auto t0 = std::chrono::steady_clock::now();
+  const int nt = std::max(1, std::min<int>(threads, static_cast<int>(set.size())));
+  std::vector<std::unique_ptr<bpp::PlacementPolicy>> policies;
+  for (int t = 0; t < nt; ++t) policies.push_back(make_policy(policy, flags));
+  std::vector<std::exception_ptr> errors(static_cast<size_t>(nt));
+  auto work = [&](int t) {
+    try {
+      for (size_t i = static_cast<size_t>(t); i < set.size(); i += static_cast<size_t>(nt)) {
+        r.episodes[i] = bpp::run_episode(*policies[static_cast<size_t>(t)], bin, set[i], orientations);
+        if (!keep_placements) r.episodes[i].placements.clear();
+      }
+    } catch (...) {
+      errors[static_cast<size_t>(t)] = std::current_exception();
+    }
+  };
+  if (nt == 1) {
+    work(0);
+  } else {
+    std::vector<std::thread> pool;
+    for (int t = 0; t < nt; ++t) pool.emplace_back(work, t);
+    for (auto& th : pool) th.join();
+  }
+  for (auto& e : errors)
+    if (e) std::rethrow_exception(e);
+  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  double sum = 0;
+  for (const auto& e : r.episodes) sum += e.ratio;
+  r.mean = sum / static_cast<double>(r.n);
+  double ss = 0;
+  for (const auto& e : r.episodes) ss += (e.ratio - r.mean) * (e.ratio - r.mean);
+  r.stddev = std::sqrt(ss / static_cast<double>(r.n));
+  return r;
+}
+
+void write_placements(const std::string& path, const CellResult& r) {
+  std::ofstream out(path);
+  if (!out) throw bpp::InputError(path + ": cannot open the placements file for writing");
+  out << "sequence,step,x,y,z,dx,dy,dz\n";
+  for (size_t s = 0; s < r.episodes.size(); ++s) {
+    const auto& pl = r.episodes[s].placements;
+    for (size_t k = 0; k < pl.size(); ++k) {
+      const auto& p = pl[k];
+      out << s << ',' << k << ',' << p.x << ',' << p.y << ',' << p.z << ',' << p.dx << ',' << p.dy << ',' << p.dz
+          << '\n';
+    }
+  }
+  out.flush();
+  if (!out) throw bpp::InputError(path + ": write failed");
+}
+
+std::string fmt(double v, int prec) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.*f", prec, v);
+  return buf;
+}
+
+}  // namespace
+
+int cmd_eval(const std::vector<std::string>& args) {
+  std::vector<FlagSpec> specs{
+      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl)", true, ""},
+      {"sequences", "FILE", "sequence file to evaluate on (or --data)", false, ""},
+      {"data", "NAMES", "shipped set(s): random, cut1, cut2, a comma list, or all (data/NAME_XxYxZ.csv)", false, ""},
+      {"bin", "X,Y,Z", "bin size", true, ""},
+      {"orientations", "6|2", "allowed orientations", false, "6"},
+      {"count", "N", "evaluate only the first N sequences of each set", false, ""},
+      {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
+       false, ""},
+      {"threads", "N", "worker threads", false, "1"},
+  };
+  for (auto& s : policy_flag_specs()) specs.push_back(s);
+  Flags flags("eval",
+              "Plays every sequence with each policy and prints the mean and std (over sequences) of the\n"
+              "packing ratio, the number of sequences and the wall time, as a Markdown table (one row per\n"
+              "policy, one column per set). Shipped sets are looked up in $GREVIT_DATA_DIR, ./data,\n"
+              "<exe dir>/../data, <exe dir>/../../data, <exe dir>/../share/grevit/data.",
+              specs);
+  if (!flags.parse(args)) return 0;
+  const bpp::Bin bin = flags.get_bin("bin");
+  const long orient = flags.get_int("orientations", 2, 6);
+  if (orient != 2 && orient != 6) throw UsageError("grevit eval: --orientations '" + flags.get("orientations") + "': expected 6 or 2");
+  const int threads = static_cast<int>(flags.get_int("threads", 1, 256));
+  const long count = flags.has("count") ? flags.get_int("count", 1, 100000000) : 0;
+  if (flags.has("sequences") == flags.has("data")) {
+    throw UsageError("grevit eval: give exactly one of --sequences FILE or --data NAMES");
+  }
+  std::vector<std::string> policy_list = flags.get_list("policy");
+  if (policy_list.size() == 1 && policy_list[0] == "all") policy_list = policy_names();
+  for (const auto& p : policy_list) (void)make_policy(p, flags);  // validates every name up front
+
+  std::vector<SetToEval> sets;
+  if (flags.has("sequences")) {
+    const std::string path = flags.get("sequences");
+    sets.push_back({std::filesystem::path(path).filename().string(), path, {}});
+  } else {
+    std::vector<std::string> names = flags.get_list("data");
+    if (names.size() == 1 && names[0] == "all") names = {"random", "cut1", "cut2"};
+    const std::string dir = find_data_dir();
+    for (const auto& n : names) {
+      bpp::Dataset d;
+      try {
+        d = bpp::parse_dataset(n);
+      } catch (const bpp::InputError& e) {
+        throw UsageError(std::string("grevit eval: --data: ") + e.what() + " (or all)");
+      }
+      const std::string file = bpp::dataset_name(d) + "_" + bpp::to_string(bin) + ".csv";
+      const std::string path = (std::filesystem::path(dir) / file).string();
+      if (!std::filesystem::exists(path)) {
+        throw bpp::InputError(path + ": no shipped " + bpp::dataset_name(d) + " set for bin " + bpp::to_string(bin) +
+                              " (shipped: bins 10x10x10, 9x9x9, 8x8x8, 7x7x7; or make one with grevit gen)");
+      }
+      sets.push_back({bpp::dataset_display_name(d), path, {}});
+    }
+  }
+  for (auto& s : sets) {
+    s.sequences = bpp::read_sequences_file(s.path, bin);
+    if (count > 0 && static_cast<size_t>(count) < s.sequences.size()) s.sequences.resize(static_cast<size_t>(count));
+  }
+  const bool want_placements = flags.has("placements");
+  if (want_placements && (policy_list.size() != 1 || sets.size() != 1)) {
+    throw UsageError("grevit eval: --placements needs exactly one policy and one sequence set");
+  }
+
+  std::ostringstream table;
+  table << "| policy |";
+  for (const auto& s : sets) table << ' ' << s.label << " |";
+  table << " sequences | time (s) |\n|---|";
+  for (size_t i = 0; i < sets.size(); ++i) table << "---|";
+  table << "---|---|\n";
+  std::cout << "bin " << bpp::to_string(bin) << ", " << orient << " orientations, " << threads
+            << " thread(s); packing ratio mean ± std over sequences\n";
+  for (const auto& p : policy_list) {
+    table << "| " << p << " |";
+    double seconds = 0;
+    std::string ns;
+    for (const auto& s : sets) {
+      const CellResult r = evaluate(p, flags, bin, s.sequences, static_cast<int>(orient), threads, want_placements);
+      table << ' ' << fmt(r.mean, 3) << " ± " << fmt(r.stddev, 3) << " |";
+      seconds += r.seconds;
+      if (!ns.empty()) ns += '/';
+      ns += std::to_string(r.n);
+      if (want_placements) write_placements(flags.get("placements"), r);
+    }
+    table << ' ' << ns << " | " << fmt(seconds, 3) << " |\n";
+  }
+  std::cout << table.str();
+  if (want_placements) std::cout << "placements written to " << flags.get("placements") << "\n";
+  return 0;
+}
+
+}  // namespace grevit::cli

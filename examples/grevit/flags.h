@@ -1,0 +1,58 @@
+// A small flag parser shared by the grevit subcommands: "--name value" or "--name=value",
+// switches without a value, --help. Unknown flags, missing required flags and malformed values
+// throw UsageError (exit code 2) with a message naming the flag, the value and what was expected.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "bpp/environment.h"
+
+namespace grevit::cli {
+
+class UsageError : public std::runtime_error {
+ public:
+  explicit UsageError(const std::string& what) : std::runtime_error(what) {}
+};
+
+struct FlagSpec {
+  std::string name;        // without the leading "--"
+  std::string value_name;  // e.g. "X,Y,Z"; empty for a switch
+  std::string help;
+  bool required = false;
+  std::string default_value;  // shown in --help; returned by get() when absent (if not empty)
+};
+
+class Flags {
+ public:
+  Flags(std::string command, std::string summary, std::vector<FlagSpec> specs);
+
+  // Parses the arguments after the subcommand. Returns false when --help was asked for (the help
+  // text has been printed to stdout). Throws UsageError on bad usage.
+  bool parse(const std::vector<std::string>& args);
+
+  bool has(const std::string& name) const;  // given on the command line
+  std::string get(const std::string& name) const;  // value, or its default; throws if neither
+  std::optional<std::string> get_optional(const std::string& name) const;
+  long get_int(const std::string& name, long min_value, long max_value) const;
+  uint64_t get_u64(const std::string& name) const;
+  bpp::Bin get_bin(const std::string& name) const;
+  // Comma-separated list (no empty items).
+  std::vector<std::string> get_list(const std::string& name) const;
+
+  std::string help() const;
+  const std::string& command() const { return command_; }
+  const std::vector<FlagSpec>& specs() const { return specs_; }
+
+ private:
+  const FlagSpec* find(const std::string& name) const;
+  std::string command_, summary_;
+  std::vector<FlagSpec> specs_;
+  std::map<std::string, std::string> values_;
+};
+
+}  // namespace grevit::cli

@@ -1,0 +1,70 @@
+// grevit: command-line front end (sequence generation, heuristic and model evaluation).
+#include <exception>
+#include <iostream>
+#include <new>
+
+#include "bpp/error.h"
+#include "commands.h"
+#include "flags.h"
+
+namespace grevit::cli {
+
+const std::vector<Command>& commands() {
+  static const std::vector<Command> list{
+      {"gen", "generate block sequences (random, cut1, cut2) into a sequence file", cmd_gen},
+      {"eval", "evaluate placement policies on sequence files or the shipped data sets", cmd_eval},
+  };
+  return list;
+}
+
+namespace {
+
+void print_usage(std::ostream& o) {
+  o << "usage: grevit <command> [flags]   (grevit <command> --help for its flags)\n\ncommands:\n";
+  for (const auto& c : commands()) {
+    std::string n = c.name;
+    n.resize(10, ' ');
+    o << "  " << n << c.summary << "\n";
+  }
+  o << "\nexit codes: 0 success, 1 bad input (e.g. a malformed file), 2 usage error\n";
+}
+
+}  // namespace
+}  // namespace grevit::cli
+
+int main(int argc, char** argv) {
+  using namespace grevit;
+  if (argc < 2) {
+    cli::print_usage(std::cerr);
+    return 2;
+  }
+  const std::string name = argv[1];
+  if (name == "--help" || name == "-h" || name == "help") {
+    cli::print_usage(std::cout);
+    return 0;
+  }
+  const std::vector<std::string> args(argv + 2, argv + argc);
+  try {
+    for (const auto& c : cli::commands()) {
+      if (name == c.name) return c.run(args);
+    }
+    std::string valid;
+    for (const auto& c : cli::commands()) valid += (valid.empty() ? "" : ", ") + std::string(c.name);
+    throw cli::UsageError("unknown command '" + name + "'; valid commands: " + valid);
+  } catch (const cli::UsageError& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 2;
+  } catch (const bpp::InputError& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 1;
+  } catch (const std::bad_alloc&) {
+    std::cerr << "error: out of memory\n";
+    return 1;
+  } catch (const std::exception& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 1;
+  } catch (...) {
+    std::cerr << "error: unknown exception\n";
+    return 1;
+  }
+}

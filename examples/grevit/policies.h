@@ -1,0 +1,23 @@
+// The one place where `grevit eval` (and later subcommands) turn a policy name into a policy.
+// To add a policy (e.g. the learned "grevit" policy with --model FILE): add its flags to
+// policy_flag_specs(), its name to policy_names() and a branch to make_policy().
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/policy.h"
+#include "flags.h"
+
+namespace grevit::cli {
+
+// Flags that policies read (added to the flags of every subcommand that builds policies).
+std::vector<FlagSpec> policy_flag_specs();
+// Valid --policy names, in table order.
+std::vector<std::string> policy_names();
+// Builds a fresh policy (one per thread: policies may keep per-episode state). Throws UsageError
+// for an unknown name (listing the valid ones) or missing / bad policy flags.
+std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags);
+
+}  // namespace grevit::cli
