@@ -48,28 +48,35 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
     throw tensor::ShapeError("backward: gradient shape " + tensor::shape_string(grad_output.shape()) +
                              " differs from the result's " + tensor::shape_string(root.shape()));
 
-  // Reverse topological order by an iterative depth-first search (graphs can be deep).
-  std::vector<Impl*> order;
+  // Reverse topological order by an iterative depth-first search (graphs can be deep). The
+  // order holds owning pointers: releasing a node's inputs below must not free a variable that
+  // is still to be visited.
+  std::vector<std::shared_ptr<Impl>> order;
   std::unordered_map<Impl*, bool> visited;
   std::vector<std::pair<Impl*, size_t>> stack{{root.impl_.get(), 0}};
+  order.reserve(64);
   visited[root.impl_.get()] = true;
+  std::unordered_map<Impl*, std::shared_ptr<Impl>> owner{{root.impl_.get(), root.impl_}};
   while (!stack.empty()) {
-    auto& [impl, next] = stack.back();
+    Impl* impl = stack.back().first;
+    size_t& next = stack.back().second;
     if (impl->node && next < impl->node->inputs.size()) {
-      Impl* child = impl->node->inputs[next++].impl_.get();
-      if (child && child->requires_grad && !visited[child]) {
-        visited[child] = true;
-        stack.push_back({child, 0});
+      const std::shared_ptr<Impl>& child = impl->node->inputs[next++].impl_;
+      if (child && child->requires_grad && !visited[child.get()]) {
+        visited[child.get()] = true;
+        owner[child.get()] = child;
+        stack.push_back({child.get(), 0});
       }
     } else {
-      order.push_back(impl);
+      order.push_back(std::move(owner[impl]));
       stack.pop_back();
     }
   }
+  owner.clear();
 
   root.impl_->grad = grad_output;
   for (auto it = order.rbegin(); it != order.rend(); ++it) {
-    Impl* impl = *it;
+    std::shared_ptr<Impl> impl = std::move(*it);  // dropped at the end of this iteration
     if (!impl->node) continue;  // a leaf: its gradient stays
     std::shared_ptr<Node> node = std::move(impl->node);
     impl->consumed = true;
