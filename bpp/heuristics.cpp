@@ -225,16 +225,25 @@ int EmptyMaximalSpaces::choose(const State& state, const Block& block, const uin
   const Bin& bin = state.bin;
   if (!initialised_) reset(bin, kNumOrientations);
   const OrientedBlock ob(block);
+  // Spaces in deepest-bottom-left order of their min corner: lower z1, then x1 + y1, then x1.
+  std::vector<const Space*> order;
+  order.reserve(spaces_.size());
+  for (const Space& e : spaces_) order.push_back(&e);
+  std::stable_sort(order.begin(), order.end(), [](const Space* a, const Space* b) {
+    if (a->volume() != b->volume()) return a->volume() > b->volume();
+    if (a->z1 != b->z1) return a->z1 < b->z1;
+    if (a->x1 + a->y1 != b->x1 + b->y1) return a->x1 + a->y1 < b->x1 + b->y1;
+    return a->x1 < b->x1;
+  });
   Key best;
-  std::bitset<kNumOrientations * kMaxCells> seen;
-  for (const Space& e : spaces_) {
+  for (const Space* ep : order) {
+    const Space& e = *ep;
     if (e.x1 >= bin.X || e.y1 >= bin.Y) continue;
     for (int o = 0; o < kNumOrientations; ++o) {
       const Dims& d = ob[o];
       if (d.w > e.x2 - e.x1 || d.l > e.y2 - e.y1 || d.h > e.z2 - e.z1) continue;
       const int a = encode_action(bin, o, e.x1, e.y1);
-      if (!mask[a] || seen.test(static_cast<size_t>(a))) continue;
-      seen.set(static_cast<size_t>(a));
+      if (!mask[a]) continue;
       const int z = footprint_max(state, e.x1, e.y1, d);
       const Space col{e.x1, e.y1, 0, e.x1 + d.w, e.y1 + d.l, z + d.h};
       long largest = 0;
@@ -248,8 +257,8 @@ int EmptyMaximalSpaces::choose(const State& state, const Block& block, const uin
       const Key k{-largest, z, e.x1 + e.y1, a};
       if (k < best) best = k;
     }
+    if (best.action != INT_MAX) return best.action;  // the first space that takes the block
   }
-  if (best.action != INT_MAX) return best.action;
   return choose_dbl(state, block, mask);
 }
 

@@ -30,10 +30,13 @@
 //     starting with the whole bin. A placed block removes its column [x,x+dx)x[y,y+dy)x[0,z+dz) (the
 //     heightmap loses voids under a block): every space it cuts is replaced by its up to five
 //     remainders (left/right of it in x, in y, above it), and spaces inside another space are
-//     removed. A block may go at the min corner of a space, in any offered orientation that fits
-//     inside that space and is feasible. Choice (the paper's description): the placement after which
-//     the largest empty maximal space (by volume) is largest; ties: lower z, smaller x + y, lower
-//     action index.
+//     removed. Choice (Ha et al.'s rule as the GREViT paper summarises it, read as "the block goes
+//     into the largest empty space"): spaces are visited by decreasing volume (ties: lower z1,
+//     smaller x1 + y1, smaller x1); the block goes at the min corner (x1, y1) of the first space
+//     that holds it in some offered, feasible orientation (w, l, h within the space's extents). Among
+//     that space's orientations, the one after which the largest empty maximal space (by volume) is
+//     largest; ties: lower z, lower action index. (Scoring every space corner globally by the
+//     largest remaining space was also tried; it packs better than HM, contrary to the paper.)
 // CP, EP and EMS fall back to the DBL rule on the rare steps where none of their candidates is
 // feasible but some action is (so no heuristic ends an episode early by construction).
 #pragma once

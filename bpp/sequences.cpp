@@ -113,7 +113,11 @@ std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t see
   Rng rng(seed);
   std::vector<CutPiece> pieces = cut_bin(bin, smax, rng);
   if (dataset == Dataset::Cut1) {
+    // Shuffle first (Fisher-Yates) so that pieces of one z level come in random order rather than in
+    // the neat order of the cutting recursion; then a stable sort by the z of the min corner.
+    for (size_t i = pieces.size(); i > 1; --i) std::swap(pieces[i - 1], pieces[rng.below(i)]);
     std::stable_sort(pieces.begin(), pieces.end(), [](const CutPiece& a, const CutPiece& b) { return a.z < b.z; });
+    for (auto& p : pieces) p.swapped = rng.coin();
     return pieces;
   }
   // CUT-2: random stacking order.

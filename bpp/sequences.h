@@ -7,10 +7,11 @@
 // * CUT-1 / CUT-2: the full bin is cut recursively. While a piece has a side longer than the max
 //   side, one of those axes is picked uniformly and cut at a uniform position that leaves both
 //   parts decomposable (>= 2 cells; and even when the max side is 2, since then only even lengths
-//   split into sides of 2). CUT-1 emits the pieces sorted by the z of their min corner (stable in
-//   creation order). CUT-2 emits a random stacking order: a piece is a candidate once every cell
+//   split into sides of 2). CUT-1 emits the pieces sorted by the z of their min corner (shuffled first,
+//   so that pieces of one z level come in random order). CUT-2 emits a random stacking order: a piece is a candidate once every cell
 //   under its footprint is filled exactly up to its bottom z; the next one is drawn uniformly from
-//   the candidates, and its x and y sides are swapped with probability 1/2.
+//   the candidates. In both, as in Zhao's generator, an emitted piece has its x and y sides swapped
+//   with probability 1/2 (so the arrival orientation does not give away the cut orientation).
 //   Total volume = bin volume exactly.
 // Every sequence i of a set generated from seed S uses its own stream, sequence_seed(S, i).
 //

@@ -1,0 +1,105 @@
+// Benchmarks of the bpp layer (one thread): the feasibility mask of a mid-episode 10x10x10 state
+// (600 actions), one HM decision, one HM episode, and HM over the 500 shipped Random bin-10 sequences.
+#include <benchmark/benchmark.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <stdexcept>
+
+#include "bpp/environment.h"
+#include "bpp/heuristics.h"
+#include "bpp/sequences.h"
+
+using namespace grevit::bpp;
+
+namespace {
+
+// A mid-episode state: a Random sequence played with HM until about half the bin is filled.
+struct MidEpisode {
+  State state;
+  Block next;
+};
+
+MidEpisode mid_episode(uint64_t seed) {
+  const Bin bin{10, 10, 10};
+  Environment env(bin);
+  env.reset(generate_random(bin, seed));
+  HeightmapMinimization hm;
+  hm.reset(bin, 6);
+  while (!env.done() && env.ratio() < 0.35) env.step(hm.choose(env.state(), env.current_block(), env.mask().data()));
+  return {env.state(), env.done() ? Block{3, 4, 2} : env.current_block()};
+}
+
+std::string shipped(const std::string& file) {
+  const char* dirs[] = {std::getenv("GREVIT_DATA_DIR"), "data", "../data", "../../data"};
+  for (const char* dir : dirs) {
+    if (dir && std::filesystem::exists(std::string(dir) + "/" + file)) return std::string(dir) + "/" + file;
+  }
+#ifdef GREVIT_SOURCE_DIR
+  return std::string(GREVIT_SOURCE_DIR) + "/data/" + file;
+#else
+  throw std::runtime_error("cannot find data/" + file + " (run from the repository root or set GREVIT_DATA_DIR)");
+#endif
+}
+
+void BM_FeasibilityMask10(benchmark::State& st) {
+  const MidEpisode m = mid_episode(7);
+  uint8_t mask[600];
+  int feasible = 0;
+  for (auto _ : st) {
+    feasible = feasibility_mask(m.state, m.next, 6, mask);
+    benchmark::DoNotOptimize(mask);
+    benchmark::ClobberMemory();
+  }
+  st.counters["feasible"] = feasible;
+}
+BENCHMARK(BM_FeasibilityMask10);
+
+void BM_FeasibilityMask10_Batch(benchmark::State& st) {  // 16 different mid-episode states
+  std::vector<MidEpisode> ms;
+  for (uint64_t s = 0; s < 16; ++s) ms.push_back(mid_episode(100 + s));
+  uint8_t mask[600];
+  for (auto _ : st) {
+    for (const auto& m : ms) benchmark::DoNotOptimize(feasibility_mask(m.state, m.next, 6, mask));
+  }
+  st.SetItemsProcessed(st.iterations() * 16);
+}
+BENCHMARK(BM_FeasibilityMask10_Batch);
+
+void BM_HMDecision10(benchmark::State& st) {
+  const MidEpisode m = mid_episode(7);
+  uint8_t mask[600];
+  feasibility_mask(m.state, m.next, 6, mask);
+  HeightmapMinimization hm;
+  for (auto _ : st) benchmark::DoNotOptimize(hm.choose(m.state, m.next, mask));
+}
+BENCHMARK(BM_HMDecision10);
+
+void BM_HMEpisode10(benchmark::State& st) {
+  const Bin bin{10, 10, 10};
+  const auto seq = generate_random(bin, 7);
+  HeightmapMinimization hm;
+  double r = 0;
+  for (auto _ : st) r = run_episode(hm, bin, seq).ratio;
+  st.counters["ratio"] = r;
+}
+BENCHMARK(BM_HMEpisode10);
+
+void BM_HMShippedRandom10(benchmark::State& st) {
+  const Bin bin{10, 10, 10};
+  const SequenceSet set = read_sequences_file(shipped("random_10x10x10.csv"), bin);
+  HeightmapMinimization hm;
+  double mean = 0;
+  for (auto _ : st) {
+    double sum = 0;
+    for (const auto& seq : set) sum += run_episode(hm, bin, seq).ratio;
+    mean = sum / static_cast<double>(set.size());
+  }
+  st.counters["mean_ratio"] = mean;
+  st.counters["sequences"] = static_cast<double>(set.size());
+}
+BENCHMARK(BM_HMShippedRandom10)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+
+BENCHMARK_MAIN();

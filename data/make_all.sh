@@ -1,0 +1,12 @@
+#!/bin/sh
+# Regenerates the shipped evaluation sets: 500 sequences per dataset and bin.
+# usage: data/make_all.sh [path/to/grevit]   (run from the repository root)
+set -e
+GREVIT=${1:-build/examples/grevit}
+cd "$(dirname "$0")"
+case "$GREVIT" in /*) ;; *) GREVIT="../$GREVIT" ;; esac
+for S in 10 9 8 7; do
+  "$GREVIT" gen --data random --bin $S,$S,$S --count 500 --seed $((1000 + S * 10 + 1)) --out random_${S}x${S}x${S}.csv
+  "$GREVIT" gen --data cut1   --bin $S,$S,$S --count 500 --seed $((1000 + S * 10 + 2)) --out cut1_${S}x${S}x${S}.csv
+  "$GREVIT" gen --data cut2   --bin $S,$S,$S --count 500 --seed $((1000 + S * 10 + 3)) --out cut2_${S}x${S}x${S}.csv
+done
