@@ -61,11 +61,20 @@ bool is_suffix(const Shape& small, const Shape& big) {
   return std::equal(small.begin(), small.end(), big.end() - static_cast<std::ptrdiff_t>(small.size()));
 }
 
+// broadcast_shapes, with the op named in the error (the header promises it).
+Shape broadcast_shapes_for(const Shape& a, const Shape& b, const char* op) {
+  try {
+    return broadcast_shapes(a, b);
+  } catch (const ShapeError& e) {
+    throw ShapeError(std::string(op) + ": " + e.what());
+  }
+}
+
 template <typename F>
 Tensor binary(const Tensor& a, const Tensor& b, const char* op, F f) {
   check_cpu(a, op);
   check_cpu(b, op);
-  const Shape out_shape = broadcast_shapes(a.shape(), b.shape());
+  const Shape out_shape = broadcast_shapes_for(a.shape(), b.shape(), op);
   Tensor out = Tensor::empty(out_shape);
   const float* x = a.data();
   const float* y = b.data();
@@ -187,7 +196,7 @@ Tensor sum_to_shape(const Tensor& a, const Shape& shape) {
   check_cpu(a, "sum_to_shape");
   if (a.shape() == shape) return a;
   const Shape& out_shape = a.shape();
-  if (broadcast_shapes(shape, out_shape) != out_shape)
+  if (broadcast_shapes_for(shape, out_shape, "sum_to_shape") != out_shape)
     throw ShapeError("sum_to_shape: " + shape_string(shape) + " does not broadcast to " + shape_string(out_shape));
   Tensor out = Tensor::zeros(shape);
   float* o = out.data();
