@@ -1,0 +1,312 @@
+// Environment, stability rule and feasibility mask tests (the mask against an independent brute force).
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "bpp/environment.h"
+
+using namespace grevit::bpp;
+
+namespace {
+
+// Heightmap helper: all cells `base`, then the listed cells set to `low`.
+State make_state(Bin bin, int base, const std::vector<std::pair<int, int>>& low_cells, int low = 0) {
+  State s(bin);
+  for (int x = 0; x < bin.X; ++x)
+    for (int y = 0; y < bin.Y; ++y) s.set_height(x, y, base);
+  for (auto [x, y] : low_cells) s.set_height(x, y, low);
+  return s;
+}
+
+}  // namespace
+
+TEST(Stability, FullSupportIsFeasible) {
+  const State s = make_state({6, 6, 6}, 1, {});
+  const auto c = evaluate_placement(s, Dims{3, 2, 2}, 1, 1);
+  EXPECT_TRUE(c.feasible);
+  EXPECT_EQ(c.z, 1);
+  EXPECT_EQ(c.supported, 6);
+  EXPECT_EQ(c.corners, 4);
+  EXPECT_DOUBLE_EQ(c.support, 1.0);
+}
+
+TEST(Stability, Condition1ExactlyPoint95IsRejected) {
+  // 5x8 = 40 cells, two corners low: k = 2, s = 38/40 = 0.95 exactly -> rejected.
+  const State s = make_state({16, 16, 16}, 1, {{0, 0}, {4, 7}});
+  const auto c = evaluate_placement(s, Dims{5, 8, 1}, 0, 0);
+  EXPECT_EQ(c.corners, 2);
+  EXPECT_EQ(c.supported, 38);
+  EXPECT_FALSE(c.stable);
+  // 7x7 = 49 cells, two corners low: s = 47/49 > 0.95 with k = 2 -> accepted (condition 1 alone).
+  const State s2 = make_state({16, 16, 16}, 1, {{0, 0}, {6, 6}});
+  const auto c2 = evaluate_placement(s2, Dims{7, 7, 1}, 0, 0);
+  EXPECT_EQ(c2.corners, 2);
+  EXPECT_TRUE(c2.feasible);
+  // 8x8 = 64 cells, four corners low (k = 0): 60/64 = 0.9375 -> rejected; 6x7 with 2 corners: 40/42 > .95.
+  const State s3 = make_state({16, 16, 16}, 1, {{0, 0}, {7, 0}, {0, 7}, {7, 7}});
+  EXPECT_FALSE(evaluate_placement(s3, Dims{8, 8, 1}, 0, 0).stable);
+}
+
+TEST(Stability, Condition2ThreeCornersAndPoint85) {
+  // 4x5 = 20 cells; one corner + two interior cells low: k = 3, s = 17/20 = 0.85 exactly -> rejected.
+  const State s = make_state({8, 8, 8}, 1, {{0, 0}, {1, 1}, {2, 2}});
+  const auto c = evaluate_placement(s, Dims{4, 5, 1}, 0, 0);
+  EXPECT_EQ(c.corners, 3);
+  EXPECT_EQ(c.supported, 17);
+  EXPECT_FALSE(c.stable);
+  // one corner + one interior low: s = 18/20 = 0.9 > 0.85 with k = 3 -> accepted.
+  const State s2 = make_state({8, 8, 8}, 1, {{0, 0}, {1, 1}});
+  const auto c2 = evaluate_placement(s2, Dims{4, 5, 1}, 0, 0);
+  EXPECT_EQ(c2.corners, 3);
+  EXPECT_TRUE(c2.feasible);
+  // 19 of 20 supported but the low cell is a corner: k = 3, s = 0.95 -> accepted by condition 2 only.
+  const State s3 = make_state({8, 8, 8}, 1, {{3, 4}});
+  const auto c3 = evaluate_placement(s3, Dims{4, 5, 1}, 0, 0);
+  EXPECT_EQ(c3.corners, 3);
+  EXPECT_TRUE(c3.stable);
+  // two corners low with s = 0.9 (18/20): k = 2 -> rejected (needs > 0.95).
+  const State s4 = make_state({8, 8, 8}, 1, {{0, 0}, {3, 4}});
+  EXPECT_FALSE(evaluate_placement(s4, Dims{4, 5, 1}, 0, 0).stable);
+}
+
+TEST(Stability, Condition3FourCornersAndHalf) {
+  // 4x4 = 16 cells, all 4 corners supported, 8 interior/edge cells low: s = 8/16 = 0.5 -> rejected.
+  std::vector<std::pair<int, int>> low{{0, 1}, {0, 2}, {1, 0}, {1, 1}, {1, 2}, {1, 3}, {2, 1}, {2, 2}};
+  const State s = make_state({8, 8, 8}, 1, low);
+  const auto c = evaluate_placement(s, Dims{4, 4, 1}, 0, 0);
+  EXPECT_EQ(c.corners, 4);
+  EXPECT_EQ(c.supported, 8);
+  EXPECT_FALSE(c.stable);
+  // 7 low: s = 9/16 > 0.5 with k = 4 -> accepted.
+  low.pop_back();
+  const State s2 = make_state({8, 8, 8}, 1, low);
+  const auto c2 = evaluate_placement(s2, Dims{4, 4, 1}, 0, 0);
+  EXPECT_EQ(c2.supported, 9);
+  EXPECT_TRUE(c2.feasible);
+  // same 9/16 but one corner low (k = 3): needs > 0.85 -> rejected.
+  std::vector<std::pair<int, int>> low3{{0, 0}, {0, 1}, {0, 2}, {1, 0}, {1, 1}, {1, 2}, {2, 1}};
+  const State s3 = make_state({8, 8, 8}, 1, low3);
+  const auto c3 = evaluate_placement(s3, Dims{4, 4, 1}, 0, 0);
+  EXPECT_EQ(c3.corners, 3);
+  EXPECT_FALSE(c3.stable);
+}
+
+TEST(Stability, RuleExactArithmetic) {
+  EXPECT_FALSE(support_rule(19, 20, 2));  // 0.95 exactly
+  EXPECT_TRUE(support_rule(39, 40, 0));   // 0.975
+  EXPECT_TRUE(support_rule(19, 20, 3));   // 0.95 > 0.85 with 3 corners
+  EXPECT_FALSE(support_rule(17, 20, 3));  // 0.85 exactly
+  EXPECT_TRUE(support_rule(18, 20, 3));
+  EXPECT_FALSE(support_rule(18, 20, 2));
+  EXPECT_FALSE(support_rule(8, 16, 4));  // 0.5 exactly
+  EXPECT_TRUE(support_rule(9, 16, 4));
+  EXPECT_FALSE(support_rule(9, 16, 3));
+}
+
+TEST(Stability, WallsAndCeiling) {
+  const State s(Bin{5, 6, 4});
+  EXPECT_TRUE(evaluate_placement(s, Dims{2, 3, 4}, 3, 3).feasible);   // touches x and y walls, z+h == Z
+  EXPECT_FALSE(evaluate_placement(s, Dims{2, 3, 1}, 4, 0).inside);    // x + w > X
+  EXPECT_FALSE(evaluate_placement(s, Dims{2, 3, 1}, 0, 4).inside);    // y + l > Y
+  EXPECT_FALSE(evaluate_placement(s, Dims{2, 3, 5}, 0, 0).feasible);  // z + h > Z
+  State t = s;
+  t.set_height(0, 0, 2);
+  t.set_height(0, 1, 2);
+  t.set_height(1, 0, 2);
+  t.set_height(1, 1, 2);
+  EXPECT_TRUE(evaluate_placement(t, Dims{2, 2, 2}, 0, 0).feasible);   // 2 + 2 == 4
+  EXPECT_FALSE(evaluate_placement(t, Dims{2, 2, 3}, 0, 0).feasible);  // 2 + 3 > 4
+}
+
+TEST(Orientation, PairedConvention) {
+  const Block b{2, 3, 4};
+  EXPECT_EQ(oriented(b, 0), (Dims{2, 3, 4}));
+  EXPECT_EQ(oriented(b, 1), (Dims{3, 2, 4}));
+  EXPECT_EQ(oriented(b, 2), (Dims{2, 4, 3}));
+  EXPECT_EQ(oriented(b, 3), (Dims{4, 2, 3}));
+  EXPECT_EQ(oriented(b, 4), (Dims{3, 4, 2}));
+  EXPECT_EQ(oriented(b, 5), (Dims{4, 3, 2}));
+  for (int o = 0; o < 6; ++o) {  // o ^ 1 swaps the footprint, keeps the height
+    EXPECT_EQ(oriented(b, o).w, oriented(b, o ^ 1).l);
+    EXPECT_EQ(oriented(b, o).h, oriented(b, o ^ 1).h);
+  }
+}
+
+TEST(Mask, DuplicateOrientationsOfEqualSidedBlocks) {
+  const State s(Bin{6, 6, 6});
+  auto count_orient = [&](const Block& b, int n) {
+    const auto m = feasibility_mask(s, b, n);
+    std::vector<int> per(6, 0);
+    for (int a = 0; a < 216; ++a) per[static_cast<size_t>(a / 36)] += m[static_cast<size_t>(a)];
+    return per;
+  };
+  EXPECT_EQ(count_orient({3, 3, 3}, 6), (std::vector<int>{16, 0, 0, 0, 0, 0}));
+  EXPECT_EQ(count_orient({2, 2, 3}, 6), (std::vector<int>{25, 0, 20, 20, 0, 0}));  // o0, o2, o3 only
+  EXPECT_EQ(count_orient({2, 2, 3}, 2), (std::vector<int>{25, 0, 0, 0, 0, 0}));
+  EXPECT_EQ(count_orient({2, 3, 4}, 2), (std::vector<int>{20, 20, 0, 0, 0, 0}));
+  // (2,3,3): o2 = o0, o3 = o1, o5 = o4.
+  EXPECT_EQ(count_orient({2, 3, 3}, 6), (std::vector<int>{20, 20, 0, 0, 16, 0}));
+  EXPECT_TRUE(orientation_offered({2, 3, 3}, 4, 6));
+  EXPECT_FALSE(orientation_offered({2, 3, 3}, 5, 6));
+  EXPECT_FALSE(orientation_offered({2, 3, 4}, 2, 2));
+}
+
+namespace {
+
+// Brute-force reference, written independently of the library.
+int bf_dims(const Block& b, int o, int which) {
+  const int t[6][3] = {{b.x, b.y, b.z}, {b.y, b.x, b.z}, {b.x, b.z, b.y},
+                       {b.z, b.x, b.y}, {b.y, b.z, b.x}, {b.z, b.y, b.x}};
+  return t[o][which];
+}
+
+std::vector<uint8_t> brute_mask(const State& s, const Block& b, int n_orient, std::vector<int>* zs) {
+  const int X = s.bin.X, Y = s.bin.Y, Z = s.bin.Z;
+  std::vector<uint8_t> m(static_cast<size_t>(6 * X * Y), 0);
+  if (zs) zs->assign(m.size(), 0);
+  for (int o = 0; o < n_orient; ++o) {
+    const int w = bf_dims(b, o, 0), l = bf_dims(b, o, 1), h = bf_dims(b, o, 2);
+    bool dup = false;
+    for (int p = 0; p < o; ++p)
+      if (bf_dims(b, p, 0) == w && bf_dims(b, p, 1) == l && bf_dims(b, p, 2) == h) dup = true;
+    if (dup) continue;
+    for (int x = 0; x + w <= X; ++x) {
+      for (int y = 0; y + l <= Y; ++y) {
+        int z = -1;
+        for (int i = 0; i < w; ++i)
+          for (int j = 0; j < l; ++j) z = std::max(z, s.height(x + i, y + j));
+        if (zs) (*zs)[static_cast<size_t>(o * X * Y + x * Y + y)] = z;
+        if (z + h > Z) continue;
+        int eq = 0;
+        for (int i = 0; i < w; ++i)
+          for (int j = 0; j < l; ++j) eq += s.height(x + i, y + j) == z;
+        const int k = (s.height(x, y) == z) + (s.height(x + w - 1, y) == z) + (s.height(x, y + l - 1) == z) +
+                      (s.height(x + w - 1, y + l - 1) == z);
+        const double sup = static_cast<double>(eq) / (w * l);
+        const bool ok = sup > 0.95 || (k >= 3 && sup > 0.85) || (k == 4 && sup > 0.50);
+        m[static_cast<size_t>(o * X * Y + x * Y + y)] = ok;
+      }
+    }
+  }
+  return m;
+}
+
+}  // namespace
+
+TEST(Mask, MatchesBruteForceOnRandomStates) {
+  std::mt19937 rng(12345);
+  int states = 0, feasible_total = 0;
+  for (int episode = 0; episode < 300; ++episode) {
+    const Bin bin{4 + static_cast<int>(rng() % 12), 4 + static_cast<int>(rng() % 12), 4 + static_cast<int>(rng() % 12)};
+    const int n_orient = (episode % 3 == 0) ? 2 : 6;
+    const int smax = 1 + static_cast<int>(rng() % 6);
+    Environment env(bin, n_orient);
+    std::vector<Block> seq;
+    for (int i = 0; i < 200; ++i) {
+      seq.push_back({1 + static_cast<int>(rng() % static_cast<unsigned>(smax)),
+                     1 + static_cast<int>(rng() % static_cast<unsigned>(smax)),
+                     1 + static_cast<int>(rng() % static_cast<unsigned>(smax))});
+    }
+    env.reset(seq);
+    while (true) {
+      if (env.step_index() >= seq.size()) break;
+      const Block& b = env.current_block();
+      std::vector<int> zs;
+      const auto ref = brute_mask(env.state(), b, n_orient, &zs);
+      std::vector<uint8_t> got(ref.size()), z_out(ref.size());
+      const int n = feasibility_mask(env.state(), b, n_orient, got.data(), z_out.data());
+      ASSERT_EQ(got, ref) << "bin " << to_string(bin) << " block " << b.x << "x" << b.y << "x" << b.z << " step "
+                          << env.step_index();
+      int cnt = 0;
+      for (size_t a = 0; a < ref.size(); ++a) {
+        cnt += ref[a];
+        if (ref[a]) {
+          ASSERT_EQ(z_out[a], zs[a]);
+          const Action act = decode_action(bin, static_cast<int>(a));
+          ASSERT_TRUE(evaluate_placement(env.state(), b, act.o, act.x, act.y).feasible);
+        }
+      }
+      ASSERT_EQ(n, cnt);
+      ASSERT_EQ(env.mask(), ref);
+      ++states;
+      feasible_total += cnt;
+      if (env.done()) break;
+      // random feasible action
+      std::vector<int> acts;
+      for (size_t a = 0; a < ref.size(); ++a)
+        if (ref[a]) acts.push_back(static_cast<int>(a));
+      env.step(acts[rng() % acts.size()]);
+    }
+  }
+  EXPECT_GT(states, 1000);
+  EXPECT_GT(feasible_total, 10000);
+}
+
+TEST(EnvironmentTest, StepRewardRatioHistoryDone) {
+  Environment env(Bin{4, 4, 4});
+  env.reset({{2, 2, 2}, {4, 4, 4}, {2, 2, 2}});
+  EXPECT_FALSE(env.done());
+  EXPECT_EQ(env.num_actions(), 96);
+  const double r = env.step(encode_action(env.bin(), 0, 2, 2));
+  EXPECT_DOUBLE_EQ(r, 8.0 / 64.0);
+  EXPECT_EQ(env.placements().size(), 1u);
+  EXPECT_EQ(env.placements()[0], (Placement{2, 2, 0, 2, 2, 2, 0, encode_action(env.bin(), 0, 2, 2)}));
+  EXPECT_EQ(env.state().height(2, 2), 2);
+  EXPECT_EQ(env.state().height(1, 1), 0);
+  // 4x4x4 block no longer fits: episode over although blocks remain.
+  EXPECT_TRUE(env.done());
+  EXPECT_EQ(env.num_feasible(), 0);
+  EXPECT_DOUBLE_EQ(env.ratio(), 8.0 / 64.0);
+  EXPECT_THROW(env.step(0), std::logic_error);
+  // Exhausting the sequence ends it too.
+  env.reset({{2, 2, 2}});
+  env.step(0);
+  EXPECT_TRUE(env.done());
+  // Infeasible action rejected.
+  env.reset({{2, 2, 2}});
+  EXPECT_THROW(env.step(encode_action(env.bin(), 0, 3, 3)), std::invalid_argument);
+  EXPECT_THROW(env.step(-1), std::invalid_argument);
+}
+
+TEST(EnvironmentTest, ActionEncoding) {
+  const Bin bin{7, 5, 9};
+  for (int a = 0; a < bin.num_actions(); ++a) {
+    const Action d = decode_action(bin, a);
+    EXPECT_EQ(encode_action(bin, d.o, d.x, d.y), a);
+    EXPECT_EQ(a, d.o * 35 + d.x * 5 + d.y);
+  }
+}
+
+TEST(EnvironmentTest, StateIsSmallValueType) {
+  static_assert(std::is_trivially_copyable_v<State>);
+  EXPECT_LE(sizeof(State), 1100u);
+  State a(Bin{3, 3, 3});
+  State b = a;
+  b.set_height(1, 1, 2);
+  EXPECT_EQ(a.height(1, 1), 0);
+  EXPECT_EQ(b.height_sum(), 2);
+}
+
+TEST(EnvironmentTest, BadBinsAreRejected) {
+  EXPECT_THROW(State(Bin{0, 10, 10}), InputError);
+  EXPECT_THROW(State(Bin{10, 33, 10}), InputError);
+  try {
+    validate_bin(Bin{10, 10, 40});
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("Z = 40"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("1..32"), std::string::npos);
+  }
+  EXPECT_EQ(parse_bin("10,9,8"), (Bin{10, 9, 8}));
+  for (const char* bad : {"10,10", "10,10,10,10", "a,b,c", "10,,10", "-1,10,10", "0,10,10", "10,10,33", ""}) {
+    EXPECT_THROW(parse_bin(bad), InputError) << bad;
+  }
+  try {
+    parse_bin("10,10");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("'10,10'"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("X,Y,Z"), std::string::npos);
+  }
+  EXPECT_THROW(Environment(Bin{10, 10, 10}, 3), InputError);
+}
