@@ -1,0 +1,167 @@
+// End-to-end: the grevit program and the independent Python checker (tools/check_placements.py).
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kGrevit = std::string(GREVIT_BINARY_DIR) + "/examples/grevit";
+const std::string kSource = GREVIT_SOURCE_DIR;
+const std::string kChecker = "python3 " + kSource + "/tools/check_placements.py";
+
+struct CmdResult {
+  int code;
+  std::string out;
+};
+
+CmdResult run(const std::string& cmd) {
+  const std::string out_file = std::string(GREVIT_BINARY_DIR) + "/test_bpp_cli_out.txt";
+  const int status = std::system((cmd + " > " + out_file + " 2>&1").c_str());
+  std::ifstream in(out_file);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, ss.str()};
+}
+
+std::string tmp(const std::string& name) {
+  const fs::path d = fs::path(GREVIT_BINARY_DIR) / "test_bpp_cli";
+  fs::create_directories(d);
+  return (d / name).string();
+}
+
+#define REQUIRE_GREVIT()                                                       \
+  if (!fs::exists(kGrevit)) GTEST_SKIP() << kGrevit << " not built";           \
+  if (std::system("python3 -c 'import fractions' > /dev/null 2>&1") != 0) GTEST_SKIP() << "no python3"
+
+}  // namespace
+
+TEST(Cli, EveryHeuristicPassesTheIndependentChecker) {
+  REQUIRE_GREVIT();
+  // First 50 sequences of each shipped bin-10 set, plus a generated bin-8 set in two-orientation mode.
+  for (const std::string data : {"random", "cut1", "cut2"}) {
+    const std::string seqs = kSource + "/data/" + data + "_10x10x10.csv";
+    for (const std::string policy : {"cp", "ep", "ems", "hm", "dbl"}) {
+      const std::string pl = tmp("pl_" + data + "_" + policy + ".csv");
+      CmdResult r = run(kGrevit + " eval --policy " + policy + " --sequences " + seqs +
+                  " --bin 10,10,10 --count 50 --placements " + pl);
+      ASSERT_EQ(r.code, 0) << r.out;
+      EXPECT_NE(r.out.find("| " + policy + " |"), std::string::npos) << r.out;
+      // The checker reads the whole sequence file; it only has placements for the first 50.
+      r = run(kChecker + " --bin 10,10,10 --sequences " + seqs + " --placements " + pl);
+      EXPECT_EQ(r.code, 0) << policy << " on " << data << ": " << r.out;
+      EXPECT_NE(r.out.find("0 violation(s)"), std::string::npos) << r.out;
+    }
+  }
+  const std::string seqs = tmp("cut2_8.csv");
+  ASSERT_EQ(run(kGrevit + " gen --data cut2 --bin 8,8,8 --count 30 --seed 5 --out " + seqs).code, 0);
+  for (const std::string policy : {"hm", "ems"}) {
+    const std::string pl = tmp("pl2_" + policy + ".csv");
+    CmdResult r = run(kGrevit + " eval --policy " + policy + " --sequences " + seqs +
+                " --bin 8,8,8 --orientations 2 --threads 2 --placements " + pl);
+    ASSERT_EQ(r.code, 0) << r.out;
+    r = run(kChecker + " --bin 8,8,8 --orientations 2 --sequences " + seqs + " --placements " + pl);
+    EXPECT_EQ(r.code, 0) << r.out;
+  }
+}
+
+TEST(Cli, CheckerCatchesCorruptedPlacements) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("rand_small.csv");
+  ASSERT_EQ(run(kGrevit + " gen --data random --bin 10,10,10 --count 5 --seed 3 --out " + seqs).code, 0);
+  const std::string pl = tmp("pl_ok.csv");
+  ASSERT_EQ(run(kGrevit + " eval --policy hm --sequences " + seqs + " --bin 10,10,10 --placements " + pl).code, 0);
+  ASSERT_EQ(run(kChecker + " --bin 10,10,10 --sequences " + seqs + " --placements " + pl).code, 0);
+  std::ifstream in(pl);
+  std::vector<std::string> lines;
+  for (std::string l; std::getline(in, l);) lines.push_back(l);
+  ASSERT_GT(lines.size(), 5u);
+  auto write_variant = [&](size_t row, int field, const std::string& value) {
+    std::vector<std::string> copy = lines;
+    std::vector<std::string> f;
+    std::stringstream ss(copy[row]);
+    for (std::string x; std::getline(ss, x, ',');) f.push_back(x);
+    f[static_cast<size_t>(field)] = value;
+    std::string joined;
+    for (size_t i = 0; i < f.size(); ++i) joined += (i ? "," : "") + f[i];
+    copy[row] = joined;
+    const std::string path = tmp("pl_bad.csv");
+    std::ofstream out(path);
+    for (const auto& l : copy) out << l << "\n";
+    return path;
+  };
+  // Row 3 = the third placement of sequence 0: a wrong z (one above where it rests).
+  {
+    std::stringstream ss(lines[3]);
+    std::vector<std::string> f;
+    for (std::string x; std::getline(ss, x, ',');) f.push_back(x);
+    const CmdResult r = run(kChecker + " --bin 10,10,10 --sequences " + seqs + " --placements " +
+                      write_variant(3, 4, std::to_string(std::stoi(f[4]) + 1)));
+    EXPECT_EQ(r.code, 1) << r.out;
+    EXPECT_NE(r.out.find("highest cell under the footprint"), std::string::npos) << r.out;
+  }
+  {  // extents not a permutation of the block
+    const CmdResult r = run(kChecker + " --bin 10,10,10 --sequences " + seqs + " --placements " + write_variant(1, 5, "9"));
+    EXPECT_NE(r.code, 0) << r.out;
+  }
+  {  // outside the bin
+    const CmdResult r = run(kChecker + " --bin 10,10,10 --sequences " + seqs + " --placements " + write_variant(1, 2, "9"));
+    EXPECT_NE(r.code, 0) << r.out;
+  }
+}
+
+TEST(Cli, UsageAndInputErrors) {
+  REQUIRE_GREVIT();
+  CmdResult r = run(kGrevit + " eval --policy hm --data random --bin 10,10");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("'10,10'"), std::string::npos) << r.out;
+  r = run(kGrevit + " gen --data random --bin 10,10,10 --count -3 --seed 1 --out /dev/null");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--count '-3'"), std::string::npos) << r.out;
+  r = run(kGrevit + " gen --data random --bin 10,10,10 --count 3 --out /dev/null");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("missing required flag --seed"), std::string::npos) << r.out;
+  r = run(kGrevit + " eval --policy hm --data random --bin 10,10,10 --colour red");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("unknown flag --colour"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("--policy"), std::string::npos) << r.out;
+  r = run(kGrevit + " eval --policy best --data random --bin 10,10,10");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("cp, ep, ems, hm, dbl"), std::string::npos) << r.out;
+  r = run(kGrevit + " frobnicate");
+  EXPECT_EQ(r.code, 2);
+  r = run(kGrevit + " eval --help");
+  EXPECT_EQ(r.code, 0);
+  EXPECT_NE(r.out.find("--placements"), std::string::npos);
+  r = run(kGrevit + " --help");
+  EXPECT_EQ(r.code, 0);
+  EXPECT_NE(r.out.find("eval"), std::string::npos);
+  // Bad file: exit 1 with file and line.
+  const std::string bad = tmp("bad.csv");
+  {
+    std::ofstream(bad) << "sequence,x,y,z\n0,2,2,2\n0,2,two,2\n";
+  }
+  r = run(kGrevit + " eval --policy hm --sequences " + bad + " --bin 10,10,10");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.out.find(bad + ":3"), std::string::npos) << r.out;
+  r = run(kGrevit + " eval --policy hm --sequences /nonexistent.csv --bin 10,10,10");
+  EXPECT_EQ(r.code, 1);
+  r = run("GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy hm --data random --bin 6,6,6");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.out.find("no shipped random set for bin 6x6x6"), std::string::npos) << r.out;
+}
+
+TEST(Cli, HeuristicTableOnShippedSets) {
+  REQUIRE_GREVIT();
+  const CmdResult r = run("GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit +
+                    " eval --policy all --data all --bin 10,10,10 --count 100");
+  ASSERT_EQ(r.code, 0) << r.out;
+  for (const char* s : {"| Random | CUT-1 | CUT-2 |", "| cp |", "| ep |", "| ems |", "| hm |", "| dbl |", "100/100/100"}) {
+    EXPECT_NE(r.out.find(s), std::string::npos) << s << "\n" << r.out;
+  }
+}
