@@ -1,0 +1,168 @@
+#include "bpp/agent/network.h"
+
+#include <cstring>
+#include <stdexcept>
+
+#include "autograd/functions.h"
+#include "tensor/ops.h"
+
+namespace grevit::bpp::agent {
+
+namespace ag = grevit::autograd;
+using autograd::Variable;
+using tensor::Tensor;
+
+std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string& prefix) const {
+  return {{prefix + "features", std::to_string(features)},   {prefix + "heads", std::to_string(heads)},
+          {prefix + "layers", std::to_string(layers)},       {prefix + "radius", std::to_string(radius)},
+          {prefix + "mlp_hidden", std::to_string(mlp_hidden)}, {prefix + "patch_side", std::to_string(patch_side)},
+          {prefix + "max_side", std::to_string(max_side)},   {prefix + "sigmoid_output", sigmoid_output ? "1" : "0"}};
+}
+
+NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
+                                           const std::string& origin) {
+  auto get = [&](const std::string& key) {
+    auto it = m.find(prefix + key);
+    if (it == m.end()) throw std::runtime_error(origin + ": metadata lacks '" + prefix + key + "'");
+    try {
+      size_t used = 0;
+      const int v = std::stoi(it->second, &used);
+      if (used != it->second.size() || v < 0) throw std::invalid_argument("");
+      return v;
+    } catch (const std::exception&) {
+      throw std::runtime_error(origin + ": metadata '" + prefix + key + "' = '" + it->second +
+                               "' is not a non-negative integer");
+    }
+  };
+  NetworkConfig c;
+  c.features = get("features");
+  c.heads = get("heads");
+  c.layers = get("layers");
+  c.radius = get("radius");
+  c.mlp_hidden = get("mlp_hidden");
+  c.patch_side = get("patch_side");
+  c.max_side = get("max_side");
+  c.sigmoid_output = get("sigmoid_output") != 0;
+  return c;
+}
+
+GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : config_(config) {
+  if (config.features < 1 || config.heads < 1 || config.features % config.heads != 0 || config.layers < 0 ||
+      config.radius < 0 || config.mlp_hidden < 1 || config.patch_side < 1 || config.max_side < 1)
+    throw std::invalid_argument("GREViTNetwork: invalid configuration (features " + std::to_string(config.features) +
+                                ", heads " + std::to_string(config.heads) + ")");
+  const int64_t P2 = int64_t{config.patch_side} * config.patch_side, d = config.features;
+  state_embed_ = register_module("state_embed", std::make_shared<nn::Linear>(P2, d, rng));
+  block_embed_ = register_module("block_embed", std::make_shared<nn::Linear>(P2, d, rng, false));
+  pos_x_ = register_parameter("pos_x", tensor::randn({config.max_side, d}, rng, 0.02f));
+  pos_y_ = register_parameter("pos_y", tensor::randn({config.max_side, d}, rng, 0.02f));
+  for (int i = 0; i < config.layers; ++i)
+    blocks_.push_back(register_module("block" + std::to_string(i),
+                                      std::make_shared<nn::GridTransformerBlock>(d, config.heads, config.mlp_hidden,
+                                                                                 config.radius, rng)));
+  final_norm_ = register_module("final_norm", std::make_shared<nn::LayerNorm>(d));
+  head_ = register_module("head", std::make_shared<nn::Linear>(d, 1, rng));
+}
+
+namespace {
+
+// token[p, n] = state[s_p, n] + block[s_p * 6 + o_p] + pos_x[n / Y] + pos_y[n % Y]: the embedding
+// of a [state patch | block patch] token plus its position, for every evaluated pair, in one pass.
+Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, const Variable& pos_x,
+                         const Variable& pos_y, const std::vector<OrientationPair>& pairs, int X, int Y) {
+  const int64_t N = int64_t{X} * Y, d = state_emb.dim(-1), P = static_cast<int64_t>(pairs.size());
+  Tensor out = Tensor::empty({P, N, d});
+  const float* es = state_emb.value().data();
+  const float* eb = block_emb.value().data();
+  const float* px = pos_x.value().data();
+  const float* py = pos_y.value().data();
+  float* o = out.data();
+#pragma omp parallel for schedule(static)
+  for (int64_t p = 0; p < P; ++p) {
+    const auto& pr = pairs[static_cast<size_t>(p)];
+    const float* bvec = eb + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
+    for (int64_t n = 0; n < N; ++n) {
+      const float* s = es + (int64_t{pr.sample} * N + n) * d;
+      const float* a = px + (n / Y) * d;
+      const float* c = py + (n % Y) * d;
+      float* t = o + (p * N + n) * d;
+      for (int64_t k = 0; k < d; ++k) t[k] = s[k] + bvec[k] + a[k] + c[k];
+    }
+  }
+  const tensor::Shape s_shape = state_emb.shape(), b_shape = block_emb.shape(), x_shape = pos_x.shape(),
+                      y_shape = pos_y.shape();
+  return ag::make_result(
+      out, {state_emb, block_emb, pos_x, pos_y},
+      [pairs, s_shape, b_shape, x_shape, y_shape, N, d, Y](const Tensor& g) {
+        Tensor ds = Tensor::zeros(s_shape), db = Tensor::zeros(b_shape), dx = Tensor::zeros(x_shape),
+               dy = Tensor::zeros(y_shape);
+        const float* pg = g.data();
+        // Serial over pairs (several pairs share a sample), parallel over the feature dimension:
+        // deterministic, no atomics.
+#pragma omp parallel for schedule(static)
+        for (int64_t k = 0; k < d; ++k)
+          for (size_t p = 0; p < pairs.size(); ++p) {
+            const auto& pr = pairs[p];
+            float bsum = 0.0f;
+            for (int64_t n = 0; n < N; ++n) {
+              const float v = pg[(static_cast<int64_t>(p) * N + n) * d + k];
+              ds.data()[(int64_t{pr.sample} * N + n) * d + k] += v;
+              dx.data()[(n / Y) * d + k] += v;
+              dy.data()[(n % Y) * d + k] += v;
+              bsum += v;
+            }
+            db.data()[(int64_t{pr.sample} * kNumOrientations + pr.orientation) * d + k] += bsum;
+          }
+        return std::vector<Tensor>{ds, db, dx, dy};
+      },
+      "assemble_tokens");
+}
+
+}  // namespace
+
+Variable GREViTNetwork::forward(const PatchBatch& batch) const {
+  const Bin& bin = batch.bin;
+  if (bin.X > config_.max_side || bin.Y > config_.max_side)
+    throw std::invalid_argument("GREViT network: bin " + to_string(bin) + " is larger than the model's " +
+                                std::to_string(config_.max_side) + " cells per side");
+  if (batch.patch_side != config_.patch_side)
+    throw std::invalid_argument("GREViT network: patch side " + std::to_string(batch.patch_side) +
+                                " differs from the model's " + std::to_string(config_.patch_side));
+  if (batch.pairs.empty()) throw std::invalid_argument("GREViT network: no (sample, orientation) pairs to evaluate");
+  const int64_t S = batch.samples, N = bin.cells(), P2 = int64_t{batch.patch_side} * batch.patch_side;
+  const Variable state_in(Tensor::from_vector({S, N, P2}, batch.state_patches));
+  const Variable block_in(Tensor::from_vector({S * kNumOrientations, P2}, batch.block_patches));
+  Variable h = assemble_tokens(state_embed_->forward(state_in), block_embed_->forward(block_in), pos_x_, pos_y_,
+                               batch.pairs, bin.X, bin.Y);
+  for (const auto& block : blocks_) h = block->forward(h, bin.X, bin.Y);
+  Variable q = ag::reshape(head_->forward(final_norm_->forward(h)), {static_cast<int64_t>(batch.pairs.size()), N});
+  return config_.sigmoid_output ? ag::sigmoid(q) : q;
+}
+
+Variable pairs_to_actions(const Variable& outputs, const std::vector<OrientationPair>& pairs, int samples,
+                          float fill) {
+  const int64_t P = outputs.dim(0), N = outputs.dim(1);
+  if (P != static_cast<int64_t>(pairs.size()))
+    throw std::invalid_argument("pairs_to_actions: " + std::to_string(P) + " rows for " +
+                                std::to_string(pairs.size()) + " pairs");
+  Tensor out = Tensor::full({samples, kNumOrientations * N}, fill);
+  for (int64_t p = 0; p < P; ++p) {
+    const auto& pr = pairs[static_cast<size_t>(p)];
+    std::memcpy(out.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * N, outputs.value().data() + p * N,
+                static_cast<size_t>(N) * sizeof(float));
+  }
+  return ag::make_result(
+      out, {outputs},
+      [pairs, P, N](const Tensor& g) {
+        Tensor d = Tensor::empty({P, N});
+        for (int64_t p = 0; p < P; ++p) {
+          const auto& pr = pairs[static_cast<size_t>(p)];
+          std::memcpy(d.data() + p * N, g.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * N,
+                      static_cast<size_t>(N) * sizeof(float));
+        }
+        return std::vector<Tensor>{d};
+      },
+      "pairs_to_actions");
+}
+
+}  // namespace grevit::bpp::agent

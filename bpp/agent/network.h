@@ -1,0 +1,57 @@
+// The GREViT network (paper section IV, Fig. 2): patch embedding, positional information, L
+// layers of gradual receptive expansion (grid-neighbourhood attention), and a per-token head.
+// One output per (orientation, cell) = per action. The critic reads it as Q(s, b, a); the actor
+// as logits. The same class serves both, with its own settings.
+#pragma once
+
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/agent/patches.h"
+#include "nn/neighbourhood_attention.h"
+
+namespace grevit::bpp::agent {
+
+struct NetworkConfig {
+  int features = 64;
+  int heads = 4;
+  int layers = 3;
+  int radius = 1;       // GRE: each layer sees the 3x3 grid neighbourhood at radius 1
+  int mlp_hidden = 128;
+  int patch_side = 5;   // L_p of the training bin
+  int max_side = 10;    // largest bin side the positional tables cover (the training bin's)
+  bool sigmoid_output = false;  // squash outputs to (0, 1) (for a critic of packing ratios)
+
+  std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
+  // Throws std::runtime_error naming `origin` and the key when a field is missing or malformed.
+  static NetworkConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
+                                     const std::string& origin);
+  bool operator==(const NetworkConfig&) const = default;
+};
+
+class GREViTNetwork : public nn::Module {
+ public:
+  GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng);
+  const NetworkConfig& config() const { return config_; }
+
+  // Outputs [pairs, X*Y]: row p is orientation pairs[p].orientation of sample pairs[p].sample.
+  // Throws std::invalid_argument when the batch's bin is larger than max_side or its patch side
+  // differs from the model's.
+  autograd::Variable forward(const PatchBatch& batch) const;
+
+ private:
+  NetworkConfig config_;
+  std::shared_ptr<nn::Linear> state_embed_, block_embed_, head_;
+  autograd::Variable pos_x_, pos_y_;
+  std::vector<std::shared_ptr<nn::GridTransformerBlock>> blocks_;
+  std::shared_ptr<nn::LayerNorm> final_norm_;
+};
+
+// Spreads per-pair outputs [P, N] over the action layout [samples, 6*N] (o*N + cell); actions of
+// orientations not in `pairs` read `fill`. Differentiable (the gradient of filled entries is dropped).
+autograd::Variable pairs_to_actions(const autograd::Variable& outputs, const std::vector<OrientationPair>& pairs,
+                                    int samples, float fill);
+
+}  // namespace grevit::bpp::agent

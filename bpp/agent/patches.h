@@ -1,0 +1,50 @@
+// GREViT's input (paper section IV-A): one token per grid cell of the bin.
+//
+// * State patch of cell (i, j): the L_p x L_p window of the heightmap with its min corner at
+//   (i, j), heights divided by the bin height Z, cells outside the bin read -1. Patches overlap:
+//   the window moves with stride one, so there are X*Y of them.
+// * Block patch of orientation o: an L_p x L_p zero grid whose w x l cells at the min corner hold
+//   the block's height h / Z (w, l clipped to L_p). The same for every token of that orientation.
+// * L_p = floor(max(X, Y) / 2) of the bin the model is trained on; a model keeps its L_p on
+//   smaller bins (REFERENCE §4).
+// A token of orientation o is [state patch | block patch]: since the embedding is linear, the
+// network embeds the two halves separately and adds them, sharing the state half across the six
+// orientations.
+#pragma once
+
+#include <vector>
+
+#include "bpp/environment.h"
+
+namespace grevit::bpp::agent {
+
+inline int patch_side_for(const Bin& bin) { return std::max(1, std::max(bin.X, bin.Y) / 2); }
+
+// Which (sample, orientation) pairs a network evaluates: every offered orientation of a state's
+// block (acting, targets), or one chosen orientation per sample (training on taken actions).
+struct OrientationPair {
+  int sample = 0, orientation = 0;
+};
+
+struct PatchBatch {
+  Bin bin;
+  int patch_side = 0;
+  int samples = 0;
+  std::vector<float> state_patches;  // [samples, X*Y, L_p*L_p]
+  std::vector<float> block_patches;  // [samples, 6, L_p*L_p]
+  std::vector<OrientationPair> pairs;
+};
+
+// State patches of one heightmap into out[X*Y * L_p*L_p].
+void state_patches(const State& state, int patch_side, float* out);
+// Block patch of one orientation into out[L_p*L_p].
+void block_patch(const Block& block, int orientation, int Z, int patch_side, float* out);
+
+// Patches of a batch of states (all on one bin). pairs left empty.
+PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                            int patch_side);
+// Adds every orientation of each sample whose mask row has a feasible action in it.
+// masks: [samples, 6*X*Y] bytes.
+void add_feasible_orientations(PatchBatch& batch, const std::vector<const uint8_t*>& masks);
+
+}  // namespace grevit::bpp::agent
