@@ -181,7 +181,12 @@ Variable matmul(const Variable& a, const Variable& b, bool ta, bool tb) {
       [va, vb, ta, tb, ga, gb](const Tensor& g) {
         // C = op(A) op(B): dop(A) = G op(B)^T, dop(B) = op(A)^T G; undo the op by transposing the product.
         Tensor da, db;
-        if (ga) da = ta ? T::matmul(vb, g, tb, true) : T::matmul(g, vb, false, !tb);
+        if (ga) {
+          if (ta && va.ndim() == 3 && vb.ndim() == 2)  // no 2-D x 3-D product: dA_i = (G_i op(B)^T)^T
+            da = T::transpose(T::matmul(g, vb, false, !tb), 1, 2);
+          else
+            da = ta ? T::matmul(vb, g, tb, true) : T::matmul(g, vb, false, !tb);
+        }
         if (gb) {
           db = tb ? T::matmul(g, va, true, ta) : T::matmul(va, g, !ta, false);
           if (vb.ndim() == 2 && db.ndim() == 3) db = T::sum(db, 0);  // shared matrix: sum over the batch

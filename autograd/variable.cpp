@@ -62,6 +62,11 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
     size_t& next = stack.back().second;
     if (impl->node && next < impl->node->inputs.size()) {
       const std::shared_ptr<Impl>& child = impl->node->inputs[next++].impl_;
+      // An intermediate whose graph an earlier backward freed would otherwise pass for a leaf,
+      // and the variables behind it would silently get no gradient.
+      if (child && child->requires_grad && child->consumed)
+        throw std::logic_error(std::string("backward: an input of ") + impl->node->op +
+                               " comes from a graph that an earlier backward already freed");
       if (child && child->requires_grad && !visited[child.get()]) {
         visited[child.get()] = true;
         owner[child.get()] = child;
@@ -74,6 +79,11 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
   }
   owner.clear();
 
+  if (!root.impl_->node) {  // a leaf root: it accumulates into a private buffer like any leaf
+    root.impl_->grad =
+        root.impl_->grad.defined() ? tensor::add(root.impl_->grad, grad_output) : grad_output.clone();
+    return;
+  }
   root.impl_->grad = grad_output;
   for (auto it = order.rbegin(); it != order.rend(); ++it) {
     std::shared_ptr<Impl> impl = std::move(*it);  // dropped at the end of this iteration
