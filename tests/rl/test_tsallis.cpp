@@ -368,12 +368,12 @@ TEST(TsallisOptimum, GradientDescentOnActorLossReachesSparsemaxAtQTwo) {
   const float alpha = 0.5f;
   const Tensor pi = minimise_actor_loss(p.Q, p.m, alpha, 2.0f, 3000);
   const Tensor target = rl::tsallis_optimal_policy(p.Q, p.m, alpha, 2.0f);
-  EXPECT_LT(T::max_abs_diff(pi, target), 1e-2f) << T::shape_string(pi.shape());
+  EXPECT_LT(T::max_abs_diff(pi, target), 1e-3f);
   int zeros = 0;
   for (int64_t i = 0; i < target.numel(); ++i)
     if (target.data()[i] == 0.0f && p.m.data()[i] != 0) {
       ++zeros;
-      EXPECT_LT(pi.data()[i], 1e-2f) << i;  // the learned policy is (near) sparse too
+      EXPECT_LT(pi.data()[i], 1e-3f) << i;  // the learned policy is (near) sparse too
     }
   EXPECT_GE(zeros, 3);
 }
@@ -384,11 +384,11 @@ TEST(TsallisOptimum, GradientDescentReachesOptimumAtQOneAndAHalfAndOne) {
     const float alpha = 0.4f;
     const Tensor pi = minimise_actor_loss(Q, m, alpha, q, 3000);
     const Tensor target = rl::tsallis_optimal_policy(Q, m, alpha, q);
-    EXPECT_LT(T::max_abs_diff(pi, target), 1e-2f) << "q " << q;
+    EXPECT_LT(T::max_abs_diff(pi, target), 2e-3f) << "q " << q;
   }
   // At q = 1 the optimum is softmax(Q / alpha), reached tightly (no sparse corner to approach).
   const Tensor pi = minimise_actor_loss(Q, m, 0.4f, 1.0f, 3000);
-  EXPECT_LT(T::max_abs_diff(pi, T::softmax(T::mul_scalar(Q, 1.0f / 0.4f), m)), 2e-3f);
+  EXPECT_LT(T::max_abs_diff(pi, T::softmax(T::mul_scalar(Q, 1.0f / 0.4f), m)), 1e-5f);
 }
 
 TEST(TsallisOptimum, ActorGradientVanishesAtTheInteriorOptimum) {
@@ -432,6 +432,19 @@ TEST(StateValueAndEntropy, ByHand) {
   EXPECT_NEAR(V[0], 1.5f + 0.1f * 0.375f, 1e-6f);
   // Uniform over n: S_q = (1 - n^(1-q))/(q-1); at q = 2, n = 4: 0.75.
   EXPECT_NEAR(rl::tsallis_entropy(Tensor::full({1, 4}, 0.25f), Tensor(), 2.0f).item(), 0.75f, 1e-6f);
+  // The mask decides: a masked entry counts for nothing even with probability > 0, and a feasible
+  // entry of probability 0 adds exactly 0 (ln_1(0) = -inf must not meet the 0).
+  const Tensor P2 = Tensor::from_vector({2, 3}, {0.5f, 0.5f, 0.2f, 0.0f, 1.0f, 0.0f});
+  const Tensor Q2 = Tensor::from_vector({2, 3}, {1.0f, 2.0f, 100.0f, 7.0f, 3.0f, kNaN});
+  const Tensor M2 = Tensor::from_vector({2, 3}, {1, 1, 0, 1, 1, 0});
+  for (float q : {1.0f, 2.0f}) {
+    V = rl::tsallis_state_value(P2, Q2, M2, alpha, q).to_vector();
+    EXPECT_NEAR(V[0], q == 1.0f ? 1.5f + 0.1f * std::log(2.0f) : 1.55f, 1e-6f) << q;
+    EXPECT_EQ(V[1], 3.0f) << q;
+    S = rl::tsallis_entropy(P2, M2, q).to_vector();
+    EXPECT_NEAR(S[0], q == 1.0f ? std::log(2.0f) : 0.5f, 1e-6f) << q;
+    EXPECT_EQ(S[1], 0.0f) << q;
+  }
   EXPECT_NEAR(rl::tsallis_entropy(Tensor::full({1, 4}, 0.25f), Tensor(), 1.5f).item(),
               (1.0 - std::pow(4.0, -0.5)) / 0.5, 1e-6);
 }
