@@ -230,7 +230,7 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{10, 10, 2, 5, 4, 16, 2}, Case{3, 10, 1, 2, 2, 8, 0},
                       Case{10, 10, 4, 2, 2, 16, 0},   // 81 keys: heap scratch path
                       Case{6, 5, 0, 2, 2, 16, 0}),  // radius 0: attends to itself only
-    [](const ::testing::TestParamInfo<Case>& info) { return case_name(info.param); });
+    [](const ::testing::TestParamInfo<Case>& param_info) { return case_name(param_info.param); });
 
 // Forward sanity with a closed form: equal keys give a uniform average of the neighbours' values.
 TEST(NeighbourhoodAttention, EqualKeysAverageValues) {
