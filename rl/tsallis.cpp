@@ -131,45 +131,36 @@ ActorLoss tsallis_actor_loss_full(const Variable& logits, const Tensor& q_values
     double mx = -kInf;
     for (int64_t a = 0; a < A; ++a)
       if (feasible(mr, a)) mx = std::max(mx, static_cast<double>(zr[a]));
+    // e_a = exp(z_a - max) once; pi_a = e_a / s and ln pi_a = z_a - lse.
+    std::vector<double> pe(static_cast<size_t>(A), 0.0), lnq(static_cast<size_t>(A), 0.0);
     double s = 0.0;
     for (int64_t a = 0; a < A; ++a)
-      if (feasible(mr, a)) s += std::exp(static_cast<double>(zr[a]) - mx);
-    const double lse = mx + std::log(s);
-    std::vector<double> lnq(need_grad ? static_cast<size_t>(A) : 0);
+      if (feasible(mr, a)) s += pe[static_cast<size_t>(a)] = std::exp(static_cast<double>(zr[a]) - mx);
+    const double lse = mx + std::log(s), inv_s = 1.0 / s;
     double loss = 0.0, ent = 0.0, hbar = 0.0;
     for (int64_t a = 0; a < A; ++a) {
-      double p = 0.0;
-      if (feasible(mr, a)) {
-        const double L = static_cast<double>(zr[a]) - lse;
-        p = std::exp(L);
-        if (p > 0.0) {
-          const double l = q == 1.0f ? L : ln_q_from_log(L, dq);
-          const double plnp = p * l;
-          loss += dalpha * plnp - p * static_cast<double>(Qr[a]);
-          ent -= plnp;
-          if (need_grad) {
-            lnq[static_cast<size_t>(a)] = l;
-            hbar += p * (dalpha * dq * l - static_cast<double>(Qr[a]));
-          }
-        }
-      }
+      const auto i = static_cast<size_t>(a);
+      const double p = pe[i] * inv_s;  // 0 where masked
+      pe[i] = p;
       pr[a] = static_cast<float>(p);
+      if (!(p > 0.0)) continue;  // masked, or underflowed to exactly 0: contributes exactly 0
+      const double L = static_cast<double>(zr[a]) - lse;
+      const double l = q == 1.0f ? L : q == 2.0f ? p - 1.0 : ln_q_from_log(L, dq);
+      lnq[i] = l;
+      const double qa = Qr[a];
+      loss += p * (dalpha * l - qa);
+      ent -= p * l;
+      hbar += p * (dalpha * dq * l - qa);
     }
     row_loss[static_cast<size_t>(b)] = loss;
     row_entropy[static_cast<size_t>(b)] = ent;
     if (need_grad) {
       float* dr = D + b * A;
       for (int64_t a = 0; a < A; ++a) {
-        double g = 0.0;
-        if (feasible(mr, a)) {
-          const double L = static_cast<double>(zr[a]) - lse;
-          const double p = std::exp(L);
-          if (p > 0.0) {
-            const double h = dalpha * dq * lnq[static_cast<size_t>(a)] - static_cast<double>(Qr[a]);
-            g = p * (h - hbar) * inv_b;
-          }
-        }
-        dr[a] = static_cast<float>(g);
+        const auto i = static_cast<size_t>(a);
+        const double p = pe[i];
+        dr[a] = p > 0.0 ? static_cast<float>(p * (dalpha * dq * lnq[i] - static_cast<double>(Qr[a]) - hbar) * inv_b)
+                        : 0.0f;
       }
     }
   }
