@@ -96,7 +96,7 @@ std::string fmt(double v, int prec) {
 
 int cmd_eval(const std::vector<std::string>& args) {
   std::vector<FlagSpec> specs{
-      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl)", true, ""},
+      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl, and grevit with --model)", true, ""},
       {"sequences", "FILE", "sequence file to evaluate on (or --data)", false, ""},
       {"data", "NAMES", "shipped set(s): random, cut1, cut2, a comma list, or all (data/NAME_XxYxZ.csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
@@ -123,7 +123,11 @@ int cmd_eval(const std::vector<std::string>& args) {
     throw UsageError("grevit eval: give exactly one of --sequences FILE or --data NAMES");
   }
   std::vector<std::string> policy_list = flags.get_list("policy");
-  if (policy_list.size() == 1 && policy_list[0] == "all") policy_list = policy_names();
+  if (policy_list.size() == 1 && policy_list[0] == "all") {
+    // Every heuristic, and the learned policy when a model is given.
+    policy_list = policy_names();
+    if (!flags.has("model")) std::erase(policy_list, std::string("grevit"));
+  }
   for (const auto& p : policy_list) (void)make_policy(p, flags);  // validates every name up front
 
   std::vector<SetToEval> sets;

@@ -1,0 +1,92 @@
+// The GREViT agent's training costs on a 10x10x10 bin:
+//   BM_AgentUpdate/<batch>   one gradient update (critic + actor + target), default networks
+//   BM_ActingStep/<envs>     one acting step of <envs> environments in lock-step (actor forward,
+//                            sampling, environment step), the data-collection side of training
+//   BM_GreedyDecision        one greedy critic decision (what `grevit eval --policy grevit` does)
+//   build/bench/bench_agent
+#include <benchmark/benchmark.h>
+
+#include "bpp/agent/agent.h"
+#include "bpp/heuristics.h"
+#include "bpp/sequences.h"
+#include "rl/tsallis.h"
+
+namespace {
+
+using namespace grevit;
+using namespace grevit::bpp;
+
+// Real transitions: HM episodes on random sequences.
+std::vector<agent::Transition> make_transitions(size_t count) {
+  const Bin bin{10, 10, 10};
+  std::vector<agent::Transition> out;
+  auto hm = make_heuristic("hm");
+  uint64_t seed = 1;
+  while (out.size() < count) {
+    auto seq = generate_sequence(Dataset::Random, bin, seed++);
+    Environment env(bin);
+    env.reset(seq);
+    hm->reset(bin, kNumOrientations);
+    while (!env.done() && out.size() < count) {
+      agent::Transition t;
+      t.state = env.state();
+      t.block = env.current_block();
+      t.action = hm->choose(env.state(), t.block, env.mask().data());
+      t.reward = static_cast<float>(env.step(t.action));
+      hm->observe(env.state(), env.placements().back());
+      t.next_state = env.state();
+      t.done = env.done();
+      if (!t.done) t.next_block = env.current_block();
+      out.push_back(t);
+    }
+  }
+  return out;
+}
+
+void BM_AgentUpdate(benchmark::State& state) {
+  const auto batch = make_transitions(static_cast<size_t>(state.range(0)));
+  agent::GREViTAgent a(agent::AgentConfig{}, 1);
+  for (auto _ : state) benchmark::DoNotOptimize(a.update(batch).critic_loss);
+  state.counters["samples/s"] = benchmark::Counter(static_cast<double>(batch.size()), benchmark::Counter::kIsIterationInvariantRate);
+}
+
+void BM_ActingStep(benchmark::State& state) {
+  const Bin bin{10, 10, 10};
+  const int envs = static_cast<int>(state.range(0));
+  agent::GREViTAgent a(agent::AgentConfig{}, 1);
+  std::vector<Environment> env(static_cast<size_t>(envs), Environment(bin));
+  uint64_t seed = 100;
+  tensor::Rng rng(3);
+  for (auto& e : env) e.reset(generate_sequence(Dataset::Random, bin, seed++));
+  for (auto _ : state) {
+    std::vector<const State*> states;
+    std::vector<Block> blocks;
+    std::vector<const uint8_t*> masks;
+    for (auto& e : env) {
+      if (e.done()) e.reset(generate_sequence(Dataset::Random, bin, seed++));
+      states.push_back(&e.state());
+      blocks.push_back(e.current_block());
+      masks.push_back(e.mask().data());
+    }
+    const auto actions = rl::sample_actions(a.policy(states, blocks, masks), rng);
+    for (size_t i = 0; i < env.size(); ++i) env[i].step(static_cast<int>(actions[i]));
+  }
+  state.counters["env_steps/s"] = benchmark::Counter(envs, benchmark::Counter::kIsIterationInvariantRate);
+}
+
+void BM_GreedyDecision(benchmark::State& state) {
+  const auto t = make_transitions(20);
+  agent::GREViTAgent a(agent::AgentConfig{}, 1);
+  std::shared_ptr<const agent::GREViTNetwork> critic(&a.critic(), [](const agent::GREViTNetwork*) {});
+  agent::GREViTPolicy policy(critic);
+  const auto mask = feasibility_mask(t[10].state, t[10].block, kNumOrientations);
+  for (auto _ : state) benchmark::DoNotOptimize(policy.choose(t[10].state, t[10].block, mask.data()));
+}
+
+}  // namespace
+
+BENCHMARK(BM_AgentUpdate)->Arg(16)->Arg(32)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_ActingStep)->Arg(1)->Arg(16)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_GreedyDecision)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+BENCHMARK_MAIN();

@@ -1,0 +1,272 @@
+#include "bpp/agent/agent.h"
+
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+#include "autograd/functions.h"
+#include "nn/safetensors.h"
+#include "rl/tsallis.h"
+#include "tensor/ops.h"
+
+namespace grevit::bpp::agent {
+
+namespace ag = grevit::autograd;
+using autograd::Variable;
+using tensor::Tensor;
+
+namespace {
+
+std::string float_text(float v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.9g", static_cast<double>(v));
+  return buf;
+}
+
+float parse_float(const std::map<std::string, std::string>& m, const std::string& key, const std::string& origin) {
+  auto it = m.find(key);
+  if (it == m.end()) throw std::runtime_error(origin + ": metadata lacks '" + key + "'");
+  try {
+    size_t used = 0;
+    const float v = std::stof(it->second, &used);
+    if (used != it->second.size()) throw std::invalid_argument("");
+    return v;
+  } catch (const std::exception&) {
+    throw std::runtime_error(origin + ": metadata '" + key + "' = '" + it->second + "' is not a number");
+  }
+}
+
+Tensor mask_tensor(const std::vector<const uint8_t*>& masks, int actions) {
+  Tensor m = Tensor::empty({static_cast<int64_t>(masks.size()), actions});
+  for (size_t b = 0; b < masks.size(); ++b)
+    for (int a = 0; a < actions; ++a) m.data()[b * static_cast<size_t>(actions) + static_cast<size_t>(a)] = masks[b][a];
+  return m;
+}
+
+}  // namespace
+
+std::map<std::string, std::string> AgentConfig::to_metadata() const {
+  auto m = critic.to_metadata("critic.");
+  for (auto& kv : actor.to_metadata("actor.")) m.insert(kv);
+  m["num_orientations"] = std::to_string(num_orientations);
+  m["tsallis_q"] = float_text(tsallis_q);
+  m["alpha"] = float_text(alpha);
+  m["gamma"] = float_text(gamma);
+  m["tau"] = float_text(tau);
+  m["critic_lr"] = float_text(critic_lr);
+  m["actor_lr"] = float_text(actor_lr);
+  m["grad_clip"] = float_text(grad_clip);
+  m["entropy_in_target"] = std::to_string(entropy_in_target ? 1 : 0);
+  return m;
+}
+
+AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>& m, const std::string& origin) {
+  AgentConfig c;
+  c.critic = NetworkConfig::from_metadata(m, "critic.", origin);
+  c.actor = NetworkConfig::from_metadata(m, "actor.", origin);
+  c.num_orientations = static_cast<int>(parse_float(m, "num_orientations", origin));
+  c.tsallis_q = parse_float(m, "tsallis_q", origin);
+  c.alpha = parse_float(m, "alpha", origin);
+  c.gamma = parse_float(m, "gamma", origin);
+  c.tau = parse_float(m, "tau", origin);
+  c.critic_lr = parse_float(m, "critic_lr", origin);
+  c.actor_lr = parse_float(m, "actor_lr", origin);
+  c.grad_clip = parse_float(m, "grad_clip", origin);
+  c.entropy_in_target = parse_float(m, "entropy_in_target", origin) != 0.0f;
+  return c;
+}
+
+GREViTAgent::GREViTAgent(const AgentConfig& config, uint64_t seed) : config_(config) {
+  tensor::Rng rng(seed);
+  critic_ = std::make_unique<GREViTNetwork>(config.critic, rng);
+  critic_target_ = std::make_unique<GREViTNetwork>(config.critic, rng);
+  critic_target_->copy_parameters_from(*critic_);
+  actor_ = std::make_unique<GREViTNetwork>(config.actor, rng);
+  critic_opt_ = std::make_unique<nn::Adam>(critic_->parameters(), nn::AdamOptions{.lr = config.critic_lr});
+  actor_opt_ = std::make_unique<nn::Adam>(actor_->parameters(), nn::AdamOptions{.lr = config.actor_lr});
+}
+
+Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
+                            const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks, float fill) {
+  PatchBatch batch = make_patch_batch(states, blocks, net.config().patch_side);
+  add_feasible_orientations(batch, masks);
+  const int S = batch.samples;
+  if (batch.pairs.empty()) return Tensor::full({S, batch.bin.num_actions()}, fill);
+  ag::NoGradGuard no_grad;
+  return pairs_to_actions(net.forward(batch), batch.pairs, S, fill).value();
+}
+
+Tensor GREViTAgent::q_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                             const std::vector<const uint8_t*>& masks, bool use_target) const {
+  return evaluate_all_actions(use_target ? *critic_target_ : *critic_, states, blocks, masks,
+                              -std::numeric_limits<float>::infinity());
+}
+
+Tensor GREViTAgent::policy(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                           const std::vector<const uint8_t*>& masks) const {
+  const Tensor logits = evaluate_all_actions(*actor_, states, blocks, masks, 0.0f);
+  return tensor::softmax(logits, mask_tensor(masks, states[0]->bin.num_actions()));
+}
+
+UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
+  if (batch.empty()) throw std::invalid_argument("GREViTAgent::update: empty batch");
+  UpdateStats stats;
+  const float total = static_cast<float>(batch.size());
+  const int n_orient = config_.num_orientations;
+
+  // Group by bin (extraction makes smaller bins); each group's losses are weighted by its share,
+  // and gradients accumulate across the groups' backward passes before one optimiser step.
+  std::map<std::tuple<int, int, int>, std::vector<const Transition*>> groups;
+  for (const Transition& t : batch) groups[{t.state.bin.X, t.state.bin.Y, t.state.bin.Z}].push_back(&t);
+
+  struct GroupData {
+    std::vector<const Transition*> items;
+    std::vector<std::vector<uint8_t>> masks;
+    std::vector<const uint8_t*> mask_ptrs;
+    std::vector<const State*> states;
+    std::vector<Block> blocks;
+  };
+  std::vector<GroupData> data;
+  for (auto& [key, items] : groups) {
+    GroupData g;
+    g.items = items;
+    for (const Transition* t : items) {
+      g.masks.push_back(feasibility_mask(t->state, t->block, n_orient));
+      g.states.push_back(&t->state);
+      g.blocks.push_back(t->block);
+    }
+    for (const auto& m : g.masks) g.mask_ptrs.push_back(m.data());
+    data.push_back(std::move(g));
+  }
+
+  // ---- Critic: y = r + gamma (1 - done) V(s'), V exact over the feasible set of s'.
+  critic_->zero_grad();
+  for (GroupData& g : data) {
+    const int B = static_cast<int>(g.items.size());
+    const Bin bin = g.items[0]->state.bin;
+    std::vector<std::vector<uint8_t>> next_masks(static_cast<size_t>(B));
+    std::vector<const uint8_t*> next_ptrs;
+    std::vector<const State*> next_states;
+    std::vector<Block> next_blocks;
+    Tensor rewards = Tensor::empty({B}), dones = Tensor::empty({B});
+    for (int b = 0; b < B; ++b) {
+      const Transition& t = *g.items[static_cast<size_t>(b)];
+      next_masks[static_cast<size_t>(b)].assign(static_cast<size_t>(bin.num_actions()), 0);
+      if (!t.done) feasibility_mask(t.next_state, t.next_block, n_orient, next_masks[static_cast<size_t>(b)].data());
+      next_ptrs.push_back(next_masks[static_cast<size_t>(b)].data());
+      next_states.push_back(&t.next_state);
+      next_blocks.push_back(t.next_block);
+      rewards.data()[b] = t.reward;
+      dones.data()[b] = t.done ? 1.0f : 0.0f;
+    }
+    const Tensor next_q = evaluate_all_actions(*critic_target_, next_states, next_blocks, next_ptrs, 0.0f);
+    const Tensor next_mask = mask_tensor(next_ptrs, bin.num_actions());
+    const Tensor next_pi = tensor::softmax(evaluate_all_actions(*actor_, next_states, next_blocks, next_ptrs, 0.0f),
+                                           next_mask);
+    const Tensor next_v = rl::tsallis_state_value(next_pi, next_q, next_mask,
+                                                  config_.entropy_in_target ? config_.alpha : 0.0f, config_.tsallis_q);
+    const Tensor targets = rl::td_targets(rewards, dones, next_v, config_.gamma);
+
+    // Q(s, a) on the taken orientation only.
+    PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.critic.patch_side);
+    std::vector<int64_t> cells;
+    for (int b = 0; b < B; ++b) {
+      const Action a = decode_action(bin, g.items[static_cast<size_t>(b)]->action);
+      patches.pairs.push_back({b, a.o});
+      cells.push_back(a.x * bin.Y + a.y);
+    }
+    Variable q = critic_->forward(patches);  // [B, N]
+    Variable loss = ag::mul_scalar(rl::critic_loss(q, cells, targets), static_cast<float>(B) / total);
+    loss.backward();
+    stats.critic_loss += loss.value().item();
+    stats.mean_q += tensor::sum_all(tensor::gather(q.value(), 1, cells, {B, 1})).item() / total;
+    stats.mean_target += tensor::sum_all(targets).item() / total;
+  }
+  nn::clip_grad_norm(critic_->parameters(), config_.grad_clip);
+  critic_opt_->step();
+
+  // ---- Actor: minimise sum_a pi_a (alpha ln_q pi_a - Q(s, a)) against the updated critic.
+  actor_->zero_grad();
+  for (GroupData& g : data) {
+    const int B = static_cast<int>(g.items.size());
+    const Bin bin = g.items[0]->state.bin;
+    const Tensor q_all = evaluate_all_actions(*critic_, g.states, g.blocks, g.mask_ptrs, 0.0f);
+    PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.actor.patch_side);
+    add_feasible_orientations(patches, g.mask_ptrs);
+    Variable logits = pairs_to_actions(actor_->forward(patches), patches.pairs, B, 0.0f);
+    rl::ActorLoss a = rl::tsallis_actor_loss_full(logits, q_all, mask_tensor(g.mask_ptrs, bin.num_actions()),
+                                                  config_.alpha, config_.tsallis_q);
+    Variable loss = ag::mul_scalar(a.loss, static_cast<float>(B) / total);
+    loss.backward();
+    stats.actor_loss += loss.value().item();
+    stats.entropy += a.mean_entropy * static_cast<float>(B) / total;
+  }
+  nn::clip_grad_norm(actor_->parameters(), config_.grad_clip);
+  actor_opt_->step();
+
+  critic_target_->polyak_update_from(*critic_, config_.tau);
+  return stats;
+}
+
+nn::NamedTensors GREViTAgent::state() const {
+  nn::NamedTensors out;
+  auto add = [&](const std::string& prefix, const nn::NamedTensors& part) {
+    for (const auto& [name, t] : part) out.emplace_back(prefix + name, t);
+  };
+  add("critic.", critic_->state());
+  add("critic_target.", critic_target_->state());
+  add("actor.", actor_->state());
+  add("critic_opt.", critic_opt_->state());
+  add("actor_opt.", actor_opt_->state());
+  return out;
+}
+
+void GREViTAgent::load_state(const std::map<std::string, Tensor>& tensors, const std::string& origin) {
+  auto part = [&](const std::string& prefix) {
+    std::map<std::string, Tensor> out;
+    for (const auto& [name, t] : tensors)
+      if (name.rfind(prefix, 0) == 0) out[name.substr(prefix.size())] = t;
+    return out;
+  };
+  critic_->load_state(part("critic."), origin);
+  critic_target_->load_state(part("critic_target."), origin);
+  actor_->load_state(part("actor."), origin);
+  critic_opt_->load_state(part("critic_opt."), origin);
+  actor_opt_->load_state(part("actor_opt."), origin);
+}
+
+void save_model(const std::string& path, const GREViTAgent& agent, const std::map<std::string, std::string>& extra) {
+  auto meta = agent.config().critic.to_metadata("critic.");
+  meta["format"] = "grevit-critic-1";
+  for (const auto& kv : extra) meta.insert(kv);
+  nn::save_safetensors(path, agent.critic().state(), meta);
+}
+
+std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std::string, std::string>* metadata) {
+  nn::SafetensorsFile f = nn::load_safetensors(path);
+  auto fmt = f.metadata.find("format");
+  if (fmt == f.metadata.end() || fmt->second != "grevit-critic-1")
+    throw std::runtime_error(path + ": not a grevit model file (metadata 'format' should be 'grevit-critic-1')");
+  const NetworkConfig config = NetworkConfig::from_metadata(f.metadata, "critic.", path);
+  tensor::Rng rng(0);
+  auto net = std::make_unique<GREViTNetwork>(config, rng);
+  net->load_state(f.tensors, path);
+  if (metadata) *metadata = f.metadata;
+  return net;
+}
+
+std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block, const uint8_t* mask) const {
+  return evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity())
+      .to_vector();
+}
+
+int GREViTPolicy::choose(const State& state, const Block& block, const uint8_t* mask) {
+  const std::vector<float> q = q_values(state, block, mask);
+  int best = -1;
+  for (int a = 0; a < static_cast<int>(q.size()); ++a)
+    if (mask[a] && (best < 0 || q[static_cast<size_t>(a)] > q[static_cast<size_t>(best)])) best = a;
+  if (best < 0) throw std::logic_error("GREViTPolicy: no feasible action");
+  return best;
+}
+
+}  // namespace grevit::bpp::agent

@@ -1,0 +1,103 @@
+// The GREViT agent (paper section V): a GRE critic Q(s, b, a), a target copy of it, and an actor
+// pi(a | s, b), trained by discrete Tsallis actor-critic (rl/tsallis.h).
+//
+// Where compute goes, and how this keeps it small:
+// * The critic is trained only on the orientation of the action taken: the six orientations
+//   are independent inputs (paper IV-A), so the critic's forward and backward run on B*N tokens,
+//   not 6*B*N.
+// * Orientations without a feasible action (and duplicates of equal-sided blocks) are never
+//   evaluated, for acting, targets or the actor.
+// * V(s') is exact over the feasible set of s' (REFERENCE §5), from the target critic and the actor.
+#pragma once
+
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/agent/network.h"
+#include "bpp/agent/transition.h"
+#include "bpp/policy.h"
+#include "nn/optim.h"
+
+namespace grevit::bpp::agent {
+
+struct AgentConfig {
+  NetworkConfig critic;
+  NetworkConfig actor{.features = 32, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 64};
+  int num_orientations = kNumOrientations;
+  float tsallis_q = 2.0f;        // entropic index (q = 1: Shannon, as SAC)
+  float alpha = 0.01f;           // temperature
+  float gamma = 1.0f;            // the packing ratio is an undiscounted sum of rewards
+  float tau = 0.005f;            // Polyak rate of the target critic
+  float critic_lr = 3e-4f;
+  float actor_lr = 3e-4f;
+  float grad_clip = 1.0f;
+  // Leave the entropy bonus out of the critic target (REFERENCE §5 pitfall: with it, Q can exceed
+  // the packing ratio it is meant to predict).
+  bool entropy_in_target = false;
+
+  std::map<std::string, std::string> to_metadata() const;
+  static AgentConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& origin);
+};
+
+struct UpdateStats {
+  float critic_loss = 0, actor_loss = 0, entropy = 0, mean_q = 0, mean_target = 0;
+};
+
+class GREViTAgent {
+ public:
+  GREViTAgent(const AgentConfig& config, uint64_t seed);
+  const AgentConfig& config() const { return config_; }
+
+  // Q of every action of each state, [S, 6*X*Y]; actions of orientations without a feasible
+  // action read -inf. No gradient. masks: one 6*X*Y row per state.
+  tensor::Tensor q_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                          const std::vector<const uint8_t*>& masks, bool use_target = false) const;
+  // The actor's distribution pi(. | s, b), [S, 6*X*Y], infeasible actions exactly 0.
+  tensor::Tensor policy(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                        const std::vector<const uint8_t*>& masks) const;
+
+  // One gradient step of the critic and of the actor on a batch, then the target update.
+  // Transitions may come from bins of different sizes (extraction augmentation).
+  UpdateStats update(const std::vector<Transition>& batch);
+
+  GREViTNetwork& critic() { return *critic_; }
+  const GREViTNetwork& critic() const { return *critic_; }
+  GREViTNetwork& actor() { return *actor_; }
+
+  // Everything a resumed run needs: networks, target, optimiser moments. Names are prefixed
+  // "critic.", "critic_target.", "actor.", "critic_opt.", "actor_opt.".
+  nn::NamedTensors state() const;
+  void load_state(const std::map<std::string, tensor::Tensor>& tensors, const std::string& origin);
+
+ private:
+  AgentConfig config_;
+  std::unique_ptr<GREViTNetwork> critic_, critic_target_, actor_;
+  std::unique_ptr<nn::Adam> critic_opt_, actor_opt_;
+};
+
+// Writes the critic and its configuration (the model `grevit eval --policy grevit` loads).
+void save_model(const std::string& path, const GREViTAgent& agent, const std::map<std::string, std::string>& extra);
+// Loads a model file into a critic network; throws std::runtime_error naming the file.
+std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std::string, std::string>* metadata = nullptr);
+
+// The paper's greedy policy: the feasible action with the highest Q (section V-C, k = 1).
+class GREViTPolicy : public PlacementPolicy {
+ public:
+  explicit GREViTPolicy(std::shared_ptr<const GREViTNetwork> critic) : critic_(std::move(critic)) {}
+  std::string name() const override { return "grevit"; }
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+  // Q of every action (-inf where not evaluated), for planners.
+  std::vector<float> q_values(const State& state, const Block& block, const uint8_t* mask) const;
+
+ private:
+  std::shared_ptr<const GREViTNetwork> critic_;
+};
+
+// Q of all actions of a batch from one network (shared by the agent and the policy).
+tensor::Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
+                                    const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                                    float fill);
+
+}  // namespace grevit::bpp::agent

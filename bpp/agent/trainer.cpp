@@ -1,0 +1,515 @@
+#include "bpp/agent/trainer.h"
+
+#include <omp.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <deque>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <limits>
+#include <ostream>
+#include <sstream>
+#include <stdexcept>
+
+#include "nn/safetensors.h"
+#include "rl/replay_buffer.h"
+#include "rl/tsallis.h"
+
+namespace grevit::bpp::agent {
+
+namespace fs = std::filesystem;
+using tensor::Tensor;
+
+namespace {
+
+constexpr uint64_t kValidationSeed = 900;  // below the shipped test sets' seeds (1000+)
+const char* kLogHeader =
+    "step,episodes,updates,critic_loss,actor_loss,entropy,alpha,mean_q,mean_target,train_ratio,validation_ratio,"
+    "elapsed_s";
+
+// A running episode: its sequence and the actions taken so far (enough to rebuild it on resume).
+struct Episode {
+  Environment env;
+  std::vector<int> actions;
+};
+
+std::string join_blocks(const std::vector<Block>& seq) {
+  std::ostringstream os;
+  for (size_t i = 0; i < seq.size(); ++i) os << (i ? ";" : "") << seq[i].x << ',' << seq[i].y << ',' << seq[i].z;
+  return os.str();
+}
+
+std::vector<Block> split_blocks(const std::string& text, const std::string& origin) {
+  std::vector<Block> out;
+  std::istringstream is(text);
+  std::string item;
+  while (std::getline(is, item, ';')) {
+    Block b;
+    if (std::sscanf(item.c_str(), "%d,%d,%d", &b.x, &b.y, &b.z) != 3)
+      throw std::runtime_error(origin + ": malformed episode block '" + item + "'");
+    out.push_back(b);
+  }
+  return out;
+}
+
+std::string join_ints(const std::vector<int>& v) {
+  std::ostringstream os;
+  for (size_t i = 0; i < v.size(); ++i) os << (i ? "," : "") << v[i];
+  return os.str();
+}
+
+std::vector<int> split_ints(const std::string& text) {
+  std::vector<int> out;
+  std::istringstream is(text);
+  std::string item;
+  while (std::getline(is, item, ',')) out.push_back(std::stoi(item));
+  return out;
+}
+
+std::string hex(uint64_t v) {
+  char buf[20];
+  std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(v));
+  return buf;
+}
+
+// The settings a checkpoint must agree with to be resumed.
+std::map<std::string, std::string> fingerprint(const TrainOptions& o) {
+  auto m = o.agent.to_metadata();
+  m["bin"] = to_string(o.bin);
+  m["data"] = o.data;
+  m["seed"] = std::to_string(o.seed);
+  m["envs"] = std::to_string(o.envs);
+  m["batch"] = std::to_string(o.batch);
+  m["updates_per_step"] = std::to_string(o.updates_per_step);
+  m["warmup_steps"] = std::to_string(o.warmup_steps);
+  m["replay_capacity"] = std::to_string(o.replay_capacity);
+  m["augment.symmetries"] = std::to_string(o.augment.symmetries ? 1 : 0);
+  m["augment.extraction_probability"] = std::to_string(o.augment.extraction_probability);
+  m["augment.min_crop_side"] = std::to_string(o.augment.min_crop_side);
+  return m;
+}
+
+class Trainer {
+ public:
+  Trainer(const TrainOptions& o, std::ostream& progress)
+      : o_(o),
+        progress_(progress),
+        agent_(o.agent, o.seed),
+        replay_(o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
+        rng_(o.seed ^ 0x5eed5eedull) {
+    if (o.envs < 1 || o.batch < 1 || o.steps < 1 || o.updates_per_step < 0 || o.warmup_steps < 0 ||
+        o.replay_capacity < o.batch)
+      throw std::invalid_argument("train: envs, batch and steps must be >= 1, updates-per-step and warmup >= 0, "
+                                  "replay capacity >= batch");
+    if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
+      throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
+    validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
+                                     o.validation_sequences, kValidationSeed);
+    fs::create_directories(o.out_dir);
+  }
+
+  void run(const std::atomic<bool>* stop) {
+    if (o_.resume && fs::exists(checkpoint_path()))
+      restore();
+    else
+      start_fresh();
+    auto last_progress = clock::now();
+    const double elapsed_before = elapsed_s_;
+    const auto started = clock::now();
+    auto elapsed = [&] { return elapsed_before + std::chrono::duration<double>(clock::now() - started).count(); };
+    while (step_ < o_.steps) {
+      if (stop && stop->load()) {
+        elapsed_s_ = elapsed();
+        save_checkpoint();
+        progress_ << "interrupted at step " << step_ << "; checkpoint written, resume with --resume\n";
+        return;
+      }
+      act();
+      learn();
+      if (step_ >= next_log_) {
+        elapsed_s_ = elapsed();
+        write_log_row();
+        next_log_ += o_.log_every;
+      }
+      if (step_ >= next_validation_) {
+        validate();
+        next_validation_ += o_.validate_every;
+      }
+      if (step_ >= next_checkpoint_) {
+        elapsed_s_ = elapsed();
+        save_checkpoint();
+        next_checkpoint_ += o_.checkpoint_every;
+      }
+      if (std::chrono::duration<double>(clock::now() - last_progress).count() >= o_.progress_seconds) {
+        last_progress = clock::now();
+        print_progress(elapsed(), elapsed_before);
+      }
+    }
+    elapsed_s_ = elapsed();
+    validate();
+    write_log_row();
+    save_checkpoint();
+    print_progress(elapsed(), elapsed_before);
+    progress_ << "done: " << step_ << " steps, " << episodes_ << " episodes, " << updates_ << " updates, best validation "
+              << std::fixed << std::setprecision(4) << best_validation_ << "\n";
+  }
+
+ private:
+  using clock = std::chrono::steady_clock;
+
+  std::string checkpoint_path() const { return (fs::path(o_.out_dir) / "checkpoint.safetensors").string(); }
+  std::string log_path() const { return (fs::path(o_.out_dir) / "log.csv").string(); }
+
+  std::vector<Block> new_sequence() {
+    Dataset d;
+    if (o_.data == "mixed")
+      d = static_cast<Dataset>(rng_.below(3));
+    else
+      d = parse_dataset(o_.data);
+    return generate_sequence(d, o_.bin, rng_.next_u64() % 1000000000ull);
+  }
+
+  void start_fresh() {
+    episodes_list_.clear();
+    for (int i = 0; i < o_.envs; ++i) {
+      Episode e{Environment(o_.bin, o_.agent.num_orientations), {}};
+      start_episode(e);
+      episodes_list_.push_back(std::move(e));
+    }
+    std::ofstream log(log_path(), std::ios::trunc);
+    if (!log) throw std::runtime_error(log_path() + ": cannot write the training log");
+    log << kLogHeader << "\n";
+    next_log_ = o_.log_every;
+    next_validation_ = o_.validate_every;
+    next_checkpoint_ = o_.checkpoint_every;
+  }
+
+  void start_episode(Episode& e) {
+    // A sequence whose first block cannot be placed at all gives no transition: draw again.
+    do {
+      e.env.reset(new_sequence());
+    } while (e.env.done());
+    e.actions.clear();
+  }
+
+  void act() {
+    std::vector<const State*> states;
+    std::vector<Block> blocks;
+    std::vector<const uint8_t*> masks;
+    for (auto& e : episodes_list_) {
+      states.push_back(&e.env.state());
+      blocks.push_back(e.env.current_block());
+      masks.push_back(e.env.mask().data());
+    }
+    std::vector<int64_t> actions;
+    if (step_ < o_.warmup_steps) {
+      for (auto& e : episodes_list_) {
+        const auto& m = e.env.mask();
+        std::vector<int> feasible;
+        for (int a = 0; a < static_cast<int>(m.size()); ++a)
+          if (m[static_cast<size_t>(a)]) feasible.push_back(a);
+        actions.push_back(feasible[rng_.below(feasible.size())]);
+      }
+    } else {
+      actions = rl::sample_actions(agent_.policy(states, blocks, masks), rng_);
+    }
+    const int N = o_.bin.cells(), A = o_.bin.num_actions();
+    std::vector<float> obs(static_cast<size_t>(N + 3)), next_obs(obs.size()), mask(static_cast<size_t>(A)),
+        next_mask(static_cast<size_t>(A));
+    for (size_t i = 0; i < episodes_list_.size(); ++i) {
+      Episode& e = episodes_list_[i];
+      encode(e.env.state(), e.env.current_block(), obs.data());
+      for (int a = 0; a < A; ++a) mask[static_cast<size_t>(a)] = e.env.mask()[static_cast<size_t>(a)];
+      const int action = static_cast<int>(actions[i]);
+      const float reward = static_cast<float>(e.env.step(action));
+      e.actions.push_back(action);
+      const bool done = e.env.done();
+      const Block next_block = e.env.step_index() < e.env.sequence().size() ? e.env.current_block() : Block{};
+      encode(e.env.state(), next_block, next_obs.data());
+      for (int a = 0; a < A; ++a) next_mask[static_cast<size_t>(a)] = e.env.mask()[static_cast<size_t>(a)];
+      replay_.add(obs, mask, action, reward, next_obs, next_mask, done);
+      ++step_;
+      if (done) {
+        recent_ratios_.push_back(e.env.ratio());
+        if (recent_ratios_.size() > 100) recent_ratios_.pop_front();
+        ++episodes_;
+        start_episode(e);
+      }
+    }
+  }
+
+  static void encode(const State& s, const Block& b, float* out) {
+    const int N = s.bin.cells();
+    for (int i = 0; i < N; ++i) out[i] = s.h[static_cast<size_t>(i)];
+    out[N] = static_cast<float>(b.x);
+    out[N + 1] = static_cast<float>(b.y);
+    out[N + 2] = static_cast<float>(b.z);
+  }
+
+  void decode(const float* in, State& s, Block& b) const {
+    s = State(o_.bin);
+    const int N = o_.bin.cells();
+    for (int i = 0; i < N; ++i) s.h[static_cast<size_t>(i)] = static_cast<uint8_t>(in[i]);
+    b = {static_cast<int>(in[N]), static_cast<int>(in[N + 1]), static_cast<int>(in[N + 2])};
+  }
+
+  void learn() {
+    if (step_ < o_.warmup_steps || replay_.size() < o_.batch) return;
+    update_credit_ += o_.updates_per_step * o_.envs;
+    const int64_t obs_size = replay_.obs_size();
+    while (update_credit_ >= 1.0) {
+      update_credit_ -= 1.0;
+      const auto slots = replay_.sample(o_.batch, rng_);
+      std::vector<float> obs(static_cast<size_t>(o_.batch * obs_size)), next(obs.size()), rewards(static_cast<size_t>(o_.batch)),
+          dones(static_cast<size_t>(o_.batch));
+      std::vector<int64_t> actions(static_cast<size_t>(o_.batch));
+      replay_.copy_observations(slots, obs.data());
+      replay_.copy_next_observations(slots, next.data());
+      replay_.copy_actions(slots, actions.data());
+      replay_.copy_rewards(slots, rewards.data());
+      replay_.copy_dones(slots, dones.data());
+      std::vector<Transition> batch(static_cast<size_t>(o_.batch));
+      for (int b = 0; b < o_.batch; ++b) {
+        Transition t;
+        decode(obs.data() + b * obs_size, t.state, t.block);
+        decode(next.data() + b * obs_size, t.next_state, t.next_block);
+        t.action = static_cast<int>(actions[static_cast<size_t>(b)]);
+        t.reward = rewards[static_cast<size_t>(b)];
+        t.done = dones[static_cast<size_t>(b)] != 0.0f;
+        batch[static_cast<size_t>(b)] = augment(t, rng_.next_u64(), o_.agent.num_orientations, o_.augment);
+      }
+      const UpdateStats s = agent_.update(batch);
+      ++updates_;
+      sum_.critic_loss += s.critic_loss;
+      sum_.actor_loss += s.actor_loss;
+      sum_.entropy += s.entropy;
+      sum_.mean_q += s.mean_q;
+      sum_.mean_target += s.mean_target;
+      ++sum_count_;
+    }
+  }
+
+  double train_ratio() const {
+    if (recent_ratios_.empty()) return std::numeric_limits<double>::quiet_NaN();
+    double s = 0;
+    for (double r : recent_ratios_) s += r;
+    return s / static_cast<double>(recent_ratios_.size());
+  }
+
+  void write_log_row() {
+    std::ofstream log(log_path(), std::ios::app);
+    if (!log) throw std::runtime_error(log_path() + ": cannot append to the training log");
+    const double n = std::max<int64_t>(sum_count_, 1);
+    log << step_ << ',' << episodes_ << ',' << updates_ << ',' << sum_.critic_loss / n << ',' << sum_.actor_loss / n
+        << ',' << sum_.entropy / n << ',' << o_.agent.alpha << ',' << sum_.mean_q / n << ',' << sum_.mean_target / n
+        << ',' << train_ratio() << ',' << last_validation_ << ',' << std::fixed << std::setprecision(1) << elapsed_s_
+        << "\n";
+    log.flush();
+    if (!log) throw std::runtime_error(log_path() + ": write failed");
+    sum_ = {};
+    sum_count_ = 0;
+  }
+
+  void validate() {
+    last_validation_ = evaluate_greedy(agent_.critic(), o_.bin, validation_, o_.agent.num_orientations);
+    const std::map<std::string, std::string> meta{{"step", std::to_string(step_)},
+                                                  {"validation_ratio", std::to_string(last_validation_)},
+                                                  {"train_bin", to_string(o_.bin)},
+                                                  {"train_data", o_.data},
+                                                  {"num_orientations", std::to_string(o_.agent.num_orientations)}};
+    save_model((fs::path(o_.out_dir) / "model.safetensors").string(), agent_, meta);
+    if (last_validation_ > best_validation_) {
+      best_validation_ = last_validation_;
+      save_model((fs::path(o_.out_dir) / "best_model.safetensors").string(), agent_, meta);
+    }
+  }
+
+  void print_progress(double elapsed, double elapsed_before) {
+    const double run_time = elapsed - elapsed_before;
+    const double rate = run_time > 0 ? static_cast<double>(step_ - start_step_) / run_time : 0.0;
+    const double eta = rate > 0 ? static_cast<double>(o_.steps - step_) / rate : 0.0;
+    char buf[256];
+    std::snprintf(buf, sizeof buf,
+                  "step %lld/%lld | %.1f steps/s | %lld updates | ETA %02d:%02d:%02d | ratio(last %zu ep) %.3f | "
+                  "validation %.3f\n",
+                  static_cast<long long>(step_), static_cast<long long>(o_.steps), rate,
+                  static_cast<long long>(updates_), static_cast<int>(eta / 3600), static_cast<int>(eta / 60) % 60,
+                  static_cast<int>(eta) % 60, recent_ratios_.size(), train_ratio(), last_validation_);
+    progress_ << buf << std::flush;
+  }
+
+  // ---- Checkpoints.
+
+  void save_checkpoint() {
+    const std::string replay_name = "replay-" + std::to_string(step_) + ".bin";
+    replay_.save((fs::path(o_.out_dir) / replay_name).string());
+    auto meta = fingerprint(o_);
+    meta["format"] = "grevit-checkpoint-1";
+    meta["step"] = std::to_string(step_);
+    meta["episodes"] = std::to_string(episodes_);
+    meta["updates"] = std::to_string(updates_);
+    meta["update_credit"] = std::to_string(update_credit_);
+    meta["elapsed_s"] = std::to_string(elapsed_s_);
+    meta["best_validation"] = std::to_string(best_validation_);
+    meta["last_validation"] = std::to_string(last_validation_);
+    meta["next_log"] = std::to_string(next_log_);
+    meta["next_validation"] = std::to_string(next_validation_);
+    meta["next_checkpoint"] = std::to_string(next_checkpoint_ > step_ ? next_checkpoint_ : step_ + o_.checkpoint_every);
+    meta["replay_file"] = replay_name;
+    const auto st = rng_.state();
+    meta["rng"] = hex(st.s[0]) + hex(st.s[1]) + hex(st.s[2]) + hex(st.s[3]);
+    std::string ratios;
+    for (double r : recent_ratios_) ratios += (ratios.empty() ? "" : ",") + std::to_string(r);
+    meta["recent_ratios"] = ratios;
+    for (size_t i = 0; i < episodes_list_.size(); ++i) {
+      meta["episode." + std::to_string(i) + ".sequence"] = join_blocks(episodes_list_[i].env.sequence());
+      meta["episode." + std::to_string(i) + ".actions"] = join_ints(episodes_list_[i].actions);
+    }
+    nn::save_safetensors(checkpoint_path(), agent_.state(), meta);
+    // Older replay files are no longer referenced.
+    for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
+      const std::string name = entry.path().filename().string();
+      if (name.rfind("replay-", 0) == 0 && name != replay_name && name.size() > 4 &&
+          name.substr(name.size() - 4) == ".bin")
+        fs::remove(entry.path());
+    }
+  }
+
+  void restore() {
+    const std::string path = checkpoint_path();
+    nn::SafetensorsFile f = nn::load_safetensors(path);
+    auto get = [&](const std::string& key) -> const std::string& {
+      auto it = f.metadata.find(key);
+      if (it == f.metadata.end()) throw std::runtime_error(path + ": checkpoint metadata lacks '" + key + "'");
+      return it->second;
+    };
+    if (get("format") != "grevit-checkpoint-1") throw std::runtime_error(path + ": not a grevit training checkpoint");
+    for (const auto& [key, value] : fingerprint(o_)) {
+      auto it = f.metadata.find(key);
+      if (it == f.metadata.end() || it->second != value)
+        throw std::runtime_error(path + ": checkpoint was made with " + key + " = '" +
+                                 (it == f.metadata.end() ? std::string("(absent)") : it->second) + "', this run has '" +
+                                 value + "'; use the same settings or another --out folder");
+    }
+    agent_.load_state(f.tensors, path);
+    step_ = std::stoll(get("step"));
+    start_step_ = step_;
+    episodes_ = std::stoll(get("episodes"));
+    updates_ = std::stoll(get("updates"));
+    update_credit_ = std::stod(get("update_credit"));
+    elapsed_s_ = std::stod(get("elapsed_s"));
+    best_validation_ = std::stod(get("best_validation"));
+    last_validation_ = std::stod(get("last_validation"));
+    next_log_ = std::stoll(get("next_log"));
+    next_validation_ = std::stoll(get("next_validation"));
+    next_checkpoint_ = std::stoll(get("next_checkpoint"));
+    replay_.load((fs::path(o_.out_dir) / get("replay_file")).string());
+    const std::string& r = get("rng");
+    if (r.size() != 64) throw std::runtime_error(path + ": malformed rng state");
+    tensor::Rng::State st;
+    for (int i = 0; i < 4; ++i) st.s[i] = std::stoull(r.substr(static_cast<size_t>(16 * i), 16), nullptr, 16);
+    rng_.set_state(st);
+    recent_ratios_.clear();
+    {
+      std::istringstream is(get("recent_ratios"));
+      std::string item;
+      while (std::getline(is, item, ',')) recent_ratios_.push_back(std::stod(item));
+    }
+    episodes_list_.clear();
+    for (int i = 0; i < o_.envs; ++i) {
+      Episode e{Environment(o_.bin, o_.agent.num_orientations), {}};
+      e.env.reset(split_blocks(get("episode." + std::to_string(i) + ".sequence"), path));
+      for (int a : split_ints(get("episode." + std::to_string(i) + ".actions"))) {
+        e.env.step(a);
+        e.actions.push_back(a);
+      }
+      episodes_list_.push_back(std::move(e));
+    }
+    truncate_log();
+    progress_ << "resumed from " << path << " at step " << step_ << "\n";
+  }
+
+  // Keeps the log's rows up to the checkpoint's step: rows written after it are produced again.
+  void truncate_log() {
+    std::ifstream in(log_path());
+    std::vector<std::string> keep;
+    std::string line;
+    if (in && std::getline(in, line)) keep.push_back(line);
+    while (std::getline(in, line)) {
+      if (line.empty()) continue;
+      const int64_t row_step = std::stoll(line.substr(0, line.find(',')));
+      if (row_step <= step_) keep.push_back(line);
+    }
+    in.close();
+    if (keep.empty()) keep.push_back(kLogHeader);
+    const std::string tmp = log_path() + ".tmp";
+    {
+      std::ofstream out(tmp, std::ios::trunc);
+      for (const auto& l : keep) out << l << "\n";
+      if (!out) throw std::runtime_error(tmp + ": cannot write");
+    }
+    fs::rename(tmp, log_path());
+  }
+
+  TrainOptions o_;
+  std::ostream& progress_;
+  GREViTAgent agent_;
+  rl::ReplayBuffer replay_;
+  tensor::Rng rng_;
+  std::vector<Episode> episodes_list_;
+  std::vector<std::vector<Block>> validation_;
+  std::deque<double> recent_ratios_;
+  int64_t step_ = 0, start_step_ = 0, episodes_ = 0, updates_ = 0;
+  double update_credit_ = 0.0, elapsed_s_ = 0.0;
+  double best_validation_ = -1.0, last_validation_ = std::numeric_limits<double>::quiet_NaN();
+  int64_t next_log_ = 0, next_validation_ = 0, next_checkpoint_ = 0;
+  UpdateStats sum_;
+  int64_t sum_count_ = 0;
+};
+
+}  // namespace
+
+double evaluate_greedy(const GREViTNetwork& critic, const Bin& bin, const std::vector<std::vector<Block>>& sequences,
+                       int num_orientations) {
+  // All sequences advance together so that each decision is one batched forward pass.
+  std::vector<Environment> envs;
+  for (const auto& seq : sequences) {
+    envs.emplace_back(bin, num_orientations);
+    envs.back().reset(seq);
+  }
+  while (true) {
+    std::vector<size_t> live;
+    std::vector<const State*> states;
+    std::vector<Block> blocks;
+    std::vector<const uint8_t*> masks;
+    for (size_t i = 0; i < envs.size(); ++i)
+      if (!envs[i].done()) {
+        live.push_back(i);
+        states.push_back(&envs[i].state());
+        blocks.push_back(envs[i].current_block());
+        masks.push_back(envs[i].mask().data());
+      }
+    if (live.empty()) break;
+    const Tensor q = evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
+    const int A = bin.num_actions();
+    for (size_t k = 0; k < live.size(); ++k) {
+      const float* row = q.data() + k * static_cast<size_t>(A);
+      int best = -1;
+      for (int a = 0; a < A; ++a)
+        if (masks[k][a] && (best < 0 || row[a] > row[best])) best = a;
+      envs[live[k]].step(best);
+    }
+  }
+  double sum = 0;
+  for (const auto& e : envs) sum += e.ratio();
+  return envs.empty() ? 0.0 : sum / static_cast<double>(envs.size());
+}
+
+void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop) {
+  Trainer(options, progress).run(stop);
+}
+
+}  // namespace grevit::bpp::agent

@@ -1,0 +1,56 @@
+// `grevit train`: discrete TAC training of a GREViT agent on generated block sequences.
+//
+// Files in the output folder:
+//   log.csv                   one row per log interval (step, losses, alpha, ratios, time)
+//   checkpoint.safetensors    networks, optimisers, random state, the running episodes
+//   replay-<step>.bin         the replay buffer the checkpoint refers to
+//   model.safetensors         the latest validated critic (what `grevit eval --model` reads)
+//   best_model.safetensors    the critic with the best validation ratio so far
+// Checkpoints are written atomically (temporary file, then rename), the replay file before the
+// checkpoint that names it, so a kill at any moment leaves a consistent checkpoint. --resume
+// continues from it: the log keeps its rows up to the checkpoint's step and goes on from there,
+// and the run reaches the same step count as an uninterrupted one.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <iosfwd>
+#include <string>
+
+#include "bpp/agent/agent.h"
+#include "bpp/agent/augmentation.h"
+#include "bpp/sequences.h"
+
+namespace grevit::bpp::agent {
+
+struct TrainOptions {
+  Bin bin{10, 10, 10};
+  std::string data = "random";  // random | cut1 | cut2 | mixed (each new sequence picks one)
+  int64_t steps = 100000;        // environment steps (placed blocks) in total
+  std::string out_dir;
+  uint64_t seed = 1;
+  bool resume = false;
+  int envs = 16;                  // environments stepped in lock-step (one batched actor pass)
+  int batch = 32;
+  double updates_per_step = 0.25; // gradient updates per environment step
+  int64_t warmup_steps = 2000;    // steps collected (uniformly random actions) before learning
+  int64_t replay_capacity = 100000;
+  int64_t log_every = 1000;
+  int64_t validate_every = 10000;
+  int validation_sequences = 50;  // fixed validation sequences (seed 900, below the test seeds)
+  int64_t checkpoint_every = 10000;
+  double progress_seconds = 15.0;
+  AugmentOptions augment;
+  AgentConfig agent;
+};
+
+// Runs (or resumes) training. Progress lines go to `progress`. Stops early, after writing a
+// checkpoint, when `stop` becomes true (e.g. on SIGINT). Throws std::runtime_error on bad files
+// or a checkpoint from another configuration (the message names the setting that differs).
+void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop = nullptr);
+
+// The greedy critic's mean packing ratio on `sequences` (validation and tests).
+double evaluate_greedy(const GREViTNetwork& critic, const Bin& bin, const std::vector<std::vector<Block>>& sequences,
+                       int num_orientations);
+
+}  // namespace grevit::bpp::agent

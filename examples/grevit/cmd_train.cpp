@@ -1,0 +1,132 @@
+// grevit train: discrete Tsallis actor-critic training of a GREViT agent (bpp/agent/trainer.h).
+#include <omp.h>
+
+#include <atomic>
+#include <csignal>
+#include <cstdlib>
+#include <iostream>
+
+#include "bpp/agent/trainer.h"
+#include "commands.h"
+#include "flags.h"
+
+namespace grevit::cli {
+
+namespace {
+
+std::atomic<bool> g_stop{false};
+extern "C" void on_interrupt(int) { g_stop.store(true); }
+
+double get_double(const Flags& flags, const std::string& name, double lo, double hi) {
+  const std::string text = flags.get(name);
+  char* end = nullptr;
+  const double v = std::strtod(text.c_str(), &end);
+  if (text.empty() || *end != '\0' || !(v >= lo && v <= hi))
+    throw UsageError("grevit train: --" + name + " '" + text + "': expected a number in [" + std::to_string(lo) +
+                     ", " + std::to_string(hi) + "]");
+  return v;
+}
+
+}  // namespace
+
+int cmd_train(const std::vector<std::string>& args) {
+  const bpp::agent::TrainOptions d;
+  const bpp::agent::AgentConfig a;
+  Flags flags(
+      "train",
+      "Trains a GREViT agent (GRE critic + actor, discrete Tsallis actor-critic, rotation/mirror and\n"
+      "extraction augmentation) on generated sequences. Writes DIR/log.csv, DIR/checkpoint.safetensors,\n"
+      "DIR/model.safetensors (latest validated critic) and DIR/best_model.safetensors. Ctrl-C writes a\n"
+      "checkpoint and stops; --resume continues from the checkpoint in DIR.",
+      {
+          {"bin", "X,Y,Z", "training bin", false, "10,10,10"},
+          {"data", "NAME", "random, cut1, cut2 or mixed", false, "random"},
+          {"steps", "N", "environment steps (placed blocks) in total", true, ""},
+          {"out", "DIR", "output folder", true, ""},
+          {"seed", "S", "random seed (sequences, exploration, initial weights)", false, "1"},
+          {"resume", "", "continue from DIR/checkpoint.safetensors (same settings required)", false, ""},
+          {"threads", "N", "OpenMP threads", false, "2"},
+          {"orientations", "6|2", "allowed orientations", false, "6"},
+          {"envs", "N", "environments stepped together", false, std::to_string(d.envs)},
+          {"batch", "N", "transitions per gradient update", false, std::to_string(d.batch)},
+          {"updates-per-step", "R", "gradient updates per environment step", false, "0.25"},
+          {"warmup", "N", "random-action steps before learning starts", false, std::to_string(d.warmup_steps)},
+          {"replay", "N", "replay buffer capacity (transitions)", false, std::to_string(d.replay_capacity)},
+          {"log-every", "N", "steps between log.csv rows", false, std::to_string(d.log_every)},
+          {"validate-every", "N", "steps between validations (writes model.safetensors)", false,
+           std::to_string(d.validate_every)},
+          {"validation-sequences", "N", "fixed validation sequences (seed 900)", false,
+           std::to_string(d.validation_sequences)},
+          {"checkpoint-every", "N", "steps between checkpoints", false, std::to_string(d.checkpoint_every)},
+          {"features", "N", "critic width", false, std::to_string(a.critic.features)},
+          {"heads", "N", "critic attention heads", false, std::to_string(a.critic.heads)},
+          {"layers", "N", "critic GRE layers", false, std::to_string(a.critic.layers)},
+          {"radius", "N", "GRE neighbourhood radius", false, std::to_string(a.critic.radius)},
+          {"mlp", "N", "critic MLP hidden width", false, std::to_string(a.critic.mlp_hidden)},
+          {"actor-features", "N", "actor width", false, std::to_string(a.actor.features)},
+          {"actor-layers", "N", "actor GRE layers", false, std::to_string(a.actor.layers)},
+          {"q", "Q", "Tsallis entropic index (1 = Shannon)", false, "2"},
+          {"alpha", "A", "entropy temperature", false, "0.01"},
+          {"gamma", "G", "discount", false, "1"},
+          {"tau", "T", "target critic Polyak rate", false, "0.005"},
+          {"lr", "LR", "critic learning rate", false, "0.0003"},
+          {"actor-lr", "LR", "actor learning rate", false, "0.0003"},
+          {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
+          {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
+      });
+  if (!flags.parse(args)) return 0;
+  bpp::agent::TrainOptions o;
+  o.bin = flags.get_bin("bin");
+  o.data = flags.get("data");
+  if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
+    throw UsageError("grevit train: --data '" + o.data + "': expected random, cut1, cut2 or mixed");
+  o.steps = flags.get_int("steps", 1, 1000000000L);
+  o.out_dir = flags.get("out");
+  o.seed = flags.get_u64("seed");
+  o.resume = flags.has("resume");
+  const long orient = flags.get_int("orientations", 2, 6);
+  if (orient != 2 && orient != 6) throw UsageError("grevit train: --orientations: expected 6 or 2");
+  o.envs = static_cast<int>(flags.get_int("envs", 1, 4096));
+  o.batch = static_cast<int>(flags.get_int("batch", 1, 65536));
+  o.updates_per_step = get_double(flags, "updates-per-step", 0, 64);
+  o.warmup_steps = flags.get_int("warmup", 0, 1000000000L);
+  o.replay_capacity = flags.get_int("replay", 1, 100000000L);
+  o.log_every = flags.get_int("log-every", 1, 1000000000L);
+  o.validate_every = flags.get_int("validate-every", 1, 1000000000L);
+  o.validation_sequences = static_cast<int>(flags.get_int("validation-sequences", 1, 100000));
+  o.checkpoint_every = flags.get_int("checkpoint-every", 1, 1000000000L);
+  o.augment.symmetries = !flags.has("no-symmetries");
+  o.augment.extraction_probability = get_double(flags, "extraction", 0, 1);
+  o.agent.num_orientations = static_cast<int>(orient);
+  auto& c = o.agent.critic;
+  c.features = static_cast<int>(flags.get_int("features", 1, 4096));
+  c.heads = static_cast<int>(flags.get_int("heads", 1, 64));
+  c.layers = static_cast<int>(flags.get_int("layers", 0, 64));
+  c.radius = static_cast<int>(flags.get_int("radius", 0, 16));
+  c.mlp_hidden = static_cast<int>(flags.get_int("mlp", 1, 16384));
+  if (c.features % c.heads != 0) throw UsageError("grevit train: --features must be a multiple of --heads");
+  c.patch_side = bpp::agent::patch_side_for(o.bin);
+  c.max_side = std::max(o.bin.X, o.bin.Y);
+  auto& ac = o.agent.actor;
+  ac.features = static_cast<int>(flags.get_int("actor-features", 2, 4096));
+  ac.layers = static_cast<int>(flags.get_int("actor-layers", 0, 64));
+  ac.heads = ac.features % 2 == 0 ? 2 : 1;
+  ac.mlp_hidden = 2 * ac.features;
+  ac.radius = c.radius;
+  ac.patch_side = c.patch_side;
+  ac.max_side = c.max_side;
+  o.agent.tsallis_q = static_cast<float>(get_double(flags, "q", 0.01, 100));
+  o.agent.alpha = static_cast<float>(get_double(flags, "alpha", 0, 100));
+  o.agent.gamma = static_cast<float>(get_double(flags, "gamma", 0, 1));
+  o.agent.tau = static_cast<float>(get_double(flags, "tau", 0, 1));
+  o.agent.critic_lr = static_cast<float>(get_double(flags, "lr", 0, 1));
+  o.agent.actor_lr = static_cast<float>(get_double(flags, "actor-lr", 0, 1));
+  omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
+
+  std::signal(SIGINT, on_interrupt);
+  std::signal(SIGTERM, on_interrupt);
+  bpp::agent::train(o, std::cout, &g_stop);
+  return 0;
+}
+
+}  // namespace grevit::cli
