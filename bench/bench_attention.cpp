@@ -15,6 +15,8 @@
 
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
+#include <new>
 #include <random>
 #include <string>
 #include <vector>
@@ -29,13 +31,30 @@ namespace k = grevit::nn::kernels;
 
 constexpr int kBatch = 384, kGrid = 10, kRadius = 1, kHeads = 4;
 
+// 64-byte aligned buffers, like grevit's tensor storage (rows then start on cache lines).
+template <class T>
+struct AlignedAllocator {
+  using value_type = T;
+  AlignedAllocator() = default;
+  template <class U>
+  AlignedAllocator(const AlignedAllocator<U>&) {}
+  T* allocate(size_t n) {
+    void* p = std::aligned_alloc(64, (n * sizeof(T) + 63) / 64 * 64);
+    if (!p) throw std::bad_alloc();
+    return static_cast<T*>(p);
+  }
+  void deallocate(T* p, size_t) { std::free(p); }
+  bool operator==(const AlignedAllocator&) const { return true; }
+};
+using Buffer = std::vector<float, AlignedAllocator<float>>;
+
 // One fused QKV buffer [B*N, 3d] (as the QKV projection produces it), outputs and gradients.
 struct CoreProblem {
   k::GridNeighbourhood g;
   k::AttentionShape s;
   int64_t d;
   float scale;
-  std::vector<float> qkv, out, lse, dout, dqkv;
+  Buffer qkv, out, lse, dout, dqkv;
 
   explicit CoreProblem(int64_t model_dim)
       : g(k::make_grid_neighbourhood(kGrid, kGrid, kRadius)),

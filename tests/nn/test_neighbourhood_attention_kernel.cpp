@@ -228,8 +228,14 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{7, 7, 1, 3, 3, 5, 1}, Case{10, 10, 1, 3, 4, 16, 0},
                       Case{10, 10, 1, 2, 4, 32, 8}, Case{10, 10, 2, 2, 2, 24, 0},
                       Case{10, 10, 2, 5, 4, 16, 2}, Case{3, 10, 1, 2, 2, 8, 0},
-                      Case{10, 10, 4, 2, 2, 16, 0},   // 81 keys: heap scratch path
-                      Case{6, 5, 0, 2, 2, 16, 0}),  // radius 0: attends to itself only
+                      Case{10, 10, 4, 2, 2, 16, 0},  // 81 keys: several 16-key chunks
+                      Case{6, 5, 0, 2, 2, 16, 0},    // radius 0: attends to itself only
+                      // every vector path: H dividing 16 (1, 8, 16) groups whole tokens per
+                      // chunk; H = 3, 5, 6 chunks straddle tokens; N * H not a multiple of 16
+                      Case{7, 7, 1, 2, 1, 32, 0}, Case{5, 3, 2, 2, 8, 16, 3},
+                      Case{3, 3, 1, 2, 16, 16, 0}, Case{7, 7, 1, 2, 3, 16, 0},
+                      Case{4, 5, 2, 2, 5, 32, 4}, Case{10, 10, 1, 2, 6, 64, 0},
+                      Case{9, 7, 1, 3, 4, 64, 1}),
     [](const ::testing::TestParamInfo<Case>& param_info) { return case_name(param_info.param); });
 
 // Forward sanity with a closed form: equal keys give a uniform average of the neighbours' values.
