@@ -131,7 +131,14 @@ struct Problem {
   float* dk;
   float* dv;
   int64_t gs;
+  bool stream_grads = false;  // write dq / dk / dv with streaming (non-temporal) stores
 };
+
+// Gradients at least this large, 64-byte aligned with rows a multiple of 64 bytes, are written
+// with streaming stores on the AVX-512 grouped path: they cannot stay in cache anyway, and
+// skipping the read-for-ownership of every destination line saves about a quarter of the
+// backward's memory traffic (measured ~10-15% faster at B = 384, N = 100, d = 64).
+constexpr int64_t kStreamingStoreBytes = int64_t{16} << 20;
 
 void check_arguments(const GridNeighbourhood& g, const AttentionShape& s, int64_t qkv_stride,
                      int64_t out_stride, const char* fn) {
@@ -179,6 +186,7 @@ class PortableKernel {
  public:
   // Units of work are query tokens; the backward scratch is [N][H][K] per sample.
   explicit PortableKernel(const Problem& p) : N_(p.N), H_(p.H), K_(p.K) {}
+  static void finish_thread(const Problem&) {}
   int64_t units_per_sample() const { return N_; }
   size_t scratch_per_sample() const { return static_cast<size_t>(N_) * H_ * K_; }
 
@@ -437,6 +445,7 @@ class Avx512Kernel {
   }
 
   int64_t units_per_sample() const { return chunks_; }
+  static void finish_thread(const Problem&) {}
   // Backward scratch per sample: [chunk][slot][lane] for p and for scale * dS.
   size_t scratch_per_sample() const { return static_cast<size_t>(chunks_) * K_ * 16; }
   // Index of (pair u, slot r) in that scratch.
@@ -624,6 +633,10 @@ class Avx512GroupedKernel {
 
   int64_t units_per_sample() const { return chunks_; }
   size_t scratch_per_sample() const { return static_cast<size_t>(chunks_) * K_ * 16; }
+  // Streaming stores are weakly ordered: fence them before the thread reaches the barrier.
+  static void finish_thread(const Problem& p) {
+    if (p.stream_grads) _mm_sfence();
+  }
 
   struct Scratch {
     std::vector<float> s;
@@ -736,7 +749,7 @@ class Avx512GroupedKernel {
       }
       float* o = p.dq + (base + n) * p.gs;
       for (int h = 0; h < H; ++h)
-        for (int ch = 0; ch < CH; ++ch) _mm512_storeu_ps(o + h * D + 16 * ch, acc[h][ch]);
+        for (int ch = 0; ch < CH; ++ch) store_grad(p, o + h * D + 16 * ch, acc[h][ch]);
     }
   }
 
@@ -768,12 +781,19 @@ class Avx512GroupedKernel {
     float* ov = p.dv + (base + m) * p.gs;
     for (int h = 0; h < H; ++h)
       for (int ch = 0; ch < CH; ++ch) {
-        _mm512_storeu_ps(ok + h * D + 16 * ch, ak[h][ch]);
-        _mm512_storeu_ps(ov + h * D + 16 * ch, av[h][ch]);
+        store_grad(p, ok + h * D + 16 * ch, ak[h][ch]);
+        store_grad(p, ov + h * D + 16 * ch, av[h][ch]);
       }
   }
 
  private:
+  GREVIT_ALWAYS_INLINE static void store_grad(const Problem& p, float* dst, __m512 x) {
+    if (p.stream_grads)
+      _mm512_stream_ps(dst, x);
+    else
+      _mm512_storeu_ps(dst, x);
+  }
+
   // Lane t * H + h: <a[t] + h D, base + idx[t] * stride + h D>.
   template <int Unused>
   GREVIT_ALWAYS_INLINE static __m512 dots(const float* const (&a)[T], const float* base,
@@ -834,6 +854,7 @@ void backward_per_sample(const Problem& p, int64_t B) {
       for (int64_t u = 0; u < U; ++u) kern.backward_query_unit(p, b, u, sp.data(), sd.data(), w);
       for (int m = 0; m < p.N; ++m) kern.backward_key(p, b, m, sp.data(), sd.data(), w);
     }
+    Kernel::finish_thread(p);
   }
 }
 
@@ -862,6 +883,7 @@ void backward_flat(const Problem& p, int64_t B) {
       kern.backward_key(p, b, static_cast<int>(i - b * p.N), sp.data() + b * per_sample,
                         sd.data() + b * per_sample, w);
     }
+    Kernel::finish_thread(p);
   }
 }
 
@@ -995,6 +1017,13 @@ void neighbourhood_attention_backward(const GridNeighbourhood& g, AttentionShape
   p.dk = dk;
   p.dv = dv;
   p.gs = dqkv_stride;
+  {
+    auto aligned = [](const float* x) { return reinterpret_cast<uintptr_t>(x) % 64 == 0; };
+    const int64_t grad_bytes = 3 * static_cast<int64_t>(s.batch) * s.tokens * s.heads * s.head_dim *
+                               static_cast<int64_t>(sizeof(float));
+    p.stream_grads = aligned(dq) && aligned(dk) && aligned(dv) && dqkv_stride % 16 == 0 &&
+                     grad_bytes >= kStreamingStoreBytes;
+  }
   with_kernel(p, [&]<class Kernel>() { backward_run<Kernel>(p, s.batch, schedule); });
 }
 

@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <memory>
 #include <ostream>
 #include <random>
 #include <stdexcept>
@@ -396,6 +397,32 @@ TEST(NeighbourhoodAttention, DeterministicAcrossRunsAndThreadCounts) {
   EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float)));
   EXPECT_EQ(0, std::memcmp(a.data(), c1.data(), a.size() * sizeof(float)));
   EXPECT_EQ(0, std::memcmp(a.data(), c3.data(), a.size() * sizeof(float)));
+}
+
+// Large, 64-byte aligned gradient buffers are written with streaming stores (see the kernel);
+// the values must be bit-identical to those of the regular stores used for a misaligned buffer.
+TEST(NeighbourhoodAttention, StreamingGradientStoresMatchRegularStores) {
+  const Case c{10, 10, 1, 224, 4, 16, 0};  // 3 * B * N * H * dh floats = 17.2 MB >= 16 MiB
+  const GridNeighbourhood g = make_grid_neighbourhood(c.X, c.Y, c.radius);
+  Buffers b(c, 9);
+  b.forward(g, false);
+  const size_t n = b.dqkv.size();
+  struct Free {
+    void operator()(float* x) const { std::free(x); }
+  };
+  std::unique_ptr<float, Free> block(
+      static_cast<float*>(std::aligned_alloc(64, (n + 16) * sizeof(float))));
+  ASSERT_TRUE(block);
+  auto run = [&](float* dst) {
+    std::fill(dst, dst + n, 0.0f);
+    neighbourhood_attention_backward(g, b.s, b.scale, b.q(), b.k(), b.v(), b.qkv_stride,
+                                     b.out.data(), b.dout.data(), b.out_stride, b.lse.data(), dst,
+                                     dst + b.w(), dst + 2 * b.w(), b.qkv_stride);
+    return std::vector<float>(dst, dst + n);
+  };
+  const std::vector<float> streamed = run(block.get());       // aligned: streaming stores
+  const std::vector<float> regular = run(block.get() + 1);    // misaligned: regular stores
+  EXPECT_EQ(0, std::memcmp(streamed.data(), regular.data(), n * sizeof(float)));
 }
 
 TEST(NeighbourhoodAttention, RejectsInconsistentArguments) {
