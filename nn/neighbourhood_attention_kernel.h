@@ -13,6 +13,14 @@
 //
 // Determinism: every output element is computed by one thread in a fixed order that does not
 // depend on the partition, so results are bit-identical between runs and across thread counts.
+//
+// Speed paths (chosen per call, same results up to float rounding, each tested against the dense
+// reference): with AVX-512 and head_dim 16, 32 or 64, a vector kernel handles 16 (query, head)
+// pairs per step (whole tokens when heads divides 16, e.g. 4 tokens x 4 heads); any other
+// head_dim, or a CPU without AVX-512, uses plain loops. OpenMP (static schedule) splits the
+// forward over (sample, chunk of queries) and the backward over samples (or, for batches smaller
+// than 4 x threads, over queries then keys). Large 64-byte aligned gradient buffers are written
+// with streaming stores. Scratch is allocated once per call per thread, never per token.
 #pragma once
 
 #include <cstdint>
