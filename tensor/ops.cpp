@@ -3,6 +3,7 @@
 #include <omp.h>
 
 #include <Eigen/Core>
+#include <unsupported/Eigen/SpecialFunctions>
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -176,16 +177,52 @@ constexpr float kInvSqrt2 = 0.70710678118654752f;
 constexpr float kInvSqrt2Pi = 0.39894228040143268f;
 }  // namespace
 
+namespace {
+
+// GELU runs over every MLP activation of the critic, so it goes through Eigen's vectorised erf
+// and exp (a rational approximation accurate to a few ulp) in cache-sized chunks, instead of
+// libm's scalar erff.
+constexpr int64_t kVectorChunk = 4096;
+using ArrayMap = Eigen::Map<Eigen::ArrayXf>;
+using ConstArrayMap = Eigen::Map<const Eigen::ArrayXf>;
+
+}  // namespace
+
 Tensor gelu(const Tensor& a) {
-  return unary(a, "gelu", [](float x) { return 0.5f * x * (1.0f + std::erf(x * kInvSqrt2)); });
+  check_cpu(a, "gelu");
+  Tensor out = Tensor::empty(a.shape());
+  const int64_t n = a.numel(), chunks = (n + kVectorChunk - 1) / kVectorChunk;
+  const float* x = a.data();
+  float* y = out.data();
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+  for (int64_t c = 0; c < chunks; ++c) {
+    const int64_t at = c * kVectorChunk, len = std::min(kVectorChunk, n - at);
+    ConstArrayMap v(x + at, len);
+    ArrayMap(y + at, len) = 0.5f * v * (1.0f + (v * kInvSqrt2).erf());
+  }
+  return out;
 }
 
 Tensor gelu_backward(const Tensor& x, const Tensor& grad) {
-  return binary(x, grad, "gelu_backward", [](float v, float g) {
-    const float cdf = 0.5f * (1.0f + std::erf(v * kInvSqrt2));
-    const float pdf = kInvSqrt2Pi * std::exp(-0.5f * v * v);
-    return g * (cdf + v * pdf);
-  });
+  check_cpu(x, "gelu_backward");
+  check_cpu(grad, "gelu_backward");
+  if (x.shape() != grad.shape())
+    throw ShapeError("gelu_backward: shapes " + shape_string(x.shape()) + " and " + shape_string(grad.shape()) +
+                     " differ");
+  Tensor out = Tensor::empty(x.shape());
+  const int64_t n = x.numel(), chunks = (n + kVectorChunk - 1) / kVectorChunk;
+  const float* px = x.data();
+  const float* pg = grad.data();
+  float* py = out.data();
+#pragma omp parallel for schedule(static) if (n > kParallelGrain)
+  for (int64_t c = 0; c < chunks; ++c) {
+    const int64_t at = c * kVectorChunk, len = std::min(kVectorChunk, n - at);
+    ConstArrayMap v(px + at, len), g(pg + at, len);
+    const Eigen::ArrayXf cdf = 0.5f * (1.0f + (v * kInvSqrt2).erf());
+    const Eigen::ArrayXf pdf = kInvSqrt2Pi * (-0.5f * v.square()).exp();
+    ArrayMap(py + at, len) = g * (cdf + v * pdf);
+  }
+  return out;
 }
 
 Tensor relu_backward(const Tensor& x, const Tensor& grad) {
@@ -480,9 +517,12 @@ Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
 
 namespace {
 
-// Rows per block in linear(): an output block of a few hundred rows stays in L2 while its
-// bias is added, instead of a second pass over the whole output.
-constexpr int64_t kLinearRowBlock = 256;
+// Rows per block in linear(): a block's input and output (about 512 KiB) stay in L2, and the
+// weights are packed once per block, so a block is as tall as that budget allows.
+int64_t linear_row_block(int64_t in, int64_t out) {
+  const int64_t rows = (int64_t{128} << 10) / std::max<int64_t>(std::max(in, out), 1);
+  return std::clamp<int64_t>(rows / 16 * 16, 256, 4096);
+}
 
 void check_linear(const Tensor& x, const Tensor& w, const Tensor& b, const char* op) {
   check_cpu(x, op);
@@ -503,7 +543,7 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
   Shape out_shape = x.shape();
   out_shape.back() = N;
   Tensor out = Tensor::empty(out_shape);
-  const int64_t blocks = (M + kLinearRowBlock - 1) / kLinearRowBlock;
+  const int64_t row_block = linear_row_block(K, N), blocks = (M + row_block - 1) / row_block;
   const float* px = x.data();
   const float* pw = weight.data();
   const float* pb = bias.defined() ? bias.data() : nullptr;
@@ -511,10 +551,15 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
   ConstMapMatrix W(pw, N, K);
 #pragma omp parallel for schedule(static) if (blocks > 1)
   for (int64_t blk = 0; blk < blocks; ++blk) {
-    const int64_t r0 = blk * kLinearRowBlock, rows = std::min(kLinearRowBlock, M - r0);
+    const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
     MutMapMatrix Y(py + r0 * N, rows, N);
-    Y.noalias() = ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
-    if (pb) Y.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(pb, N);
+    // Starting from the bias and accumulating replaces both the GEMM's zero fill and a bias pass.
+    if (pb) {
+      Y.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(pb, N);
+      Y.noalias() += ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
+    } else {
+      Y.noalias() = ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
+    }
   }
   return out;
 }
@@ -530,10 +575,10 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
   if (need_dx) {
     g.dx = Tensor::empty(x.shape());
     float* pdx = g.dx.data();
-    const int64_t blocks = (M + kLinearRowBlock - 1) / kLinearRowBlock;
+    const int64_t row_block = linear_row_block(K, N), blocks = (M + row_block - 1) / row_block;
 #pragma omp parallel for schedule(static) if (blocks > 1)
     for (int64_t blk = 0; blk < blocks; ++blk) {
-      const int64_t r0 = blk * kLinearRowBlock, rows = std::min(kLinearRowBlock, M - r0);
+      const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
       MutMapMatrix(pdx + r0 * K, rows, K).noalias() = ConstMapMatrix(pg + r0 * N, rows, N) * W;
     }
   }
@@ -578,10 +623,13 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
 #pragma omp parallel for schedule(static) if (x.numel() > kParallelGrain)
   for (int64_t i = 0; i < rows; ++i) {
     const float* xr = px + i * D;
+    // omp simd: lets the compiler vectorise the reductions (a fixed order, so still deterministic).
     float m = 0.0f;
+#pragma omp simd reduction(+ : m)
     for (int64_t j = 0; j < D; ++j) m += xr[j];
     m /= static_cast<float>(D);
     float v = 0.0f;
+#pragma omp simd reduction(+ : v)
     for (int64_t j = 0; j < D; ++j) v += (xr[j] - m) * (xr[j] - m);
     v /= static_cast<float>(D);
     const float rs = 1.0f / std::sqrt(v + eps);
@@ -616,6 +664,7 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
       const float m = pm[i], rs = ps[i];
       // dx = rs * (g*gamma - mean(g*gamma) - xhat * mean(g*gamma*xhat))
       float s1 = 0.0f, s2 = 0.0f;
+#pragma omp simd reduction(+ : s1, s2)
       for (int64_t j = 0; j < D; ++j) {
         const float xhat = (xr[j] - m) * rs;
         const float gg = gr[j] * pgm[j];

@@ -11,9 +11,9 @@ namespace grevit::tensor {
 
 namespace {
 
-// Caching allocator: freed buffers are kept in a free list per exact size and handed out again.
-// Training repeats its shapes every step, so exact sizes hit almost always; a cap on the cached
-// bytes keeps a program that changes shapes from growing without bound.
+// Caching allocator: freed buffers are kept in a free list per size class and handed out again.
+// Training repeats its shapes every step, so sizes hit almost always; a cap on the cached bytes
+// keeps a program that changes shapes from growing without bound.
 class BufferCache {
  public:
   static BufferCache& instance() {
@@ -65,11 +65,18 @@ class BufferCache {
   }
 
  private:
-  static constexpr int64_t kMaxCachedBytes = int64_t{6} << 30;
+  static constexpr int64_t kMaxCachedBytes = int64_t{1} << 30;
+  // Size classes: a request is rounded up to one of eight steps per power of two (at most 12.5%
+  // waste), so tensors whose sizes vary a little from step to step (a batch with another number
+  // of rows) still reuse each other's buffers instead of filling the cache with exact sizes.
   static size_t byte_size(int64_t size) {
-    // aligned_alloc wants a multiple of the alignment; an empty tensor still gets a buffer.
     size_t bytes = static_cast<size_t>(std::max<int64_t>(size, 1)) * sizeof(float);
-    return (bytes + 63) / 64 * 64;
+    bytes = (bytes + 63) / 64 * 64;  // aligned_alloc wants a multiple of the alignment
+    if (bytes <= 4096) return bytes;
+    size_t top = 1;
+    while (top * 2 <= bytes) top *= 2;
+    const size_t step = top / 8;
+    return (bytes + step - 1) / step * step;
   }
   std::mutex mutex_;
   std::map<size_t, std::vector<float*>> free_;

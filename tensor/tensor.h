@@ -5,7 +5,7 @@
 //   contiguous: reshape, and a range of the leading dimension (`rows`). Everything else
 //   (transpose, slice of an inner dimension) copies. Kernels then never deal with strides, which
 //   keeps them short and fast; the copies are cheap at this project's sizes.
-// - Buffers come from a caching allocator keyed by size (storage.cpp). RL training repeats the
+// - Buffers come from a caching allocator keyed by size class (tensor.cpp). RL training repeats the
 //   same shapes every step, so after the first step no large allocation touches the OS again.
 // - A Device tag sits on every buffer: the seam for a later CUDA backend. Today only CPU exists,
 //   and ops check it (ops.cpp) so a future device cannot reach a CPU kernel by accident.

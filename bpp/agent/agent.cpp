@@ -57,6 +57,7 @@ std::map<std::string, std::string> AgentConfig::to_metadata() const {
   m["actor_lr"] = float_text(actor_lr);
   m["grad_clip"] = float_text(grad_clip);
   m["entropy_in_target"] = std::to_string(entropy_in_target ? 1 : 0);
+  m["actor_update_every"] = std::to_string(actor_update_every);
   return m;
 }
 
@@ -73,6 +74,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   c.actor_lr = parse_float(m, "actor_lr", origin);
   c.grad_clip = parse_float(m, "grad_clip", origin);
   c.entropy_in_target = parse_float(m, "entropy_in_target", origin) != 0.0f;
+  c.actor_update_every = static_cast<int>(parse_float(m, "actor_update_every", origin));
   return c;
 }
 
@@ -139,6 +141,9 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
     data.push_back(std::move(g));
   }
 
+  // The optimiser's step count is checkpointed, so the actor schedule survives a resume.
+  const bool update_actor = critic_opt_->steps() % std::max(1, config_.actor_update_every) == 0;
+
   // ---- Critic: y = r + gamma (1 - done) V(s'), V exact over the feasible set of s'.
   critic_->zero_grad();
   for (GroupData& g : data) {
@@ -187,22 +192,24 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
 
   // ---- Actor: minimise sum_a pi_a (alpha ln_q pi_a - Q(s, a)) against the updated critic.
   actor_->zero_grad();
-  for (GroupData& g : data) {
-    const int B = static_cast<int>(g.items.size());
-    const Bin bin = g.items[0]->state.bin;
-    const Tensor q_all = evaluate_all_actions(*critic_, g.states, g.blocks, g.mask_ptrs, 0.0f);
-    PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.actor.patch_side);
-    add_feasible_orientations(patches, g.mask_ptrs);
-    Variable logits = pairs_to_actions(actor_->forward(patches), patches.pairs, B, 0.0f);
-    rl::ActorLoss a = rl::tsallis_actor_loss_full(logits, q_all, mask_tensor(g.mask_ptrs, bin.num_actions()),
-                                                  config_.alpha, config_.tsallis_q);
-    Variable loss = ag::mul_scalar(a.loss, static_cast<float>(B) / total);
-    loss.backward();
-    stats.actor_loss += loss.value().item();
-    stats.entropy += a.mean_entropy * static_cast<float>(B) / total;
+  if (update_actor) {
+    for (GroupData& g : data) {
+      const int B = static_cast<int>(g.items.size());
+      const Bin bin = g.items[0]->state.bin;
+      const Tensor q_all = evaluate_all_actions(*critic_, g.states, g.blocks, g.mask_ptrs, 0.0f);
+      PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.actor.patch_side);
+      add_feasible_orientations(patches, g.mask_ptrs);
+      Variable logits = pairs_to_actions(actor_->forward(patches), patches.pairs, B, 0.0f);
+      rl::ActorLoss a = rl::tsallis_actor_loss_full(logits, q_all, mask_tensor(g.mask_ptrs, bin.num_actions()),
+                                                    config_.alpha, config_.tsallis_q);
+      Variable loss = ag::mul_scalar(a.loss, static_cast<float>(B) / total);
+      loss.backward();
+      stats.actor_loss += loss.value().item();
+      stats.entropy += a.mean_entropy * static_cast<float>(B) / total;
+    }
+    nn::clip_grad_norm(actor_->parameters(), config_.grad_clip);
+    actor_opt_->step();
   }
-  nn::clip_grad_norm(actor_->parameters(), config_.grad_clip);
-  actor_opt_->step();
 
   critic_target_->polyak_update_from(*critic_, config_.tau);
   return stats;

@@ -33,6 +33,9 @@ struct AgentConfig {
   float critic_lr = 3e-4f;
   float actor_lr = 3e-4f;
   float grad_clip = 1.0f;
+  // The actor (and its extra critic pass) is updated on every k-th critic update (a delayed
+  // policy update, as TD3 does): most of an update's time is these all-orientation passes.
+  int actor_update_every = 1;
   // Leave the entropy bonus out of the critic target (REFERENCE §5 pitfall: with it, Q can exceed
   // the packing ratio it is meant to predict).
   bool entropy_in_target = false;

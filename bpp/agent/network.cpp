@@ -1,5 +1,6 @@
 #include "bpp/agent/network.h"
 
+#include <algorithm>
 #include <cstring>
 #include <stdexcept>
 
@@ -62,6 +63,9 @@ GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : co
                                                                                  config.radius, rng)));
   final_norm_ = register_module("final_norm", std::make_shared<nn::LayerNorm>(d));
   head_ = register_module("head", std::make_shared<nn::Linear>(d, 1, rng));
+  // A zero head: every output starts at 0 (Q = 0, uniform actor) instead of a random value per
+  // token of about the size of the packing ratios the critic must learn to tell apart.
+  for (Variable p : head_->parameters()) std::fill_n(p.value().data(), p.value().numel(), 0.0f);
 }
 
 namespace {

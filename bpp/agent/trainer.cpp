@@ -14,6 +14,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "bpp/heuristics.h"
 #include "nn/safetensors.h"
 #include "rl/replay_buffer.h"
 #include "rl/tsallis.h"
@@ -34,6 +35,7 @@ const char* kLogHeader =
 struct Episode {
   Environment env;
   std::vector<int> actions;
+  std::unique_ptr<PlacementPolicy> warmup;  // the warm-up heuristic (null for random warm-up)
 };
 
 std::string join_blocks(const std::vector<Block>& seq) {
@@ -85,6 +87,7 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o) {
   m["batch"] = std::to_string(o.batch);
   m["updates_per_step"] = std::to_string(o.updates_per_step);
   m["warmup_steps"] = std::to_string(o.warmup_steps);
+  m["warmup_policy"] = o.warmup_policy;
   m["replay_capacity"] = std::to_string(o.replay_capacity);
   m["augment.symmetries"] = std::to_string(o.augment.symmetries ? 1 : 0);
   m["augment.extraction_probability"] = std::to_string(o.augment.extraction_probability);
@@ -104,6 +107,7 @@ class Trainer {
         o.replay_capacity < o.batch)
       throw std::invalid_argument("train: envs, batch and steps must be >= 1, updates-per-step and warmup >= 0, "
                                   "replay capacity >= batch");
+    if (o.warmup_policy != "random") (void)make_heuristic(o.warmup_policy);  // throws InputError listing names
     if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
       throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
     validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
@@ -175,7 +179,7 @@ class Trainer {
   void start_fresh() {
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
-      Episode e{Environment(o_.bin, o_.agent.num_orientations), {}};
+      Episode e = make_episode();
       start_episode(e);
       episodes_list_.push_back(std::move(e));
     }
@@ -187,12 +191,27 @@ class Trainer {
     next_checkpoint_ = o_.checkpoint_every;
   }
 
+  Episode make_episode() const {
+    Episode e{Environment(o_.bin, o_.agent.num_orientations), {}, nullptr};
+    if (o_.warmup_policy != "random") e.warmup = make_heuristic(o_.warmup_policy);
+    return e;
+  }
+
   void start_episode(Episode& e) {
     // A sequence whose first block cannot be placed at all gives no transition: draw again.
     do {
       e.env.reset(new_sequence());
     } while (e.env.done());
     e.actions.clear();
+    if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
+  }
+
+  // Steps an episode and tells its warm-up heuristic (stateful heuristics track placements).
+  double step_episode(Episode& e, int action) {
+    const double reward = e.env.step(action);
+    e.actions.push_back(action);
+    if (e.warmup) e.warmup->observe(e.env.state(), e.env.placements().back());
+    return reward;
   }
 
   void act() {
@@ -205,7 +224,10 @@ class Trainer {
       masks.push_back(e.env.mask().data());
     }
     std::vector<int64_t> actions;
-    if (step_ < o_.warmup_steps) {
+    if (step_ < o_.warmup_steps && o_.warmup_policy != "random") {
+      for (auto& e : episodes_list_)
+        actions.push_back(e.warmup->choose(e.env.state(), e.env.current_block(), e.env.mask().data()));
+    } else if (step_ < o_.warmup_steps) {
       for (auto& e : episodes_list_) {
         const auto& m = e.env.mask();
         std::vector<int> feasible;
@@ -224,8 +246,7 @@ class Trainer {
       encode(e.env.state(), e.env.current_block(), obs.data());
       for (int a = 0; a < A; ++a) mask[static_cast<size_t>(a)] = e.env.mask()[static_cast<size_t>(a)];
       const int action = static_cast<int>(actions[i]);
-      const float reward = static_cast<float>(e.env.step(action));
-      e.actions.push_back(action);
+      const float reward = static_cast<float>(step_episode(e, action));
       const bool done = e.env.done();
       const Block next_block = e.env.step_index() < e.env.sequence().size() ? e.env.current_block() : Block{};
       encode(e.env.state(), next_block, next_obs.data());
@@ -420,12 +441,10 @@ class Trainer {
     }
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
-      Episode e{Environment(o_.bin, o_.agent.num_orientations), {}};
+      Episode e = make_episode();
       e.env.reset(split_blocks(get("episode." + std::to_string(i) + ".sequence"), path));
-      for (int a : split_ints(get("episode." + std::to_string(i) + ".actions"))) {
-        e.env.step(a);
-        e.actions.push_back(a);
-      }
+      if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
+      for (int a : split_ints(get("episode." + std::to_string(i) + ".actions"))) step_episode(e, a);
       episodes_list_.push_back(std::move(e));
     }
     truncate_log();

@@ -33,7 +33,10 @@ struct TrainOptions {
   int envs = 16;                  // environments stepped in lock-step (one batched actor pass)
   int batch = 32;
   double updates_per_step = 0.25; // gradient updates per environment step
-  int64_t warmup_steps = 2000;    // steps collected (uniformly random actions) before learning
+  int64_t warmup_steps = 2000;    // steps collected before learning starts, acting with:
+  // "random" (uniform over feasible actions) or a heuristic name (cp, ep, ems, hm, dbl): the
+  // replay then starts with sensible packings, which the critic evaluates and improves on.
+  std::string warmup_policy = "random";
   int64_t replay_capacity = 100000;
   int64_t log_every = 1000;
   int64_t validate_every = 10000;

@@ -50,7 +50,8 @@ int cmd_train(const std::vector<std::string>& args) {
           {"envs", "N", "environments stepped together", false, std::to_string(d.envs)},
           {"batch", "N", "transitions per gradient update", false, std::to_string(d.batch)},
           {"updates-per-step", "R", "gradient updates per environment step", false, "0.25"},
-          {"warmup", "N", "random-action steps before learning starts", false, std::to_string(d.warmup_steps)},
+          {"warmup", "N", "steps collected before learning starts", false, std::to_string(d.warmup_steps)},
+          {"warmup-policy", "NAME", "warm-up actions: random, or a heuristic (cp, ep, ems, hm, dbl)", false, "random"},
           {"replay", "N", "replay buffer capacity (transitions)", false, std::to_string(d.replay_capacity)},
           {"log-every", "N", "steps between log.csv rows", false, std::to_string(d.log_every)},
           {"validate-every", "N", "steps between validations (writes model.safetensors)", false,
@@ -71,6 +72,7 @@ int cmd_train(const std::vector<std::string>& args) {
           {"tau", "T", "target critic Polyak rate", false, "0.005"},
           {"lr", "LR", "critic learning rate", false, "0.0003"},
           {"actor-lr", "LR", "actor learning rate", false, "0.0003"},
+          {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
           {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
       });
@@ -90,6 +92,7 @@ int cmd_train(const std::vector<std::string>& args) {
   o.batch = static_cast<int>(flags.get_int("batch", 1, 65536));
   o.updates_per_step = get_double(flags, "updates-per-step", 0, 64);
   o.warmup_steps = flags.get_int("warmup", 0, 1000000000L);
+  o.warmup_policy = flags.get("warmup-policy");
   o.replay_capacity = flags.get_int("replay", 1, 100000000L);
   o.log_every = flags.get_int("log-every", 1, 1000000000L);
   o.validate_every = flags.get_int("validate-every", 1, 1000000000L);
@@ -121,6 +124,7 @@ int cmd_train(const std::vector<std::string>& args) {
   o.agent.tau = static_cast<float>(get_double(flags, "tau", 0, 1));
   o.agent.critic_lr = static_cast<float>(get_double(flags, "lr", 0, 1));
   o.agent.actor_lr = static_cast<float>(get_double(flags, "actor-lr", 0, 1));
+  o.agent.actor_update_every = static_cast<int>(flags.get_int("actor-every", 1, 1000));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 
   std::signal(SIGINT, on_interrupt);
