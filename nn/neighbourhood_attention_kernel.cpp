@@ -357,12 +357,9 @@ GREVIT_ALWAYS_INLINE __m512 log_ps(__m512 x) {
   return _mm512_fmadd_ps(e, _mm512_set1_ps(0.693147180559945309f), y);
 }
 
-// Lane i of the result = the sum of the 16 lanes of v[i], in a fixed order.
-GREVIT_ALWAYS_INLINE __m512 reduce16(const __m512 (&v)[16]) {
-  __m512 s2[8];
-  for (int i = 0; i < 8; ++i)  // lanes of v[2i] and v[2i+1] interleaved, half summed
-    s2[i] = _mm512_add_ps(_mm512_unpacklo_ps(v[2 * i], v[2 * i + 1]),
-                          _mm512_unpackhi_ps(v[2 * i], v[2 * i + 1]));
+// Levels 2-4 of reduce16: s2[i] holds, per 128-bit lane, half sums of v[2i] and v[2i+1]
+// interleaved; returns the register whose lane i is the full sum of v[i].
+GREVIT_ALWAYS_INLINE __m512 reduce16_from_pairs(const __m512 (&s2)[8]) {
   __m512 s4[4];
   for (int i = 0; i < 4; ++i) {  // each 128-bit lane: quarter sums of v[4i .. 4i+3]
     const __m512d a = _mm512_castps_pd(s2[2 * i]), b = _mm512_castps_pd(s2[2 * i + 1]);
@@ -375,6 +372,15 @@ GREVIT_ALWAYS_INLINE __m512 reduce16(const __m512 (&v)[16]) {
                           _mm512_shuffle_f32x4(s4[2 * i], s4[2 * i + 1], _MM_SHUFFLE(3, 1, 3, 1)));
   return _mm512_add_ps(_mm512_shuffle_f32x4(s8[0], s8[1], _MM_SHUFFLE(2, 0, 2, 0)),
                        _mm512_shuffle_f32x4(s8[0], s8[1], _MM_SHUFFLE(3, 1, 3, 1)));
+}
+
+// Lane i of the result = the sum of the 16 lanes of v[i], in a fixed order.
+GREVIT_ALWAYS_INLINE __m512 reduce16(const __m512 (&v)[16]) {
+  __m512 s2[8];
+  for (int i = 0; i < 8; ++i)  // lanes of v[2i] and v[2i+1] interleaved, half summed
+    s2[i] = _mm512_add_ps(_mm512_unpacklo_ps(v[2 * i], v[2 * i + 1]),
+                          _mm512_unpackhi_ps(v[2 * i], v[2 * i + 1]));
+  return reduce16_from_pairs(s2);
 }
 
 inline __mmask16 first_lanes(int r) {
@@ -657,9 +663,15 @@ class Avx512GroupedKernel {
     const __m512 ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
     float* s = w.s.data();
     __m512 mx = ninf;
+    [[maybe_unused]] Unpacked qu;
+    if constexpr (CH == 1) unpack(qr, qu);
     for (int j = 0; j < slots; ++j) {
       const int32_t* kj = kidx_.data() + (ci * K_ + j) * T;
-      __m512 x = _mm512_mul_ps(dots<0>(qr, k, kj, p.qs), scale);
+      __m512 x;
+      if constexpr (CH == 1)
+        x = _mm512_mul_ps(dots_unpacked(qu, k, kj, p.qs), scale);
+      else
+        x = _mm512_mul_ps(dots<0>(qr, k, kj, p.qs), scale);
       x = _mm512_mask_mov_ps(ninf, mask_[static_cast<size_t>(ci * K_ + j)], x);
       _mm512_storeu_ps(s + 16 * j, x);
       mx = _mm512_max_ps(mx, x);
@@ -722,10 +734,21 @@ class Avx512GroupedKernel {
     const __m512 lse = _mm512_maskz_loadu_ps(first_lanes(nt * H), p.lse + (base + t0) * H);
     float* P = sp + ci * K_ * 16;
     float* S = sd + ci * K_ * 16;
+    [[maybe_unused]] Unpacked qu, gu;
+    if constexpr (CH == 1) {
+      unpack(qr, qu);
+      unpack(gr, gu);
+    }
     for (int j = 0; j < slots; ++j) {
       const int32_t* kj = kidx_.data() + (ci * K_ + j) * T;
-      const __m512 x = _mm512_fmsub_ps(dots<0>(qr, k, kj, p.qs), scale, lse);
-      const __m512 dp = dots<0>(gr, v, kj, p.qs);
+      __m512 x, dp;
+      if constexpr (CH == 1) {
+        x = _mm512_fmsub_ps(dots_unpacked(qu, k, kj, p.qs), scale, lse);
+        dp = dots_unpacked(gu, v, kj, p.qs);
+      } else {
+        x = _mm512_fmsub_ps(dots<0>(qr, k, kj, p.qs), scale, lse);
+        dp = dots<0>(gr, v, kj, p.qs);
+      }
       const __m512 pv = _mm512_maskz_mov_ps(mask_[static_cast<size_t>(ci * K_ + j)], exp_ps(x));
       _mm512_storeu_ps(P + 16 * j, pv);
       _mm512_storeu_ps(S + 16 * j,
@@ -792,6 +815,37 @@ class Avx512GroupedKernel {
       _mm512_stream_ps(dst, x);
     else
       _mm512_storeu_ps(dst, x);
+  }
+
+  // For head_dim 16 the fixed side of the 9 (or 25) slot dot products of a chunk is unpacked
+  // once: the first reduction level then costs one mul + one fma per lane pair instead of two
+  // muls + one add (the 512-bit FP port is this kernel's bottleneck).
+  struct Unpacked {
+    __m512 lo[8], hi[8];
+  };
+  GREVIT_ALWAYS_INLINE static void unpack(const float* const (&a)[T], Unpacked& u) {
+    for (int i = 0; i < 8; ++i) {
+      const int l0 = 2 * i, l1 = 2 * i + 1;
+      const __m512 x0 = _mm512_loadu_ps(a[l0 / H] + (l0 % H) * D);
+      const __m512 x1 = _mm512_loadu_ps(a[l1 / H] + (l1 % H) * D);
+      u.lo[i] = _mm512_unpacklo_ps(x0, x1);
+      u.hi[i] = _mm512_unpackhi_ps(x0, x1);
+    }
+  }
+  // As dots() for CH == 1 with the a side unpacked.
+  GREVIT_ALWAYS_INLINE static __m512 dots_unpacked(const Unpacked& u, const float* base,
+                                                   const int32_t* idx, int64_t stride) {
+    const float* r[T];
+    for (int t = 0; t < T; ++t) r[t] = base + idx[t] * stride;
+    __m512 s2[8];
+    for (int i = 0; i < 8; ++i) {
+      const int l0 = 2 * i, l1 = 2 * i + 1;
+      const __m512 y0 = _mm512_loadu_ps(r[l0 / H] + (l0 % H) * D);
+      const __m512 y1 = _mm512_loadu_ps(r[l1 / H] + (l1 % H) * D);
+      s2[i] = _mm512_fmadd_ps(u.hi[i], _mm512_unpackhi_ps(y0, y1),
+                              _mm512_mul_ps(u.lo[i], _mm512_unpacklo_ps(y0, y1)));
+    }
+    return reduce16_from_pairs(s2);
   }
 
   // Lane t * H + h: <a[t] + h D, base + idx[t] * stride + h D>.
