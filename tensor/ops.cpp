@@ -482,6 +482,27 @@ void gemm(const float* A, const float* B, float* C, int64_t M, int64_t N, int64_
     c.noalias() = ConstMapMatrix(A, K, M).transpose() * ConstMapMatrix(B, N, K).transpose();
 }
 
+// One product split into row blocks across our own threads. Every Eigen product in this file
+// runs inside an OpenMP region of ours, where Eigen stays single-threaded: its own threaded GEMM
+// synchronises by spinning, which collapses when the machine is oversubscribed, and fixed row
+// blocks keep results independent of the thread count.
+void gemm_rows_parallel(const float* A, const float* B, float* C, int64_t M, int64_t N, int64_t K, bool ta, bool tb) {
+  const int64_t row_block = 512, blocks = (M + row_block - 1) / row_block;
+#pragma omp parallel for schedule(static)
+  for (int64_t blk = 0; blk < blocks; ++blk) {
+    const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
+    MutMapMatrix c(C + r0 * N, rows, N);
+    if (!ta && !tb)
+      c.noalias() = ConstMapMatrix(A + r0 * K, rows, K) * ConstMapMatrix(B, K, N);
+    else if (!ta && tb)
+      c.noalias() = ConstMapMatrix(A + r0 * K, rows, K) * ConstMapMatrix(B, N, K).transpose();
+    else if (ta && !tb)
+      c.noalias() = ConstMapMatrix(A, K, M).middleCols(r0, rows).transpose() * ConstMapMatrix(B, K, N);
+    else
+      c.noalias() = ConstMapMatrix(A, K, M).middleCols(r0, rows).transpose() * ConstMapMatrix(B, N, K).transpose();
+  }
+}
+
 }  // namespace
 
 Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
@@ -497,20 +518,19 @@ Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
                      shape_string(b.shape()) + (trans_b ? "^T" : "") + " do not match");
   if (!batched) {
     Tensor out = Tensor::empty({M, N});
-    gemm(a.data(), b.data(), out.data(), M, N, Ka, trans_a, trans_b);
+    gemm_rows_parallel(a.data(), b.data(), out.data(), M, N, Ka, trans_a, trans_b);
     return out;
   }
   const int64_t B = a.dim(0);
   Tensor out = Tensor::empty({B, M, N});
   const int64_t sa = M * Ka, sb = b.ndim() == 3 ? Kb * N : 0, so = M * N;
-  // Many small products: one per thread. Few large ones: let Eigen thread each product.
-  if (B >= omp_get_max_threads() && so < (int64_t{1} << 16)) {
+  if (B >= omp_get_max_threads()) {
 #pragma omp parallel for schedule(static)
     for (int64_t i = 0; i < B; ++i)
       gemm(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
   } else {
     for (int64_t i = 0; i < B; ++i)
-      gemm(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
+      gemm_rows_parallel(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
   }
   return out;
 }
@@ -549,7 +569,7 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
   const float* pb = bias.defined() ? bias.data() : nullptr;
   float* py = out.data();
   ConstMapMatrix W(pw, N, K);
-#pragma omp parallel for schedule(static) if (blocks > 1)
+#pragma omp parallel for schedule(static)
   for (int64_t blk = 0; blk < blocks; ++blk) {
     const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
     MutMapMatrix Y(py + r0 * N, rows, N);
@@ -576,7 +596,7 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
     g.dx = Tensor::empty(x.shape());
     float* pdx = g.dx.data();
     const int64_t row_block = linear_row_block(K, N), blocks = (M + row_block - 1) / row_block;
-#pragma omp parallel for schedule(static) if (blocks > 1)
+#pragma omp parallel for schedule(static)
     for (int64_t blk = 0; blk < blocks; ++blk) {
       const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
       MutMapMatrix(pdx + r0 * K, rows, K).noalias() = ConstMapMatrix(pg + r0 * N, rows, N) * W;
@@ -587,7 +607,7 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
   const int64_t chunk = 2048, chunks = (M + chunk - 1) / chunk;
   std::vector<RowMatrix> partial_w(static_cast<size_t>(chunks));
   std::vector<Eigen::RowVectorXf> partial_b(static_cast<size_t>(has_bias ? chunks : 0));
-#pragma omp parallel for schedule(static) if (chunks > 1)
+#pragma omp parallel for schedule(static)
   for (int64_t c = 0; c < chunks; ++c) {
     const int64_t r0 = c * chunk, rows = std::min(chunk, M - r0);
     ConstMapMatrix G(pg + r0 * N, rows, N);

@@ -13,7 +13,9 @@ foreach(layer tensor autograd nn rl bpp agent)
     target_link_libraries(test_${layer} PRIVATE ${layer_target_${layer}} GTest::gtest_main grevit_build_flags)
     target_compile_definitions(test_${layer} PRIVATE
       GREVIT_SOURCE_DIR="${PROJECT_SOURCE_DIR}" GREVIT_BINARY_DIR="${PROJECT_BINARY_DIR}")
-    gtest_discover_tests(test_${layer} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+    # One thread per test process: ctest runs two tests at once on this 2-core machine, and
+    # oversubscribed OpenMP threads spin against each other.
+    gtest_discover_tests(test_${layer} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900 ENVIRONMENT OMP_NUM_THREADS=1)
   endif()
 endforeach()
 add_subdirectory(package)

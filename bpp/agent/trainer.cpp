@@ -153,8 +153,8 @@ class Trainer {
       }
     }
     elapsed_s_ = elapsed();
-    validate();
-    write_log_row();
+    if (last_logged_step_ != step_) write_log_row();
+    validate();  // the final model
     save_checkpoint();
     print_progress(elapsed(), elapsed_before);
     progress_ << "done: " << step_ << " steps, " << episodes_ << " episodes, " << updates_ << " updates, best validation "
@@ -332,6 +332,7 @@ class Trainer {
     if (!log) throw std::runtime_error(log_path() + ": write failed");
     sum_ = {};
     sum_count_ = 0;
+    last_logged_step_ = step_;
   }
 
   void validate() {
@@ -460,7 +461,10 @@ class Trainer {
     while (std::getline(in, line)) {
       if (line.empty()) continue;
       const int64_t row_step = std::stoll(line.substr(0, line.find(',')));
-      if (row_step <= step_) keep.push_back(line);
+      if (row_step <= step_) {
+        keep.push_back(line);
+        last_logged_step_ = row_step;
+      }
     }
     in.close();
     if (keep.empty()) keep.push_back(kLogHeader);
@@ -484,7 +488,7 @@ class Trainer {
   int64_t step_ = 0, start_step_ = 0, episodes_ = 0, updates_ = 0;
   double update_credit_ = 0.0, elapsed_s_ = 0.0;
   double best_validation_ = -1.0, last_validation_ = std::numeric_limits<double>::quiet_NaN();
-  int64_t next_log_ = 0, next_validation_ = 0, next_checkpoint_ = 0;
+  int64_t next_log_ = 0, next_validation_ = 0, next_checkpoint_ = 0, last_logged_step_ = -1;
   UpdateStats sum_;
   int64_t sum_count_ = 0;
 };

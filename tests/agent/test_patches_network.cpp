@@ -1,0 +1,194 @@
+// Patches on hand-made states, and the GREViT network's shapes, pair handling and bin sizes.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "autograd/functions.h"
+#include "autograd/gradcheck.h"
+#include "bpp/agent/agent.h"
+#include "bpp/agent/patches.h"
+#include "nn/safetensors.h"
+#include "tensor/ops.h"
+
+namespace {
+
+using namespace grevit;
+using namespace grevit::bpp;
+using namespace grevit::bpp::agent;
+
+TEST(Patches, PatchSideIsHalfTheLongerSide) {
+  EXPECT_EQ(patch_side_for(Bin{10, 10, 10}), 5);
+  EXPECT_EQ(patch_side_for(Bin{9, 9, 9}), 4);
+  EXPECT_EQ(patch_side_for(Bin{7, 10, 5}), 5);
+  EXPECT_EQ(patch_side_for(Bin{3, 2, 4}), 1);
+}
+
+TEST(Patches, StatePatchesOverlapWithMinusOneOutside) {
+  // 4x4 bin, Z = 4, L_p = 2. Heights: h[x][y] = x + y (capped at 4).
+  State s(Bin{4, 4, 4});
+  for (int x = 0; x < 4; ++x)
+    for (int y = 0; y < 4; ++y) s.set_height(x, y, std::min(x + y, 4));
+  std::vector<float> p(16 * 4);
+  state_patches(s, 2, p.data());
+  auto patch = [&](int x, int y) { return std::vector<float>(p.begin() + (x * 4 + y) * 4, p.begin() + (x * 4 + y) * 4 + 4); };
+  // Cell (0,0): heights (0,0) (0,1) (1,0) (1,1) = 0 1 1 2, divided by Z.
+  EXPECT_EQ(patch(0, 0), (std::vector<float>{0.0f, 0.25f, 0.25f, 0.5f}));
+  // Cell (1,2): (1,2)=3 (1,3)=4 (2,2)=4 (2,3)=4 (capped).
+  EXPECT_EQ(patch(1, 2), (std::vector<float>{0.75f, 1.0f, 1.0f, 1.0f}));
+  // Cell (3,3): only itself is inside the bin.
+  EXPECT_EQ(patch(3, 3), (std::vector<float>{1.0f, -1.0f, -1.0f, -1.0f}));
+  // Cell (3,0): the +x neighbours are outside.
+  EXPECT_EQ(patch(3, 0), (std::vector<float>{0.75f, 1.0f, -1.0f, -1.0f}));
+}
+
+TEST(Patches, BlockPatchPerOrientation) {
+  const Block b{2, 3, 4};  // o0 = (2,3,4), o3 = (4,2,3) -> w clipped to L_p
+  std::vector<float> p(9);
+  block_patch(b, 0, 10, 3, p.data());
+  EXPECT_EQ(p, (std::vector<float>{0.4f, 0.4f, 0.4f, 0.4f, 0.4f, 0.4f, 0, 0, 0}));
+  block_patch(b, 1, 10, 3, p.data());  // (3,2,4)
+  EXPECT_EQ(p, (std::vector<float>{0.4f, 0.4f, 0, 0.4f, 0.4f, 0, 0.4f, 0.4f, 0}));
+  block_patch(b, 3, 10, 3, p.data());  // (4,2,3): rows clipped to 3
+  EXPECT_EQ(p, (std::vector<float>{0.3f, 0.3f, 0, 0.3f, 0.3f, 0, 0.3f, 0.3f, 0}));
+}
+
+TEST(Patches, FeasibleOrientationsSkipDuplicatesAndBlocked) {
+  const Bin bin{10, 10, 10};
+  State s(bin);
+  std::vector<const State*> states{&s, &s};
+  std::vector<Block> blocks{{2, 2, 2}, {2, 3, 4}};
+  PatchBatch batch = make_patch_batch(states, blocks, 5);
+  const auto m0 = feasibility_mask(s, blocks[0], 6), m1 = feasibility_mask(s, blocks[1], 6);
+  add_feasible_orientations(batch, {m0.data(), m1.data()});
+  // The cube offers one orientation, the 2x3x4 block all six.
+  ASSERT_EQ(batch.pairs.size(), 7u);
+  EXPECT_EQ(batch.pairs[0].sample, 0);
+  EXPECT_EQ(batch.pairs[0].orientation, 0);
+  for (int o = 0; o < 6; ++o) EXPECT_EQ(batch.pairs[static_cast<size_t>(1 + o)].orientation, o);
+}
+
+NetworkConfig tiny_config() {
+  return NetworkConfig{.features = 8, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 16, .patch_side = 3,
+                       .max_side = 6};
+}
+
+TEST(Network, OneOutputPerPairAndCellOnAnyBinUpToTheTrainingSize) {
+  tensor::Rng rng(1);
+  GREViTNetwork net(tiny_config(), rng);
+  for (const Bin bin : {Bin{6, 6, 6}, Bin{4, 5, 6}, Bin{1, 1, 3}}) {
+    State s(bin);
+    PatchBatch batch = make_patch_batch({&s}, {Block{1, 1, 1}}, 3);
+    batch.pairs = {{0, 0}, {0, 2}};
+    autograd::NoGradGuard g;
+    EXPECT_EQ(net.forward(batch).shape(), (tensor::Shape{2, bin.cells()}));
+  }
+  State big(Bin{7, 6, 6});
+  PatchBatch batch = make_patch_batch({&big}, {Block{1, 1, 1}}, 3);
+  batch.pairs = {{0, 0}};
+  EXPECT_THROW(net.forward(batch), std::invalid_argument);
+}
+
+TEST(Network, OrientationsAreIndependentInputs) {
+  // The row of a pair depends on that pair's orientation only, not on which other pairs share the batch.
+  tensor::Rng rng(2);
+  NetworkConfig c = tiny_config();
+  GREViTNetwork net(c, rng);
+  for (auto p : net.parameters()) {  // the head starts at zero: give it weights so outputs differ
+    tensor::Rng r2(5);
+    const tensor::Tensor t = tensor::randn(p.shape(), r2, 0.3f);
+    std::copy(t.data(), t.data() + t.numel(), p.value().data());
+  }
+  State s(Bin{6, 6, 6});
+  s.set_height(1, 1, 3);
+  PatchBatch all = make_patch_batch({&s}, {Block{1, 2, 3}}, 3);
+  all.pairs = {{0, 0}, {0, 1}, {0, 4}};
+  PatchBatch one = all;
+  one.pairs = {{0, 4}};
+  autograd::NoGradGuard g;
+  const auto a = net.forward(all).value(), b = net.forward(one).value();
+  for (int n = 0; n < 36; ++n) EXPECT_FLOAT_EQ(a.data()[2 * 36 + n], b.data()[n]);
+  EXPECT_NE(a.data()[0], a.data()[36]);  // different orientations do differ
+}
+
+TEST(Network, GradientsMatchFiniteDifferences) {
+  tensor::Rng rng(3);
+  NetworkConfig c = tiny_config();
+  c.layers = 1;
+  GREViTNetwork net(c, rng);
+  for (auto p : net.parameters()) {
+    tensor::Rng r2(p.value().numel());
+    const tensor::Tensor t = tensor::randn(p.shape(), r2, 0.3f);
+    std::copy(t.data(), t.data() + t.numel(), p.value().data());
+  }
+  State s(Bin{3, 3, 6});
+  s.set_height(0, 1, 2);
+  PatchBatch batch = make_patch_batch({&s, &s}, {Block{1, 2, 3}, Block{2, 1, 1}}, 3);
+  batch.pairs = {{0, 0}, {1, 3}, {0, 5}};
+  const tensor::Tensor R = tensor::randn({3, 9}, rng);
+  net.zero_grad();
+  net.forward(batch).backward(R);
+  auto loss = [&] {
+    autograd::NoGradGuard g;
+    return tensor::sum_all(tensor::mul(net.forward(batch).value(), R)).item();
+  };
+  int checked = 0;
+  for (auto& [name, p] : net.named_parameters()) {
+    for (int64_t i = 0; i < std::min<int64_t>(p.value().numel(), 4); ++i) {
+      float* w = p.value().data();
+      const float keep = w[i], eps = 1e-2f;
+      w[i] = keep + eps;
+      const float up = loss();
+      w[i] = keep - eps;
+      const float down = loss();
+      w[i] = keep;
+      const float numeric = (up - down) / (2 * eps);
+      EXPECT_NEAR(p.grad().data()[i], numeric, 3e-3f + 3e-2f * std::fabs(numeric)) << name << "[" << i << "]";
+      ++checked;
+    }
+  }
+  EXPECT_GT(checked, 20);
+}
+
+TEST(Network, PairsToActionsPlacesRowsAndRoutesGradients) {
+  const autograd::Variable out(tensor::Tensor::from_vector({2, 2}, {1, 2, 3, 4}), true);
+  autograd::Variable full = pairs_to_actions(out, {{1, 5}, {0, 0}}, 2, -7.0f);
+  ASSERT_EQ(full.shape(), (tensor::Shape{2, 12}));
+  EXPECT_EQ(full.value().data()[0], 3.0f);
+  EXPECT_EQ(full.value().data()[1], 4.0f);
+  EXPECT_EQ(full.value().data()[12 + 10], 1.0f);
+  EXPECT_EQ(full.value().data()[12 + 11], 2.0f);
+  EXPECT_EQ(full.value().data()[5], -7.0f);
+  tensor::Tensor g = tensor::Tensor::zeros({2, 12});
+  g.data()[12 + 10] = 1.5f;
+  g.data()[1] = 2.5f;
+  g.data()[5] = 9.0f;  // a filled entry: its gradient goes nowhere
+  full.backward(g);
+  EXPECT_EQ(out.grad().to_vector(), (std::vector<float>{1.5f, 0.0f, 0.0f, 2.5f}));
+}
+
+TEST(Model, SaveAndLoadRoundTripAndRejectOtherFiles) {
+  AgentConfig config;
+  config.critic = tiny_config();
+  config.actor = tiny_config();
+  GREViTAgent agent(config, 4);
+  const std::string path = ::testing::TempDir() + "/grevit_model_test.safetensors";
+  save_model(path, agent, {{"note", "test"}});
+  std::map<std::string, std::string> meta;
+  auto net = load_model(path, &meta);
+  EXPECT_EQ(net->config(), config.critic);
+  EXPECT_EQ(meta.at("note"), "test");
+  const auto a = agent.critic().state(), b = net->state();
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) EXPECT_TRUE(tensor::allclose(a[i].second, b[i].second, 0, 0)) << a[i].first;
+  // A safetensors file that is not a model is refused with the file's name.
+  const std::string other = ::testing::TempDir() + "/grevit_not_a_model.safetensors";
+  nn::save_safetensors(other, {{"x", tensor::Tensor::zeros({2})}});
+  try {
+    load_model(other);
+    FAIL() << "expected an error";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(other), std::string::npos);
+  }
+}
+
+}  // namespace

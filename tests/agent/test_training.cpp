@@ -1,0 +1,197 @@
+// Training end to end: a short run on a small bin learns to beat the random feasible policy; a
+// killed run resumes from its checkpoint to the same result as an uninterrupted one; a checkpoint
+// from other settings is refused.
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <csignal>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <thread>
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include "bpp/agent/trainer.h"
+#include "bpp/heuristics.h"
+#include "nn/safetensors.h"
+
+namespace {
+
+using namespace grevit;
+using namespace grevit::bpp;
+using namespace grevit::bpp::agent;
+namespace fs = std::filesystem;
+
+TrainOptions small_run(const std::string& dir) {
+  TrainOptions o;
+  o.bin = Bin{6, 6, 6};
+  o.data = "random";
+  o.out_dir = dir;
+  o.seed = 3;
+  o.envs = 8;
+  o.batch = 32;
+  o.updates_per_step = 0.25;
+  o.warmup_steps = 400;
+  o.replay_capacity = 20000;
+  o.log_every = 400;
+  o.validate_every = 100000;
+  o.validation_sequences = 8;
+  o.checkpoint_every = 800;
+  o.progress_seconds = 1000;
+  o.agent.critic = NetworkConfig{.features = 16, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 32,
+                                 .patch_side = 3, .max_side = 6};
+  o.agent.actor = NetworkConfig{.features = 8, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 16,
+                                .patch_side = 3, .max_side = 6};
+  o.agent.critic_lr = 1e-3f;
+  o.agent.actor_lr = 1e-3f;
+  return o;
+}
+
+std::string fresh_dir(const std::string& name) {
+  const std::string dir = ::testing::TempDir() + "/grevit_" + name;
+  fs::remove_all(dir);
+  return dir;
+}
+
+std::vector<std::string> lines(const std::string& path) {
+  std::ifstream in(path);
+  std::vector<std::string> out;
+  for (std::string l; std::getline(in, l);) out.push_back(l);
+  return out;
+}
+
+double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
+  tensor::Rng rng(11);
+  double sum = 0;
+  for (const auto& seq : set) {
+    Environment env(bin);
+    env.reset(seq);
+    while (!env.done()) {
+      std::vector<int> feasible;
+      for (int a = 0; a < env.num_actions(); ++a)
+        if (env.mask()[static_cast<size_t>(a)]) feasible.push_back(a);
+      env.step(feasible[rng.below(feasible.size())]);
+    }
+    sum += env.ratio();
+  }
+  return sum / static_cast<double>(set.size());
+}
+
+TEST(Training, ShortRunBeatsTheRandomFeasiblePolicy) {
+  TrainOptions o = small_run(fresh_dir("learns"));
+  o.steps = 6000;
+  std::ostringstream progress;
+  train(o, progress);
+  const auto model = load_model(o.out_dir + "/model.safetensors");
+  // Fixed test sequences, never seen in training (training draws its own seeds).
+  const SequenceSet test = generate_sequences(Dataset::Random, o.bin, 60, 4242);
+  const double learned = evaluate_greedy(*model, o.bin, test, kNumOrientations);
+  const double random = random_policy_ratio(o.bin, test);
+  std::cout << "greedy learned policy " << learned << ", random feasible policy " << random << "\n";
+  EXPECT_GT(learned, random + 0.05);
+}
+
+TEST(Training, ResumedRunMatchesAnUninterruptedOne) {
+  // Uninterrupted reference.
+  TrainOptions ref = small_run(fresh_dir("reference"));
+  ref.steps = 2400;
+  std::ostringstream quiet;
+  train(ref, quiet);
+
+  // The same run, stopped (as if killed) after its checkpoint at step 1600, then resumed.
+  TrainOptions first = small_run(fresh_dir("interrupted"));
+  first.steps = 1600;
+  train(first, quiet);
+  // Pretend the process died after logging rows past its checkpoint: resume must drop them.
+  { std::ofstream(first.out_dir + "/log.csv", std::ios::app) << "2000,1,1,0,0,0,0,0,0,0,0,0\n"; }
+  TrainOptions second = first;
+  second.steps = 2400;
+  second.resume = true;
+  train(second, quiet);
+
+  const auto a = lines(ref.out_dir + "/log.csv"), b = lines(second.out_dir + "/log.csv");
+  ASSERT_EQ(a.size(), b.size());
+  // Same steps, episodes, updates, losses and training ratios row by row (the last two columns,
+  // validation ratio and elapsed time, depend on when a run ended and validated).
+  auto training_columns = [](const std::string& row) {
+    return row.substr(0, row.rfind(',', row.rfind(',') - 1));
+  };
+  for (size_t i = 0; i < a.size(); ++i) EXPECT_EQ(training_columns(a[i]), training_columns(b[i]));
+  const auto ca = nn::load_safetensors(ref.out_dir + "/checkpoint.safetensors");
+  const auto cb = nn::load_safetensors(second.out_dir + "/checkpoint.safetensors");
+  EXPECT_EQ(ca.metadata.at("step"), "2400");
+  EXPECT_EQ(cb.metadata.at("step"), "2400");
+  for (const auto& [name, t] : ca.tensors) {
+    const auto& u = cb.tensors.at(name);
+    ASSERT_EQ(t.numel(), u.numel());
+    EXPECT_TRUE(std::equal(t.data(), t.data() + t.numel(), u.data())) << name;
+  }
+}
+
+TEST(Training, KilledProcessResumesToTheFullStepCount) {
+  const std::string exe = std::string(GREVIT_BINARY_DIR) + "/examples/grevit";
+  if (!fs::exists(exe)) GTEST_SKIP() << "grevit CLI not built";
+  const std::string dir = fresh_dir("killed");
+  const std::string args = " train --bin 6,6,6 --steps 3200 --out " + dir +
+                           " --envs 8 --warmup 400 --log-every 400 --checkpoint-every 400 --validate-every 100000"
+                           " --validation-sequences 4 --features 16 --heads 2 --layers 1 --mlp 32 --actor-features 8"
+                           " --threads 1";
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    setpgid(0, 0);  // its own process group, so the kill below reaches the CLI under the shell
+    execl("/bin/sh", "sh", "-c", (exe + args + " > " + dir + ".out 2>&1").c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  // Kill it (SIGKILL: no chance to clean up) once a checkpoint exists.
+  for (int i = 0; i < 600 && !fs::exists(dir + "/checkpoint.safetensors"); ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_TRUE(fs::exists(dir + "/checkpoint.safetensors"));
+  kill(-pid, SIGKILL);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  const auto killed_log = lines(dir + "/log.csv");
+  const std::string checkpoint_step = nn::load_safetensors(dir + "/checkpoint.safetensors").metadata.at("step");
+  ASSERT_LT(std::stoll(checkpoint_step), 3200) << "the run finished before it could be killed";
+
+  ASSERT_EQ(std::system((exe + args + " --resume > " + dir + ".out2 2>&1").c_str()), 0);
+  const auto log = lines(dir + "/log.csv");
+  // Every row the killed run had logged up to its checkpoint is still there, unchanged.
+  for (size_t i = 0; i < killed_log.size(); ++i) {
+    const auto comma = killed_log[i].find(',');
+    if (i == 0 || std::stoll(killed_log[i].substr(0, comma)) <= std::stoll(checkpoint_step)) {
+      ASSERT_LT(i, log.size());
+      EXPECT_EQ(killed_log[i], log[i]);
+    }
+  }
+  // One row per log interval, in order, ending at the full step count.
+  int64_t previous = 0;
+  for (size_t i = 1; i < log.size(); ++i) {
+    const int64_t s = std::stoll(log[i].substr(0, log[i].find(',')));
+    EXPECT_GT(s, previous);
+    previous = s;
+  }
+  EXPECT_EQ(previous, 3200);
+  EXPECT_EQ(nn::load_safetensors(dir + "/checkpoint.safetensors").metadata.at("step"), "3200");
+}
+
+TEST(Training, RefusesACheckpointFromOtherSettings) {
+  TrainOptions o = small_run(fresh_dir("refuse"));
+  o.steps = 400;
+  std::ostringstream quiet;
+  train(o, quiet);
+  TrainOptions other = o;
+  other.resume = true;
+  other.steps = 800;
+  other.agent.alpha = 0.5f;
+  try {
+    train(other, quiet);
+    FAIL() << "expected the checkpoint to be refused";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("alpha"), std::string::npos) << e.what();
+  }
+}
+
+}  // namespace
