@@ -24,7 +24,7 @@ Missing C++ entries print as "-".
 
 Usage (from the repository root, after building build/bench/bench_attention):
   /usr/bin/python3 bench/peer_torch_attention.py [--threads 2] [--repeats 10]
-      [--bench build/bench/bench_attention] [--skip-cpp]
+      [--bench build/bench/bench_attention] [--skip-cpp] [--cases core,module,block]
 
 PyTorch 1.13 from Debian links the reference BLAS by default; per REFERENCE.md section 8 the
 script re-executes itself with LD_LIBRARY_PATH pointing at OpenBLAS (libopenblas0-openmp) so the
@@ -66,7 +66,14 @@ def parse_args():
     p.add_argument("--repeats", type=int, default=10, help="timed repetitions per case (median)")
     p.add_argument("--warmup", type=int, default=3, help="untimed warm-up repetitions per case")
     p.add_argument("--skip-cpp", action="store_true", help="time PyTorch only")
-    return p.parse_args()
+    p.add_argument("--cases", default="core,module,block",
+                   help="comma-separated subset of core,module,block (default all)")
+    args = p.parse_args()
+    args.cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = set(args.cases) - {"core", "module", "block"}
+    if unknown:
+        p.error(f"unknown --cases {sorted(unknown)}; expected core, module, block")
+    return args
 
 
 def load_note(when):
@@ -127,8 +134,9 @@ def time_torch(args):
                 t.grad = None
             core().backward(grad_core)
 
-        results[("core", "fwd", d)] = median_ms(core_fwd, args.warmup, args.repeats)
-        results[("core", "fwdbwd", d)] = median_ms(core_fwd_bwd, args.warmup, args.repeats)
+        if "core" in args.cases:
+            results[("core", "fwd", d)] = median_ms(core_fwd, args.warmup, args.repeats)
+            results[("core", "fwdbwd", d)] = median_ms(core_fwd_bwd, args.warmup, args.repeats)
 
         x = torch.randn(BATCH, n, d, requires_grad=True)
         grad_x = torch.randn(BATCH, n, d)
@@ -147,8 +155,9 @@ def time_torch(args):
             out, _ = mha(x, x, x, attn_mask=mask, need_weights=False)
             out.backward(grad_x)
 
-        results[("module", "fwd", d)] = median_ms(mha_fwd, args.warmup, args.repeats)
-        results[("module", "fwdbwd", d)] = median_ms(mha_fwd_bwd, args.warmup, args.repeats)
+        if "module" in args.cases:
+            results[("module", "fwd", d)] = median_ms(mha_fwd, args.warmup, args.repeats)
+            results[("module", "fwdbwd", d)] = median_ms(mha_fwd_bwd, args.warmup, args.repeats)
 
         # (b) the pre-LN encoder block
         layer = torch.nn.TransformerEncoderLayer(d, HEADS, dim_feedforward=2 * d, dropout=0.0,
@@ -165,8 +174,9 @@ def time_torch(args):
             x.grad = None
             layer(x, src_mask=mask).backward(grad_x)
 
-        results[("block", "fwd", d)] = median_ms(block_fwd, args.warmup, args.repeats)
-        results[("block", "fwdbwd", d)] = median_ms(block_fwd_bwd, args.warmup, args.repeats)
+        if "block" in args.cases:
+            results[("block", "fwd", d)] = median_ms(block_fwd, args.warmup, args.repeats)
+            results[("block", "fwdbwd", d)] = median_ms(block_fwd_bwd, args.warmup, args.repeats)
         print(f"  torch d={d} done", file=sys.stderr)
     blas = "OpenBLAS" if OPENBLAS_DIR in os.environ.get("LD_LIBRARY_PATH", "") else "default BLAS"
     return results, f"PyTorch {torch.__version__}, {torch.get_num_threads()} threads, {blas}"
@@ -179,8 +189,9 @@ def time_cpp(args):
         return {}
     env = dict(os.environ)
     env["OMP_NUM_THREADS"] = str(args.threads)
+    groups = "|".join(c.capitalize() for c in args.cases)
     cmd = [args.bench, "--benchmark_format=json",
-           "--benchmark_filter=^BM_(Core|Module|Block)_",
+           f"--benchmark_filter=^BM_({groups})_",
            f"--benchmark_repetitions={max(1, min(args.repeats, 5))}",
            "--benchmark_report_aggregates_only=true"]
     print("running: OMP_NUM_THREADS=%d %s" % (args.threads, " ".join(cmd)), file=sys.stderr)
@@ -233,6 +244,8 @@ def main():
     print("-" * len(header))
     for d in DIMS:
         for label, kind, mode, cpp in rows:
+            if kind not in args.cases:
+                continue
             t = torch_ms[(kind, mode, d)]
             g = cpp_ms.get(f"{cpp}/{d}")
             gs = f"{g:10.2f}" if g is not None else f"{'-':>10}"
