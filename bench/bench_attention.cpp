@@ -11,6 +11,10 @@
 // these next to PyTorch at the same shapes.
 #include "nn/neighbourhood_attention_kernel.h"
 
+#include "autograd/variable.h"
+#include "nn/neighbourhood_attention.h"
+#include "tensor/random.h"
+
 #include <benchmark/benchmark.h>
 
 #include <cmath>
@@ -152,14 +156,58 @@ BENCHMARK(BM_Core_Dense_ForwardBackward)
     ->UseRealTime();
 
 // =====================================================================================
-// Module and block benchmarks (owned by the lead; to be added here):
-//   BM_Module_Forward/64|128, BM_Module_ForwardBackward/64|128   (the attention module:
-//     fused QKV projection + neighbourhood attention core + output projection)
-//   BM_Block_Forward/64|128,  BM_Block_ForwardBackward/64|128    (pre-LN transformer block:
-//     LN, attention module, residual, LN, MLP 2d with GELU, residual)
-// Same shape constants (kBatch, kGrid, kRadius, kHeads), ->Arg(64)->Arg(128)
-// ->Unit(benchmark::kMillisecond)->UseRealTime(), so bench/peer_torch_attention.py finds them.
+// Module and block benchmarks, through autograd: the attention module (fused QKV projection,
+// neighbourhood attention core, output projection) and the pre-LN transformer block (LN,
+// attention module, residual, LN, MLP 2d with GELU, residual). "Forward" runs without recording
+// a graph, as the critic does when it acts; "ForwardBackward" records one and backpropagates a
+// fixed output gradient.
 // =====================================================================================
+
+template <class Layer>
+void run_layer(benchmark::State& state, const Layer& layer, bool backward) {
+  const int64_t d = state.range(0), N = int64_t{kGrid} * kGrid;
+  grevit::tensor::Rng rng(7);
+  grevit::autograd::Variable x(grevit::tensor::randn({kBatch, N, d}, rng), backward);
+  const grevit::tensor::Tensor dy = grevit::tensor::randn({kBatch, N, d}, rng);
+  for (auto _ : state) {
+    if (backward) {
+      x.zero_grad();
+      for (auto p : layer.parameters()) p.zero_grad();
+      layer.forward(x, kGrid, kGrid).backward(dy);
+      benchmark::DoNotOptimize(x.grad().data());
+    } else {
+      grevit::autograd::NoGradGuard no_grad;
+      benchmark::DoNotOptimize(layer.forward(x, kGrid, kGrid).value().data());
+    }
+  }
+  state.SetItemsProcessed(state.iterations() * kBatch * N);
+}
+
+void BM_Module_Forward(benchmark::State& state) {
+  grevit::tensor::Rng rng(1);
+  grevit::nn::NeighbourhoodAttention m(state.range(0), kHeads, kRadius, rng);
+  run_layer(state, m, false);
+}
+void BM_Module_ForwardBackward(benchmark::State& state) {
+  grevit::tensor::Rng rng(1);
+  grevit::nn::NeighbourhoodAttention m(state.range(0), kHeads, kRadius, rng);
+  run_layer(state, m, true);
+}
+void BM_Block_Forward(benchmark::State& state) {
+  grevit::tensor::Rng rng(1);
+  grevit::nn::GridTransformerBlock b(state.range(0), kHeads, 2 * state.range(0), kRadius, rng);
+  run_layer(state, b, false);
+}
+void BM_Block_ForwardBackward(benchmark::State& state) {
+  grevit::tensor::Rng rng(1);
+  grevit::nn::GridTransformerBlock b(state.range(0), kHeads, 2 * state.range(0), kRadius, rng);
+  run_layer(state, b, true);
+}
+
+BENCHMARK(BM_Module_Forward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Module_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Block_Forward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Block_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 

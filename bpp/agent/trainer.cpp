@@ -495,40 +495,53 @@ class Trainer {
 
 }  // namespace
 
-double evaluate_greedy(const GREViTNetwork& critic, const Bin& bin, const std::vector<std::vector<Block>>& sequences,
-                       int num_orientations) {
-  // All sequences advance together so that each decision is one batched forward pass.
+std::vector<EpisodeResult> run_greedy_episodes(const GREViTNetwork& critic, const Bin& bin,
+                                               const std::vector<std::vector<Block>>& sequences, int num_orientations,
+                                               int max_batch) {
+  // The sequences advance in lock-step, so each decision of up to max_batch of them is one
+  // batched forward pass; results are those of GREViTPolicy played on each sequence alone.
   std::vector<Environment> envs;
   for (const auto& seq : sequences) {
     envs.emplace_back(bin, num_orientations);
     envs.back().reset(seq);
   }
-  while (true) {
-    std::vector<size_t> live;
-    std::vector<const State*> states;
-    std::vector<Block> blocks;
-    std::vector<const uint8_t*> masks;
-    for (size_t i = 0; i < envs.size(); ++i)
-      if (!envs[i].done()) {
-        live.push_back(i);
-        states.push_back(&envs[i].state());
-        blocks.push_back(envs[i].current_block());
-        masks.push_back(envs[i].mask().data());
+  const int A = bin.num_actions();
+  for (size_t start = 0; start < envs.size(); start += static_cast<size_t>(max_batch)) {
+    const size_t end = std::min(envs.size(), start + static_cast<size_t>(max_batch));
+    while (true) {
+      std::vector<size_t> live;
+      std::vector<const State*> states;
+      std::vector<Block> blocks;
+      std::vector<const uint8_t*> masks;
+      for (size_t i = start; i < end; ++i)
+        if (!envs[i].done()) {
+          live.push_back(i);
+          states.push_back(&envs[i].state());
+          blocks.push_back(envs[i].current_block());
+          masks.push_back(envs[i].mask().data());
+        }
+      if (live.empty()) break;
+      const Tensor q = evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
+      for (size_t k = 0; k < live.size(); ++k) {
+        const float* row = q.data() + k * static_cast<size_t>(A);
+        int best = -1;
+        for (int a = 0; a < A; ++a)
+          if (masks[k][a] && (best < 0 || row[a] > row[best])) best = a;
+        envs[live[k]].step(best);
       }
-    if (live.empty()) break;
-    const Tensor q = evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
-    const int A = bin.num_actions();
-    for (size_t k = 0; k < live.size(); ++k) {
-      const float* row = q.data() + k * static_cast<size_t>(A);
-      int best = -1;
-      for (int a = 0; a < A; ++a)
-        if (masks[k][a] && (best < 0 || row[a] > row[best])) best = a;
-      envs[live[k]].step(best);
     }
   }
+  std::vector<EpisodeResult> out;
+  for (const auto& e : envs) out.push_back({e.ratio(), e.placements()});
+  return out;
+}
+
+double evaluate_greedy(const GREViTNetwork& critic, const Bin& bin, const std::vector<std::vector<Block>>& sequences,
+                       int num_orientations) {
+  const auto results = run_greedy_episodes(critic, bin, sequences, num_orientations);
   double sum = 0;
-  for (const auto& e : envs) sum += e.ratio();
-  return envs.empty() ? 0.0 : sum / static_cast<double>(envs.size());
+  for (const auto& r : results) sum += r.ratio;
+  return results.empty() ? 0.0 : sum / static_cast<double>(results.size());
 }
 
 void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop) {

@@ -52,6 +52,11 @@ struct TrainOptions {
 // or a checkpoint from another configuration (the message names the setting that differs).
 void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop = nullptr);
 
+// Plays every sequence with the greedy critic (GREViTPolicy), up to max_batch sequences in
+// lock-step so that each decision is one batched forward pass.
+std::vector<EpisodeResult> run_greedy_episodes(const GREViTNetwork& critic, const Bin& bin,
+                                               const std::vector<std::vector<Block>>& sequences, int num_orientations,
+                                               int max_batch = 64);
 // The greedy critic's mean packing ratio on `sequences` (validation and tests).
 double evaluate_greedy(const GREViTNetwork& critic, const Bin& bin, const std::vector<std::vector<Block>>& sequences,
                        int num_orientations);

@@ -1,4 +1,6 @@
 // grevit eval: packing ratio of one or more policies on one or more sequence sets.
+#include <omp.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -9,6 +11,7 @@
 #include <sstream>
 #include <thread>
 
+#include "bpp/agent/trainer.h"
 #include "bpp/policy.h"
 #include "bpp/sequences.h"
 #include "commands.h"
@@ -31,12 +34,35 @@ struct CellResult {
   std::vector<bpp::EpisodeResult> episodes;
 };
 
+void summarise(CellResult& r) {
+  double sum = 0;
+  for (const auto& e : r.episodes) sum += e.ratio;
+  r.mean = sum / static_cast<double>(r.n);
+  double ss = 0;
+  for (const auto& e : r.episodes) ss += (e.ratio - r.mean) * (e.ratio - r.mean);
+  r.stddev = std::sqrt(ss / static_cast<double>(r.n));
+}
+
 CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bin& bin, const bpp::SequenceSet& set,
                     int orientations, int threads, bool keep_placements) {
   CellResult r;
   r.n = set.size();
   r.episodes.resize(set.size());
   const auto t0 = std::chrono::steady_clock::now();
+  if (policy == "grevit") {
+    // The learned policy plays the sequences in lock-step: one batched forward pass per decision
+    // (threads go to the network's kernels instead of to separate episodes).
+    const auto model = grevit_model(flags);
+    if (bin.X > model->config().max_side || bin.Y > model->config().max_side)
+      throw bpp::InputError("grevit eval: bin " + bpp::to_string(bin) + " is larger than the model's training bin (" +
+                            std::to_string(model->config().max_side) + " cells per side)");
+    r.episodes = bpp::agent::run_greedy_episodes(*model, bin, set, orientations);
+    if (!keep_placements)
+      for (auto& e : r.episodes) e.placements.clear();
+    r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    summarise(r);
+    return r;
+  }
   const int nt = std::max(1, std::min<int>(threads, static_cast<int>(set.size())));
   std::vector<std::unique_ptr<bpp::PlacementPolicy>> policies;
   for (int t = 0; t < nt; ++t) policies.push_back(make_policy(policy, flags));
@@ -61,12 +87,7 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   for (auto& e : errors)
     if (e) std::rethrow_exception(e);
   r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  double sum = 0;
-  for (const auto& e : r.episodes) sum += e.ratio;
-  r.mean = sum / static_cast<double>(r.n);
-  double ss = 0;
-  for (const auto& e : r.episodes) ss += (e.ratio - r.mean) * (e.ratio - r.mean);
-  r.stddev = std::sqrt(ss / static_cast<double>(r.n));
+  summarise(r);
   return r;
 }
 
@@ -104,7 +125,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       {"count", "N", "evaluate only the first N sequences of each set", false, ""},
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
-      {"threads", "N", "worker threads", false, "1"},
+      {"threads", "N", "worker threads (heuristics) or kernel threads (grevit)", false, "1"},
   };
   for (auto& s : policy_flag_specs()) specs.push_back(s);
   Flags flags("eval",
@@ -118,6 +139,7 @@ int cmd_eval(const std::vector<std::string>& args) {
   const long orient = flags.get_int("orientations", 2, 6);
   if (orient != 2 && orient != 6) throw UsageError("grevit eval: --orientations '" + flags.get("orientations") + "': expected 6 or 2");
   const int threads = static_cast<int>(flags.get_int("threads", 1, 256));
+  omp_set_num_threads(threads);  // the learned policy's kernels; heuristics use worker threads
   const long count = flags.has("count") ? flags.get_int("count", 1, 100000000) : 0;
   if (flags.has("sequences") == flags.has("data")) {
     throw UsageError("grevit eval: give exactly one of --sequences FILE or --data NAMES");

@@ -28,6 +28,11 @@ std::shared_ptr<const bpp::agent::GREViTNetwork> load_model_once(const std::stri
 
 }  // namespace
 
+std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags) {
+  if (!flags.has("model")) throw UsageError("--policy grevit needs --model FILE (a model written by grevit train)");
+  return load_model_once(flags.get("model"));
+}
+
 std::vector<FlagSpec> policy_flag_specs() {
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""}};
@@ -43,10 +48,7 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
   for (const auto& h : bpp::heuristic_names()) {
     if (name == h) return bpp::make_heuristic(name);
   }
-  if (name == "grevit") {
-    if (!flags.has("model")) throw UsageError("--policy grevit needs --model FILE (a model written by grevit train)");
-    return std::make_unique<bpp::agent::GREViTPolicy>(load_model_once(flags.get("model")));
-  }
+  if (name == "grevit") return std::make_unique<bpp::agent::GREViTPolicy>(grevit_model(flags));
   std::string valid;
   for (const auto& n : policy_names()) valid += (valid.empty() ? "" : ", ") + n;
   throw UsageError("unknown policy '" + name + "'; valid policies: " + valid + " (or all)");

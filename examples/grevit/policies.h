@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "bpp/agent/network.h"
 #include "bpp/policy.h"
 #include "flags.h"
 
@@ -19,5 +20,9 @@ std::vector<std::string> policy_names();
 // Builds a fresh policy (one per thread: policies may keep per-episode state). Throws UsageError
 // for an unknown name (listing the valid ones) or missing / bad policy flags.
 std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags);
+
+// The critic named by --model (loaded once per file and shared). Throws UsageError without
+// --model and bpp::InputError for a bad file.
+std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags);
 
 }  // namespace grevit::cli
