@@ -58,6 +58,7 @@ std::map<std::string, std::string> AgentConfig::to_metadata() const {
   m["grad_clip"] = float_text(grad_clip);
   m["entropy_in_target"] = std::to_string(entropy_in_target ? 1 : 0);
   m["actor_update_every"] = std::to_string(actor_update_every);
+  m["monte_carlo_targets"] = std::to_string(monte_carlo_targets ? 1 : 0);
   return m;
 }
 
@@ -75,6 +76,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   c.grad_clip = parse_float(m, "grad_clip", origin);
   c.entropy_in_target = parse_float(m, "entropy_in_target", origin) != 0.0f;
   c.actor_update_every = static_cast<int>(parse_float(m, "actor_update_every", origin));
+  c.monte_carlo_targets = parse_float(m, "monte_carlo_targets", origin) != 0.0f;
   return c;
 }
 
@@ -164,13 +166,35 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
       rewards.data()[b] = t.reward;
       dones.data()[b] = t.done ? 1.0f : 0.0f;
     }
-    const Tensor next_q = evaluate_all_actions(*critic_target_, next_states, next_blocks, next_ptrs, 0.0f);
-    const Tensor next_mask = mask_tensor(next_ptrs, bin.num_actions());
-    const Tensor next_pi = tensor::softmax(evaluate_all_actions(*actor_, next_states, next_blocks, next_ptrs, 0.0f),
-                                           next_mask);
-    const Tensor next_v = rl::tsallis_state_value(next_pi, next_q, next_mask,
-                                                  config_.entropy_in_target ? config_.alpha : 0.0f, config_.tsallis_q);
-    const Tensor targets = rl::td_targets(rewards, dones, next_v, config_.gamma);
+    // Transitions whose target is their return need no next-state passes at all.
+    std::vector<int> bootstrap;
+    for (int b = 0; b < B; ++b) {
+      const Transition& t = *g.items[static_cast<size_t>(b)];
+      if (!t.done && !(config_.monte_carlo_targets && std::isfinite(t.return_to_go))) bootstrap.push_back(b);
+    }
+    Tensor next_v = Tensor::zeros({B});
+    if (!bootstrap.empty()) {
+      std::vector<const uint8_t*> ptrs;
+      std::vector<const State*> states;
+      std::vector<Block> blocks;
+      for (int b : bootstrap) {
+        ptrs.push_back(next_ptrs[static_cast<size_t>(b)]);
+        states.push_back(next_states[static_cast<size_t>(b)]);
+        blocks.push_back(next_blocks[static_cast<size_t>(b)]);
+      }
+      const Tensor next_q = evaluate_all_actions(*critic_target_, states, blocks, ptrs, 0.0f);
+      const Tensor next_mask = mask_tensor(ptrs, bin.num_actions());
+      const Tensor next_pi = tensor::softmax(evaluate_all_actions(*actor_, states, blocks, ptrs, 0.0f), next_mask);
+      const Tensor v = rl::tsallis_state_value(next_pi, next_q, next_mask,
+                                               config_.entropy_in_target ? config_.alpha : 0.0f, config_.tsallis_q);
+      for (size_t k = 0; k < bootstrap.size(); ++k) next_v.data()[bootstrap[k]] = v.data()[k];
+    }
+    Tensor targets = rl::td_targets(rewards, dones, next_v, config_.gamma);
+    if (config_.monte_carlo_targets)
+      for (int b = 0; b < B; ++b) {
+        const float g_return = g.items[static_cast<size_t>(b)]->return_to_go;
+        if (std::isfinite(g_return)) targets.data()[b] = g_return;
+      }
 
     // Q(s, a) on the taken orientation only.
     PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.critic.patch_side);

@@ -39,6 +39,11 @@ struct AgentConfig {
   // Leave the entropy bonus out of the critic target (REFERENCE §5 pitfall: with it, Q can exceed
   // the packing ratio it is meant to predict).
   bool entropy_in_target = false;
+  // Critic targets: false = the TD target r + gamma V(s') of the paper; true = the Monte Carlo
+  // return of the transition where it is known (TD elsewhere). With gamma = 1 bootstrapped
+  // targets let the critic's own overestimates compound along ~30-step episodes; the returns
+  // of this deterministic MDP are exact and cannot overestimate.
+  bool monte_carlo_targets = false;
 
   std::map<std::string, std::string> to_metadata() const;
   static AgentConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& origin);

@@ -32,10 +32,19 @@ const char* kLogHeader =
     "elapsed_s";
 
 // A running episode: its sequence and the actions taken so far (enough to rebuild it on resume).
+// A step waiting for its episode to end (when its return becomes known) before entering the replay.
+struct PendingStep {
+  std::vector<float> obs, mask, next_obs, next_mask;
+  int action = 0;
+  float reward = 0;
+  bool done = false;
+};
+
 struct Episode {
   Environment env;
   std::vector<int> actions;
   std::unique_ptr<PlacementPolicy> warmup;  // the warm-up heuristic (null for random warm-up)
+  std::vector<PendingStep> pending;
 };
 
 std::string join_blocks(const std::vector<Block>& seq) {
@@ -102,6 +111,7 @@ class Trainer {
         progress_(progress),
         agent_(o.agent, o.seed),
         replay_(o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
+        returns_(static_cast<size_t>(o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
         rng_(o.seed ^ 0x5eed5eedull) {
     if (o.envs < 1 || o.batch < 1 || o.steps < 1 || o.updates_per_step < 0 || o.warmup_steps < 0 ||
         o.replay_capacity < o.batch)
@@ -192,7 +202,7 @@ class Trainer {
   }
 
   Episode make_episode() const {
-    Episode e{Environment(o_.bin, o_.agent.num_orientations), {}, nullptr};
+    Episode e{Environment(o_.bin, o_.agent.num_orientations), {}, nullptr, {}};
     if (o_.warmup_policy != "random") e.warmup = make_heuristic(o_.warmup_policy);
     return e;
   }
@@ -203,15 +213,45 @@ class Trainer {
       e.env.reset(new_sequence());
     } while (e.env.done());
     e.actions.clear();
+    e.pending.clear();
     if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
   }
 
-  // Steps an episode and tells its warm-up heuristic (stateful heuristics track placements).
-  double step_episode(Episode& e, int action) {
-    const double reward = e.env.step(action);
+  // Steps an episode, records the transition as pending, and tells the warm-up heuristic
+  // (stateful heuristics track placements). Returns true when the episode ended.
+  bool step_episode(Episode& e, int action) {
+    const int N = o_.bin.cells();
+    PendingStep p;
+    p.obs.resize(static_cast<size_t>(N + 3));
+    p.next_obs.resize(p.obs.size());
+    p.mask.assign(e.env.mask().begin(), e.env.mask().end());
+    encode(e.env.state(), e.env.current_block(), p.obs.data());
+    p.action = action;
+    p.reward = static_cast<float>(e.env.step(action));
     e.actions.push_back(action);
     if (e.warmup) e.warmup->observe(e.env.state(), e.env.placements().back());
-    return reward;
+    p.done = e.env.done();
+    const Block next_block = e.env.step_index() < e.env.sequence().size() ? e.env.current_block() : Block{};
+    encode(e.env.state(), next_block, p.next_obs.data());
+    p.next_mask.assign(e.env.mask().begin(), e.env.mask().end());
+    e.pending.push_back(std::move(p));
+    return e.pending.back().done;
+  }
+
+  // The episode ended: its transitions enter the replay with their returns-to-go.
+  void flush_episode(Episode& e) {
+    float to_go = 0.0f;
+    std::vector<float> returns(e.pending.size());
+    for (size_t i = e.pending.size(); i-- > 0;) {
+      to_go += e.pending[i].reward;
+      returns[i] = to_go;
+    }
+    for (size_t i = 0; i < e.pending.size(); ++i) {
+      const PendingStep& p = e.pending[i];
+      returns_[static_cast<size_t>(replay_.next_slot())] = returns[i];
+      replay_.add(p.obs, p.mask, p.action, p.reward, p.next_obs, p.next_mask, p.done);
+    }
+    e.pending.clear();
   }
 
   void act() {
@@ -238,22 +278,12 @@ class Trainer {
     } else {
       actions = rl::sample_actions(agent_.policy(states, blocks, masks), rng_);
     }
-    const int N = o_.bin.cells(), A = o_.bin.num_actions();
-    std::vector<float> obs(static_cast<size_t>(N + 3)), next_obs(obs.size()), mask(static_cast<size_t>(A)),
-        next_mask(static_cast<size_t>(A));
     for (size_t i = 0; i < episodes_list_.size(); ++i) {
       Episode& e = episodes_list_[i];
-      encode(e.env.state(), e.env.current_block(), obs.data());
-      for (int a = 0; a < A; ++a) mask[static_cast<size_t>(a)] = e.env.mask()[static_cast<size_t>(a)];
-      const int action = static_cast<int>(actions[i]);
-      const float reward = static_cast<float>(step_episode(e, action));
-      const bool done = e.env.done();
-      const Block next_block = e.env.step_index() < e.env.sequence().size() ? e.env.current_block() : Block{};
-      encode(e.env.state(), next_block, next_obs.data());
-      for (int a = 0; a < A; ++a) next_mask[static_cast<size_t>(a)] = e.env.mask()[static_cast<size_t>(a)];
-      replay_.add(obs, mask, action, reward, next_obs, next_mask, done);
+      const bool done = step_episode(e, static_cast<int>(actions[i]));
       ++step_;
       if (done) {
+        flush_episode(e);
         recent_ratios_.push_back(e.env.ratio());
         if (recent_ratios_.size() > 100) recent_ratios_.pop_front();
         ++episodes_;
@@ -300,7 +330,11 @@ class Trainer {
         t.action = static_cast<int>(actions[static_cast<size_t>(b)]);
         t.reward = rewards[static_cast<size_t>(b)];
         t.done = dones[static_cast<size_t>(b)] != 0.0f;
-        batch[static_cast<size_t>(b)] = augment(t, rng_.next_u64(), o_.agent.num_orientations, o_.augment);
+        t.return_to_go = returns_[static_cast<size_t>(slots[static_cast<size_t>(b)])];
+        Transition a = augment(t, rng_.next_u64(), o_.agent.num_orientations, o_.augment);
+        // A symmetry keeps the future (and so the return); an extraction to a smaller bin does not.
+        if (!(a.state.bin == t.state.bin)) a.return_to_go = std::numeric_limits<float>::quiet_NaN();
+        batch[static_cast<size_t>(b)] = std::move(a);
       }
       const UpdateStats s = agent_.update(batch);
       ++updates_;
@@ -390,7 +424,10 @@ class Trainer {
       meta["episode." + std::to_string(i) + ".sequence"] = join_blocks(episodes_list_[i].env.sequence());
       meta["episode." + std::to_string(i) + ".actions"] = join_ints(episodes_list_[i].actions);
     }
-    nn::save_safetensors(checkpoint_path(), agent_.state(), meta);
+    auto tensors = agent_.state();
+    tensors.emplace_back("trainer.returns",
+                         Tensor::from_vector({static_cast<int64_t>(returns_.size())}, returns_));
+    nn::save_safetensors(checkpoint_path(), tensors, meta);
     // Older replay files are no longer referenced.
     for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
       const std::string name = entry.path().filename().string();
@@ -416,6 +453,11 @@ class Trainer {
                                  (it == f.metadata.end() ? std::string("(absent)") : it->second) + "', this run has '" +
                                  value + "'; use the same settings or another --out folder");
     }
+    auto returns_it = f.tensors.find("trainer.returns");
+    if (returns_it == f.tensors.end() || returns_it->second.numel() != static_cast<int64_t>(returns_.size()))
+      throw std::runtime_error(path + ": checkpoint lacks the replay returns of this replay capacity");
+    returns_ = returns_it->second.to_vector();
+    f.tensors.erase(returns_it);
     agent_.load_state(f.tensors, path);
     step_ = std::stoll(get("step"));
     start_step_ = step_;
@@ -445,6 +487,7 @@ class Trainer {
       Episode e = make_episode();
       e.env.reset(split_blocks(get("episode." + std::to_string(i) + ".sequence"), path));
       if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
+      // Replaying the actions rebuilds the episode's pending transitions too.
       for (int a : split_ints(get("episode." + std::to_string(i) + ".actions"))) step_episode(e, a);
       episodes_list_.push_back(std::move(e));
     }
@@ -481,6 +524,7 @@ class Trainer {
   std::ostream& progress_;
   GREViTAgent agent_;
   rl::ReplayBuffer replay_;
+  std::vector<float> returns_;  // return-to-go of each replay slot
   tensor::Rng rng_;
   std::vector<Episode> episodes_list_;
   std::vector<std::vector<Block>> validation_;

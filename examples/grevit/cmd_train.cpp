@@ -75,6 +75,7 @@ int cmd_train(const std::vector<std::string>& args) {
           {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
           {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
+          {"targets", "td|mc", "critic targets: td (r + V(s'), the paper's) or mc (the episode's return)", false, "mc"},
       });
   if (!flags.parse(args)) return 0;
   bpp::agent::TrainOptions o;
@@ -125,6 +126,9 @@ int cmd_train(const std::vector<std::string>& args) {
   o.agent.critic_lr = static_cast<float>(get_double(flags, "lr", 0, 1));
   o.agent.actor_lr = static_cast<float>(get_double(flags, "actor-lr", 0, 1));
   o.agent.actor_update_every = static_cast<int>(flags.get_int("actor-every", 1, 1000));
+  const std::string targets = flags.get("targets");
+  if (targets != "td" && targets != "mc") throw UsageError("grevit train: --targets '" + targets + "': expected td or mc");
+  o.agent.monte_carlo_targets = targets == "mc";
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 
   std::signal(SIGINT, on_interrupt);

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <cstring>
 #include <csignal>
 #include <filesystem>
 #include <fstream>
@@ -79,8 +80,12 @@ double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
   return sum / static_cast<double>(set.size());
 }
 
-TEST(Training, ShortRunBeatsTheRandomFeasiblePolicy) {
-  TrainOptions o = small_run(fresh_dir("learns"));
+// Both critic targets: the paper's TD target and the Monte Carlo return.
+class ShortRun : public ::testing::TestWithParam<bool> {};
+
+TEST_P(ShortRun, BeatsTheRandomFeasiblePolicy) {
+  TrainOptions o = small_run(fresh_dir(GetParam() ? "learns_mc" : "learns_td"));
+  o.agent.monte_carlo_targets = GetParam();
   o.steps = 6000;
   std::ostringstream progress;
   train(o, progress);
@@ -92,6 +97,9 @@ TEST(Training, ShortRunBeatsTheRandomFeasiblePolicy) {
   std::cout << "greedy learned policy " << learned << ", random feasible policy " << random << "\n";
   EXPECT_GT(learned, random + 0.05);
 }
+
+INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values(false, true),
+                         [](const ::testing::TestParamInfo<bool>& p) { return p.param ? "MonteCarlo" : "TD"; });
 
 TEST(Training, ResumedRunMatchesAnUninterruptedOne) {
   // Uninterrupted reference.
@@ -126,7 +134,8 @@ TEST(Training, ResumedRunMatchesAnUninterruptedOne) {
   for (const auto& [name, t] : ca.tensors) {
     const auto& u = cb.tensors.at(name);
     ASSERT_EQ(t.numel(), u.numel());
-    EXPECT_TRUE(std::equal(t.data(), t.data() + t.numel(), u.data())) << name;
+    // Bitwise: unfilled replay returns are NaN.
+    EXPECT_EQ(std::memcmp(t.data(), u.data(), static_cast<size_t>(t.numel()) * sizeof(float)), 0) << name;
   }
 }
 
