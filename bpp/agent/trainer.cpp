@@ -126,10 +126,16 @@ class Trainer {
   }
 
   void run(const std::atomic<bool>* stop) {
-    if (o_.resume && fs::exists(checkpoint_path()))
+    if (o_.resume && fs::exists(checkpoint_path())) {
       restore();
-    else
+    } else {
+      // Never overwrite a run's work by accident.
+      if (!o_.resume && fs::exists(checkpoint_path()))
+        throw std::runtime_error(o_.out_dir + " already holds a training checkpoint; pass --resume to continue it, "
+                                 "or choose another --out folder");
+      if (o_.resume) progress_ << "no checkpoint in " << o_.out_dir << " yet: starting a new run\n";
       start_fresh();
+    }
     auto last_progress = clock::now();
     const double elapsed_before = elapsed_s_;
     const auto started = clock::now();

@@ -191,6 +191,13 @@ TEST(Training, RefusesACheckpointFromOtherSettings) {
   o.steps = 400;
   std::ostringstream quiet;
   train(o, quiet);
+  // Without --resume an existing run is never overwritten.
+  try {
+    train(o, quiet);
+    FAIL() << "expected a refusal to overwrite";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("--resume"), std::string::npos) << e.what();
+  }
   TrainOptions other = o;
   other.resume = true;
   other.steps = 800;
