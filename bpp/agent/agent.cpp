@@ -59,6 +59,7 @@ std::map<std::string, std::string> AgentConfig::to_metadata() const {
   m["entropy_in_target"] = std::to_string(entropy_in_target ? 1 : 0);
   m["actor_update_every"] = std::to_string(actor_update_every);
   m["monte_carlo_targets"] = std::to_string(monte_carlo_targets ? 1 : 0);
+  m["twin_critics"] = std::to_string(twin_critics ? 1 : 0);
   return m;
 }
 
@@ -77,6 +78,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   c.entropy_in_target = parse_float(m, "entropy_in_target", origin) != 0.0f;
   c.actor_update_every = static_cast<int>(parse_float(m, "actor_update_every", origin));
   c.monte_carlo_targets = parse_float(m, "monte_carlo_targets", origin) != 0.0f;
+  c.twin_critics = parse_float(m, "twin_critics", origin) != 0.0f;
   return c;
 }
 
@@ -87,6 +89,12 @@ GREViTAgent::GREViTAgent(const AgentConfig& config, uint64_t seed) : config_(con
   critic_target_->copy_parameters_from(*critic_);
   actor_ = std::make_unique<GREViTNetwork>(config.actor, rng);
   critic_opt_ = std::make_unique<nn::Adam>(critic_->parameters(), nn::AdamOptions{.lr = config.critic_lr});
+  if (config.twin_critics) {
+    critic2_ = std::make_unique<GREViTNetwork>(config.critic, rng);
+    critic2_target_ = std::make_unique<GREViTNetwork>(config.critic, rng);
+    critic2_target_->copy_parameters_from(*critic2_);
+    critic2_opt_ = std::make_unique<nn::Adam>(critic2_->parameters(), nn::AdamOptions{.lr = config.critic_lr});
+  }
   actor_opt_ = std::make_unique<nn::Adam>(actor_->parameters(), nn::AdamOptions{.lr = config.actor_lr});
 }
 
@@ -148,6 +156,7 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
 
   // ---- Critic: y = r + gamma (1 - done) V(s'), V exact over the feasible set of s'.
   critic_->zero_grad();
+  if (critic2_) critic2_->zero_grad();
   for (GroupData& g : data) {
     const int B = static_cast<int>(g.items.size());
     const Bin bin = g.items[0]->state.bin;
@@ -182,7 +191,9 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
         states.push_back(next_states[static_cast<size_t>(b)]);
         blocks.push_back(next_blocks[static_cast<size_t>(b)]);
       }
-      const Tensor next_q = evaluate_all_actions(*critic_target_, states, blocks, ptrs, 0.0f);
+      Tensor next_q = evaluate_all_actions(*critic_target_, states, blocks, ptrs, 0.0f);
+      if (critic2_target_)
+        next_q = tensor::minimum(next_q, evaluate_all_actions(*critic2_target_, states, blocks, ptrs, 0.0f));
       const Tensor next_mask = mask_tensor(ptrs, bin.num_actions());
       const Tensor next_pi = tensor::softmax(evaluate_all_actions(*actor_, states, blocks, ptrs, 0.0f), next_mask);
       const Tensor v = rl::tsallis_state_value(next_pi, next_q, next_mask,
@@ -207,12 +218,19 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
     Variable q = critic_->forward(patches);  // [B, N]
     Variable loss = ag::mul_scalar(rl::critic_loss(q, cells, targets), static_cast<float>(B) / total);
     loss.backward();
+    if (critic2_)
+      ag::mul_scalar(rl::critic_loss(critic2_->forward(patches), cells, targets), static_cast<float>(B) / total)
+          .backward();
     stats.critic_loss += loss.value().item();
     stats.mean_q += tensor::sum_all(tensor::gather(q.value(), 1, cells, {B, 1})).item() / total;
     stats.mean_target += tensor::sum_all(targets).item() / total;
   }
   nn::clip_grad_norm(critic_->parameters(), config_.grad_clip);
   critic_opt_->step();
+  if (critic2_) {
+    nn::clip_grad_norm(critic2_->parameters(), config_.grad_clip);
+    critic2_opt_->step();
+  }
 
   // ---- Actor: minimise sum_a pi_a (alpha ln_q pi_a - Q(s, a)) against the updated critic.
   actor_->zero_grad();
@@ -236,6 +254,7 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
   }
 
   critic_target_->polyak_update_from(*critic_, config_.tau);
+  if (critic2_) critic2_target_->polyak_update_from(*critic2_, config_.tau);
   return stats;
 }
 
@@ -248,6 +267,11 @@ nn::NamedTensors GREViTAgent::state() const {
   add("critic_target.", critic_target_->state());
   add("actor.", actor_->state());
   add("critic_opt.", critic_opt_->state());
+  if (critic2_) {
+    add("critic2.", critic2_->state());
+    add("critic2_target.", critic2_target_->state());
+    add("critic2_opt.", critic2_opt_->state());
+  }
   add("actor_opt.", actor_opt_->state());
   return out;
 }
@@ -263,6 +287,11 @@ void GREViTAgent::load_state(const std::map<std::string, Tensor>& tensors, const
   critic_target_->load_state(part("critic_target."), origin);
   actor_->load_state(part("actor."), origin);
   critic_opt_->load_state(part("critic_opt."), origin);
+  if (critic2_) {
+    critic2_->load_state(part("critic2."), origin);
+    critic2_target_->load_state(part("critic2_target."), origin);
+    critic2_opt_->load_state(part("critic2_opt."), origin);
+  }
   actor_opt_->load_state(part("actor_opt."), origin);
 }
 

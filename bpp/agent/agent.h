@@ -44,6 +44,10 @@ struct AgentConfig {
   // targets let the critic's own overestimates compound along ~30-step episodes; the returns
   // of this deterministic MDP are exact and cannot overestimate.
   bool monte_carlo_targets = false;
+  // Clipped double Q (Fujimoto et al. 2018, as SAC and TAC use): two critics regress on one
+  // target built from the smaller of their two target copies. Counters the upward bias that a
+  // policy concentrated on the highest of ~300 noisy Q values puts into V(s').
+  bool twin_critics = true;
 
   std::map<std::string, std::string> to_metadata() const;
   static AgentConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& origin);
@@ -83,6 +87,8 @@ class GREViTAgent {
   AgentConfig config_;
   std::unique_ptr<GREViTNetwork> critic_, critic_target_, actor_;
   std::unique_ptr<nn::Adam> critic_opt_, actor_opt_;
+  std::unique_ptr<GREViTNetwork> critic2_, critic2_target_;  // with twin_critics
+  std::unique_ptr<nn::Adam> critic2_opt_;
 };
 
 // Writes the critic and its configuration (the model `grevit eval --policy grevit` loads).

@@ -75,7 +75,8 @@ int cmd_train(const std::vector<std::string>& args) {
           {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
           {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
-          {"targets", "td|mc", "critic targets: td (r + V(s'), the paper's) or mc (the episode's return)", false, "mc"},
+          {"targets", "td|mc", "critic targets: td (r + V(s'), the paper's) or mc (the episode's return)", false, "td"},
+          {"single-critic", "", "one critic instead of clipped double Q", false, ""},
       });
   if (!flags.parse(args)) return 0;
   bpp::agent::TrainOptions o;
@@ -129,6 +130,7 @@ int cmd_train(const std::vector<std::string>& args) {
   const std::string targets = flags.get("targets");
   if (targets != "td" && targets != "mc") throw UsageError("grevit train: --targets '" + targets + "': expected td or mc");
   o.agent.monte_carlo_targets = targets == "mc";
+  o.agent.twin_critics = !flags.has("single-critic");
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 
   std::signal(SIGINT, on_interrupt);
