@@ -60,6 +60,7 @@ std::map<std::string, std::string> AgentConfig::to_metadata() const {
   m["actor_update_every"] = std::to_string(actor_update_every);
   m["monte_carlo_targets"] = std::to_string(monte_carlo_targets ? 1 : 0);
   m["twin_critics"] = std::to_string(twin_critics ? 1 : 0);
+  m["return_weight"] = float_text(return_weight);
   return m;
 }
 
@@ -79,6 +80,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   c.actor_update_every = static_cast<int>(parse_float(m, "actor_update_every", origin));
   c.monte_carlo_targets = parse_float(m, "monte_carlo_targets", origin) != 0.0f;
   c.twin_critics = parse_float(m, "twin_critics", origin) != 0.0f;
+  c.return_weight = parse_float(m, "return_weight", origin);
   return c;
 }
 
@@ -201,10 +203,11 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
       for (size_t k = 0; k < bootstrap.size(); ++k) next_v.data()[bootstrap[k]] = v.data()[k];
     }
     Tensor targets = rl::td_targets(rewards, dones, next_v, config_.gamma);
-    if (config_.monte_carlo_targets)
+    const float w = config_.monte_carlo_targets ? 1.0f : config_.return_weight;
+    if (w > 0.0f)
       for (int b = 0; b < B; ++b) {
         const float g_return = g.items[static_cast<size_t>(b)]->return_to_go;
-        if (std::isfinite(g_return)) targets.data()[b] = g_return;
+        if (std::isfinite(g_return)) targets.data()[b] = (1.0f - w) * targets.data()[b] + w * g_return;
       }
 
     // Q(s, a) on the taken orientation only.

@@ -44,6 +44,10 @@ struct AgentConfig {
   // targets let the critic's own overestimates compound along ~30-step episodes; the returns
   // of this deterministic MDP are exact and cannot overestimate.
   bool monte_carlo_targets = false;
+  // With TD targets: blend in the Monte Carlo return where known, y = (1 - w) y_TD + w G. A
+  // lambda-return in miniature: the bootstrapped share of the target (and so the compounding of
+  // its bias along an episode) shrinks by 1 - w, the variance of G enters with w^2.
+  float return_weight = 0.0f;
   // Clipped double Q (Fujimoto et al. 2018, as SAC and TAC use): two critics regress on one
   // target built from the smaller of their two target copies. Counters the upward bias that a
   // policy concentrated on the highest of ~300 noisy Q values puts into V(s').

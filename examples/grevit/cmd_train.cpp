@@ -77,6 +77,7 @@ int cmd_train(const std::vector<std::string>& args) {
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
           {"targets", "td|mc", "critic targets: td (r + V(s'), the paper's) or mc (the episode's return)", false, "td"},
           {"single-critic", "", "one critic instead of clipped double Q", false, ""},
+          {"return-weight", "W", "with td targets: blend in the episode's return, y = (1-W) TD + W return", false, "0"},
       });
   if (!flags.parse(args)) return 0;
   bpp::agent::TrainOptions o;
@@ -131,6 +132,7 @@ int cmd_train(const std::vector<std::string>& args) {
   if (targets != "td" && targets != "mc") throw UsageError("grevit train: --targets '" + targets + "': expected td or mc");
   o.agent.monte_carlo_targets = targets == "mc";
   o.agent.twin_critics = !flags.has("single-critic");
+  o.agent.return_weight = static_cast<float>(get_double(flags, "return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 
   std::signal(SIGINT, on_interrupt);
