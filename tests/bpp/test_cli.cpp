@@ -1,5 +1,6 @@
 // End-to-end: the grevit program and the independent Python checker (tools/check_placements.py).
 #include <gtest/gtest.h>
+#include <unistd.h>
 #include <sys/wait.h>
 
 #include <cstdlib>
@@ -20,8 +21,15 @@ struct CmdResult {
   std::string out;
 };
 
+// Scratch files live in a folder of this test process: ctest runs tests in parallel processes.
+fs::path scratch_dir() {
+  const fs::path d = fs::path(GREVIT_BINARY_DIR) / ("test_bpp_cli_" + std::to_string(getpid()));
+  fs::create_directories(d);
+  return d;
+}
+
 CmdResult run(const std::string& cmd) {
-  const std::string out_file = std::string(GREVIT_BINARY_DIR) + "/test_bpp_cli_out.txt";
+  const std::string out_file = (scratch_dir() / "command_output.txt").string();
   const int status = std::system((cmd + " > " + out_file + " 2>&1").c_str());
   std::ifstream in(out_file);
   std::stringstream ss;
@@ -29,11 +37,7 @@ CmdResult run(const std::string& cmd) {
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, ss.str()};
 }
 
-std::string tmp(const std::string& name) {
-  const fs::path d = fs::path(GREVIT_BINARY_DIR) / "test_bpp_cli";
-  fs::create_directories(d);
-  return (d / name).string();
-}
+std::string tmp(const std::string& name) { return (scratch_dir() / name).string(); }
 
 #define REQUIRE_GREVIT()                                                       \
   if (!fs::exists(kGrevit)) GTEST_SKIP() << kGrevit << " not built";           \
