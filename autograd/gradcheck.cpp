@@ -55,4 +55,42 @@ GradCheckResult gradcheck(const std::function<Variable(const std::vector<Variabl
   return result;
 }
 
+GradCheckResult gradcheck_parameters(const std::function<Variable()>& f, const std::vector<Variable>& variables,
+                                     const GradCheckOptions& options, int64_t elements_per_variable) {
+  GradCheckResult result;
+  for (Variable v : variables) v.zero_grad();
+  Variable out = f();
+  tensor::Rng rng(options.seed);
+  const Tensor r = tensor::randn(out.shape(), rng);
+  out.backward(r);
+  auto loss = [&] {
+    NoGradGuard guard;
+    return projected(f().value(), r);
+  };
+  for (size_t k = 0; k < variables.size(); ++k) {
+    Variable v = variables[k];
+    float* w = v.value().data();
+    const int64_t n = elements_per_variable > 0 ? std::min(elements_per_variable, v.value().numel()) : v.value().numel();
+    for (int64_t i = 0; i < n; ++i) {
+      const float keep = w[i];
+      w[i] = keep + options.eps;
+      const double up = loss();
+      w[i] = keep - options.eps;
+      const double down = loss();
+      w[i] = keep;
+      const double numeric = (up - down) / (2.0 * options.eps);
+      const double analytic = v.has_grad() ? v.grad().data()[i] : 0.0;
+      const double err = std::fabs(numeric - analytic);
+      result.max_abs_error = std::max(result.max_abs_error, static_cast<float>(err));
+      if (result.ok && err > options.atol + options.rtol * std::fabs(numeric)) {
+        result.ok = false;
+        std::ostringstream os;
+        os << "variable " << k << " element " << i << ": analytic " << analytic << ", numeric " << numeric;
+        result.message = os.str();
+      }
+    }
+  }
+  return result;
+}
+
 }  // namespace grevit::autograd

@@ -27,4 +27,10 @@ struct GradCheckResult {
 GradCheckResult gradcheck(const std::function<Variable(const std::vector<Variable>&)>& f,
                           const std::vector<Tensor>& inputs, const GradCheckOptions& options = {});
 
+// The same check for variables held inside f (a layer's parameters): compares their gradients
+// from one backward of L = sum(f() * R) with central differences, for the first
+// `elements_per_variable` elements of each (all when 0). Values are restored afterwards.
+GradCheckResult gradcheck_parameters(const std::function<Variable()>& f, const std::vector<Variable>& variables,
+                                     const GradCheckOptions& options = {}, int64_t elements_per_variable = 0);
+
 }  // namespace grevit::autograd

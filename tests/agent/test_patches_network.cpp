@@ -124,29 +124,10 @@ TEST(Network, GradientsMatchFiniteDifferences) {
   s.set_height(0, 1, 2);
   PatchBatch batch = make_patch_batch({&s, &s}, {Block{1, 2, 3}, Block{2, 1, 1}}, 3);
   batch.pairs = {{0, 0}, {1, 3}, {0, 5}};
-  const tensor::Tensor R = tensor::randn({3, 9}, rng);
-  net.zero_grad();
-  net.forward(batch).backward(R);
-  auto loss = [&] {
-    autograd::NoGradGuard g;
-    return tensor::sum_all(tensor::mul(net.forward(batch).value(), R)).item();
-  };
-  int checked = 0;
-  for (auto& [name, p] : net.named_parameters()) {
-    for (int64_t i = 0; i < std::min<int64_t>(p.value().numel(), 4); ++i) {
-      float* w = p.value().data();
-      const float keep = w[i], eps = 1e-2f;
-      w[i] = keep + eps;
-      const float up = loss();
-      w[i] = keep - eps;
-      const float down = loss();
-      w[i] = keep;
-      const float numeric = (up - down) / (2 * eps);
-      EXPECT_NEAR(p.grad().data()[i], numeric, 3e-3f + 3e-2f * std::fabs(numeric)) << name << "[" << i << "]";
-      ++checked;
-    }
-  }
-  EXPECT_GT(checked, 20);
+  const auto r = autograd::gradcheck_parameters([&] { return net.forward(batch); }, net.parameters(),
+                                                {.eps = 1e-2f, .atol = 3e-3f, .rtol = 3e-2f}, 4);
+  EXPECT_TRUE(r.ok) << r.message;
+  EXPECT_GT(net.parameters().size(), 10u);
 }
 
 TEST(Network, PairsToActionsPlacesRowsAndRoutesGradients) {

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "autograd/functions.h"
+#include "autograd/gradcheck.h"
 #include "tensor/ops.h"
 #include "tensor/random.h"
 
@@ -236,6 +237,31 @@ TEST(Engine, DeepGraphsDoNotOverflowTheStack) {
   for (int i = 0; i < 20000; ++i) h = ag::add_scalar(h, 0.0f);
   ag::sum_all(h).backward();
   EXPECT_EQ(x.grad().item(), 1.0f);
+}
+
+}  // namespace
+
+namespace {
+
+// gradcheck_parameters accepts a correct parameter gradient and catches a wrong one.
+TEST(GradCheckParameters, CatchesAWrongParameterGradient) {
+  using namespace grevit;
+  tensor::Rng rng(4);
+  autograd::Variable w(tensor::randn({3}, rng), true);
+  const autograd::Variable x(tensor::randn({3}, rng));
+  auto good = [&] { return autograd::mul(w, x); };
+  EXPECT_TRUE(autograd::gradcheck_parameters(good, {w}).ok);
+  auto bad = [&] {
+    tensor::Tensor xv = x.value();
+    return autograd::make_result(tensor::mul(w.value(), xv), {w},
+                                 [xv](const tensor::Tensor& g) {  // twice the true gradient
+                                   return std::vector<tensor::Tensor>{tensor::mul_scalar(tensor::mul(g, xv), 2.0f)};
+                                 },
+                                 "bad_mul");
+  };
+  const auto r = autograd::gradcheck_parameters(bad, {w});
+  EXPECT_FALSE(r.ok);
+  EXPECT_NE(r.message.find("variable 0"), std::string::npos) << r.message;
 }
 
 }  // namespace

@@ -75,27 +75,10 @@ TEST(GridTransformerBlock, GradientsMatchFiniteDifferences) {
   auto f = [&](const std::vector<Variable>& in) { return block.forward(in[0], 3, 3); };
   const auto r = autograd::gradcheck(f, {x});
   EXPECT_TRUE(r.ok) << r.message;
-  // Parameters too: check each against a finite difference of the loss sum(y * R).
-  const Tensor R = tensor::randn({2, 9, 8}, rng);
-  block.zero_grad();
-  block.forward(Variable(x), 3, 3).backward(R);
-  auto loss = [&] {
-    autograd::NoGradGuard guard;
-    return tensor::sum_all(tensor::mul(block.forward(Variable(x), 3, 3).value(), R)).item();
-  };
-  for (auto& [name, p] : block.named_parameters()) {
-    float* w = p.value().data();
-    for (int64_t i = 0; i < std::min<int64_t>(p.value().numel(), 6); ++i) {
-      const float keep = w[i], eps = 1e-2f;
-      w[i] = keep + eps;
-      const float up = loss();
-      w[i] = keep - eps;
-      const float down = loss();
-      w[i] = keep;
-      const float numeric = (up - down) / (2 * eps);
-      EXPECT_NEAR(p.grad().data()[i], numeric, 2e-3f + 2e-2f * std::fabs(numeric)) << name << "[" << i << "]";
-    }
-  }
+  // Parameters too.
+  const auto rp = autograd::gradcheck_parameters([&] { return block.forward(Variable(x), 3, 3); }, block.parameters(),
+                                                 {}, 6);
+  EXPECT_TRUE(rp.ok) << rp.message;
 }
 
 TEST(GridTransformerBlock, RunsOnSmallerGridsWithTheSameWeights) {
