@@ -15,6 +15,13 @@ namespace ag = grevit::autograd;
 using autograd::Variable;
 using tensor::Tensor;
 
+Tensor mask_tensor(const std::vector<const uint8_t*>& masks, int actions) {
+  Tensor m = Tensor::empty({static_cast<int64_t>(masks.size()), actions});
+  for (size_t b = 0; b < masks.size(); ++b)
+    for (int a = 0; a < actions; ++a) m.data()[b * static_cast<size_t>(actions) + static_cast<size_t>(a)] = masks[b][a];
+  return m;
+}
+
 namespace {
 
 std::string float_text(float v) {
@@ -34,13 +41,6 @@ float parse_float(const std::map<std::string, std::string>& m, const std::string
   } catch (const std::exception&) {
     throw std::runtime_error(origin + ": metadata '" + key + "' = '" + it->second + "' is not a number");
   }
-}
-
-Tensor mask_tensor(const std::vector<const uint8_t*>& masks, int actions) {
-  Tensor m = Tensor::empty({static_cast<int64_t>(masks.size()), actions});
-  for (size_t b = 0; b < masks.size(); ++b)
-    for (int a = 0; a < actions; ++a) m.data()[b * static_cast<size_t>(actions) + static_cast<size_t>(a)] = masks[b][a];
-  return m;
 }
 
 }  // namespace
@@ -162,42 +162,33 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
   for (GroupData& g : data) {
     const int B = static_cast<int>(g.items.size());
     const Bin bin = g.items[0]->state.bin;
-    std::vector<std::vector<uint8_t>> next_masks(static_cast<size_t>(B));
-    std::vector<const uint8_t*> next_ptrs;
+    Tensor rewards = Tensor::empty({B}), dones = Tensor::empty({B});
+    // Only transitions that bootstrap need s': its mask and the target / actor passes over it
+    // (done ones have no V(s'), those whose target is their return do not use it).
+    std::vector<int> bootstrap;
+    std::vector<std::vector<uint8_t>> next_masks;
     std::vector<const State*> next_states;
     std::vector<Block> next_blocks;
-    Tensor rewards = Tensor::empty({B}), dones = Tensor::empty({B});
     for (int b = 0; b < B; ++b) {
       const Transition& t = *g.items[static_cast<size_t>(b)];
-      next_masks[static_cast<size_t>(b)].assign(static_cast<size_t>(bin.num_actions()), 0);
-      if (!t.done) feasibility_mask(t.next_state, t.next_block, n_orient, next_masks[static_cast<size_t>(b)].data());
-      next_ptrs.push_back(next_masks[static_cast<size_t>(b)].data());
-      next_states.push_back(&t.next_state);
-      next_blocks.push_back(t.next_block);
       rewards.data()[b] = t.reward;
       dones.data()[b] = t.done ? 1.0f : 0.0f;
-    }
-    // Transitions whose target is their return need no next-state passes at all.
-    std::vector<int> bootstrap;
-    for (int b = 0; b < B; ++b) {
-      const Transition& t = *g.items[static_cast<size_t>(b)];
-      if (!t.done && !(config_.monte_carlo_targets && std::isfinite(t.return_to_go))) bootstrap.push_back(b);
+      if (t.done || (config_.monte_carlo_targets && std::isfinite(t.return_to_go))) continue;
+      bootstrap.push_back(b);
+      next_masks.push_back(feasibility_mask(t.next_state, t.next_block, n_orient));
+      next_states.push_back(&t.next_state);
+      next_blocks.push_back(t.next_block);
     }
     Tensor next_v = Tensor::zeros({B});
     if (!bootstrap.empty()) {
       std::vector<const uint8_t*> ptrs;
-      std::vector<const State*> states;
-      std::vector<Block> blocks;
-      for (int b : bootstrap) {
-        ptrs.push_back(next_ptrs[static_cast<size_t>(b)]);
-        states.push_back(next_states[static_cast<size_t>(b)]);
-        blocks.push_back(next_blocks[static_cast<size_t>(b)]);
-      }
-      Tensor next_q = evaluate_all_actions(*critic_target_, states, blocks, ptrs, 0.0f);
+      for (const auto& m : next_masks) ptrs.push_back(m.data());
+      Tensor next_q = evaluate_all_actions(*critic_target_, next_states, next_blocks, ptrs, 0.0f);
       if (critic2_target_)
-        next_q = tensor::minimum(next_q, evaluate_all_actions(*critic2_target_, states, blocks, ptrs, 0.0f));
+        next_q = tensor::minimum(next_q, evaluate_all_actions(*critic2_target_, next_states, next_blocks, ptrs, 0.0f));
       const Tensor next_mask = mask_tensor(ptrs, bin.num_actions());
-      const Tensor next_pi = tensor::softmax(evaluate_all_actions(*actor_, states, blocks, ptrs, 0.0f), next_mask);
+      const Tensor next_pi =
+          tensor::softmax(evaluate_all_actions(*actor_, next_states, next_blocks, ptrs, 0.0f), next_mask);
       const Tensor v = rl::tsallis_state_value(next_pi, next_q, next_mask,
                                                config_.entropy_in_target ? config_.alpha : 0.0f, config_.tsallis_q);
       for (size_t k = 0; k < bootstrap.size(); ++k) next_v.data()[bootstrap[k]] = v.data()[k];
@@ -324,12 +315,10 @@ std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block
 }
 
 int GREViTPolicy::choose(const State& state, const Block& block, const uint8_t* mask) {
-  const std::vector<float> q = q_values(state, block, mask);
-  int best = -1;
-  for (int a = 0; a < static_cast<int>(q.size()); ++a)
-    if (mask[a] && (best < 0 || q[static_cast<size_t>(a)] > q[static_cast<size_t>(best)])) best = a;
+  const Tensor q = evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity());
+  const int64_t best = rl::greedy_actions(q, mask_tensor({mask}, state.bin.num_actions()))[0];
   if (best < 0) throw std::logic_error("GREViTPolicy: no feasible action");
-  return best;
+  return static_cast<int>(best);
 }
 
 }  // namespace grevit::bpp::agent

@@ -113,6 +113,9 @@ class GREViTPolicy : public PlacementPolicy {
   std::shared_ptr<const GREViTNetwork> critic_;
 };
 
+// Feasibility masks (one 6*X*Y byte row per state) as a 0/1 tensor [states, actions].
+tensor::Tensor mask_tensor(const std::vector<const uint8_t*>& masks, int actions);
+
 // Q of all actions of a batch from one network (shared by the agent and the policy).
 tensor::Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
                                     const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,

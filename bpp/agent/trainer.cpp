@@ -572,13 +572,8 @@ std::vector<EpisodeResult> run_greedy_episodes(const GREViTNetwork& critic, cons
         }
       if (live.empty()) break;
       const Tensor q = evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
-      for (size_t k = 0; k < live.size(); ++k) {
-        const float* row = q.data() + k * static_cast<size_t>(A);
-        int best = -1;
-        for (int a = 0; a < A; ++a)
-          if (masks[k][a] && (best < 0 || row[a] > row[best])) best = a;
-        envs[live[k]].step(best);
-      }
+      const std::vector<int64_t> best = rl::greedy_actions(q, mask_tensor(masks, A));
+      for (size_t k = 0; k < live.size(); ++k) envs[live[k]].step(static_cast<int>(best[k]));
     }
   }
   std::vector<EpisodeResult> out;
