@@ -39,9 +39,25 @@ struct OrientedBlock {
   const Dims& operator[](int o) const { return dims[static_cast<size_t>(o)]; }
 };
 
+// PCT's enumeration order of the six orientations (its rot 0..5 read in our paired convention):
+// (a,b,c), (b,a,c), (b,c,a), (c,b,a), (a,c,b), (c,a,b) = o0, o1, o4, o5, o2, o3.
+constexpr std::array<int, kNumOrientations> kPctRank{0, 1, 4, 5, 2, 3};
+
+// HM's and DBL's tie-break after their score, as PCT's loops (x outer, then y, then rotation,
+// first strictly better kept) resolve it: smaller x + y, then smaller x, then PCT's orientation order.
+long pct_tie(int x, int o) { return static_cast<long>(x) * kNumOrientations + kPctRank[static_cast<size_t>(o)]; }
+
 }  // namespace
 
-int choose_dbl(const State& state, const Block& block, const uint8_t* mask) {
+namespace {
+
+// PCT's released heuristics scan x in [0, X - a], y in [0, Y - b] with (a, b, c) the block as it
+// arrives, whatever the orientation tried there.
+bool in_arrival_range(const Bin& bin, const Block& block, int x, int y) {
+  return x <= bin.X - block.x && y <= bin.Y - block.y;
+}
+
+int dbl_choice(const State& state, const Block& block, const uint8_t* mask, bool pct) {
   const Bin& bin = state.bin;
   const int XY = bin.cells();
   const OrientedBlock ob(block);
@@ -49,17 +65,15 @@ int choose_dbl(const State& state, const Block& block, const uint8_t* mask) {
   for (int a = 0; a < kNumOrientations * XY; ++a) {
     if (!mask[a]) continue;
     const int o = a / XY, x = (a % XY) / bin.Y, y = a % bin.Y;
-    const Key k{footprint_max(state, x, y, ob[o]), x + y, 0, a};
+    if (pct && !in_arrival_range(bin, block, x, y)) continue;
+    const Key k{footprint_max(state, x, y, ob[o]), x + y, pct ? pct_tie(x, o) : 0, a};
     if (k < best) best = k;
   }
+  if (best.action == INT_MAX && pct) return dbl_choice(state, block, mask, false);
   return best.action == INT_MAX ? -1 : best.action;
 }
 
-int DeepestBottomLeft::choose(const State& state, const Block& block, const uint8_t* mask) {
-  return choose_dbl(state, block, mask);
-}
-
-int HeightmapMinimization::choose(const State& state, const Block& block, const uint8_t* mask) {
+int hm_choice(const State& state, const Block& block, const uint8_t* mask, bool pct) {
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, XY = bin.cells();
   // 2D prefix sums: P[(i)*(Y+1) + j] = sum of H over [0,i) x [0,j).
@@ -79,15 +93,31 @@ int HeightmapMinimization::choose(const State& state, const Block& block, const 
   for (int a = 0; a < kNumOrientations * XY; ++a) {
     if (!mask[a]) continue;
     const int o = a / XY, x = (a % XY) / Y, y = a % Y;
+    if (pct && !in_arrival_range(bin, block, x, y)) continue;
     const Dims& d = ob[o];
     const int z = footprint_max(state, x, y, d);
     const int sum = P[static_cast<size_t>((x + d.w) * S + y + d.l)] - P[static_cast<size_t>(x * S + y + d.l)] -
                     P[static_cast<size_t>((x + d.w) * S + y)] + P[static_cast<size_t>(x * S + y)];
     const long increase = static_cast<long>(d.w) * d.l * (z + d.h) - sum;
-    const Key k{increase, x + y, 0, a};
+    const Key k{increase, x + y, pct ? pct_tie(x, o) : 0, a};
     if (k < best) best = k;
   }
+  if (best.action == INT_MAX && pct) return hm_choice(state, block, mask, false);
   return best.action == INT_MAX ? -1 : best.action;
+}
+
+}  // namespace
+
+int choose_dbl(const State& state, const Block& block, const uint8_t* mask) {
+  return dbl_choice(state, block, mask, false);
+}
+
+int DeepestBottomLeft::choose(const State& state, const Block& block, const uint8_t* mask) {
+  return dbl_choice(state, block, mask, pct_);
+}
+
+int HeightmapMinimization::choose(const State& state, const Block& block, const uint8_t* mask) {
+  return hm_choice(state, block, mask, pct_);
 }
 
 int CornerPoints::choose(const State& state, const Block& block, const uint8_t* mask) {
@@ -295,13 +325,15 @@ void EmptyMaximalSpaces::observe(const State& after, const Placement& pl) {
 }
 
 const std::vector<std::string>& heuristic_names() {
-  static const std::vector<std::string> names{"cp", "ep", "ems", "hm", "dbl"};
+  static const std::vector<std::string> names{"cp", "ep", "ems", "hm", "dbl", "hm-full", "dbl-full"};
   return names;
 }
 
 std::unique_ptr<PlacementPolicy> make_heuristic(const std::string& name) {
-  if (name == "hm") return std::make_unique<HeightmapMinimization>();
-  if (name == "dbl") return std::make_unique<DeepestBottomLeft>();
+  if (name == "hm") return std::make_unique<HeightmapMinimization>(true);
+  if (name == "dbl") return std::make_unique<DeepestBottomLeft>(true);
+  if (name == "hm-full") return std::make_unique<HeightmapMinimization>(false);
+  if (name == "dbl-full") return std::make_unique<DeepestBottomLeft>(false);
   if (name == "cp") return std::make_unique<CornerPoints>();
   if (name == "ep") return std::make_unique<ExtremePoints>();
   if (name == "ems") return std::make_unique<EmptyMaximalSpaces>();

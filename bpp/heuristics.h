@@ -3,10 +3,19 @@
 // action index, so equal scores never depend on iteration details.
 //
 // HM  (height-map minimisation, Wang & Hauser 2019): the feasible (o, x, y) that least increases the
-//     sum of the heightmap, i.e. minimises w*l*(z+h) - sum of H over the footprint; ties: smaller
-//     x + y, then lower action index.
+//     sum of the heightmap, i.e. minimises w*l*(z+h) - sum of H over the footprint.
 // DBL (deepest-bottom-left, Karabulut & Inceoglu 2004): the feasible (o, x, y) with the lowest
-//     resting z; ties: smaller x + y, then lower action index (PCT's x + y + 100 z score).
+//     resting z (PCT's x + y + 100 z score).
+// Each in two readings:
+//   "hm", "dbl" — as PCT's released heuristic code (the paper's Table I baselines come from it):
+//     positions are scanned only over x in [0, X - a], y in [0, Y - b] for the block as it
+//     arrives (a, b, c), whatever orientation is tried there, and ties are what its loops keep
+//     (x outer, then y, then its rotation order, first strictly better score): smaller x + y,
+//     then smaller x, then orientations in the order o0, o1, o4, o5, o2, o3. When nothing in that
+//     range is feasible PCT ends the episode; here the full reading decides instead.
+//   "hm-full", "dbl-full" — every feasible (o, x, y); ties: smaller x + y, then lower action index.
+//   Measured on the shipped bin-10 sets (README), the PCT reading lands within 0.01 of the paper's
+//   HM and 0.03 of its DBL; the full reading packs better (HM +0.02).
 // CP  (corner points, Martello, Pisinger & Vigo 2000): recomputed from the heightmap at every step.
 //     For each level z in {0} u {heights present} (ascending), the packed envelope is the staircase
 //     E_z = {(x, y): some cell (i, j) with i >= x, j >= y has H > z} (everything behind a packed
@@ -51,14 +60,23 @@ namespace grevit::bpp {
 
 class HeightmapMinimization : public PlacementPolicy {
  public:
-  std::string name() const override { return "hm"; }
+  // pct: PCT's candidate range and tie order ("hm"); otherwise every position ("hm-full").
+  explicit HeightmapMinimization(bool pct = true) : pct_(pct) {}
+  std::string name() const override { return pct_ ? "hm" : "hm-full"; }
   int choose(const State& state, const Block& block, const uint8_t* mask) override;
+
+ private:
+  bool pct_;
 };
 
 class DeepestBottomLeft : public PlacementPolicy {
  public:
-  std::string name() const override { return "dbl"; }
+  explicit DeepestBottomLeft(bool pct = true) : pct_(pct) {}
+  std::string name() const override { return pct_ ? "dbl" : "dbl-full"; }
   int choose(const State& state, const Block& block, const uint8_t* mask) override;
+
+ private:
+  bool pct_;
 };
 
 class CornerPoints : public PlacementPolicy {
@@ -101,10 +119,10 @@ class EmptyMaximalSpaces : public PlacementPolicy {
   bool initialised_ = false;
 };
 
-// The DBL choice over all feasible actions (also the fallback of CP / EP / EMS).
+// The full DBL choice over all feasible actions ("dbl-full"; also the fallback of CP / EP / EMS).
 int choose_dbl(const State& state, const Block& block, const uint8_t* mask);
 
-// "cp" | "ep" | "ems" | "hm" | "dbl". Throws InputError listing the valid names.
+// "cp" | "ep" | "ems" | "hm" | "dbl" | "hm-full" | "dbl-full". Throws InputError listing the valid names.
 std::unique_ptr<PlacementPolicy> make_heuristic(const std::string& name);
 const std::vector<std::string>& heuristic_names();
 

@@ -61,6 +61,7 @@ std::map<std::string, std::string> AgentConfig::to_metadata() const {
   m["monte_carlo_targets"] = std::to_string(monte_carlo_targets ? 1 : 0);
   m["twin_critics"] = std::to_string(twin_critics ? 1 : 0);
   m["return_weight"] = float_text(return_weight);
+  m["state_value_weight"] = float_text(state_value_weight);
   return m;
 }
 
@@ -81,6 +82,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   c.monte_carlo_targets = parse_float(m, "monte_carlo_targets", origin) != 0.0f;
   c.twin_critics = parse_float(m, "twin_critics", origin) != 0.0f;
   c.return_weight = parse_float(m, "return_weight", origin);
+  c.state_value_weight = parse_float(m, "state_value_weight", origin);
   return c;
 }
 
@@ -249,6 +251,59 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
 
   critic_target_->polyak_update_from(*critic_, config_.tau);
   if (critic2_) critic2_target_->polyak_update_from(*critic2_, config_.tau);
+  return stats;
+}
+
+UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                                           const std::vector<const float*>& values) {
+  if (states.empty() || states.size() != blocks.size() || states.size() != values.size())
+    throw std::invalid_argument("GREViTAgent::fit_action_values: states, blocks and values must be non-empty and "
+                                "of one length");
+  const Bin bin = states[0]->bin;
+  const int B = static_cast<int>(states.size()), A = bin.num_actions();
+  // weights: 1/count over a sample's valued actions (then / samples); per_sample: 1/count.
+  Tensor targets = Tensor::zeros({B, A}), weights = Tensor::zeros({B, A}), per_sample = Tensor::zeros({B, A});
+  std::vector<std::vector<uint8_t>> valued(static_cast<size_t>(B), std::vector<uint8_t>(static_cast<size_t>(A), 0));
+  std::vector<const uint8_t*> valued_ptrs;
+  int samples_with_values = 0;
+  for (int b = 0; b < B; ++b) {
+    if (!(states[static_cast<size_t>(b)]->bin == bin))
+      throw std::invalid_argument("GREViTAgent::fit_action_values: states of different bins");
+    int count = 0;
+    for (int a = 0; a < A; ++a) count += std::isfinite(values[static_cast<size_t>(b)][a]) ? 1 : 0;
+    samples_with_values += count > 0 ? 1 : 0;
+    for (int a = 0; a < A; ++a) {
+      const float v = values[static_cast<size_t>(b)][a];
+      if (!std::isfinite(v)) continue;
+      valued[static_cast<size_t>(b)][static_cast<size_t>(a)] = 1;
+      targets.data()[static_cast<size_t>(b) * A + a] = v;
+      weights.data()[static_cast<size_t>(b) * A + a] = 1.0f / static_cast<float>(count);
+      per_sample.data()[static_cast<size_t>(b) * A + a] = 1.0f / static_cast<float>(count);
+    }
+    valued_ptrs.push_back(valued[static_cast<size_t>(b)].data());
+  }
+  UpdateStats stats;
+  if (samples_with_values == 0) return stats;
+  for (int64_t i = 0; i < weights.numel(); ++i) weights.data()[i] /= static_cast<float>(samples_with_values);
+  PatchBatch patches = make_patch_batch(states, blocks, config_.critic.patch_side);
+  add_feasible_orientations(patches, valued_ptrs);
+  critic_->zero_grad();
+  Variable q = pairs_to_actions(critic_->forward(patches), patches.pairs, B, 0.0f);
+  // sum_a w_a d_a^2 = sum_a w_a (d_a - dbar)^2 + dbar^2 per sample (w summing to 1 over its
+  // valued actions), so the two parts are weighted separately (state_value_weight).
+  Variable diff = q - Variable(targets);
+  Variable mean_diff = ag::sum(ag::mul(diff, Variable(per_sample)), 1, true);  // [B, 1]
+  Variable centred = diff - mean_diff;
+  Variable loss = ag::sum_all(ag::mul(ag::mul(centred, centred), Variable(weights)));
+  if (config_.state_value_weight > 0.0f)
+    loss = loss + ag::mul_scalar(ag::sum_all(ag::mul(mean_diff, mean_diff)),
+                                 config_.state_value_weight / static_cast<float>(samples_with_values));
+  loss.backward();
+  nn::clip_grad_norm(critic_->parameters(), config_.grad_clip);
+  critic_opt_->step();
+  stats.critic_loss = loss.value().item();
+  stats.mean_q = tensor::sum_all(tensor::mul(q.value(), weights)).item();
+  stats.mean_target = tensor::sum_all(tensor::mul(targets, weights)).item();
   return stats;
 }
 

@@ -52,6 +52,11 @@ struct AgentConfig {
   // target built from the smaller of their two target copies. Counters the upward bias that a
   // policy concentrated on the highest of ~300 noisy Q values puts into V(s').
   bool twin_critics = true;
+  // fit_action_values: the squared error of a sample splits exactly into the error of its mean
+  // over the valued actions (the state's value: which, with one rollout per state, is mostly the
+  // luck of that episode's future) and the error of the deviations from it (which action is
+  // better: what a greedy policy uses). This weights the first part; 1 is the plain squared error.
+  float state_value_weight = 1.0f;
 
   std::map<std::string, std::string> to_metadata() const;
   static AgentConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& origin);
@@ -77,6 +82,12 @@ class GREViTAgent {
   // One gradient step of the critic and of the actor on a batch, then the target update.
   // Transitions may come from bins of different sizes (extraction augmentation).
   UpdateStats update(const std::vector<Transition>& batch);
+
+  // One gradient step of the critic alone towards given action values (the rollout trainer):
+  // values[b] has 6*X*Y entries, NaN where there is no target; the loss is the mean over samples
+  // of the mean squared error over each sample's valued actions. All states share one bin.
+  UpdateStats fit_action_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                                const std::vector<const float*>& values);
 
   GREViTNetwork& critic() { return *critic_; }
   const GREViTNetwork& critic() const { return *critic_; }

@@ -14,6 +14,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "bpp/agent/rollout.h"
 #include "bpp/heuristics.h"
 #include "nn/safetensors.h"
 #include "rl/replay_buffer.h"
@@ -101,6 +102,10 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o) {
   m["augment.symmetries"] = std::to_string(o.augment.symmetries ? 1 : 0);
   m["augment.extraction_probability"] = std::to_string(o.augment.extraction_probability);
   m["augment.min_crop_side"] = std::to_string(o.augment.min_crop_side);
+  if (!o.rollout_policy.empty()) {  // absent for TAC runs, so their checkpoints stay valid
+    m["rollout_policy"] = o.rollout_policy;
+    m["epsilon"] = std::to_string(o.epsilon);
+  }
   return m;
 }
 
@@ -109,15 +114,25 @@ class Trainer {
   Trainer(const TrainOptions& o, std::ostream& progress)
       : o_(o),
         progress_(progress),
+        rollout_(!o.rollout_policy.empty()),
         agent_(o.agent, o.seed),
-        replay_(o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
-        returns_(static_cast<size_t>(o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
+        // In rollout mode the transition replay is unused: keep it minimal.
+        replay_(rollout_ ? 1 : o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
+        returns_(static_cast<size_t>(rollout_ ? 1 : o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
         rng_(o.seed ^ 0x5eed5eedull) {
     if (o.envs < 1 || o.batch < 1 || o.steps < 1 || o.updates_per_step < 0 || o.warmup_steps < 0 ||
         o.replay_capacity < o.batch)
       throw std::invalid_argument("train: envs, batch and steps must be >= 1, updates-per-step and warmup >= 0, "
                                   "replay capacity >= batch");
     if (o.warmup_policy != "random") (void)make_heuristic(o.warmup_policy);  // throws InputError listing names
+    if (rollout_) {
+      (void)make_rollout_policy(o.rollout_policy);  // throws InputError listing names
+      if (!(o.epsilon >= 0 && o.epsilon <= 1)) throw std::invalid_argument("train: epsilon must be in [0, 1]");
+      if (o.augment.extraction_probability > 0)
+        throw InputError("train: extraction augmentation does not apply to rollout targets (a crop changes the "
+                         "future the rollout values were measured on); use --extraction 0");
+      values_ = std::make_unique<ActionValueBuffer>(o.replay_capacity, o.bin);
+    }
     if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
       throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
     validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
@@ -226,6 +241,12 @@ class Trainer {
   // Steps an episode, records the transition as pending, and tells the warm-up heuristic
   // (stateful heuristics track placements). Returns true when the episode ended.
   bool step_episode(Episode& e, int action) {
+    if (rollout_) {  // the sample entered the value buffer when the state was valued (act())
+      e.env.step(action);
+      e.actions.push_back(action);
+      if (e.warmup) e.warmup->observe(e.env.state(), e.env.placements().back());
+      return e.env.done();
+    }
     const int N = o_.bin.cells();
     PendingStep p;
     p.obs.resize(static_cast<size_t>(N + 3));
@@ -246,6 +267,7 @@ class Trainer {
 
   // The episode ended: its transitions enter the replay with their returns-to-go.
   void flush_episode(Episode& e) {
+    if (rollout_) return;
     float to_go = 0.0f;
     std::vector<float> returns(e.pending.size());
     for (size_t i = e.pending.size(); i-- > 0;) {
@@ -270,7 +292,10 @@ class Trainer {
       masks.push_back(e.env.mask().data());
     }
     std::vector<int64_t> actions;
-    if (step_ < o_.warmup_steps && o_.warmup_policy != "random") {
+    if (rollout_) {
+      value_states();
+      actions = rollout_behaviour(states, blocks, masks);
+    } else if (step_ < o_.warmup_steps && o_.warmup_policy != "random") {
       for (auto& e : episodes_list_)
         actions.push_back(e.warmup->choose(e.env.state(), e.env.current_block(), e.env.mask().data()));
     } else if (step_ < o_.warmup_steps) {
@@ -298,6 +323,90 @@ class Trainer {
     }
   }
 
+  // Rollout mode: the action values of every running episode's current state enter the value
+  // buffer. Episodes are valued in parallel; each value depends on its episode alone, so the
+  // buffer's contents do not depend on the thread count.
+  void value_states() {
+    const int A = o_.bin.num_actions();
+    const int n = static_cast<int>(episodes_list_.size());
+    std::vector<float> values(static_cast<size_t>(n) * static_cast<size_t>(A));
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int i = 0; i < n; ++i) {
+      const Episode& e = episodes_list_[static_cast<size_t>(i)];
+      auto policy = make_rollout_policy(o_.rollout_policy);
+      const auto& seq = e.env.sequence();
+      const size_t next = e.env.step_index() + 1;
+      rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), seq.data() + next,
+                            seq.size() - next, o_.agent.num_orientations, values.data() + static_cast<size_t>(i) * A);
+    }
+    for (int i = 0; i < n; ++i)
+      values_->add(episodes_list_[static_cast<size_t>(i)].env.state(),
+                   episodes_list_[static_cast<size_t>(i)].env.current_block(), values.data() + static_cast<size_t>(i) * A);
+  }
+
+  // Rollout mode: the warm-up heuristic (or uniform random) during warm-up, then epsilon-greedy on
+  // the critic.
+  std::vector<int64_t> rollout_behaviour(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                                         const std::vector<const uint8_t*>& masks) {
+    std::vector<int64_t> actions;
+    const bool warm = step_ < o_.warmup_steps;
+    std::vector<int64_t> greedy;
+    if (!warm)
+      greedy = rl::greedy_actions(agent_.q_values(states, blocks, masks), mask_tensor(masks, o_.bin.num_actions()));
+    for (size_t i = 0; i < episodes_list_.size(); ++i) {
+      Episode& e = episodes_list_[i];
+      const auto& m = e.env.mask();
+      const bool explore = warm ? o_.warmup_policy == "random" : rng_.uniform() < o_.epsilon;
+      if (explore) {
+        std::vector<int> feasible;
+        for (int a = 0; a < static_cast<int>(m.size()); ++a)
+          if (m[static_cast<size_t>(a)]) feasible.push_back(a);
+        actions.push_back(feasible[rng_.below(feasible.size())]);
+      } else if (warm) {
+        actions.push_back(e.warmup->choose(e.env.state(), e.env.current_block(), m.data()));
+      } else {
+        actions.push_back(greedy[i]);
+      }
+    }
+    return actions;
+  }
+
+  // Rollout mode: one critic regression step on a batch of valued states (a random symmetry each).
+  void learn_action_values() {
+    const int A = o_.bin.num_actions();
+    const auto syms = symmetries_for(o_.bin);
+    std::vector<State> states(static_cast<size_t>(o_.batch));
+    std::vector<Block> blocks(static_cast<size_t>(o_.batch));
+    std::vector<std::vector<float>> values(static_cast<size_t>(o_.batch), std::vector<float>(static_cast<size_t>(A)));
+    std::vector<float> raw(static_cast<size_t>(A));
+    for (int b = 0; b < o_.batch; ++b) {
+      State s;
+      Block blk;
+      values_->get(static_cast<int64_t>(rng_.below(static_cast<uint64_t>(values_->size()))), s, blk, raw.data());
+      const Symmetry sym = o_.augment.symmetries ? syms[rng_.below(syms.size())] : Symmetry::identity;
+      states[static_cast<size_t>(b)] = transform_state(s, sym);
+      blocks[static_cast<size_t>(b)] = blk;
+      auto& v = values[static_cast<size_t>(b)];
+      std::fill(v.begin(), v.end(), std::numeric_limits<float>::quiet_NaN());
+      for (int a = 0; a < A; ++a)
+        if (std::isfinite(raw[static_cast<size_t>(a)]))
+          v[static_cast<size_t>(transform_action(o_.bin, blk, a, sym, o_.agent.num_orientations))] =
+              raw[static_cast<size_t>(a)];
+    }
+    std::vector<const State*> sp;
+    std::vector<const float*> vp;
+    for (int b = 0; b < o_.batch; ++b) {
+      sp.push_back(&states[static_cast<size_t>(b)]);
+      vp.push_back(values[static_cast<size_t>(b)].data());
+    }
+    const UpdateStats s = agent_.fit_action_values(sp, blocks, vp);
+    ++updates_;
+    sum_.critic_loss += s.critic_loss;
+    sum_.mean_q += s.mean_q;
+    sum_.mean_target += s.mean_target;
+    ++sum_count_;
+  }
+
   static void encode(const State& s, const Block& b, float* out) {
     const int N = s.bin.cells();
     for (int i = 0; i < N; ++i) out[i] = s.h[static_cast<size_t>(i)];
@@ -314,6 +423,15 @@ class Trainer {
   }
 
   void learn() {
+    if (rollout_) {
+      if (step_ < o_.warmup_steps || values_->size() < o_.batch) return;
+      update_credit_ += o_.updates_per_step * o_.envs;
+      while (update_credit_ >= 1.0) {
+        update_credit_ -= 1.0;
+        learn_action_values();
+      }
+      return;
+    }
     if (step_ < o_.warmup_steps || replay_.size() < o_.batch) return;
     update_credit_ += o_.updates_per_step * o_.envs;
     const int64_t obs_size = replay_.obs_size();
@@ -407,7 +525,10 @@ class Trainer {
 
   void save_checkpoint() {
     const std::string replay_name = "replay-" + std::to_string(step_) + ".bin";
-    replay_.save((fs::path(o_.out_dir) / replay_name).string());
+    if (rollout_)
+      values_->save((fs::path(o_.out_dir) / replay_name).string());
+    else
+      replay_.save((fs::path(o_.out_dir) / replay_name).string());
     auto meta = fingerprint(o_);
     meta["format"] = "grevit-checkpoint-1";
     meta["step"] = std::to_string(step_);
@@ -476,7 +597,10 @@ class Trainer {
     next_log_ = std::stoll(get("next_log"));
     next_validation_ = std::stoll(get("next_validation"));
     next_checkpoint_ = std::stoll(get("next_checkpoint"));
-    replay_.load((fs::path(o_.out_dir) / get("replay_file")).string());
+    if (rollout_)
+      values_->load((fs::path(o_.out_dir) / get("replay_file")).string());
+    else
+      replay_.load((fs::path(o_.out_dir) / get("replay_file")).string());
     const std::string& r = get("rng");
     if (r.size() != 64) throw std::runtime_error(path + ": malformed rng state");
     tensor::Rng::State st;
@@ -528,9 +652,11 @@ class Trainer {
 
   TrainOptions o_;
   std::ostream& progress_;
+  bool rollout_;
   GREViTAgent agent_;
   rl::ReplayBuffer replay_;
   std::vector<float> returns_;  // return-to-go of each replay slot
+  std::unique_ptr<ActionValueBuffer> values_;  // rollout mode
   tensor::Rng rng_;
   std::vector<Episode> episodes_list_;
   std::vector<std::vector<Block>> validation_;

@@ -45,6 +45,12 @@ struct TrainOptions {
   double progress_seconds = 15.0;
   AugmentOptions augment;
   AgentConfig agent;
+  // Non-empty: train the critic by approximate policy iteration instead of TAC. Every visited
+  // state's feasible actions are valued by rollouts of this heuristic on the episode's own future
+  // blocks (bpp/agent/rollout.h), and the critic regresses on all of them; the behaviour is
+  // epsilon-greedy on the critic. The actor, the target critic and extraction are not used.
+  std::string rollout_policy;
+  double epsilon = 0.05;  // rollout mode: probability of a uniformly random feasible action
 };
 
 // Runs (or resumes) training. Progress lines go to `progress`. Stops early, after writing a

@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <iostream>
 
+#include "bpp/agent/rollout.h"
 #include "bpp/agent/trainer.h"
 #include "commands.h"
 #include "flags.h"
@@ -75,7 +76,16 @@ int cmd_train(const std::vector<std::string>& args) {
           {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
           {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
-          {"targets", "td|mc", "critic targets: td (r + V(s'), the paper's) or mc (the episode's return)", false, "td"},
+          {"targets", "td|mc|rollout",
+           "critic targets: td (r + V(s'), the paper's TAC), mc (the episode's return), or rollout (every\n"
+           "feasible action valued by a heuristic rollout on the episode's future: approximate policy iteration)",
+           false, "td"},
+          {"rollout-policy", "NAME", "with --targets rollout: the base heuristic (hm-full, hm, dbl-full, dbl, cp)",
+           false, "hm-full"},
+          {"state-value-weight", "W",
+           "with --targets rollout: weight of the error of a state's mean value against that of the\n"
+           "differences between its actions (1 = plain squared error)", false, "1"},
+          {"epsilon", "E", "with --targets rollout: probability of a random feasible action", false, "0.05"},
           {"single-critic", "", "one critic instead of clipped double Q", false, ""},
           {"return-weight", "W", "with td targets: blend in the episode's return, y = (1-W) TD + W return", false, "0"},
       });
@@ -129,9 +139,16 @@ int cmd_train(const std::vector<std::string>& args) {
   o.agent.actor_lr = static_cast<float>(get_double(flags, "actor-lr", 0, 1));
   o.agent.actor_update_every = static_cast<int>(flags.get_int("actor-every", 1, 1000));
   const std::string targets = flags.get("targets");
-  if (targets != "td" && targets != "mc") throw UsageError("grevit train: --targets '" + targets + "': expected td or mc");
+  if (targets != "td" && targets != "mc" && targets != "rollout")
+    throw UsageError("grevit train: --targets '" + targets + "': expected td, mc or rollout");
   o.agent.monte_carlo_targets = targets == "mc";
-  o.agent.twin_critics = !flags.has("single-critic");
+  o.agent.twin_critics = !flags.has("single-critic") && targets != "rollout";
+  if (targets == "rollout") {
+    o.rollout_policy = flags.get("rollout-policy");
+    (void)bpp::agent::make_rollout_policy(o.rollout_policy);  // names the valid ones
+    o.epsilon = get_double(flags, "epsilon", 0, 1);
+    o.agent.state_value_weight = static_cast<float>(get_double(flags, "state-value-weight", 0, 100));
+  }
   o.agent.return_weight = static_cast<float>(get_double(flags, "return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 

@@ -80,12 +80,22 @@ double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
   return sum / static_cast<double>(set.size());
 }
 
-// Both critic targets: the paper's TD target and the Monte Carlo return.
-class ShortRun : public ::testing::TestWithParam<bool> {};
+// The critic targets: "td" (the paper's TAC), "mc" (Monte Carlo returns), "rollout"
+// (approximate policy iteration on heuristic-rollout values of every feasible action).
+void set_targets(TrainOptions& o, const std::string& targets) {
+  o.agent.monte_carlo_targets = targets == "mc";
+  if (targets == "rollout") {
+    o.rollout_policy = "hm-full";
+    o.agent.twin_critics = false;
+    o.updates_per_step = 0.125;
+  }
+}
+
+class ShortRun : public ::testing::TestWithParam<std::string> {};
 
 TEST_P(ShortRun, BeatsTheRandomFeasiblePolicy) {
-  TrainOptions o = small_run(fresh_dir(GetParam() ? "learns_mc" : "learns_td"));
-  o.agent.monte_carlo_targets = GetParam();
+  TrainOptions o = small_run(fresh_dir("learns_" + GetParam()));
+  set_targets(o, GetParam());
   o.steps = 6000;
   std::ostringstream progress;
   train(o, progress);
@@ -98,18 +108,22 @@ TEST_P(ShortRun, BeatsTheRandomFeasiblePolicy) {
   EXPECT_GT(learned, random + 0.05);
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values(false, true),
-                         [](const ::testing::TestParamInfo<bool>& p) { return p.param ? "MonteCarlo" : "TD"; });
+INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout"),
+                         [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
-TEST(Training, ResumedRunMatchesAnUninterruptedOne) {
+class Resume : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
   // Uninterrupted reference.
-  TrainOptions ref = small_run(fresh_dir("reference"));
+  TrainOptions ref = small_run(fresh_dir("reference_" + GetParam()));
+  set_targets(ref, GetParam());
   ref.steps = 2400;
   std::ostringstream quiet;
   train(ref, quiet);
 
   // The same run, stopped (as if killed) after its checkpoint at step 1600, then resumed.
-  TrainOptions first = small_run(fresh_dir("interrupted"));
+  TrainOptions first = small_run(fresh_dir("interrupted_" + GetParam()));
+  set_targets(first, GetParam());
   first.steps = 1600;
   train(first, quiet);
   // Pretend the process died after logging rows past its checkpoint: resume must drop them.
@@ -138,6 +152,9 @@ TEST(Training, ResumedRunMatchesAnUninterruptedOne) {
     EXPECT_EQ(std::memcmp(t.data(), u.data(), static_cast<size_t>(t.numel()) * sizeof(float)), 0) << name;
   }
 }
+
+INSTANTIATE_TEST_SUITE_P(Targets, Resume, ::testing::Values("td", "rollout"),
+                         [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 TEST(Training, KilledProcessResumesToTheFullStepCount) {
   const std::string exe = std::string(GREVIT_BINARY_DIR) + "/examples/grevit";

@@ -116,6 +116,44 @@ TEST(Heuristics, EmptyMaximalSpacesSplit) {
   EXPECT_EQ(ems.choose(env.state(), env.current_block(), env.mask().data()), encode_action(env.bin(), 0, 0, 2));
 }
 
+TEST(Heuristics, PctReadingScansOnlyTheArrivalExtents) {
+  // Bin 6x6x6 at height 2 with a trench of height 0 along x = 5. Block (3, 1, 2) arrives with
+  // a = 3 along x. dbl-full drops o1 = (1, 3, 2) into the trench at (5, 0) (z = 0; o1 before o4 =
+  // (1, 2, 3) at the same x + y by action index). PCT's dbl scans x only up to X - a = 3, never
+  // sees the trench, and takes z = 2 at (0, 0) in o0.
+  State s = flat({6, 6, 6}, 2);
+  for (int y = 0; y < 6; ++y) s.set_height(5, y, 0);
+  DeepestBottomLeft pct(true), full(false);
+  EXPECT_EQ(full.name(), "dbl-full");
+  EXPECT_EQ(choose(full, s, {3, 1, 2}, 6), encode_action(s.bin, 1, 5, 0));
+  EXPECT_EQ(choose(pct, s, {3, 1, 2}, 6), encode_action(s.bin, 0, 0, 0));
+  // Arriving as (1, 3, 2) instead, x = 5 is in range: both readings use the trench.
+  EXPECT_EQ(choose(pct, s, {1, 3, 2}, 6), encode_action(s.bin, 0, 5, 0));
+  // A block whose arrival extents leave no position in range falls back to the full reading
+  // (PCT would end the episode).
+  const State narrow(Bin{3, 6, 6});
+  HeightmapMinimization hm(true), hm_full(false);
+  EXPECT_EQ(choose(hm, narrow, {4, 1, 1}, 6), choose(hm_full, narrow, {4, 1, 1}, 6));
+}
+
+TEST(Heuristics, PctTieOrderPutsSmallerXBeforeOrientation) {
+  // A checkerboard floor of heights 1 and 2 (every 2-cell footprint on it leaves a void) with two
+  // 2-cell pits: o0 (2x1 footprint) at (2, 0) and o1 (1x2) at (0, 2) are the only placements that
+  // add just the block's volume. Block (2, 1, 1).
+  State s(Bin{6, 6, 6});
+  for (int x = 0; x < 6; ++x)
+    for (int y = 0; y < 6; ++y) s.set_height(x, y, 1 + (x + y) % 2);
+  s.set_height(2, 0, 0);
+  s.set_height(3, 0, 0);  // o0 at (2, 0) fills these two cells
+  s.set_height(0, 2, 0);
+  s.set_height(0, 3, 0);  // o1 at (0, 2) fills these two
+  HeightmapMinimization pct(true), full(false);
+  // Both increase the heightmap by exactly the volume (2) at x + y = 2; the full reading takes the
+  // lower action index (o0 at (2, 0)), PCT's loops the smaller x (o1 at (0, 2)).
+  EXPECT_EQ(choose(full, s, {2, 1, 1}, 2), encode_action(s.bin, 0, 2, 0));
+  EXPECT_EQ(choose(pct, s, {2, 1, 1}, 2), encode_action(s.bin, 1, 0, 2));
+}
+
 TEST(Heuristics, AllProduceValidEpisodesAndFactoryErrors) {
   const Bin bin{10, 10, 10};
   for (const auto& name : heuristic_names()) {

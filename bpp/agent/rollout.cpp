@@ -1,0 +1,150 @@
+#include "bpp/agent/rollout.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <stdexcept>
+
+#include "bpp/heuristics.h"
+
+namespace grevit::bpp::agent {
+
+const std::vector<std::string>& rollout_policy_names() {
+  static const std::vector<std::string> names{"hm-full", "hm", "dbl-full", "dbl", "cp"};
+  return names;
+}
+
+std::unique_ptr<PlacementPolicy> make_rollout_policy(const std::string& name) {
+  for (const auto& n : rollout_policy_names())
+    if (n == name) return make_heuristic(name);
+  std::string valid;
+  for (const auto& n : rollout_policy_names()) valid += (valid.empty() ? "" : ", ") + n;
+  throw InputError("rollout policy '" + name + "': expected one of " + valid +
+                   " (a heuristic that decides from the heightmap alone)");
+}
+
+long rollout_volume(PlacementPolicy& policy, State state, const Block* future, size_t count, int num_orientations) {
+  std::vector<uint8_t> mask(static_cast<size_t>(state.bin.num_actions()));
+  long volume = 0;
+  for (size_t i = 0; i < count; ++i) {
+    if (feasibility_mask(state, future[i], num_orientations, mask.data()) == 0) break;
+    const int a = policy.choose(state, future[i], mask.data());
+    const Action act = decode_action(state.bin, a);
+    apply_placement(state, oriented(future[i], act.o), act.x, act.y);
+    volume += future[i].volume();
+  }
+  return volume;
+}
+
+void rollout_action_values(PlacementPolicy& policy, const State& state, const Block& block, const uint8_t* mask,
+                           const Block* future, size_t count, int num_orientations, float* out) {
+  const Bin& bin = state.bin;
+  const double volume = bin.volume();
+  for (int a = 0; a < bin.num_actions(); ++a) {
+    if (!mask[a]) {
+      out[a] = std::numeric_limits<float>::quiet_NaN();
+      continue;
+    }
+    State after = state;
+    const Action act = decode_action(bin, a);
+    apply_placement(after, oriented(block, act.o), act.x, act.y);
+    const long v = block.volume() + rollout_volume(policy, after, future, count, num_orientations);
+    out[a] = static_cast<float>(static_cast<double>(v) / volume);
+  }
+}
+
+// ---- ActionValueBuffer.
+
+namespace {
+constexpr uint16_t kNoValue = 65535;
+constexpr float kScale = 65534.0f;
+constexpr char kMagic[8] = {'G', 'R', 'V', 'A', 'V', 'B', '1', '\n'};
+}  // namespace
+
+ActionValueBuffer::ActionValueBuffer(int64_t capacity, const Bin& bin)
+    : capacity_(capacity), bin_(bin), row_bytes_(bin.cells() + 3), values_per_row_(bin.num_actions()) {
+  if (capacity < 1) throw std::invalid_argument("ActionValueBuffer: capacity must be >= 1");
+  states_.assign(static_cast<size_t>(capacity * row_bytes_), 0);
+  values_.assign(static_cast<size_t>(capacity * values_per_row_), kNoValue);
+}
+
+void ActionValueBuffer::add(const State& state, const Block& block, const float* values) {
+  if (!(state.bin == bin_)) throw std::invalid_argument("ActionValueBuffer::add: state of another bin");
+  uint8_t* s = &states_[static_cast<size_t>(head_ * row_bytes_)];
+  std::memcpy(s, state.h.data(), static_cast<size_t>(bin_.cells()));
+  s[bin_.cells()] = static_cast<uint8_t>(block.x);
+  s[bin_.cells() + 1] = static_cast<uint8_t>(block.y);
+  s[bin_.cells() + 2] = static_cast<uint8_t>(block.z);
+  uint16_t* v = &values_[static_cast<size_t>(head_ * values_per_row_)];
+  for (int64_t a = 0; a < values_per_row_; ++a) {
+    const float x = values[a];
+    v[a] = std::isfinite(x) ? static_cast<uint16_t>(std::lround(std::clamp(x, 0.0f, 1.0f) * kScale)) : kNoValue;
+  }
+  head_ = (head_ + 1) % capacity_;
+  size_ = std::min(size_ + 1, capacity_);
+  ++total_added_;
+}
+
+void ActionValueBuffer::get(int64_t slot, State& state, Block& block, float* values) const {
+  if (slot < 0 || slot >= size_) throw std::out_of_range("ActionValueBuffer::get: slot out of range");
+  state = State(bin_);
+  const uint8_t* s = &states_[static_cast<size_t>(slot * row_bytes_)];
+  std::memcpy(state.h.data(), s, static_cast<size_t>(bin_.cells()));
+  block = {s[bin_.cells()], s[bin_.cells() + 1], s[bin_.cells() + 2]};
+  const uint16_t* v = &values_[static_cast<size_t>(slot * values_per_row_)];
+  for (int64_t a = 0; a < values_per_row_; ++a)
+    values[a] = v[a] == kNoValue ? std::numeric_limits<float>::quiet_NaN() : static_cast<float>(v[a]) / kScale;
+}
+
+void ActionValueBuffer::save(const std::string& path) const {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+    if (!f) throw std::runtime_error("ActionValueBuffer::save: cannot open " + tmp + " for writing");
+    const int64_t header[7] = {capacity_, bin_.X, bin_.Y, bin_.Z, size_, head_, total_added_};
+    f.write(kMagic, sizeof kMagic);
+    f.write(reinterpret_cast<const char*>(header), sizeof header);
+    f.write(reinterpret_cast<const char*>(states_.data()), static_cast<std::streamsize>(size_ * row_bytes_));
+    f.write(reinterpret_cast<const char*>(values_.data()),
+            static_cast<std::streamsize>(size_ * values_per_row_ * static_cast<int64_t>(sizeof(uint16_t))));
+    f.write(kMagic, sizeof kMagic);
+    f.flush();
+    if (!f) throw std::runtime_error("ActionValueBuffer::save: writing " + tmp + " failed (disk full?)");
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) throw std::runtime_error("ActionValueBuffer::save: renaming " + tmp + " to " + path + " failed: " + ec.message());
+}
+
+void ActionValueBuffer::load(const std::string& path) {
+  auto fail = [&](const std::string& what) {
+    throw std::runtime_error("ActionValueBuffer::load: " + path + ": " + what);
+  };
+  std::ifstream f(path, std::ios::binary);
+  if (!f) fail("cannot open");
+  char magic[8];
+  int64_t header[7];
+  if (!f.read(magic, sizeof magic) || std::memcmp(magic, kMagic, sizeof magic) != 0) fail("not an action-value buffer");
+  if (!f.read(reinterpret_cast<char*>(header), sizeof header)) fail("truncated header");
+  if (header[0] != capacity_) fail("capacity " + std::to_string(header[0]) + ", expected " + std::to_string(capacity_));
+  if (!(Bin{static_cast<int>(header[1]), static_cast<int>(header[2]), static_cast<int>(header[3])} == bin_))
+    fail("made for another bin than " + to_string(bin_));
+  const int64_t size = header[4], head = header[5];
+  if (size < 0 || size > capacity_ || head < 0 || head >= capacity_ || header[6] < size) fail("corrupt header");
+  std::vector<uint8_t> states(states_.size(), 0);
+  std::vector<uint16_t> values(values_.size(), kNoValue);
+  f.read(reinterpret_cast<char*>(states.data()), static_cast<std::streamsize>(size * row_bytes_));
+  f.read(reinterpret_cast<char*>(values.data()),
+         static_cast<std::streamsize>(size * values_per_row_ * static_cast<int64_t>(sizeof(uint16_t))));
+  if (!f.read(magic, sizeof magic) || std::memcmp(magic, kMagic, sizeof magic) != 0) fail("truncated or corrupt");
+  states_ = std::move(states);
+  values_ = std::move(values);
+  size_ = size;
+  head_ = head;
+  total_added_ = header[6];
+}
+
+}  // namespace grevit::bpp::agent
