@@ -3,10 +3,15 @@
 //   BM_ActingStep/<envs>     one acting step of <envs> environments in lock-step (actor forward,
 //                            sampling, environment step), the data-collection side of training
 //   BM_GreedyDecision        one greedy critic decision (what `grevit eval --policy grevit` does)
+//   BM_RolloutValues         the rollout targets of one state: every feasible action valued by an
+//                            hm-full rollout on the rest of the sequence (`--targets rollout`)
+//   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
+//                            trainer's gradient update: every feasible orientation of every sample)
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
 #include "bpp/agent/agent.h"
+#include "bpp/agent/rollout.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
 #include "rl/tsallis.h"
@@ -83,8 +88,75 @@ void BM_GreedyDecision(benchmark::State& state) {
   for (auto _ : state) benchmark::DoNotOptimize(policy.choose(t[10].state, t[10].block, mask.data()));
 }
 
+// States of HM episodes with their sequences' remaining blocks, at every step of the episode.
+struct ValuedState {
+  State state;
+  Block block;
+  std::vector<uint8_t> mask;
+  std::vector<Block> future;
+};
+
+std::vector<ValuedState> make_states(size_t count) {
+  const Bin bin{10, 10, 10};
+  std::vector<ValuedState> out;
+  auto hm = make_heuristic("hm-full");
+  uint64_t seed = 1;
+  while (out.size() < count) {
+    const auto seq = generate_sequence(Dataset::Random, bin, seed++);
+    Environment env(bin);
+    env.reset(seq);
+    while (!env.done() && out.size() < count) {
+      out.push_back({env.state(), env.current_block(), env.mask(),
+                     std::vector<Block>(seq.begin() + static_cast<long>(env.step_index()) + 1, seq.end())});
+      env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
+    }
+  }
+  return out;
+}
+
+void BM_RolloutValues(benchmark::State& state) {
+  const auto states = make_states(200);  // about six episodes: early, middle and late states
+  auto policy = agent::make_rollout_policy("hm-full");
+  std::vector<float> values(static_cast<size_t>(states[0].state.bin.num_actions()));
+  size_t i = 0;
+  for (auto _ : state) {
+    const ValuedState& v = states[i++ % states.size()];
+    agent::rollout_action_values(*policy, v.state, v.block, v.mask.data(), v.future.data(), v.future.size(),
+                                 kNumOrientations, values.data());
+    benchmark::DoNotOptimize(values.data());
+  }
+  state.counters["states/s"] = benchmark::Counter(1, benchmark::Counter::kIsIterationInvariantRate);
+}
+
+void BM_FitActionValues(benchmark::State& state) {
+  const auto states = make_states(static_cast<size_t>(state.range(0)));
+  auto policy = agent::make_rollout_policy("hm-full");
+  std::vector<std::vector<float>> values;
+  std::vector<const State*> sp;
+  std::vector<Block> blocks;
+  std::vector<const float*> vp;
+  for (const auto& v : states) {
+    values.emplace_back(static_cast<size_t>(v.state.bin.num_actions()));
+    agent::rollout_action_values(*policy, v.state, v.block, v.mask.data(), v.future.data(), v.future.size(),
+                                 kNumOrientations, values.back().data());
+  }
+  for (size_t k = 0; k < states.size(); ++k) {
+    sp.push_back(&states[k].state);
+    blocks.push_back(states[k].block);
+    vp.push_back(values[k].data());
+  }
+  agent::AgentConfig config;
+  config.twin_critics = false;
+  agent::GREViTAgent a(config, 1);
+  for (auto _ : state) benchmark::DoNotOptimize(a.fit_action_values(sp, blocks, vp).critic_loss);
+  state.counters["samples/s"] =
+      benchmark::Counter(static_cast<double>(states.size()), benchmark::Counter::kIsIterationInvariantRate);
+}
+
 }  // namespace
 
+BENCHMARK(BM_RolloutValues)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_FitActionValues)->Arg(32)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_AgentUpdate)->Arg(16)->Arg(32)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_ActingStep)->Arg(1)->Arg(16)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_GreedyDecision)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -307,6 +307,12 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
   return stats;
 }
 
+void GREViTAgent::set_learning_rate_fraction(float fraction) {
+  critic_opt_->options().lr = config_.critic_lr * fraction;
+  if (critic2_opt_) critic2_opt_->options().lr = config_.critic_lr * fraction;
+  actor_opt_->options().lr = config_.actor_lr * fraction;
+}
+
 nn::NamedTensors GREViTAgent::state() const {
   nn::NamedTensors out;
   auto add = [&](const std::string& prefix, const nn::NamedTensors& part) {

@@ -89,6 +89,9 @@ class GREViTAgent {
   UpdateStats fit_action_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
                                 const std::vector<const float*>& values);
 
+  // Scales both optimisers' learning rates to `fraction` of the configured ones (schedules).
+  void set_learning_rate_fraction(float fraction);
+
   GREViTNetwork& critic() { return *critic_; }
   const GREViTNetwork& critic() const { return *critic_; }
   GREViTNetwork& actor() { return *actor_; }

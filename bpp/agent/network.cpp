@@ -17,7 +17,8 @@ std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string&
   return {{prefix + "features", std::to_string(features)},   {prefix + "heads", std::to_string(heads)},
           {prefix + "layers", std::to_string(layers)},       {prefix + "radius", std::to_string(radius)},
           {prefix + "mlp_hidden", std::to_string(mlp_hidden)}, {prefix + "patch_side", std::to_string(patch_side)},
-          {prefix + "max_side", std::to_string(max_side)},   {prefix + "sigmoid_output", sigmoid_output ? "1" : "0"}};
+          {prefix + "max_side", std::to_string(max_side)},   {prefix + "sigmoid_output", sigmoid_output ? "1" : "0"},
+          {prefix + "placement_features", placement_features ? "1" : "0"}};
 }
 
 NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
@@ -44,6 +45,8 @@ NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::stri
   c.patch_side = get("patch_side");
   c.max_side = get("max_side");
   c.sigmoid_output = get("sigmoid_output") != 0;
+  // Absent in models written before the option existed: those have none.
+  c.placement_features = m.count(prefix + "placement_features") ? get("placement_features") != 0 : false;
   return c;
 }
 
@@ -66,6 +69,61 @@ GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : co
   // A zero head: every output starts at 0 (Q = 0, uniform actor) instead of a random value per
   // token of about the size of the packing ratios the critic must learn to tell apart.
   for (Variable p : head_->parameters()) std::fill_n(p.value().data(), p.value().numel(), 0.0f);
+  if (config.placement_features)
+    feature_embed_ = register_module("feature_embed", std::make_shared<nn::Linear>(kPlacementFeatures, d, rng, false));
+}
+
+Tensor placement_features(const PatchBatch& batch) {
+  const int64_t N = batch.bin.cells(), P = static_cast<int64_t>(batch.pairs.size());
+  const int L = batch.patch_side;
+  const int64_t P2 = int64_t{L} * L;
+  Tensor out = Tensor::empty({P * N, kPlacementFeatures});
+#pragma omp parallel for schedule(static)
+  for (int64_t p = 0; p < P; ++p) {
+    const auto& pr = batch.pairs[static_cast<size_t>(p)];
+    const float* block = batch.block_patches.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * P2;
+    // The footprint's extents in the patch (w along x = patch rows, l along y).
+    int w = 0, l = 0;
+    float height = 0.0f;
+    for (int i = 0; i < L; ++i)
+      for (int j = 0; j < L; ++j)
+        if (block[i * L + j] > 0.0f) {
+          w = std::max(w, i + 1);
+          l = std::max(l, j + 1);
+          height = block[i * L + j];
+        }
+    const int cells = w * l;
+    for (int64_t n = 0; n < N; ++n) {
+      const float* st = batch.state_patches.data() + (int64_t{pr.sample} * N + n) * P2;
+      float z = -1.0f, sum = 0.0f;
+      bool inside = cells > 0;
+      for (int i = 0; i < w; ++i)
+        for (int j = 0; j < l; ++j) {
+          const float v = st[i * L + j];
+          inside = inside && v >= 0.0f;
+          z = std::max(z, v);
+          sum += v;
+        }
+      int supported = 0;
+      for (int i = 0; i < w; ++i)
+        for (int j = 0; j < l; ++j) supported += st[i * L + j] == z ? 1 : 0;
+      int corners = 0;
+      if (cells > 0)
+        for (const int c : {0, (w - 1) * L, l - 1, (w - 1) * L + l - 1}) corners += st[c] == z ? 1 : 0;
+      float* f = out.data() + (p * N + n) * kPlacementFeatures;
+      if (!inside) {  // the footprint leaves the bin: an infeasible placement, neutral features
+        std::fill(f, f + kPlacementFeatures, 0.0f);
+        continue;
+      }
+      f[0] = z;
+      f[1] = z + height;
+      f[2] = (static_cast<float>(cells) * z - sum) / static_cast<float>(P2);
+      f[3] = static_cast<float>(supported) / static_cast<float>(cells);
+      f[4] = static_cast<float>(corners) / 4.0f;
+      f[5] = z + height <= 1.0f + 1e-6f ? 1.0f : 0.0f;
+    }
+  }
+  return out;
 }
 
 namespace {
@@ -138,6 +196,10 @@ Variable GREViTNetwork::forward(const PatchBatch& batch) const {
   const Variable block_in(Tensor::from_vector({S * kNumOrientations, P2}, batch.block_patches));
   Variable h = assemble_tokens(state_embed_->forward(state_in), block_embed_->forward(block_in), pos_x_, pos_y_,
                                batch.pairs, bin.X, bin.Y);
+  if (config_.placement_features) {
+    const int64_t P = static_cast<int64_t>(batch.pairs.size());
+    h = h + ag::reshape(feature_embed_->forward(Variable(placement_features(batch))), {P, N, config_.features});
+  }
   for (const auto& block : blocks_) h = block->forward(h, bin.X, bin.Y);
   Variable q = ag::reshape(head_->forward(final_norm_->forward(h)), {static_cast<int64_t>(batch.pairs.size()), N});
   return config_.sigmoid_output ? ag::sigmoid(q) : q;

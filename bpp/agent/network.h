@@ -23,6 +23,12 @@ struct NetworkConfig {
   int patch_side = 5;   // L_p of the training bin
   int max_side = 10;    // largest bin side the positional tables cover (the training bin's)
   bool sigmoid_output = false;  // squash outputs to (0, 1) (for a critic of packing ratios)
+  // Add to every token's embedding a linear embedding of its placement's geometry, computed from
+  // the token's own two patches (placement_features): resting height, top, void volume, support,
+  // corners, fit. The paper's network must learn these max / equality tests over a footprint
+  // from the raw patches; given them it fits placement values far faster. Off in the paper's
+  // network (and in models written before the option existed).
+  bool placement_features = false;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
   // Throws std::runtime_error naming `origin` and the key when a field is missing or malformed.
@@ -47,7 +53,17 @@ class GREViTNetwork : public nn::Module {
   autograd::Variable pos_x_, pos_y_;
   std::vector<std::shared_ptr<nn::GridTransformerBlock>> blocks_;
   std::shared_ptr<nn::LayerNorm> final_norm_;
+  std::shared_ptr<nn::Linear> feature_embed_;  // with placement_features
 };
+
+// The placement of the token's orientation at its cell, read from its patches (heights in units
+// of Z; the footprint = the block patch's non-zero cells; z = the footprint's highest cell):
+//   0: z   1: z + h   2: void volume under the block, sum (z - H) / L_p^2
+//   3: supported share of the footprint (cells at z)   4: corners at z / 4
+//   5: 1 if the footprint is inside the bin and z + h <= 1, else 0
+// [pairs * X*Y, kPlacementFeatures]. Finite for every token, feasible or not.
+constexpr int kPlacementFeatures = 6;
+tensor::Tensor placement_features(const PatchBatch& batch);
 
 // Spreads per-pair outputs [P, N] over the action layout [samples, 6*N] (o*N + cell); actions of
 // orientations not in `pairs` read `fill`. Differentiable (the gradient of filled entries is dropped).

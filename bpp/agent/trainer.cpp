@@ -102,9 +102,14 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o) {
   m["augment.symmetries"] = std::to_string(o.augment.symmetries ? 1 : 0);
   m["augment.extraction_probability"] = std::to_string(o.augment.extraction_probability);
   m["augment.min_crop_side"] = std::to_string(o.augment.min_crop_side);
+  if (o.lr_final_fraction != 1.0) {  // the schedule runs over --steps: a resume must keep both
+    m["lr_final_fraction"] = std::to_string(o.lr_final_fraction);
+    m["steps"] = std::to_string(o.steps);
+  }
   if (!o.rollout_policy.empty()) {  // absent for TAC runs, so their checkpoints stay valid
     m["rollout_policy"] = o.rollout_policy;
     m["epsilon"] = std::to_string(o.epsilon);
+    m["rollout_futures"] = std::to_string(o.rollout_futures);
   }
   return m;
 }
@@ -120,6 +125,8 @@ class Trainer {
         replay_(rollout_ ? 1 : o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
         returns_(static_cast<size_t>(rollout_ ? 1 : o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
         rng_(o.seed ^ 0x5eed5eedull) {
+    if (!(o.lr_final_fraction >= 0 && o.lr_final_fraction <= 1))
+      throw std::invalid_argument("train: lr_final_fraction must be in [0, 1]");
     if (o.envs < 1 || o.batch < 1 || o.steps < 1 || o.updates_per_step < 0 || o.warmup_steps < 0 ||
         o.replay_capacity < o.batch)
       throw std::invalid_argument("train: envs, batch and steps must be >= 1, updates-per-step and warmup >= 0, "
@@ -301,10 +308,7 @@ class Trainer {
     } else if (step_ < o_.warmup_steps) {
       for (auto& e : episodes_list_) {
         const auto& m = e.env.mask();
-        std::vector<int> feasible;
-        for (int a = 0; a < static_cast<int>(m.size()); ++a)
-          if (m[static_cast<size_t>(a)]) feasible.push_back(a);
-        actions.push_back(feasible[rng_.below(feasible.size())]);
+        actions.push_back(random_feasible(m));
       }
     } else {
       actions = rl::sample_actions(agent_.policy(states, blocks, masks), rng_);
@@ -323,21 +327,42 @@ class Trainer {
     }
   }
 
+  // A uniformly random feasible action (one draw from rng_).
+  int random_feasible(const std::vector<uint8_t>& mask) {
+    std::vector<int> feasible;
+    for (int a = 0; a < static_cast<int>(mask.size()); ++a)
+      if (mask[static_cast<size_t>(a)]) feasible.push_back(a);
+    return feasible[rng_.below(feasible.size())];
+  }
+
   // Rollout mode: the action values of every running episode's current state enter the value
   // buffer. Episodes are valued in parallel; each value depends on its episode alone, so the
   // buffer's contents do not depend on the thread count.
   void value_states() {
     const int A = o_.bin.num_actions();
     const int n = static_cast<int>(episodes_list_.size());
+    std::vector<std::vector<Block>> futures;
+    for (int m = 0; m < o_.rollout_futures; ++m) futures.push_back(generate_random(o_.bin, rng_.next_u64()));
     std::vector<float> values(static_cast<size_t>(n) * static_cast<size_t>(A));
 #pragma omp parallel for schedule(dynamic, 1)
     for (int i = 0; i < n; ++i) {
       const Episode& e = episodes_list_[static_cast<size_t>(i)];
       auto policy = make_rollout_policy(o_.rollout_policy);
-      const auto& seq = e.env.sequence();
-      const size_t next = e.env.step_index() + 1;
-      rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), seq.data() + next,
-                            seq.size() - next, o_.agent.num_orientations, values.data() + static_cast<size_t>(i) * A);
+      float* out = values.data() + static_cast<size_t>(i) * A;
+      if (futures.empty()) {
+        const auto& seq = e.env.sequence();
+        const size_t next = e.env.step_index() + 1;
+        rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), seq.data() + next,
+                              seq.size() - next, o_.agent.num_orientations, out);
+        continue;
+      }
+      std::vector<float> one(static_cast<size_t>(A));
+      std::fill(out, out + A, 0.0f);
+      for (const auto& f : futures) {
+        rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), f.data(), f.size(),
+                              o_.agent.num_orientations, one.data());
+        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(futures.size());
+      }
     }
     for (int i = 0; i < n; ++i)
       values_->add(episodes_list_[static_cast<size_t>(i)].env.state(),
@@ -358,10 +383,7 @@ class Trainer {
       const auto& m = e.env.mask();
       const bool explore = warm ? o_.warmup_policy == "random" : rng_.uniform() < o_.epsilon;
       if (explore) {
-        std::vector<int> feasible;
-        for (int a = 0; a < static_cast<int>(m.size()); ++a)
-          if (m[static_cast<size_t>(a)]) feasible.push_back(a);
-        actions.push_back(feasible[rng_.below(feasible.size())]);
+        actions.push_back(random_feasible(m));
       } else if (warm) {
         actions.push_back(e.warmup->choose(e.env.state(), e.env.current_block(), m.data()));
       } else {
@@ -423,6 +445,8 @@ class Trainer {
   }
 
   void learn() {
+    const double progress = std::min(1.0, static_cast<double>(step_) / static_cast<double>(o_.steps));
+    agent_.set_learning_rate_fraction(static_cast<float>(1.0 - (1.0 - o_.lr_final_fraction) * progress));
     if (rollout_) {
       if (step_ < o_.warmup_steps || values_->size() < o_.batch) return;
       update_credit_ += o_.updates_per_step * o_.envs;

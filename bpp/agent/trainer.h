@@ -51,6 +51,16 @@ struct TrainOptions {
   // epsilon-greedy on the critic. The actor, the target critic and extraction are not used.
   std::string rollout_policy;
   double epsilon = 0.05;  // rollout mode: probability of a uniformly random feasible action
+  // Rollout mode: 0 = value each state on its episode's own future (one unbiased sample of the
+  // future); M > 0 = the mean over M futures of i.i.d. Random blocks drawn for the step (shared by
+  // the step's environments), whatever the dataset. One rollout's value has a noise of about 0.08
+  // against gaps of about 0.03 between the best actions; M futures divide it by sqrt(M). Rollouts
+  // on Random futures rank placements well on CUT sequences too (README, "Training").
+  int rollout_futures = 0;
+  // Learning rates fall linearly from the configured ones at step 0 to this fraction of them at
+  // the last step (1 = constant). With noisy targets the late, small steps average the noise.
+  // Below 1 the schedule is tied to `steps`, so a resume must keep the same step count.
+  double lr_final_fraction = 1.0;
 };
 
 // Runs (or resumes) training. Progress lines go to `progress`. Stops early, after writing a

@@ -73,6 +73,10 @@ int cmd_train(const std::vector<std::string>& args) {
           {"tau", "T", "target critic Polyak rate", false, "0.005"},
           {"lr", "LR", "critic learning rate", false, "0.0003"},
           {"actor-lr", "LR", "actor learning rate", false, "0.0003"},
+          {"lr-final", "F", "learning rates fall linearly to F times their value at the last step (1 = constant)", false,
+           "1"},
+          {"placement-features", "", "give the critic's tokens their placement's geometry (height, void, support)",
+           false, ""},
           {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
           {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
@@ -85,6 +89,9 @@ int cmd_train(const std::vector<std::string>& args) {
           {"state-value-weight", "W",
            "with --targets rollout: weight of the error of a state's mean value against that of the\n"
            "differences between its actions (1 = plain squared error)", false, "1"},
+          {"rollout-futures", "M",
+           "with --targets rollout: 0 = value on the episode's own future; M = mean over M sampled Random futures",
+           false, "0"},
           {"epsilon", "E", "with --targets rollout: probability of a random feasible action", false, "0.05"},
           {"single-critic", "", "one critic instead of clipped double Q", false, ""},
           {"return-weight", "W", "with td targets: blend in the episode's return, y = (1-W) TD + W return", false, "0"},
@@ -138,6 +145,8 @@ int cmd_train(const std::vector<std::string>& args) {
   o.agent.critic_lr = static_cast<float>(get_double(flags, "lr", 0, 1));
   o.agent.actor_lr = static_cast<float>(get_double(flags, "actor-lr", 0, 1));
   o.agent.actor_update_every = static_cast<int>(flags.get_int("actor-every", 1, 1000));
+  o.lr_final_fraction = get_double(flags, "lr-final", 0, 1);
+  c.placement_features = flags.has("placement-features");
   const std::string targets = flags.get("targets");
   if (targets != "td" && targets != "mc" && targets != "rollout")
     throw UsageError("grevit train: --targets '" + targets + "': expected td, mc or rollout");
@@ -147,6 +156,7 @@ int cmd_train(const std::vector<std::string>& args) {
     o.rollout_policy = flags.get("rollout-policy");
     (void)bpp::agent::make_rollout_policy(o.rollout_policy);  // names the valid ones
     o.epsilon = get_double(flags, "epsilon", 0, 1);
+    o.rollout_futures = static_cast<int>(flags.get_int("rollout-futures", 0, 1024));
     o.agent.state_value_weight = static_cast<float>(get_double(flags, "state-value-weight", 0, 100));
   }
   o.agent.return_weight = static_cast<float>(get_double(flags, "return-weight", 0, 1));

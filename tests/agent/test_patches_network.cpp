@@ -147,6 +147,61 @@ TEST(Network, PairsToActionsPlacesRowsAndRoutesGradients) {
   EXPECT_EQ(out.grad().to_vector(), (std::vector<float>{1.5f, 0.0f, 0.0f, 2.5f}));
 }
 
+TEST(Network, PlacementFeaturesMatchTheEnvironment) {
+  // Every (orientation, cell) token of random mid-episode states: its features against the
+  // environment's own evaluation of that placement.
+  const Bin bin{7, 6, 6};  // low enough that some placements overflow it
+  const int L = patch_side_for(bin);
+  tensor::Rng rng(21);
+  for (int trial = 0; trial < 20; ++trial) {
+    State s(bin);
+    for (int x = 0; x < bin.X; ++x)
+      for (int y = 0; y < bin.Y; ++y) s.set_height(x, y, static_cast<int>(rng.below(3)) + (x > 3 ? 2 : 0));
+    const Block b{1 + static_cast<int>(rng.below(3)), 2 + static_cast<int>(rng.below(2)), 1 + static_cast<int>(rng.below(3))};
+    PatchBatch batch = make_patch_batch({&s}, {b}, L);
+    for (int o = 0; o < kNumOrientations; ++o) batch.pairs.push_back({0, o});
+    const tensor::Tensor f = placement_features(batch);
+    for (int o = 0; o < kNumOrientations; ++o)
+      for (int x = 0; x < bin.X; ++x)
+        for (int y = 0; y < bin.Y; ++y) {
+          const PlacementCheck c = evaluate_placement(s, b, o, x, y);
+          const float* r = f.data() + (static_cast<int64_t>(o) * bin.cells() + x * bin.Y + y) * kPlacementFeatures;
+          if (!c.inside) {
+            for (int k = 0; k < kPlacementFeatures; ++k) EXPECT_EQ(r[k], 0.0f);
+            continue;
+          }
+          const Dims d = oriented(b, o);
+          const float Z = static_cast<float>(bin.Z);
+          EXPECT_FLOAT_EQ(r[0], static_cast<float>(c.z) / Z);
+          EXPECT_FLOAT_EQ(r[1], static_cast<float>(c.z + d.h) / Z);
+          long holes = 0;
+          for (int i = x; i < x + d.w; ++i)
+            for (int j = y; j < y + d.l; ++j) holes += c.z - s.height(i, j);
+          EXPECT_NEAR(r[2], static_cast<float>(holes) / Z / static_cast<float>(L * L), 1e-6f);
+          EXPECT_FLOAT_EQ(r[3], static_cast<float>(c.support));
+          EXPECT_FLOAT_EQ(r[4], static_cast<float>(c.corners) / 4.0f);
+          EXPECT_EQ(r[5], c.fits_height ? 1.0f : 0.0f);
+        }
+  }
+}
+
+TEST(Network, PlacementFeaturesAreSavedInTheModel) {
+  AgentConfig config;
+  config.critic = tiny_config();
+  config.critic.placement_features = true;
+  config.actor = tiny_config();
+  GREViTAgent agent(config, 4);
+  const std::string path = ::testing::TempDir() + "/grevit_model_features.safetensors";
+  save_model(path, agent, {});
+  auto net = load_model(path);
+  EXPECT_TRUE(net->config().placement_features);
+  const State s(Bin{4, 4, 4});
+  const auto mask = feasibility_mask(s, Block{2, 1, 1}, kNumOrientations);
+  const auto q1 = evaluate_all_actions(agent.critic(), {&s}, {Block{2, 1, 1}}, {mask.data()}, 0.0f);
+  const auto q2 = evaluate_all_actions(*net, {&s}, {Block{2, 1, 1}}, {mask.data()}, 0.0f);
+  EXPECT_TRUE(tensor::allclose(q1, q2, 0, 0));
+}
+
 TEST(Model, SaveAndLoadRoundTripAndRejectOtherFiles) {
   AgentConfig config;
   config.critic = tiny_config();

@@ -85,7 +85,11 @@ double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
 void set_targets(TrainOptions& o, const std::string& targets) {
   o.agent.monte_carlo_targets = targets == "mc";
   if (targets == "rollout") {
+    // As the shipped model's run: sampled futures, placement features, a falling learning rate.
     o.rollout_policy = "hm-full";
+    o.rollout_futures = 2;
+    o.lr_final_fraction = 0.1;
+    o.agent.critic.placement_features = true;
     o.agent.twin_critics = false;
     o.updates_per_step = 0.125;
   }
@@ -117,6 +121,7 @@ TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
   // Uninterrupted reference.
   TrainOptions ref = small_run(fresh_dir("reference_" + GetParam()));
   set_targets(ref, GetParam());
+  ref.lr_final_fraction = 1.0;  // a schedule over --steps would differ between the two runs' lengths
   ref.steps = 2400;
   std::ostringstream quiet;
   train(ref, quiet);
@@ -124,6 +129,7 @@ TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
   // The same run, stopped (as if killed) after its checkpoint at step 1600, then resumed.
   TrainOptions first = small_run(fresh_dir("interrupted_" + GetParam()));
   set_targets(first, GetParam());
+  first.lr_final_fraction = 1.0;
   first.steps = 1600;
   train(first, quiet);
   // Pretend the process died after logging rows past its checkpoint: resume must drop them.
