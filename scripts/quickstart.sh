@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job: installs what is missing, builds, and packs the shipped 500-sequence bin-10 test
-# sets with the trained GREViT model and with the five heuristics.
+# sets with the trained GREViT model and with the heuristics (the paper's five, HM and DBL as PCT's
+# released code reads them, and the all-positions readings hm-full / dbl-full).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install_deps.sh
@@ -12,4 +13,4 @@ if [ -f "$model" ]; then
   "$grevit" eval --policy grevit --model "$model" --data all --bin 10,10,10 --threads 2
 fi
 echo "== heuristics"
-"$grevit" eval --policy cp,ep,ems,hm,dbl --data all --bin 10,10,10
+"$grevit" eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --data all --bin 10,10,10

@@ -117,7 +117,7 @@ std::string fmt(double v, int prec) {
 
 int cmd_eval(const std::vector<std::string>& args) {
   std::vector<FlagSpec> specs{
-      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl, and grevit with --model)", true, ""},
+      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl,hm-full,dbl-full, and grevit with --model)", true, ""},
       {"sequences", "FILE", "sequence file to evaluate on (or --data)", false, ""},
       {"data", "NAMES", "shipped set(s): random, cut1, cut2, a comma list, or all (data/NAME_XxYxZ.csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},

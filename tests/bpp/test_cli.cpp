@@ -50,7 +50,7 @@ TEST(Cli, EveryHeuristicPassesTheIndependentChecker) {
   // First 50 sequences of each shipped bin-10 set, plus a generated bin-8 set in two-orientation mode.
   for (const std::string data : {"random", "cut1", "cut2"}) {
     const std::string seqs = kSource + "/data/" + data + "_10x10x10.csv";
-    for (const std::string policy : {"cp", "ep", "ems", "hm", "dbl"}) {
+    for (const std::string policy : {"cp", "ep", "ems", "hm", "dbl", "hm-full", "dbl-full"}) {
       const std::string pl = tmp("pl_" + data + "_" + policy + ".csv");
       CmdResult r = run(kGrevit + " eval --policy " + policy + " --sequences " + seqs +
                   " --bin 10,10,10 --count 50 --placements " + pl);
