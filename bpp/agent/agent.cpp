@@ -261,8 +261,8 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
                                 "of one length");
   const Bin bin = states[0]->bin;
   const int B = static_cast<int>(states.size()), A = bin.num_actions();
-  // weights: 1/count over a sample's valued actions (then / samples); per_sample: 1/count.
-  Tensor targets = Tensor::zeros({B, A}), weights = Tensor::zeros({B, A}), per_sample = Tensor::zeros({B, A});
+  // per_sample: 1/count on a sample's valued actions (its mean); weights: that / samples (the batch mean).
+  Tensor targets = Tensor::zeros({B, A}), per_sample = Tensor::zeros({B, A});
   std::vector<std::vector<uint8_t>> valued(static_cast<size_t>(B), std::vector<uint8_t>(static_cast<size_t>(A), 0));
   std::vector<const uint8_t*> valued_ptrs;
   int samples_with_values = 0;
@@ -277,13 +277,13 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
       if (!std::isfinite(v)) continue;
       valued[static_cast<size_t>(b)][static_cast<size_t>(a)] = 1;
       targets.data()[static_cast<size_t>(b) * A + a] = v;
-      weights.data()[static_cast<size_t>(b) * A + a] = 1.0f / static_cast<float>(count);
       per_sample.data()[static_cast<size_t>(b) * A + a] = 1.0f / static_cast<float>(count);
     }
     valued_ptrs.push_back(valued[static_cast<size_t>(b)].data());
   }
   UpdateStats stats;
   if (samples_with_values == 0) return stats;
+  Tensor weights = per_sample.clone();
   for (int64_t i = 0; i < weights.numel(); ++i) weights.data()[i] /= static_cast<float>(samples_with_values);
   PatchBatch patches = make_patch_batch(states, blocks, config_.critic.patch_side);
   add_feasible_orientations(patches, valued_ptrs);

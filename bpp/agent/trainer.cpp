@@ -348,20 +348,21 @@ class Trainer {
     for (int i = 0; i < n; ++i) {
       const Episode& e = episodes_list_[static_cast<size_t>(i)];
       auto policy = make_rollout_policy(o_.rollout_policy);
-      float* out = values.data() + static_cast<size_t>(i) * A;
-      if (futures.empty()) {
+      // The futures to average over: the sampled ones, or the episode's own remaining blocks.
+      std::vector<std::pair<const Block*, size_t>> over;
+      for (const auto& f : futures) over.emplace_back(f.data(), f.size());
+      if (over.empty()) {
         const auto& seq = e.env.sequence();
         const size_t next = e.env.step_index() + 1;
-        rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), seq.data() + next,
-                              seq.size() - next, o_.agent.num_orientations, out);
-        continue;
+        over.emplace_back(seq.data() + next, seq.size() - next);
       }
+      float* out = values.data() + static_cast<size_t>(i) * A;
       std::vector<float> one(static_cast<size_t>(A));
       std::fill(out, out + A, 0.0f);
-      for (const auto& f : futures) {
-        rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), f.data(), f.size(),
+      for (const auto& [blocks, count] : over) {
+        rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), blocks, count,
                               o_.agent.num_orientations, one.data());
-        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(futures.size());
+        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
       }
     }
     for (int i = 0; i < n; ++i)

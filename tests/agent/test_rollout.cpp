@@ -128,14 +128,19 @@ TEST(ActionValueBuffer, RoundTripRingAndFiles) {
   check(loaded);  // unchanged by the refused load
 }
 
-TEST(FitActionValues, RegressesOnEveryValuedAction) {
+// A one-critic agent with a one-layer network of the given width, as the rollout trainer uses.
+AgentConfig rollout_agent_config(int features, int max_side, float lr) {
   AgentConfig config;
-  config.critic = NetworkConfig{.features = 16, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 32,
-                                .patch_side = 2, .max_side = 5};
+  config.critic = NetworkConfig{.features = features, .heads = 2, .layers = 1, .radius = 1,
+                                .mlp_hidden = 2 * features, .patch_side = 2, .max_side = max_side};
   config.actor = config.critic;
   config.twin_critics = false;
-  config.critic_lr = 3e-3f;
-  GREViTAgent agent(config, 5);
+  config.critic_lr = lr;
+  return config;
+}
+
+TEST(FitActionValues, RegressesOnEveryValuedAction) {
+  GREViTAgent agent(rollout_agent_config(16, 5, 3e-3f), 5);
   const Bin bin{5, 5, 5};
   std::vector<State> states;
   std::vector<Block> blocks;
@@ -183,12 +188,7 @@ TEST(FitActionValues, RegressesOnEveryValuedAction) {
 TEST(FitActionValues, StateValueWeightZeroIgnoresAShiftOfAStatesValues) {
   // With state_value_weight 0 only the deviations from a sample's mean count: adding a constant to
   // all of a sample's targets leaves the loss unchanged.
-  AgentConfig config;
-  config.critic = NetworkConfig{.features = 8, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 16,
-                                .patch_side = 2, .max_side = 4};
-  config.actor = config.critic;
-  config.twin_critics = false;
-  config.critic_lr = 0.0f;  // no learning: compare losses at the same weights
+  AgentConfig config = rollout_agent_config(8, 4, 0.0f);  // lr 0: compare losses at the same weights
   config.state_value_weight = 0.0f;
   GREViTAgent agent(config, 9);
   const Bin bin{4, 4, 4};
