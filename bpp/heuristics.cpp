@@ -108,10 +108,6 @@ int hm_choice(const State& state, const Block& block, const uint8_t* mask, bool 
 
 }  // namespace
 
-int choose_dbl(const State& state, const Block& block, const uint8_t* mask) {
-  return dbl_choice(state, block, mask, false);
-}
-
 int DeepestBottomLeft::choose(const State& state, const Block& block, const uint8_t* mask) {
   return dbl_choice(state, block, mask, pct_);
 }
@@ -136,27 +132,32 @@ int CornerPoints::choose(const State& state, const Block& block, const uint8_t* 
   std::bitset<kMaxBinSide + 1> present;
   present.set(0);
   for (int i = 0; i < XY; ++i) present.set(state.h[static_cast<size_t>(i)]);
-  const OrientedBlock ob(block);
+  // Candidate cells: the corner points of every level (a cell may be one on several levels).
+  std::bitset<kMaxCells> corner;
   for (int z = 0; z < bin.Z; ++z) {
     if (!present.test(static_cast<size_t>(z))) continue;
-    Key best;
     for (int x = 0; x < X; ++x) {
       for (int y = 0; y < Y; ++y) {
         if (M[static_cast<size_t>(x * Y + y)] > z) continue;
         if (x > 0 && M[static_cast<size_t>((x - 1) * Y + y)] <= z) continue;
         if (y > 0 && M[static_cast<size_t>(x * Y + y - 1)] <= z) continue;
-        for (int o = 0; o < kNumOrientations; ++o) {
-          const int a = encode_action(bin, o, x, y);
-          if (!mask[a]) continue;
-          if (footprint_max(state, x, y, ob[o]) != z) continue;
-          const Key k{x + y, 0, 0, a};
-          if (k < best) best = k;
-        }
+        corner.set(static_cast<size_t>(x * Y + y));
       }
     }
-    if (best.action != INT_MAX) return best.action;
   }
-  return choose_dbl(state, block, mask);
+  const OrientedBlock ob(block);
+  Key best;
+  for (int cell = 0; cell < XY; ++cell) {
+    if (!corner.test(static_cast<size_t>(cell))) continue;
+    const int x = cell / Y, y = cell % Y;
+    for (int o = 0; o < kNumOrientations; ++o) {
+      const int a = encode_action(bin, o, x, y);
+      if (!mask[a]) continue;
+      const Key k{footprint_max(state, x, y, ob[o]), x + y, 0, a};
+      if (k < best) best = k;
+    }
+  }
+  return best.action == INT_MAX ? kNoPlacement : best.action;
 }
 
 void ExtremePoints::reset(const Bin&, int) { points_.assign(1, Point{0, 0, 0}); }
@@ -184,8 +185,7 @@ int ExtremePoints::choose(const State& state, const Block& block, const uint8_t*
       if (k < best) best = k;
     }
   }
-  if (best.action != INT_MAX) return best.action;
-  return choose_dbl(state, block, mask);
+  return best.action == INT_MAX ? kNoPlacement : best.action;
 }
 
 void ExtremePoints::observe(const State& after, const Placement& pl) {
@@ -289,7 +289,7 @@ int EmptyMaximalSpaces::choose(const State& state, const Block& block, const uin
     }
     if (best.action != INT_MAX) return best.action;  // the first space that takes the block
   }
-  return choose_dbl(state, block, mask);
+  return kNoPlacement;
 }
 
 void EmptyMaximalSpaces::observe(const State& after, const Placement& pl) {

@@ -17,13 +17,13 @@
 //   Measured on the shipped bin-10 sets (README), the PCT reading lands within 0.01 of the paper's
 //   HM and 0.03 of its DBL; the full reading packs better (HM +0.02).
 // CP  (corner points, Martello, Pisinger & Vigo 2000): recomputed from the heightmap at every step.
-//     For each level z in {0} u {heights present} (ascending), the packed envelope is the staircase
+//     For each level z in {0} u {heights present}, the packed envelope is the staircase
 //     E_z = {(x, y): some cell (i, j) with i >= x, j >= y has H > z} (everything behind a packed
 //     column counts as used, as in Martello's staircase). Corner points of level z are the cells not
-//     in E_z whose -x neighbour and -y neighbour are each in E_z or a wall. A block may go at a corner
-//     point (x, y) of level z in any offered orientation when the placement is feasible and rests
-//     exactly at z (placed at the point, not dropped below it). Choice: lowest level z, then smaller
-//     x + y, then lower action index (first fit, bottom-up).
+//     in E_z whose -x neighbour and -y neighbour are each in E_z or a wall. The candidates are the
+//     cells that are a corner point of some level; the block is dropped onto the heightmap at a
+//     candidate in each offered orientation (REFERENCE section 3). Choice among the feasible ones:
+//     lowest resting z, then smaller x + y, then lower action index (first fit, bottom-up).
 // EP  (extreme points, Crainic, Perboli & Tadei 2008): a list of 3D extreme points kept across steps,
 //     starting with (0,0,0). Placing a block (x,y,z,dx,dy,dz) removes the points inside its column
 //     [x,x+dx)x[y,y+dy)x[0,z+dz) and adds the six projections of its three outer corners:
@@ -46,8 +46,10 @@
 //     that space's orientations, the one after which the largest empty maximal space (by volume) is
 //     largest; ties: lower z, lower action index. (Scoring every space corner globally by the
 //     largest remaining space was also tried; it packs better than HM, contrary to the paper.)
-// CP, EP and EMS fall back to the DBL rule on the rare steps where none of their candidates is
-// feasible but some action is (so no heuristic ends an episode early by construction).
+// CP, EP and EMS place only at their own candidates: when none of them is feasible they return
+// kNoPlacement and the bin is closed, even if some other position would take the block (these
+// methods are defined by their candidate sets; an earlier fallback to DBL made them DBL hybrids).
+// HM and DBL consider every position, so they close the bin only when no action is feasible.
 #pragma once
 
 #include <memory>
@@ -118,9 +120,6 @@ class EmptyMaximalSpaces : public PlacementPolicy {
   std::vector<Space> spaces_;
   bool initialised_ = false;
 };
-
-// The full DBL choice over all feasible actions ("dbl-full"; also the fallback of CP / EP / EMS).
-int choose_dbl(const State& state, const Block& block, const uint8_t* mask);
 
 // "cp" | "ep" | "ems" | "hm" | "dbl" | "hm-full" | "dbl-full". Throws InputError listing the valid names.
 std::unique_ptr<PlacementPolicy> make_heuristic(const std::string& name);

@@ -11,6 +11,7 @@ EpisodeResult run_episode(PlacementPolicy& policy, const Bin& bin, const std::ve
   policy.reset(bin, num_orientations);
   while (!env.done()) {
     const int a = policy.choose(env.state(), env.current_block(), env.mask().data());
+    if (a == kNoPlacement) break;  // the policy closes the bin
     if (a < 0 || a >= env.num_actions() || !env.mask()[static_cast<size_t>(a)]) {
       throw std::logic_error("policy '" + policy.name() + "' chose infeasible action " + std::to_string(a));
     }

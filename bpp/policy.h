@@ -10,6 +10,8 @@
 
 namespace grevit::bpp {
 
+inline constexpr int kNoPlacement = -1;
+
 class PlacementPolicy {
  public:
   virtual ~PlacementPolicy() = default;
@@ -19,8 +21,10 @@ class PlacementPolicy {
     (void)bin;
     (void)num_orientations;
   }
-  // Returns an action index (o*X*Y + x*Y + y) whose mask entry is 1. `mask` has 6*X*Y entries and
-  // at least one of them is 1.
+  // Returns an action index (o*X*Y + x*Y + y) whose mask entry is 1, or kNoPlacement when the
+  // policy's own rule offers no feasible place for the block (a candidate-point heuristic whose
+  // candidates all fail): the bin is then closed and the episode ends, as when no action is
+  // feasible at all. `mask` has 6*X*Y entries and at least one of them is 1.
   virtual int choose(const State& state, const Block& block, const uint8_t* mask) = 0;
   // Told of every placement right after it is made (`after` = the state with the block placed), so
   // that stateful policies (candidate-point lists, EMS lists) can update.
@@ -35,8 +39,9 @@ struct EpisodeResult {
   std::vector<Placement> placements;
 };
 
-// Plays one sequence with `policy` (reset, then choose/step/observe until done). Throws
-// std::logic_error if the policy returns an action that is not feasible.
+// Plays one sequence with `policy` (reset, then choose/step/observe until done or until the policy
+// returns kNoPlacement). Throws std::logic_error if the policy returns an action that is not
+// feasible.
 EpisodeResult run_episode(PlacementPolicy& policy, const Bin& bin, const std::vector<Block>& sequence,
                           int num_orientations = kNumOrientations);
 

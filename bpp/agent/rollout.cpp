@@ -32,6 +32,7 @@ long rollout_volume(PlacementPolicy& policy, State state, const Block* future, s
   for (size_t i = 0; i < count; ++i) {
     if (feasibility_mask(state, future[i], num_orientations, mask.data()) == 0) break;
     const int a = policy.choose(state, future[i], mask.data());
+    if (a == kNoPlacement) break;  // the rollout policy closes the bin
     const Action act = decode_action(state.bin, a);
     apply_placement(state, oriented(future[i], act.o), act.x, act.y);
     volume += future[i].volume();

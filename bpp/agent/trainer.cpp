@@ -2,6 +2,7 @@
 
 #include <omp.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -131,7 +132,13 @@ class Trainer {
         o.replay_capacity < o.batch)
       throw std::invalid_argument("train: envs, batch and steps must be >= 1, updates-per-step and warmup >= 0, "
                                   "replay capacity >= batch");
-    if (o.warmup_policy != "random") (void)make_heuristic(o.warmup_policy);  // throws InputError listing names
+    // Warm-up needs a policy that places every block that fits somewhere: CP, EP and EMS close the
+    // bin when their candidates fail, which would cut the warm-up episodes short.
+    static const std::vector<std::string> warmup_names{"random", "hm", "dbl", "hm-full", "dbl-full"};
+    if (std::find(warmup_names.begin(), warmup_names.end(), o.warmup_policy) == warmup_names.end())
+      throw InputError("train: warm-up policy '" + o.warmup_policy +
+                       "': expected one of random, hm, dbl, hm-full, dbl-full (a policy that places every "
+                       "block that fits; cp, ep and ems close the bin when their candidates fail)");
     if (rollout_) {
       (void)make_rollout_policy(o.rollout_policy);  // throws InputError listing names
       if (!(o.epsilon >= 0 && o.epsilon <= 1)) throw std::invalid_argument("train: epsilon must be in [0, 1]");

@@ -52,7 +52,7 @@ int cmd_train(const std::vector<std::string>& args) {
           {"batch", "N", "transitions per gradient update", false, std::to_string(d.batch)},
           {"updates-per-step", "R", "gradient updates per environment step", false, "0.25"},
           {"warmup", "N", "steps collected before learning starts", false, std::to_string(d.warmup_steps)},
-          {"warmup-policy", "NAME", "warm-up actions: random, or a heuristic (cp, ep, ems, hm, dbl)", false, "random"},
+          {"warmup-policy", "NAME", "warm-up actions: random, hm, dbl, hm-full or dbl-full", false, "random"},
           {"replay", "N", "replay buffer capacity (transitions)", false, std::to_string(d.replay_capacity)},
           {"log-every", "N", "steps between log.csv rows", false, std::to_string(d.log_every)},
           {"validate-every", "N", "steps between validations (writes model.safetensors)", false,

@@ -57,6 +57,18 @@ TEST(RolloutValues, MatchTheEnvironmentPlayingTheHeuristic) {
   }
 }
 
+TEST(RolloutValues, ARolloutStopsWhenItsPolicyClosesTheBin) {
+  // A full column at the far corner leaves CP no candidate (see the heuristics tests), although
+  // 1x1x1 blocks fit on the floor: a CP rollout packs nothing more, an HM rollout packs them all.
+  State s(Bin{4, 4, 4});
+  s.set_height(3, 3, 4);
+  const std::vector<Block> future{{1, 1, 1}, {1, 1, 1}, {1, 1, 1}};
+  auto cp = make_rollout_policy("cp");
+  auto hm = make_rollout_policy("hm-full");
+  EXPECT_EQ(rollout_volume(*cp, s, future.data(), future.size(), kNumOrientations), 0);
+  EXPECT_EQ(rollout_volume(*hm, s, future.data(), future.size(), kNumOrientations), 3);
+}
+
 TEST(RolloutValues, UnknownPolicyIsRefusedWithTheValidNames) {
   try {
     make_rollout_policy("ems");  // stateful: not allowed

@@ -209,6 +209,19 @@ TEST(Training, KilledProcessResumesToTheFullStepCount) {
   EXPECT_EQ(nn::load_safetensors(dir + "/checkpoint.safetensors").metadata.at("step"), "3200");
 }
 
+TEST(Training, RefusesAWarmupPolicyThatClosesTheBinEarly) {
+  TrainOptions o = small_run(fresh_dir("warmup-cp"));
+  o.warmup_policy = "cp";
+  std::ostringstream quiet;
+  try {
+    train(o, quiet);
+    FAIL() << "expected the warm-up policy to be refused";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("'cp'"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("hm-full"), std::string::npos) << e.what();
+  }
+}
+
 TEST(Training, RefusesACheckpointFromOtherSettings) {
   TrainOptions o = small_run(fresh_dir("refuse"));
   o.steps = 400;

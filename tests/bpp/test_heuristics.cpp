@@ -1,6 +1,8 @@
 // Heuristics on hand-made states.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
 
@@ -66,12 +68,63 @@ TEST(Heuristics, CornerPointsOfTheStaircase) {
   for (int x = 0; x < 2; ++x)
     for (int y = 0; y < 2; ++y) s.set_height(x, y, 2);
   EXPECT_EQ(choose(cp, s, {2, 2, 2}, 6), encode_action(s.bin, 0, 0, 2));
+  // Lowest resting z first: raise the cells (0..1, 2..3) to 1 and the block dropped at (0,2) rests
+  // at 1, so CP takes (2,0), which rests on the floor (candidates (2,0), (0,4), (0,2), (0,0)).
+  State u = s;
+  for (int x = 0; x < 2; ++x)
+    for (int y = 2; y < 4; ++y) u.set_height(x, y, 1);
+  EXPECT_EQ(choose(cp, u, {2, 2, 2}, 6), encode_action(u.bin, 0, 2, 0));
   // One cell of height 1 at the far corner (5,5): every cell is "behind" it, so level 0 has no
-  // corner point (Martello's staircase envelope). Level 1's only corner point is (0,0), where a
-  // block would rest at 0, not 1. No candidate: CP falls back to DBL, (0,0) = action 0.
+  // corner point (Martello's staircase envelope). Level 1's only corner point is (0,0); the block
+  // is dropped there and rests on the floor.
   State t(Bin{6, 6, 6});
   t.set_height(5, 5, 1);
   EXPECT_EQ(choose(cp, t, {2, 2, 2}, 6), 0);
+}
+
+TEST(Heuristics, CandidateHeuristicsCloseTheBinWhenNoCandidateFits) {
+  // A full column at the far corner (3,3) of a 4x4x4 bin hides every floor cell behind it at level
+  // 0, and level 4 is the ceiling: CP has no candidate although a 1x1x1 block fits on the floor.
+  State s(Bin{4, 4, 4});
+  s.set_height(3, 3, 4);
+  const Block b{1, 1, 1};
+  const auto m = feasibility_mask(s, b, 6);
+  ASSERT_GT(std::count(m.begin(), m.end(), 1), 0);
+  CornerPoints cp;
+  cp.reset(s.bin, 6);
+  EXPECT_EQ(cp.choose(s, b, m.data()), kNoPlacement);
+  // EP and EMS with an empty candidate list (every point / space used up) close the bin too.
+  ExtremePoints ep;
+  ep.reset(s.bin, 6);
+  ep.observe(s, Placement{0, 0, 0, 4, 4, 4, 0, 0});  // a placement covering the whole bin
+  EXPECT_TRUE(ep.points().empty());
+  EXPECT_EQ(ep.choose(s, b, m.data()), kNoPlacement);
+  EmptyMaximalSpaces ems;
+  ems.reset(s.bin, 6);
+  ems.observe(s, Placement{0, 0, 0, 4, 4, 4, 0, 0});
+  EXPECT_TRUE(ems.spaces().empty());
+  EXPECT_EQ(ems.choose(s, b, m.data()), kNoPlacement);
+}
+
+TEST(Heuristics, RunEpisodeEndsWhenThePolicyClosesTheBin) {
+  // A policy that places two blocks at the first feasible action and then closes the bin.
+  struct TwoThenClose : PlacementPolicy {
+    int placed = 0;
+    std::string name() const override { return "two-then-close"; }
+    void reset(const Bin&, int) override { placed = 0; }
+    int choose(const State& s, const Block&, const uint8_t* mask) override {
+      if (placed == 2) return kNoPlacement;
+      ++placed;
+      for (int a = 0; a < s.bin.num_actions(); ++a)
+        if (mask[a]) return a;
+      return kNoPlacement;
+    }
+  } policy;
+  const Bin bin{6, 6, 6};
+  const std::vector<Block> seq{{1, 1, 1}, {2, 1, 1}, {3, 1, 1}, {1, 1, 1}};
+  const auto r = run_episode(policy, bin, seq);
+  ASSERT_EQ(r.placements.size(), 2u);
+  EXPECT_DOUBLE_EQ(r.ratio, 3.0 / 216.0);
 }
 
 TEST(Heuristics, ExtremePointsProjection) {
@@ -162,7 +215,9 @@ TEST(Heuristics, AllProduceValidEpisodesAndFactoryErrors) {
     for (Dataset d : {Dataset::Random, Dataset::Cut1, Dataset::Cut2}) {
       for (uint64_t seed = 0; seed < 5; ++seed) {
         const auto r = run_episode(*p, bin, generate_sequence(d, bin, seed));
-        EXPECT_GT(r.ratio, 0.2);
+        // CP / EP / EMS may close the bin early (their candidates fail), HM and DBL may not.
+        const bool candidates_only = name == "cp" || name == "ep" || name == "ems";
+        EXPECT_GT(r.ratio, candidates_only ? 0.05 : 0.2) << name;
         EXPECT_LE(r.ratio, 1.0);
         const auto again = run_episode(*p, bin, generate_sequence(d, bin, seed));  // deterministic
         EXPECT_EQ(again.ratio, r.ratio);
