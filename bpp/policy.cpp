@@ -1,5 +1,6 @@
 #include "bpp/policy.h"
 
+#include <algorithm>
 #include <stdexcept>
 
 namespace grevit::bpp {
@@ -10,6 +11,11 @@ EpisodeResult run_episode(PlacementPolicy& policy, const Bin& bin, const std::ve
   env.reset(sequence);
   policy.reset(bin, num_orientations);
   while (!env.done()) {
+    const size_t k = static_cast<size_t>(std::max(1, policy.lookahead()));
+    if (k > 1) {
+      const size_t next = env.step_index() + 1;
+      policy.preview(sequence.data() + next, std::min(k - 1, sequence.size() - next));
+    }
     const int a = policy.choose(env.state(), env.current_block(), env.mask().data());
     if (a == kNoPlacement) break;  // the policy closes the bin
     if (a < 0 || a >= env.num_actions() || !env.mask()[static_cast<size_t>(a)]) {

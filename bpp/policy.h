@@ -2,6 +2,7 @@
 // and a small episode runner.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -26,6 +27,15 @@ class PlacementPolicy {
   // candidates all fail): the bin is then closed and the episode ends, as when no action is
   // feasible at all. `mask` has 6*X*Y entries and at least one of them is 1.
   virtual int choose(const State& state, const Block& block, const uint8_t* mask) = 0;
+  // How many blocks the policy sees at each decision, the current one included (the paper's k;
+  // 1 = no preview).
+  virtual int lookahead() const { return 1; }
+  // Called before every choose() when lookahead() > 1 with the blocks that arrive after the current
+  // one: lookahead() - 1 of them, fewer near the end of the sequence.
+  virtual void preview(const Block* upcoming, size_t count) {
+    (void)upcoming;
+    (void)count;
+  }
   // Told of every placement right after it is made (`after` = the state with the block placed), so
   // that stateful policies (candidate-point lists, EMS lists) can update.
   virtual void observe(const State& after, const Placement& placement) {

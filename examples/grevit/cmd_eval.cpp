@@ -50,12 +50,15 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   r.episodes.resize(set.size());
   const auto t0 = std::chrono::steady_clock::now();
   if (policy == "grevit") {
-    // The learned policy plays the sequences in lock-step: one batched forward pass per decision
-    // (threads go to the network's kernels instead of to separate episodes).
     const auto model = grevit_model(flags);
     if (bin.X > model->config().max_side || bin.Y > model->config().max_side)
       throw bpp::InputError("grevit eval: bin " + bpp::to_string(bin) + " is larger than the model's training bin (" +
                             std::to_string(model->config().max_side) + " cells per side)");
+  }
+  if (policy == "grevit" && planner_config(flags).lookahead == 1) {
+    // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
+    // decision (threads go to the network's kernels instead of to separate episodes).
+    const auto model = grevit_model(flags);
     r.episodes = bpp::agent::run_greedy_episodes(*model, bin, set, orientations);
     if (!keep_placements)
       for (auto& e : r.episodes) e.placements.clear();
@@ -68,6 +71,8 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   for (int t = 0; t < nt; ++t) policies.push_back(make_policy(policy, flags));
   std::vector<std::exception_ptr> errors(static_cast<size_t>(nt));
   auto work = [&](int t) {
+    // One episode per worker thread; the critic's kernels (a planner's) run single-threaded in it.
+    if (nt > 1) omp_set_num_threads(1);
     try {
       for (size_t i = static_cast<size_t>(t); i < set.size(); i += static_cast<size_t>(nt)) {
         r.episodes[i] = bpp::run_episode(*policies[static_cast<size_t>(t)], bin, set[i], orientations);
@@ -125,7 +130,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       {"count", "N", "evaluate only the first N sequences of each set", false, ""},
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
-      {"threads", "N", "worker threads (heuristics) or kernel threads (grevit)", false, "1"},
+      {"threads", "N", "worker threads (heuristics, grevit with --lookahead > 1) or kernel threads (greedy grevit)", false, "1"},
   };
   for (auto& s : policy_flag_specs()) specs.push_back(s);
   Flags flags("eval",

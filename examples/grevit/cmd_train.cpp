@@ -18,16 +18,6 @@ namespace {
 std::atomic<bool> g_stop{false};
 extern "C" void on_interrupt(int) { g_stop.store(true); }
 
-double get_double(const Flags& flags, const std::string& name, double lo, double hi) {
-  const std::string text = flags.get(name);
-  char* end = nullptr;
-  const double v = std::strtod(text.c_str(), &end);
-  if (text.empty() || *end != '\0' || !(v >= lo && v <= hi))
-    throw UsageError("grevit train: --" + name + " '" + text + "': expected a number in [" + std::to_string(lo) +
-                     ", " + std::to_string(hi) + "]");
-  return v;
-}
-
 }  // namespace
 
 int cmd_train(const std::vector<std::string>& args) {
@@ -110,7 +100,7 @@ int cmd_train(const std::vector<std::string>& args) {
   if (orient != 2 && orient != 6) throw UsageError("grevit train: --orientations: expected 6 or 2");
   o.envs = static_cast<int>(flags.get_int("envs", 1, 4096));
   o.batch = static_cast<int>(flags.get_int("batch", 1, 65536));
-  o.updates_per_step = get_double(flags, "updates-per-step", 0, 64);
+  o.updates_per_step = flags.get_double("updates-per-step", 0, 64);
   o.warmup_steps = flags.get_int("warmup", 0, 1000000000L);
   o.warmup_policy = flags.get("warmup-policy");
   o.replay_capacity = flags.get_int("replay", 1, 100000000L);
@@ -119,7 +109,7 @@ int cmd_train(const std::vector<std::string>& args) {
   o.validation_sequences = static_cast<int>(flags.get_int("validation-sequences", 1, 100000));
   o.checkpoint_every = flags.get_int("checkpoint-every", 1, 1000000000L);
   o.augment.symmetries = !flags.has("no-symmetries");
-  o.augment.extraction_probability = get_double(flags, "extraction", 0, 1);
+  o.augment.extraction_probability = flags.get_double("extraction", 0, 1);
   o.agent.num_orientations = static_cast<int>(orient);
   auto& c = o.agent.critic;
   c.features = static_cast<int>(flags.get_int("features", 1, 4096));
@@ -138,14 +128,14 @@ int cmd_train(const std::vector<std::string>& args) {
   ac.radius = c.radius;
   ac.patch_side = c.patch_side;
   ac.max_side = c.max_side;
-  o.agent.tsallis_q = static_cast<float>(get_double(flags, "q", 0.01, 100));
-  o.agent.alpha = static_cast<float>(get_double(flags, "alpha", 0, 100));
-  o.agent.gamma = static_cast<float>(get_double(flags, "gamma", 0, 1));
-  o.agent.tau = static_cast<float>(get_double(flags, "tau", 0, 1));
-  o.agent.critic_lr = static_cast<float>(get_double(flags, "lr", 0, 1));
-  o.agent.actor_lr = static_cast<float>(get_double(flags, "actor-lr", 0, 1));
+  o.agent.tsallis_q = static_cast<float>(flags.get_double("q", 0.01, 100));
+  o.agent.alpha = static_cast<float>(flags.get_double("alpha", 0, 100));
+  o.agent.gamma = static_cast<float>(flags.get_double("gamma", 0, 1));
+  o.agent.tau = static_cast<float>(flags.get_double("tau", 0, 1));
+  o.agent.critic_lr = static_cast<float>(flags.get_double("lr", 0, 1));
+  o.agent.actor_lr = static_cast<float>(flags.get_double("actor-lr", 0, 1));
   o.agent.actor_update_every = static_cast<int>(flags.get_int("actor-every", 1, 1000));
-  o.lr_final_fraction = get_double(flags, "lr-final", 0, 1);
+  o.lr_final_fraction = flags.get_double("lr-final", 0, 1);
   c.placement_features = flags.has("placement-features");
   const std::string targets = flags.get("targets");
   if (targets != "td" && targets != "mc" && targets != "rollout")
@@ -155,11 +145,11 @@ int cmd_train(const std::vector<std::string>& args) {
   if (targets == "rollout") {
     o.rollout_policy = flags.get("rollout-policy");
     (void)bpp::agent::make_rollout_policy(o.rollout_policy);  // names the valid ones
-    o.epsilon = get_double(flags, "epsilon", 0, 1);
+    o.epsilon = flags.get_double("epsilon", 0, 1);
     o.rollout_futures = static_cast<int>(flags.get_int("rollout-futures", 0, 1024));
-    o.agent.state_value_weight = static_cast<float>(get_double(flags, "state-value-weight", 0, 100));
+    o.agent.state_value_weight = static_cast<float>(flags.get_double("state-value-weight", 0, 100));
   }
-  o.agent.return_weight = static_cast<float>(get_double(flags, "return-weight", 0, 1));
+  o.agent.return_weight = static_cast<float>(flags.get_double("return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 
   std::signal(SIGINT, on_interrupt);

@@ -1,5 +1,6 @@
 #include "flags.h"
 
+#include <cstdlib>
 #include <iostream>
 #include <sstream>
 
@@ -92,6 +93,16 @@ std::string Flags::get(const std::string& name) const {
   auto v = get_optional(name);
   if (!v) throw UsageError("grevit " + command_ + ": missing flag --" + name);
   return *v;
+}
+
+double Flags::get_double(const std::string& name, double min_value, double max_value) const {
+  const std::string v = get(name);
+  char* end = nullptr;
+  const double x = std::strtod(v.c_str(), &end);
+  if (v.empty() || *end != '\0' || !(x >= min_value && x <= max_value))
+    throw UsageError("grevit " + command_ + ": --" + name + " '" + v + "': expected a number in [" +
+                     std::to_string(min_value) + ", " + std::to_string(max_value) + "]");
+  return x;
 }
 
 long Flags::get_int(const std::string& name, long min_value, long max_value) const {

@@ -39,6 +39,7 @@ class Flags {
   std::string get(const std::string& name) const;  // value, or its default; throws if neither
   std::optional<std::string> get_optional(const std::string& name) const;
   long get_int(const std::string& name, long min_value, long max_value) const;
+  double get_double(const std::string& name, double min_value, double max_value) const;
   uint64_t get_u64(const std::string& name) const;
   bpp::Bin get_bin(const std::string& name) const;
   // Comma-separated list (no empty items).

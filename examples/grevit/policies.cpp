@@ -4,6 +4,7 @@
 #include <mutex>
 
 #include "bpp/agent/agent.h"
+#include "bpp/agent/planner.h"
 #include "bpp/heuristics.h"
 
 namespace grevit::cli {
@@ -34,8 +35,27 @@ std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags
 }
 
 std::vector<FlagSpec> policy_flag_specs() {
+  const bpp::agent::PlannerConfig d;
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
-           false, ""}};
+           false, ""},
+          {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
+           "them (heuristics never look ahead)", false, "1"},
+          {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,
+           std::to_string(d.expansions)},
+          {"top-actions", "M", "MCTS children per node: the M feasible actions of highest Q", false,
+           std::to_string(d.top_actions)},
+          {"q-weight", "W", "MCTS leaf value = placed volume + W * Q, W in [0, 1]", false, "1"},
+          {"exploration", "C", "MCTS exploration weight, in packing-ratio units", false, "0.02"}};
+}
+
+bpp::agent::PlannerConfig planner_config(const Flags& flags) {
+  bpp::agent::PlannerConfig c;
+  c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
+  c.expansions = static_cast<int>(flags.get_int("expansions", 0, 100000));
+  c.top_actions = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
+  c.q_weight = static_cast<float>(flags.get_double("q-weight", 0.0, 1.0));
+  c.exploration = static_cast<float>(flags.get_double("exploration", 0.0, 100.0));
+  return c;
 }
 
 std::vector<std::string> policy_names() {
@@ -48,7 +68,11 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
   for (const auto& h : bpp::heuristic_names()) {
     if (name == h) return bpp::make_heuristic(name);
   }
-  if (name == "grevit") return std::make_unique<bpp::agent::GREViTPolicy>(grevit_model(flags));
+  if (name == "grevit") {
+    const bpp::agent::PlannerConfig c = planner_config(flags);
+    if (c.lookahead > 1) return std::make_unique<bpp::agent::MctsPlanner>(grevit_model(flags), c);
+    return std::make_unique<bpp::agent::GREViTPolicy>(grevit_model(flags));
+  }
   std::string valid;
   for (const auto& n : policy_names()) valid += (valid.empty() ? "" : ", ") + n;
   throw UsageError("unknown policy '" + name + "'; valid policies: " + valid + " (or all)");

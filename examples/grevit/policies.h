@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "bpp/agent/network.h"
+#include "bpp/agent/planner.h"
 #include "bpp/policy.h"
 #include "flags.h"
 
@@ -20,6 +21,9 @@ std::vector<std::string> policy_names();
 // Builds a fresh policy (one per thread: policies may keep per-episode state). Throws UsageError
 // for an unknown name (listing the valid ones) or missing / bad policy flags.
 std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags);
+
+// The planner settings of --lookahead, --expansions, --top-actions, --q-weight, --exploration.
+bpp::agent::PlannerConfig planner_config(const Flags& flags);
 
 // The critic named by --model (loaded once per file and shared). Throws UsageError without
 // --model and bpp::InputError for a bad file.

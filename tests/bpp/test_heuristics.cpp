@@ -106,6 +106,29 @@ TEST(Heuristics, CandidateHeuristicsCloseTheBinWhenNoCandidateFits) {
   EXPECT_EQ(ems.choose(s, b, m.data()), kNoPlacement);
 }
 
+TEST(Heuristics, RunEpisodePreviewsTheNextBlocksToALookaheadPolicy) {
+  // A policy with lookahead 3 records how many blocks it was shown before each decision.
+  struct Recorder : PlacementPolicy {
+    std::vector<std::vector<Block>> seen;
+    std::string name() const override { return "recorder"; }
+    int lookahead() const override { return 3; }
+    void preview(const Block* upcoming, size_t count) override { seen.emplace_back(upcoming, upcoming + count); }
+    int choose(const State& s, const Block&, const uint8_t* mask) override {
+      for (int a = 0; a < s.bin.num_actions(); ++a)
+        if (mask[a]) return a;
+      return kNoPlacement;
+    }
+  } policy;
+  const std::vector<Block> seq{{1, 1, 1}, {2, 1, 1}, {3, 1, 1}, {1, 2, 1}};
+  const auto r = run_episode(policy, Bin{6, 6, 6}, seq);
+  ASSERT_EQ(r.placements.size(), 4u);
+  ASSERT_EQ(policy.seen.size(), 4u);
+  EXPECT_EQ(policy.seen[0], (std::vector<Block>{seq[1], seq[2]}));
+  EXPECT_EQ(policy.seen[1], (std::vector<Block>{seq[2], seq[3]}));
+  EXPECT_EQ(policy.seen[2], (std::vector<Block>{seq[3]}));
+  EXPECT_TRUE(policy.seen[3].empty());
+}
+
 TEST(Heuristics, RunEpisodeEndsWhenThePolicyClosesTheBin) {
   // A policy that places two blocks at the first feasible action and then closes the bin.
   struct TwoThenClose : PlacementPolicy {

@@ -1,0 +1,92 @@
+// Lookahead planning with the GREViT critic (paper section V-C, REFERENCE section 7): when k blocks
+// are previewed (the current one included), a Monte Carlo tree search over their placements.
+//
+// A node is a heightmap, the index d of the previewed block to place there, and the volume R
+// placed on the way from the root (as a fraction of the bin). Its children are the placements of
+// block d at its M highest-Q feasible actions. The block of the last previewed index is never
+// expanded: its Q stands for the unknown future. A node's value starts as its leaf value
+// R + w_q * max_a Q(node, block d, a) (R alone when block d fits nowhere: the bin is closed there)
+// and, once its children exist, is the best of their values: transitions are deterministic and
+// the arrival order fixed, so the best plan found below a node is what the node is worth (a max
+// backup, not a mean). The tree policy descends to the child with the highest
+//   value + w_c * sqrt(ln(N_parent + 1) / (N_child + 1)),
+// skipping subtrees already searched to the end, and expands the node it reaches: all its M
+// children in one batched critic call. The decision is the root child of highest value (ties: the
+// higher Q). No rollouts, as in the paper.
+//
+// Differences from the paper's formula: its U = R + w_q Q + w_c sqrt(log N / M) scores a child by
+// its own reward and critic value; here the first two terms are the child's backed-up value,
+// which equals the paper's R + w_q Q until the child is expanded.
+#pragma once
+
+#include <cstddef>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/agent/network.h"
+#include "bpp/policy.h"
+
+namespace grevit::bpp::agent {
+
+struct PlannerConfig {
+  int lookahead = 8;         // k: blocks seen at each decision, the current one included (1 = greedy)
+  int expansions = 32;       // node expansions per decision (one batched critic call each)
+  int top_actions = 8;       // M: children per node, the feasible actions of highest Q
+  float q_weight = 1.0f;     // w_q: weight of the critic's Q against the volume already placed
+  float exploration = 0.02f; // w_c, in packing-ratio units
+  // Throws InputError naming the bad value.
+  void validate() const;
+};
+
+struct PlannerStats {
+  int expansions = 0;    // expansions made for the last decision
+  int nodes = 0;         // nodes in its tree, the root included
+  int critic_calls = 0;  // batched critic evaluations (root included)
+  bool searched_to_the_end = false;  // the whole top-M tree was expanded before the budget ran out
+};
+
+class MctsPlanner : public PlacementPolicy {
+ public:
+  MctsPlanner(std::shared_ptr<const GREViTNetwork> critic, PlannerConfig config);
+  std::string name() const override { return "grevit"; }
+  void reset(const Bin& bin, int num_orientations) override;
+  int lookahead() const override { return config_.lookahead; }
+  void preview(const Block* upcoming, size_t count) override;
+  int choose(const State& state, const Block& block, const uint8_t* mask) override;
+
+  const PlannerConfig& config() const { return config_; }
+  const PlannerStats& last_stats() const { return stats_; }
+  // The value the search assigned to the chosen action at the last decision (a packing-ratio
+  // estimate of everything placed from that decision on).
+  float last_value() const { return last_value_; }
+
+ private:
+  struct Node {
+    State state;
+    int depth = 0;          // index into blocks_ of the block to place at this node
+    float reward = 0.0f;    // volume placed from the root to here / bin volume
+    float value = 0.0f;     // best leaf value in the subtree
+    int visits = 0;
+    bool terminal = false;  // never expanded: last previewed block, or the block fits nowhere
+    bool complete = false;  // terminal, or every child complete: nothing left to search below
+    std::vector<int> actions;  // the top-M feasible actions, highest Q first
+    std::vector<float> q;      // their Q
+    std::vector<int> children; // node indices, in the order of actions (empty until expanded)
+  };
+
+  // Evaluates nodes [first, nodes_.size()) with one critic call: their top-M actions, Q and leaf value.
+  void evaluate_new_nodes(size_t first);
+  void expand(int node);
+
+  std::shared_ptr<const GREViTNetwork> critic_;
+  PlannerConfig config_;
+  int num_orientations_ = kNumOrientations;
+  std::vector<Block> blocks_;  // blocks_[0] = the current block, then the preview
+  std::vector<Block> upcoming_;
+  std::vector<Node> nodes_;
+  PlannerStats stats_;
+  float last_value_ = 0.0f;
+};
+
+}  // namespace grevit::bpp::agent

@@ -1,0 +1,201 @@
+// The lookahead planner (MCTS over previewed blocks) against a brute-force search of the same tree.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <memory>
+#include <numeric>
+
+#include "bpp/agent/agent.h"
+#include "bpp/agent/planner.h"
+#include "bpp/heuristics.h"
+#include "bpp/sequences.h"
+
+namespace {
+
+using namespace grevit;
+using namespace grevit::bpp;
+using namespace grevit::bpp::agent;
+
+std::shared_ptr<const GREViTNetwork> random_critic(uint64_t seed) {
+  tensor::Rng rng(seed);
+  const NetworkConfig c{.features = 8, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 16, .patch_side = 3,
+                        .max_side = 6};
+  return std::make_shared<const GREViTNetwork>(c, rng);
+}
+
+// A state part-way through a sequence, reached by HM, with the blocks still to come.
+struct Situation {
+  State state;
+  std::vector<Block> blocks;  // blocks[0] = the block to place now
+};
+
+Situation situation(const Bin& bin, uint64_t seed, size_t placed) {
+  const auto seq = generate_sequence(Dataset::Random, bin, seed);
+  Environment env(bin);
+  env.reset(seq);
+  auto hm = make_heuristic("hm-full");
+  for (size_t i = 0; i < placed && !env.done(); ++i)
+    env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
+  EXPECT_FALSE(env.done()) << "seed " << seed << ": choose a situation with a block to place";
+  return {env.state(), std::vector<Block>(seq.begin() + static_cast<std::ptrdiff_t>(env.step_index()), seq.end())};
+}
+
+// The value of the whole top-M tree, searched recursively with the per-state critic (GREViTPolicy),
+// sharing no search code with the planner.
+struct BruteForce {
+  const GREViTPolicy& critic;
+  const std::vector<Block>& blocks;  // the previewed ones only
+  int top;
+  float q_weight;
+
+  std::vector<int> top_actions(const std::vector<float>& q, const std::vector<uint8_t>& mask) const {
+    std::vector<int> a;
+    for (size_t i = 0; i < mask.size(); ++i)
+      if (mask[i]) a.push_back(static_cast<int>(i));
+    std::stable_sort(a.begin(), a.end(), [&](int x, int y) { return q[static_cast<size_t>(x)] > q[static_cast<size_t>(y)]; });
+    if (a.size() > static_cast<size_t>(top)) a.resize(static_cast<size_t>(top));
+    return a;
+  }
+  // Best reachable value from `s` with blocks[d] to place, `reward` placed so far.
+  double value(const State& s, size_t d, double reward) const {
+    const auto mask = feasibility_mask(s, blocks[d], kNumOrientations);
+    if (std::count(mask.begin(), mask.end(), 1) == 0) return reward;
+    const auto q = critic.q_values(s, blocks[d], mask.data());
+    const auto acts = top_actions(q, mask);
+    if (d + 1 == blocks.size()) return reward + q_weight * q[static_cast<size_t>(acts[0])];
+    double best = -1e9;
+    for (int a : acts) best = std::max(best, child_value(s, d, reward, a));
+    return best;
+  }
+  double child_value(const State& s, size_t d, double reward, int a) const {
+    State next = s;
+    const Action act = decode_action(s.bin, a);
+    apply_placement(next, oriented(blocks[d], act.o), act.x, act.y);
+    return value(next, d + 1, reward + static_cast<double>(blocks[d].volume()) / s.bin.volume());
+  }
+};
+
+TEST(Planner, FullSearchFindsTheBruteForceOptimumOfTheTopMTree) {
+  // The shipped critic: its Q varies with the state as a trained one does, so plans differ from
+  // the greedy choice (a random critic's nearly flat Q never made them differ).
+  const Bin bin{10, 10, 10};
+  const std::shared_ptr<const GREViTNetwork> critic = load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
+  GREViTPolicy greedy(critic);
+  int planned_differently = 0;
+  for (const float w : {1.0f, 0.7f}) {
+    for (uint64_t seed : {1u, 2u, 3u, 4u, 5u, 6u}) {
+      const Situation sit = situation(bin, seed, 8);
+      ASSERT_GE(sit.blocks.size(), 3u);
+      PlannerConfig c;
+      c.lookahead = 3;
+      c.top_actions = 3;
+      c.expansions = 1000;
+      c.q_weight = w;
+      MctsPlanner planner(critic, c);
+      planner.reset(bin, kNumOrientations);
+      planner.preview(sit.blocks.data() + 1, 2);
+      const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+      const int chosen = planner.choose(sit.state, sit.blocks[0], mask.data());
+      EXPECT_TRUE(planner.last_stats().searched_to_the_end);
+      // Root + its 3 children expanded (their children are the last previewed block's nodes).
+      EXPECT_LE(planner.last_stats().expansions, 4);
+
+      const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
+      const BruteForce bf{greedy, previewed, 3, w};
+      const auto q = greedy.q_values(sit.state, sit.blocks[0], mask.data());
+      double best = -1e9;
+      int best_action = -1;
+      for (int a : bf.top_actions(q, mask)) {
+        const double v = bf.child_value(sit.state, 0, 0.0, a);
+        if (v > best + 1e-6) best = v, best_action = a;
+      }
+      EXPECT_NEAR(planner.last_value(), best, 1e-4) << "seed " << seed << " w " << w;
+      EXPECT_EQ(chosen, best_action) << "seed " << seed << " w " << w;
+      // The test discriminates only where the plan differs from the greedy choice and from the
+      // plan that follows the highest Q below the root.
+      const int greedy_action = greedy.choose(sit.state, sit.blocks[0], mask.data());
+      if (best_action != greedy_action) ++planned_differently;
+    }
+  }
+  EXPECT_GE(planned_differently, 2);
+}
+
+TEST(Planner, WithoutLookaheadOrBudgetItIsTheGreedyCritic) {
+  const Bin bin{6, 6, 6};
+  const auto critic = random_critic(5);
+  GREViTPolicy greedy(critic);
+  for (const auto& [k, budget] : {std::pair{1, 32}, std::pair{4, 0}}) {
+    PlannerConfig c;
+    c.lookahead = k;
+    c.expansions = budget;
+    MctsPlanner planner(critic, c);
+    for (uint64_t seed : {4u, 5u}) {
+      const Situation sit = situation(bin, seed, 3);
+      planner.reset(bin, kNumOrientations);
+      planner.preview(sit.blocks.data() + 1, std::min<size_t>(3, sit.blocks.size() - 1));
+      const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+      EXPECT_EQ(planner.choose(sit.state, sit.blocks[0], mask.data()), greedy.choose(sit.state, sit.blocks[0], mask.data()));
+    }
+  }
+}
+
+TEST(Planner, EpisodesAreFeasibleDeterministicAndUseTheBudget) {
+  const Bin bin{6, 6, 6};
+  const auto critic = random_critic(7);
+  PlannerConfig c;
+  c.lookahead = 4;
+  c.expansions = 5;
+  c.top_actions = 4;
+  MctsPlanner a(critic, c), b(critic, c);
+  for (Dataset d : {Dataset::Random, Dataset::Cut2}) {
+    const auto seq = generate_sequence(d, bin, 11);
+    const auto ra = run_episode(a, bin, seq);  // throws on an infeasible action
+    const auto rb = run_episode(b, bin, seq);
+    EXPECT_EQ(ra.placements, rb.placements);
+    EXPECT_GT(ra.ratio, 0.0);
+  }
+  // Mid-episode with 3 blocks previewed after the current one, the budget of 5 is spent (the
+  // top-4 tree over 4 blocks has 1 + 4 + 16 expandable nodes).
+  const Situation sit = situation(bin, 12, 1);
+  ASSERT_GE(sit.blocks.size(), 4u);
+  a.reset(bin, kNumOrientations);
+  a.preview(sit.blocks.data() + 1, 3);
+  const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+  const int chosen = a.choose(sit.state, sit.blocks[0], mask.data());
+  EXPECT_TRUE(mask[static_cast<size_t>(chosen)]);
+  EXPECT_EQ(a.last_stats().expansions, 5);
+  EXPECT_FALSE(a.last_stats().searched_to_the_end);
+  EXPECT_EQ(a.last_stats().nodes, 1 + 5 * 4);
+}
+
+TEST(Planner, BadSettingsAreRefusedByName) {
+  const auto critic = random_critic(1);
+  auto refused = [&](PlannerConfig c, const std::string& word) {
+    try {
+      MctsPlanner p(critic, c);
+      ADD_FAILURE() << "accepted a bad " << word;
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(word), std::string::npos) << e.what();
+    }
+  };
+  PlannerConfig c;
+  c.lookahead = 0;
+  refused(c, "lookahead");
+  c = PlannerConfig{};
+  c.top_actions = 0;
+  refused(c, "top actions");
+  c = PlannerConfig{};
+  c.q_weight = 1.5f;
+  refused(c, "Q weight");
+  c = PlannerConfig{};
+  c.exploration = -1.0f;
+  refused(c, "exploration");
+  c = PlannerConfig{};
+  c.expansions = -1;
+  refused(c, "expansions");
+}
+
+}  // namespace
