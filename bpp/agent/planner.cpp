@@ -29,6 +29,52 @@ MctsPlanner::MctsPlanner(std::shared_ptr<const GREViTNetwork> critic, PlannerCon
 void MctsPlanner::reset(const Bin&, int num_orientations) {
   num_orientations_ = num_orientations;
   upcoming_.clear();
+  kept_child_ = -1;
+}
+
+bool MctsPlanner::reuse_kept_subtree(const State& state) {
+  if (kept_child_ < 0) return false;
+  const Node& kept = nodes_[static_cast<size_t>(kept_child_)];
+  if (!(kept.state.bin == state.bin) || kept.state.h != state.h) return false;
+  // The subtree's depth d (new numbering) was built for kept_blocks_[d + 1].
+  const size_t covered = kept_blocks_.size() - 1;
+  if (blocks_.size() < covered) return false;
+  for (size_t d = 0; d < covered; ++d)
+    if (!(blocks_[d] == kept_blocks_[d + 1])) return false;
+  // Copy the subtree breadth-first (parents before children), one block shallower, with rewards
+  // and values measured from the new root.
+  const float base = kept.reward;
+  std::vector<Node> tree;
+  std::vector<int> queue{kept_child_};
+  for (size_t head = 0; head < queue.size(); ++head) {
+    Node n = std::move(nodes_[static_cast<size_t>(queue[head])]);
+    n.depth -= 1;
+    n.reward -= base;
+    n.value -= base;
+    for (int& c : n.children) {
+      queue.push_back(c);
+      c = static_cast<int>(queue.size()) - 1;
+    }
+    tree.push_back(std::move(n));
+  }
+  nodes_ = std::move(tree);
+  // Leaves of the old last level may now be expanded with the new block; then values and
+  // completeness bottom-up (children come after their parent).
+  const int last = static_cast<int>(blocks_.size()) - 1;
+  for (auto it = nodes_.rbegin(); it != nodes_.rend(); ++it) {
+    Node& n = *it;
+    if (n.children.empty()) {
+      if (!n.actions.empty()) n.terminal = n.complete = n.depth == last;  // no actions: the bin closes there
+      continue;
+    }
+    n.value = -std::numeric_limits<float>::infinity();
+    n.complete = true;
+    for (int c : n.children) {
+      n.value = std::max(n.value, nodes_[static_cast<size_t>(c)].value);
+      n.complete = n.complete && nodes_[static_cast<size_t>(c)].complete;
+    }
+  }
+  return true;
 }
 
 void MctsPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
@@ -86,7 +132,7 @@ void MctsPlanner::evaluate_new_nodes(size_t first) {
 
 void MctsPlanner::expand(int index) {
   const size_t first = nodes_.size();
-  const Bin& bin = nodes_[static_cast<size_t>(index)].state.bin;
+  const Bin bin = nodes_[static_cast<size_t>(index)].state.bin;  // a copy: push_back moves nodes_
   const float block_share =
       static_cast<float>(blocks_[static_cast<size_t>(nodes_[static_cast<size_t>(index)].depth)].volume() /
                          static_cast<double>(bin.volume()));
@@ -113,13 +159,16 @@ int MctsPlanner::choose(const State& state, const Block& block, const uint8_t* m
   blocks_.assign(1, block);
   blocks_.insert(blocks_.end(), upcoming_.begin(), upcoming_.begin() + (k - 1));
   stats_ = PlannerStats{};
-  nodes_.clear();
-  nodes_.reserve(1 + static_cast<size_t>(config_.expansions) * static_cast<size_t>(config_.top_actions));
-  Node root;
-  root.state = state;
-  nodes_.push_back(std::move(root));
-  evaluate_new_nodes(0);
-  Node& r0 = nodes_[0];
+  stats_.reused = reuse_kept_subtree(state);
+  kept_child_ = -1;
+  if (!stats_.reused) {
+    nodes_.clear();
+    Node root;
+    root.state = state;
+    nodes_.push_back(std::move(root));
+    evaluate_new_nodes(0);
+  }
+  const Node& r0 = nodes_[0];
   if (r0.actions.empty()) throw std::logic_error("MctsPlanner: no feasible action");
   // The root's mask is the caller's; ours must agree (same rule, same orientations).
   for (int a : r0.actions)
@@ -172,6 +221,10 @@ int MctsPlanner::choose(const State& state, const Block& block, const uint8_t* m
         nodes_[static_cast<size_t>(root_node.children[best])].value)
       best = i;  // strict: ties keep the higher Q
   last_value_ = nodes_[static_cast<size_t>(root_node.children[best])].value;
+  if (config_.reuse_tree) {
+    kept_child_ = root_node.children[best];
+    kept_blocks_ = blocks_;
+  }
   return root_node.actions[best];
 }
 

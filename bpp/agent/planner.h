@@ -12,7 +12,9 @@
 //   value + w_c * sqrt(ln(N_parent + 1) / (N_child + 1)),
 // skipping subtrees already searched to the end, and expands the node it reaches: all its M
 // children in one batched critic call. The decision is the root child of highest value (ties: the
-// higher Q). No rollouts, as in the paper.
+// higher Q). No rollouts, as in the paper. The chosen child's subtree is kept: at the next decision
+// it is the tree (shifted one block down, its last level now expandable with the newly previewed
+// block), so the search accumulates over decisions instead of restarting.
 //
 // Differences from the paper's formula: its U = R + w_q Q + w_c sqrt(log N / M) scores a child by
 // its own reward and critic value; here the first two terms are the child's backed-up value,
@@ -35,6 +37,7 @@ struct PlannerConfig {
   int top_actions = 8;       // M: children per node, the feasible actions of highest Q
   float q_weight = 1.0f;     // w_q: weight of the critic's Q against the volume already placed
   float exploration = 0.02f; // w_c, in packing-ratio units
+  bool reuse_tree = true;    // start each decision from the chosen child's subtree of the last one
   // Throws InputError naming the bad value.
   void validate() const;
 };
@@ -43,6 +46,7 @@ struct PlannerStats {
   int expansions = 0;    // expansions made for the last decision
   int nodes = 0;         // nodes in its tree, the root included
   int critic_calls = 0;  // batched critic evaluations (root included)
+  bool reused = false;   // the tree started from the subtree kept from the previous decision
   bool searched_to_the_end = false;  // the whole top-M tree was expanded before the budget ran out
 };
 
@@ -78,6 +82,9 @@ class MctsPlanner : public PlacementPolicy {
   // Evaluates nodes [first, nodes_.size()) with one critic call: their top-M actions, Q and leaf value.
   void evaluate_new_nodes(size_t first);
   void expand(int node);
+  // Makes the subtree kept from the last decision the new tree when it is this decision's (same
+  // heightmap, same blocks at every depth it covers); returns false otherwise.
+  bool reuse_kept_subtree(const State& state);
 
   std::shared_ptr<const GREViTNetwork> critic_;
   PlannerConfig config_;
@@ -85,6 +92,10 @@ class MctsPlanner : public PlacementPolicy {
   std::vector<Block> blocks_;  // blocks_[0] = the current block, then the preview
   std::vector<Block> upcoming_;
   std::vector<Node> nodes_;
+  // After a decision: the chosen root child (its subtree is the next decision's tree when the
+  // next state and preview agree) and the blocks that tree was built for.
+  int kept_child_ = -1;
+  std::vector<Block> kept_blocks_;
   PlannerStats stats_;
   float last_value_ = 0.0f;
 };

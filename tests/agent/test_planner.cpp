@@ -199,3 +199,46 @@ TEST(Planner, BadSettingsAreRefusedByName) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST(Planner, ReusingTheChosenSubtreeKeepsFullSearchDecisionsAndSavesCriticCalls) {
+  // With budgets that search the whole top-M tree, starting from the kept subtree must reach the
+  // same decisions as searching from scratch, with fewer critic calls.
+  const Bin bin{10, 10, 10};
+  const std::shared_ptr<const GREViTNetwork> critic = load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
+  PlannerConfig c;
+  c.lookahead = 3;
+  c.top_actions = 3;
+  c.expansions = 1000;
+  PlannerConfig fresh_config = c;
+  fresh_config.reuse_tree = false;
+  MctsPlanner reusing(critic, c), fresh(critic, fresh_config);
+  const auto seq = generate_sequence(Dataset::Cut2, bin, 21);
+  Environment env(bin);
+  env.reset(seq);
+  reusing.reset(bin, kNumOrientations);
+  fresh.reset(bin, kNumOrientations);
+  int calls_reusing = 0, calls_fresh = 0, reused = 0;
+  while (!env.done()) {
+    const size_t next = env.step_index() + 1;
+    const size_t count = std::min<size_t>(2, seq.size() - next);
+    reusing.preview(seq.data() + next, count);
+    fresh.preview(seq.data() + next, count);
+    const int a = reusing.choose(env.state(), env.current_block(), env.mask().data());
+    const int b = fresh.choose(env.state(), env.current_block(), env.mask().data());
+    ASSERT_EQ(a, b) << "step " << env.step_index();
+    EXPECT_NEAR(reusing.last_value(), fresh.last_value(), 1e-4);
+    EXPECT_TRUE(reusing.last_stats().searched_to_the_end);
+    calls_reusing += reusing.last_stats().critic_calls;
+    calls_fresh += fresh.last_stats().critic_calls;
+    reused += reusing.last_stats().reused ? 1 : 0;
+    EXPECT_FALSE(fresh.last_stats().reused);
+    env.step(a);
+  }
+  EXPECT_EQ(reused, static_cast<int>(env.step_index()) - 1);  // every decision after the first
+  // k = 3, M = 3: 3 calls per decision instead of 5 (root, its children, their children).
+  EXPECT_LT(calls_reusing * 3, calls_fresh * 2);
+}
+
+}  // namespace
