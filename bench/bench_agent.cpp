@@ -7,10 +7,16 @@
 //                            hm-full rollout on the rest of the sequence (`--targets rollout`)
 //   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
 //                            trainer's gradient update: every feasible orientation of every sample)
+//   BM_PlannerDecision/<k>   one MCTS decision of `grevit eval --policy grevit --lookahead k` with
+//                            the shipped model, default budget (32 expansions of the top 8), in
+//                            an episode, so the kept subtree is reused as in evaluation
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
+
 #include "bpp/agent/agent.h"
+#include "bpp/agent/planner.h"
 #include "bpp/agent/rollout.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
@@ -153,8 +159,38 @@ void BM_FitActionValues(benchmark::State& state) {
       benchmark::Counter(static_cast<double>(states.size()), benchmark::Counter::kIsIterationInvariantRate);
 }
 
+// Decisions along CUT-2 episodes (the planner keeps its subtree between them, as in evaluation).
+void BM_PlannerDecision(benchmark::State& state) {
+  const Bin bin{10, 10, 10};
+  const std::shared_ptr<const agent::GREViTNetwork> critic =
+      agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
+  agent::PlannerConfig c;
+  c.lookahead = static_cast<int>(state.range(0));
+  agent::MctsPlanner planner(critic, c);
+  uint64_t seed = 1;
+  std::vector<Block> seq;
+  Environment env(bin);
+  long nodes = 0;
+  for (auto _ : state) {
+    if (env.done()) {
+      state.PauseTiming();
+      seq = generate_sequence(Dataset::Cut2, bin, seed++);
+      env.reset(seq);
+      planner.reset(bin, kNumOrientations);
+      state.ResumeTiming();
+    }
+    const size_t next = env.step_index() + 1;
+    planner.preview(seq.data() + next, std::min(static_cast<size_t>(c.lookahead - 1), seq.size() - next));
+    const int a = planner.choose(env.state(), env.current_block(), env.mask().data());
+    nodes += planner.last_stats().nodes;
+    env.step(a);
+  }
+  state.counters["tree nodes"] = benchmark::Counter(static_cast<double>(nodes), benchmark::Counter::kAvgIterations);
+}
+
 }  // namespace
 
+BENCHMARK(BM_PlannerDecision)->Arg(3)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutValues)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_FitActionValues)->Arg(32)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_AgentUpdate)->Arg(16)->Arg(32)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();

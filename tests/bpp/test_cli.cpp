@@ -160,6 +160,24 @@ TEST(Cli, UsageAndInputErrors) {
   EXPECT_NE(r.out.find("no shipped random set for bin 6x6x6"), std::string::npos) << r.out;
 }
 
+TEST(Cli, LookaheadPlannerRunsAndRefusesBadSettings) {
+  REQUIRE_GREVIT();
+  const std::string base = "GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy grevit --model " +
+                           kSource + "/models/grevit-bin10.safetensors --data cut2 --bin 10,10,10 --count 3";
+  CmdResult r = run(base + " --lookahead 3 --expansions 4");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("| grevit |"), std::string::npos) << r.out;
+  r = run(base + " --lookahead 0");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--lookahead '0'"), std::string::npos) << r.out;
+  r = run(base + " --lookahead 3 --q-weight 2");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--q-weight '2'"), std::string::npos) << r.out;
+  r = run(base + " --lookahead 3 --exploration lots");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--exploration 'lots'"), std::string::npos) << r.out;
+}
+
 TEST(Cli, HeuristicTableOnShippedSets) {
   REQUIRE_GREVIT();
   const CmdResult r = run("GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit +
