@@ -67,14 +67,18 @@ bool MctsPlanner::reuse_kept_subtree(const State& state) {
       if (!n.actions.empty()) n.terminal = n.complete = n.depth == last;  // no actions: the bin closes there
       continue;
     }
-    n.value = -std::numeric_limits<float>::infinity();
-    n.complete = true;
-    for (int c : n.children) {
-      n.value = std::max(n.value, nodes_[static_cast<size_t>(c)].value);
-      n.complete = n.complete && nodes_[static_cast<size_t>(c)].complete;
-    }
+    refresh_from_children(n);
   }
   return true;
+}
+
+void MctsPlanner::refresh_from_children(Node& n) const {
+  n.value = -std::numeric_limits<float>::infinity();
+  n.complete = true;
+  for (int c : n.children) {
+    n.value = std::max(n.value, nodes_[static_cast<size_t>(c)].value);
+    n.complete = n.complete && nodes_[static_cast<size_t>(c)].complete;
+  }
 }
 
 void MctsPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
@@ -197,14 +201,7 @@ int MctsPlanner::choose(const State& state, const Block& block, const uint8_t* m
     for (auto it = path.rbegin(); it != path.rend(); ++it) {
       Node& n = nodes_[static_cast<size_t>(*it)];
       ++n.visits;
-      float v = -std::numeric_limits<float>::infinity();
-      bool complete = true;
-      for (int c : n.children) {
-        v = std::max(v, nodes_[static_cast<size_t>(c)].value);
-        complete = complete && nodes_[static_cast<size_t>(c)].complete;
-      }
-      n.value = v;
-      n.complete = complete;
+      refresh_from_children(n);
     }
   }
 

@@ -82,6 +82,8 @@ class MctsPlanner : public PlacementPolicy {
   // Evaluates nodes [first, nodes_.size()) with one critic call: their top-M actions, Q and leaf value.
   void evaluate_new_nodes(size_t first);
   void expand(int node);
+  // An expanded node's value (the best child's) and completeness (every child complete).
+  void refresh_from_children(Node& n) const;
   // Makes the subtree kept from the last decision the new tree when it is this decision's (same
   // heightmap, same blocks at every depth it covers); returns false otherwise.
   bool reuse_kept_subtree(const State& state);
