@@ -2,12 +2,14 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <mutex>
 #include <sstream>
 #include <thread>
 
@@ -70,6 +72,10 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   std::vector<std::unique_ptr<bpp::PlacementPolicy>> policies;
   for (int t = 0; t < nt; ++t) policies.push_back(make_policy(policy, flags));
   std::vector<std::exception_ptr> errors(static_cast<size_t>(nt));
+  // Long runs (a planner: minutes) report progress on stderr, at most every 10 s.
+  std::atomic<size_t> finished{0};
+  std::mutex progress_mutex;
+  auto last_report = t0;
   auto work = [&](int t) {
     // One episode per worker thread; the critic's kernels (a planner's) run single-threaded in it.
     if (nt > 1) omp_set_num_threads(1);
@@ -77,6 +83,14 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
       for (size_t i = static_cast<size_t>(t); i < set.size(); i += static_cast<size_t>(nt)) {
         r.episodes[i] = bpp::run_episode(*policies[static_cast<size_t>(t)], bin, set[i], orientations);
         if (!keep_placements) r.episodes[i].placements.clear();
+        const size_t n = ++finished;
+        const auto now = std::chrono::steady_clock::now();
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        if (now - last_report >= std::chrono::seconds(10) && n < set.size()) {
+          last_report = now;
+          std::cerr << "grevit eval: " << policy << ": " << n << "/" << set.size() << " sequences, "
+                    << static_cast<long>(std::chrono::duration<double>(now - t0).count()) << " s\n";
+        }
       }
     } catch (...) {
       errors[static_cast<size_t>(t)] = std::current_exception();
