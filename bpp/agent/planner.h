@@ -16,9 +16,11 @@
 // it is the tree (shifted one block down, its last level now expandable with the newly previewed
 // block), so the search accumulates over decisions instead of restarting.
 //
-// Differences from the paper's formula: its U = R + w_q Q + w_c sqrt(log N / M) scores a child by
-// its own reward and critic value; here the first two terms are the child's backed-up value,
-// which equals the paper's R + w_q Q until the child is expanded.
+// Difference from the paper's formula: its U = R + w_q Q(s, b, a) + w_c sqrt(log N / M) scores a
+// child by the reward to reach it and the parent's Q of the action leading there. Here the first
+// two terms are the child's backed-up value: before the child is expanded, the reward to reach it
+// plus w_q times the best Q of its own (next) block; the parent's Q(s, b, a) only picks the M
+// children.
 #pragma once
 
 #include <cstddef>
