@@ -47,10 +47,6 @@ constexpr std::array<int, kNumOrientations> kPctRank{0, 1, 4, 5, 2, 3};
 // first strictly better kept) resolve it: smaller x + y, then smaller x, then PCT's orientation order.
 long pct_tie(int x, int o) { return static_cast<long>(x) * kNumOrientations + kPctRank[static_cast<size_t>(o)]; }
 
-}  // namespace
-
-namespace {
-
 // PCT's released heuristics scan x in [0, X - a], y in [0, Y - b] with (a, b, c) the block as it
 // arrives, whatever the orientation tried there.
 bool in_arrival_range(const Bin& bin, const Block& block, int x, int y) {
@@ -70,7 +66,7 @@ int dbl_choice(const State& state, const Block& block, const uint8_t* mask, bool
     if (k < best) best = k;
   }
   if (best.action == INT_MAX && pct) return dbl_choice(state, block, mask, false);
-  return best.action == INT_MAX ? -1 : best.action;
+  return best.action == INT_MAX ? kNoPlacement : best.action;
 }
 
 int hm_choice(const State& state, const Block& block, const uint8_t* mask, bool pct) {
@@ -103,7 +99,7 @@ int hm_choice(const State& state, const Block& block, const uint8_t* mask, bool 
     if (k < best) best = k;
   }
   if (best.action == INT_MAX && pct) return hm_choice(state, block, mask, false);
-  return best.action == INT_MAX ? -1 : best.action;
+  return best.action == INT_MAX ? kNoPlacement : best.action;
 }
 
 }  // namespace

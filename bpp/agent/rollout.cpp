@@ -7,6 +7,7 @@
 #include <fstream>
 #include <memory>
 #include <stdexcept>
+#include <utility>
 
 #include "bpp/heuristics.h"
 
@@ -26,12 +27,16 @@ std::unique_ptr<PlacementPolicy> make_rollout_policy(const std::string& name) {
                    " (a heuristic that decides from the heightmap alone)");
 }
 
-long rollout_volume(PlacementPolicy& policy, State state, const Block* future, size_t count, int num_orientations) {
-  std::vector<uint8_t> mask(static_cast<size_t>(state.bin.num_actions()));
+namespace {
+
+// rollout_volume with the caller's mask buffer (6*X*Y bytes), so that valuing every action of a
+// state allocates once, not once per rollout.
+long rollout_volume_into(PlacementPolicy& policy, State state, const Block* future, size_t count,
+                         int num_orientations, uint8_t* mask) {
   long volume = 0;
   for (size_t i = 0; i < count; ++i) {
-    if (feasibility_mask(state, future[i], num_orientations, mask.data()) == 0) break;
-    const int a = policy.choose(state, future[i], mask.data());
+    if (feasibility_mask(state, future[i], num_orientations, mask) == 0) break;
+    const int a = policy.choose(state, future[i], mask);
     if (a == kNoPlacement) break;  // the rollout policy closes the bin
     const Action act = decode_action(state.bin, a);
     apply_placement(state, oriented(future[i], act.o), act.x, act.y);
@@ -40,10 +45,18 @@ long rollout_volume(PlacementPolicy& policy, State state, const Block* future, s
   return volume;
 }
 
+}  // namespace
+
+long rollout_volume(PlacementPolicy& policy, State state, const Block* future, size_t count, int num_orientations) {
+  std::vector<uint8_t> mask(static_cast<size_t>(state.bin.num_actions()));
+  return rollout_volume_into(policy, std::move(state), future, count, num_orientations, mask.data());
+}
+
 void rollout_action_values(PlacementPolicy& policy, const State& state, const Block& block, const uint8_t* mask,
                            const Block* future, size_t count, int num_orientations, float* out) {
   const Bin& bin = state.bin;
   const double volume = bin.volume();
+  std::vector<uint8_t> scratch(static_cast<size_t>(bin.num_actions()));
   for (int a = 0; a < bin.num_actions(); ++a) {
     if (!mask[a]) {
       out[a] = std::numeric_limits<float>::quiet_NaN();
@@ -52,7 +65,8 @@ void rollout_action_values(PlacementPolicy& policy, const State& state, const Bl
     State after = state;
     const Action act = decode_action(bin, a);
     apply_placement(after, oriented(block, act.o), act.x, act.y);
-    const long v = block.volume() + rollout_volume(policy, after, future, count, num_orientations);
+    const long v =
+        block.volume() + rollout_volume_into(policy, std::move(after), future, count, num_orientations, scratch.data());
     out[a] = static_cast<float>(static_cast<double>(v) / volume);
   }
 }

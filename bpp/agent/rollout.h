@@ -29,7 +29,8 @@ std::unique_ptr<PlacementPolicy> make_rollout_policy(const std::string& name);
 const std::vector<std::string>& rollout_policy_names();
 
 // Volume placed by `policy` playing `future` in order from `state`, until a block has no feasible
-// placement or the blocks run out (the environment's episode end).
+// placement or the blocks run out (the environment's episode end), or the policy closes the bin
+// (kNoPlacement).
 long rollout_volume(PlacementPolicy& policy, State state, const Block* future, size_t count, int num_orientations);
 
 // Q^H of every action: out[a] = (b.volume() + rollout volume after a) / bin volume for every

@@ -402,7 +402,7 @@ class Trainer {
   }
 
   // Rollout mode: one critic regression step on a batch of valued states (a random symmetry each).
-  void learn_action_values() {
+  UpdateStats learn_action_values() {
     const int A = o_.bin.num_actions();
     const auto syms = symmetries_for(o_.bin);
     std::vector<State> states(static_cast<size_t>(o_.batch));
@@ -429,12 +429,7 @@ class Trainer {
       sp.push_back(&states[static_cast<size_t>(b)]);
       vp.push_back(values[static_cast<size_t>(b)].data());
     }
-    const UpdateStats s = agent_.fit_action_values(sp, blocks, vp);
-    ++updates_;
-    sum_.critic_loss += s.critic_loss;
-    sum_.mean_q += s.mean_q;
-    sum_.mean_target += s.mean_target;
-    ++sum_count_;
+    return agent_.fit_action_values(sp, blocks, vp);
   }
 
   static void encode(const State& s, const Block& b, float* out) {
@@ -455,44 +450,12 @@ class Trainer {
   void learn() {
     const double progress = std::min(1.0, static_cast<double>(step_) / static_cast<double>(o_.steps));
     agent_.set_learning_rate_fraction(static_cast<float>(1.0 - (1.0 - o_.lr_final_fraction) * progress));
-    if (rollout_) {
-      if (step_ < o_.warmup_steps || values_->size() < o_.batch) return;
-      update_credit_ += o_.updates_per_step * o_.envs;
-      while (update_credit_ >= 1.0) {
-        update_credit_ -= 1.0;
-        learn_action_values();
-      }
-      return;
-    }
-    if (step_ < o_.warmup_steps || replay_.size() < o_.batch) return;
+    const int64_t stored = rollout_ ? values_->size() : replay_.size();
+    if (step_ < o_.warmup_steps || stored < o_.batch) return;
     update_credit_ += o_.updates_per_step * o_.envs;
-    const int64_t obs_size = replay_.obs_size();
     while (update_credit_ >= 1.0) {
       update_credit_ -= 1.0;
-      const auto slots = replay_.sample(o_.batch, rng_);
-      std::vector<float> obs(static_cast<size_t>(o_.batch * obs_size)), next(obs.size()), rewards(static_cast<size_t>(o_.batch)),
-          dones(static_cast<size_t>(o_.batch));
-      std::vector<int64_t> actions(static_cast<size_t>(o_.batch));
-      replay_.copy_observations(slots, obs.data());
-      replay_.copy_next_observations(slots, next.data());
-      replay_.copy_actions(slots, actions.data());
-      replay_.copy_rewards(slots, rewards.data());
-      replay_.copy_dones(slots, dones.data());
-      std::vector<Transition> batch(static_cast<size_t>(o_.batch));
-      for (int b = 0; b < o_.batch; ++b) {
-        Transition t;
-        decode(obs.data() + b * obs_size, t.state, t.block);
-        decode(next.data() + b * obs_size, t.next_state, t.next_block);
-        t.action = static_cast<int>(actions[static_cast<size_t>(b)]);
-        t.reward = rewards[static_cast<size_t>(b)];
-        t.done = dones[static_cast<size_t>(b)] != 0.0f;
-        t.return_to_go = returns_[static_cast<size_t>(slots[static_cast<size_t>(b)])];
-        Transition a = augment(t, rng_.next_u64(), o_.agent.num_orientations, o_.augment);
-        // A symmetry keeps the future (and so the return); an extraction to a smaller bin does not.
-        if (!(a.state.bin == t.state.bin)) a.return_to_go = std::numeric_limits<float>::quiet_NaN();
-        batch[static_cast<size_t>(b)] = std::move(a);
-      }
-      const UpdateStats s = agent_.update(batch);
+      const UpdateStats s = rollout_ ? learn_action_values() : learn_transitions();
       ++updates_;
       sum_.critic_loss += s.critic_loss;
       sum_.actor_loss += s.actor_loss;
@@ -501,6 +464,35 @@ class Trainer {
       sum_.mean_target += s.mean_target;
       ++sum_count_;
     }
+  }
+
+  // TAC mode: one update on a replay batch (augmented).
+  UpdateStats learn_transitions() {
+    const int64_t obs_size = replay_.obs_size();
+    const auto slots = replay_.sample(o_.batch, rng_);
+    std::vector<float> obs(static_cast<size_t>(o_.batch * obs_size)), next(obs.size()), rewards(static_cast<size_t>(o_.batch)),
+        dones(static_cast<size_t>(o_.batch));
+    std::vector<int64_t> actions(static_cast<size_t>(o_.batch));
+    replay_.copy_observations(slots, obs.data());
+    replay_.copy_next_observations(slots, next.data());
+    replay_.copy_actions(slots, actions.data());
+    replay_.copy_rewards(slots, rewards.data());
+    replay_.copy_dones(slots, dones.data());
+    std::vector<Transition> batch(static_cast<size_t>(o_.batch));
+    for (int b = 0; b < o_.batch; ++b) {
+      Transition t;
+      decode(obs.data() + b * obs_size, t.state, t.block);
+      decode(next.data() + b * obs_size, t.next_state, t.next_block);
+      t.action = static_cast<int>(actions[static_cast<size_t>(b)]);
+      t.reward = rewards[static_cast<size_t>(b)];
+      t.done = dones[static_cast<size_t>(b)] != 0.0f;
+      t.return_to_go = returns_[static_cast<size_t>(slots[static_cast<size_t>(b)])];
+      Transition a = augment(t, rng_.next_u64(), o_.agent.num_orientations, o_.augment);
+      // A symmetry keeps the future (and so the return); an extraction to a smaller bin does not.
+      if (!(a.state.bin == t.state.bin)) a.return_to_go = std::numeric_limits<float>::quiet_NaN();
+      batch[static_cast<size_t>(b)] = std::move(a);
+    }
+    return agent_.update(batch);
   }
 
   double train_ratio() const {

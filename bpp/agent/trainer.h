@@ -47,7 +47,8 @@ struct TrainOptions {
   AgentConfig agent;
   // Non-empty: train the critic by approximate policy iteration instead of TAC. Every visited
   // state's feasible actions are valued by rollouts of this heuristic on the episode's own future
-  // blocks (bpp/agent/rollout.h), and the critic regresses on all of them; the behaviour is
+  // blocks or on sampled ones (rollout_futures; bpp/agent/rollout.h), and the critic regresses on
+  // all of them; the behaviour is
   // epsilon-greedy on the critic. The actor, the target critic and extraction are not used.
   std::string rollout_policy;
   double epsilon = 0.05;  // rollout mode: probability of a uniformly random feasible action

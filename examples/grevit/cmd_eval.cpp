@@ -56,17 +56,16 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
     if (bin.X > model->config().max_side || bin.Y > model->config().max_side)
       throw bpp::InputError("grevit eval: bin " + bpp::to_string(bin) + " is larger than the model's training bin (" +
                             std::to_string(model->config().max_side) + " cells per side)");
-  }
-  if (policy == "grevit" && planner_config(flags).lookahead == 1) {
-    // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
-    // decision (threads go to the network's kernels instead of to separate episodes).
-    const auto model = grevit_model(flags);
-    r.episodes = bpp::agent::run_greedy_episodes(*model, bin, set, orientations);
-    if (!keep_placements)
-      for (auto& e : r.episodes) e.placements.clear();
-    r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    summarise(r);
-    return r;
+    if (planner_config(flags).lookahead == 1) {
+      // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
+      // decision (threads go to the network's kernels instead of to separate episodes).
+      r.episodes = bpp::agent::run_greedy_episodes(*model, bin, set, orientations);
+      if (!keep_placements)
+        for (auto& e : r.episodes) e.placements.clear();
+      r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      summarise(r);
+      return r;
+    }
   }
   const int nt = std::max(1, std::min<int>(threads, static_cast<int>(set.size())));
   std::vector<std::unique_ptr<bpp::PlacementPolicy>> policies;

@@ -3,10 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
-#include <functional>
 #include <limits>
 #include <memory>
-#include <numeric>
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
