@@ -27,10 +27,6 @@ std::unique_ptr<PlacementPolicy> make_rollout_policy(const std::string& name) {
                    " (a heuristic that decides from the heightmap alone)");
 }
 
-namespace {
-
-// rollout_volume with the caller's mask buffer (6*X*Y bytes), so that valuing every action of a
-// state allocates once, not once per rollout.
 long rollout_volume_into(PlacementPolicy& policy, State state, const Block* future, size_t count,
                          int num_orientations, uint8_t* mask) {
   long volume = 0;
@@ -44,8 +40,6 @@ long rollout_volume_into(PlacementPolicy& policy, State state, const Block* futu
   }
   return volume;
 }
-
-}  // namespace
 
 long rollout_volume(PlacementPolicy& policy, State state, const Block* future, size_t count, int num_orientations) {
   std::vector<uint8_t> mask(static_cast<size_t>(state.bin.num_actions()));

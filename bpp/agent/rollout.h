@@ -32,6 +32,9 @@ const std::vector<std::string>& rollout_policy_names();
 // placement or the blocks run out (the environment's episode end), or the policy closes the bin
 // (kNoPlacement).
 long rollout_volume(PlacementPolicy& policy, State state, const Block* future, size_t count, int num_orientations);
+// The same with the caller's mask buffer (6*X*Y bytes), so that many rollouts allocate nothing.
+long rollout_volume_into(PlacementPolicy& policy, State state, const Block* future, size_t count,
+                         int num_orientations, uint8_t* mask);
 
 // Q^H of every action: out[a] = (b.volume() + rollout volume after a) / bin volume for every
 // feasible a (mask[a] != 0), NaN elsewhere. out has 6*X*Y entries.

@@ -56,7 +56,7 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
     if (bin.X > model->config().max_side || bin.Y > model->config().max_side)
       throw bpp::InputError("grevit eval: bin " + bpp::to_string(bin) + " is larger than the model's training bin (" +
                             std::to_string(model->config().max_side) + " cells per side)");
-    if (planner_config(flags).lookahead == 1) {
+    if (planner_config(flags).lookahead == 1 && !uses_rollout_planner(flags)) {
       // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
       // decision (threads go to the network's kernels instead of to separate episodes).
       r.episodes = bpp::agent::run_greedy_episodes(*model, bin, set, orientations);
@@ -143,7 +143,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       {"count", "N", "evaluate only the first N sequences of each set", false, ""},
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
-      {"threads", "N", "worker threads (heuristics, grevit with --lookahead > 1) or kernel threads (greedy grevit)", false, "1"},
+      {"threads", "N", "worker threads (heuristics, grevit planners) or kernel threads (greedy grevit)", false, "1"},
   };
   for (auto& s : policy_flag_specs()) specs.push_back(s);
   Flags flags("eval",

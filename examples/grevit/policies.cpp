@@ -5,6 +5,7 @@
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
+#include "bpp/agent/rollout_planner.h"
 #include "bpp/heuristics.h"
 
 namespace grevit::cli {
@@ -42,11 +43,31 @@ std::vector<FlagSpec> policy_flag_specs() {
            "them (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,
            std::to_string(d.expansions)},
-          {"top-actions", "M", "MCTS children per node: the M feasible actions of highest Q", false,
-           std::to_string(d.top_actions)},
+          {"top-actions", "M", "MCTS children per node, or the rollout planner's candidates: the M feasible actions "
+           "of highest Q", false, std::to_string(d.top_actions)},
           {"q-weight", "W", "MCTS leaf value = placed volume + W * Q, W in [0, 1]", false, "1"},
-          {"exploration", "C", "MCTS exploration weight, in packing-ratio units", false, "0.02"}};
+          {"exploration", "C", "MCTS exploration weight, in packing-ratio units", false, "0.02"},
+          {"futures", "F", "F > 0: plan by rollouts instead of MCTS: each of the top M actions is scored by the "
+           "volume a heuristic packs on F futures (the preview, then Random blocks)", false, "0"},
+          {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
+           "dbl, cp)", false, "hm-full"}};
 }
+
+bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
+  for (const char* mcts_only : {"expansions", "q-weight", "exploration"})
+    if (flags.has(mcts_only))
+      throw UsageError(std::string("--") + mcts_only + " sets the MCTS planner; with --futures the rollout planner "
+                       "decides (its settings: --lookahead, --top-actions, --futures, --rollout-policy)");
+  bpp::agent::RolloutPlannerConfig c;
+  c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
+  c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
+  c.futures = static_cast<int>(flags.get_int("futures", 1, 100000));
+  c.base_policy = flags.get("rollout-policy");
+  c.validate();
+  return c;
+}
+
+bool uses_rollout_planner(const Flags& flags) { return flags.get_int("futures", 0, 100000) > 0; }
 
 bpp::agent::PlannerConfig planner_config(const Flags& flags) {
   bpp::agent::PlannerConfig c;
@@ -69,6 +90,9 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
     if (name == h) return bpp::make_heuristic(name);
   }
   if (name == "grevit") {
+    if (uses_rollout_planner(flags))
+      return std::make_unique<bpp::agent::RolloutPlanner>(grevit_model(flags), rollout_planner_config(flags));
+    if (flags.has("rollout-policy")) throw UsageError("--rollout-policy needs --futures F (F > 0)");
     const bpp::agent::PlannerConfig c = planner_config(flags);
     if (c.lookahead > 1) return std::make_unique<bpp::agent::MctsPlanner>(grevit_model(flags), c);
     return std::make_unique<bpp::agent::GREViTPolicy>(grevit_model(flags));

@@ -9,6 +9,7 @@
 
 #include "bpp/agent/network.h"
 #include "bpp/agent/planner.h"
+#include "bpp/agent/rollout_planner.h"
 #include "bpp/policy.h"
 #include "flags.h"
 
@@ -24,6 +25,11 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
 
 // The planner settings of --lookahead, --expansions, --top-actions, --q-weight, --exploration.
 bpp::agent::PlannerConfig planner_config(const Flags& flags);
+
+// --futures F > 0: grevit plans by rollouts (bpp/agent/rollout_planner.h) with these settings of
+// --lookahead, --top-actions, --futures, --rollout-policy; the MCTS-only flags are refused.
+bool uses_rollout_planner(const Flags& flags);
+bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags);
 
 // The critic named by --model (loaded once per file and shared). Throws UsageError without
 // --model and bpp::InputError for a bad file.

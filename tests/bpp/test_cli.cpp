@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <sstream>
 
 namespace fs = std::filesystem;
@@ -176,6 +177,31 @@ TEST(Cli, LookaheadPlannerRunsAndRefusesBadSettings) {
   r = run(base + " --lookahead 3 --exploration lots");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.out.find("--exploration 'lots'"), std::string::npos) << r.out;
+}
+
+TEST(Cli, RolloutPlannerRunsTheSameOnAnyThreadCountAndRefusesBadSettings) {
+  REQUIRE_GREVIT();
+  const std::string base = "GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy grevit --model " +
+                           kSource + "/models/grevit-bin10.safetensors --data cut1 --bin 10,10,10 --count 4";
+  const std::string dir = ::testing::TempDir();
+  CmdResult r = run(base + " --lookahead 3 --futures 4 --top-actions 3 --threads 1 --placements " + dir + "rp1.csv");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("| grevit |"), std::string::npos) << r.out;
+  r = run(base + " --lookahead 3 --futures 4 --top-actions 3 --threads 2 --placements " + dir + "rp2.csv");
+  ASSERT_EQ(r.code, 0) << r.out;
+  std::ifstream a(dir + "rp1.csv"), b(dir + "rp2.csv");
+  const std::string pa((std::istreambuf_iterator<char>(a)), {}), pb((std::istreambuf_iterator<char>(b)), {});
+  EXPECT_GT(pa.size(), 100u);
+  EXPECT_EQ(pa, pb);
+  r = run(base + " --futures 4 --expansions 8");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--expansions sets the MCTS planner"), std::string::npos) << r.out;
+  r = run(base + " --rollout-policy hm");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--rollout-policy needs --futures"), std::string::npos) << r.out;
+  r = run(base + " --futures 4 --rollout-policy ems");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("rollout policy 'ems'"), std::string::npos) << r.out;
 }
 
 TEST(Cli, HeuristicTableOnShippedSets) {

@@ -1,0 +1,98 @@
+#include "bpp/agent/rollout_planner.h"
+
+#include <algorithm>
+#include <numeric>
+#include <stdexcept>
+
+#include "bpp/agent/agent.h"
+#include "bpp/agent/rollout.h"
+#include "bpp/rng.h"
+#include "bpp/sequences.h"
+
+namespace grevit::bpp::agent {
+
+void RolloutPlannerConfig::validate() const {
+  auto bad = [](const std::string& what) { throw InputError("rollout planner: " + what); };
+  if (lookahead < 1 || lookahead > 64) bad("lookahead " + std::to_string(lookahead) + " is not in 1..64");
+  if (candidates < 1) bad("candidates " + std::to_string(candidates) + " must be >= 1");
+  if (futures < 1) bad("futures " + std::to_string(futures) + " must be >= 1");
+  (void)make_rollout_policy(base_policy);  // names the valid ones
+}
+
+RolloutPlanner::RolloutPlanner(std::shared_ptr<const GREViTNetwork> critic, RolloutPlannerConfig config)
+    : critic_(std::move(critic)), config_(std::move(config)) {
+  if (!critic_) throw std::invalid_argument("RolloutPlanner: no critic");
+  config_.validate();
+  base_ = make_rollout_policy(config_.base_policy);
+}
+
+void RolloutPlanner::reset(const Bin& bin, int num_orientations) {
+  num_orientations_ = num_orientations;
+  upcoming_.clear();
+  base_->reset(bin, num_orientations);
+}
+
+void RolloutPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
+
+namespace {
+
+// A seed determined by the decision alone (heightmap, current block, preview) and the planner's.
+uint64_t decision_seed(uint64_t seed, const State& state, const Block& block, const std::vector<Block>& preview) {
+  uint64_t h = seed ^ 0x6a09e667f3bcc908ULL;
+  auto mix = [&h](uint64_t v) {
+    h ^= v + 0x9E3779B97F4A7C15ULL + (h << 6) + (h >> 2);
+    splitmix64(h);
+  };
+  for (int i = 0; i < state.bin.cells(); ++i) mix(state.h[static_cast<size_t>(i)]);
+  mix(static_cast<uint64_t>(block.x) | static_cast<uint64_t>(block.y) << 8 | static_cast<uint64_t>(block.z) << 16);
+  for (const Block& b : preview)
+    mix(static_cast<uint64_t>(b.x) | static_cast<uint64_t>(b.y) << 8 | static_cast<uint64_t>(b.z) << 16);
+  return splitmix64(h);
+}
+
+}  // namespace
+
+int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t* mask) {
+  const Bin& bin = state.bin;
+  const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
+  candidates_.clear();
+  for (int a = 0; a < bin.num_actions(); ++a)
+    if (mask[a]) candidates_.push_back(a);
+  // Highest Q first; equal Q: the lower action index.
+  std::stable_sort(candidates_.begin(), candidates_.end(),
+                   [&q](int a, int b) { return q[static_cast<size_t>(a)] > q[static_cast<size_t>(b)]; });
+  if (candidates_.size() > static_cast<size_t>(config_.candidates))
+    candidates_.resize(static_cast<size_t>(config_.candidates));
+
+  // The futures: the preview, then Random blocks unless the preview shows the sequence ending.
+  const bool sequence_ends = upcoming_.size() < static_cast<size_t>(config_.lookahead - 1);
+  const int num_futures = sequence_ends ? 1 : config_.futures;  // a known future needs one rollout
+  uint64_t stream = decision_seed(config_.seed, state, block, upcoming_);
+  std::vector<std::vector<Block>> futures(static_cast<size_t>(num_futures), upcoming_);
+  if (!sequence_ends)
+    for (auto& f : futures) {
+      const std::vector<Block> tail = generate_random(bin, splitmix64(stream));
+      f.insert(f.end(), tail.begin(), tail.end());
+    }
+
+  scratch_mask_.resize(static_cast<size_t>(bin.num_actions()));
+  values_.assign(candidates_.size(), 0.0f);
+  for (size_t c = 0; c < candidates_.size(); ++c) {
+    State after = state;
+    const Action act = decode_action(bin, candidates_[c]);
+    apply_placement(after, oriented(block, act.o), act.x, act.y);
+    long total = 0;
+    for (const auto& f : futures)
+      total += rollout_volume_into(*base_, after, f.data(), f.size(), num_orientations_, scratch_mask_.data());
+    const double mean = static_cast<double>(total) / num_futures + block.volume();
+    values_[c] = static_cast<float>(mean / bin.volume());
+  }
+  // The best value; ties keep the earlier (higher-Q) candidate.
+  size_t best = 0;
+  for (size_t c = 1; c < values_.size(); ++c)
+    if (values_[c] > values_[best]) best = c;
+  upcoming_.clear();
+  return candidates_.empty() ? kNoPlacement : candidates_[best];
+}
+
+}  // namespace grevit::bpp::agent
