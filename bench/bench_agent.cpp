@@ -10,6 +10,9 @@
 //   BM_PlannerDecision/<k>   one MCTS decision of `grevit eval --policy grevit --lookahead k` with
 //                            the shipped model, default budget (32 expansions of the top 8), in
 //                            an episode, so the kept subtree is reused as in evaluation
+//   BM_RolloutPlannerDecision/<k>  one decision of `grevit eval --policy grevit --futures 32
+//                            --lookahead k`: the shipped critic's top 32 actions, each rolled out
+//                            by HM on 32 futures, in CUT-2 episodes
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
@@ -18,6 +21,7 @@
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout.h"
+#include "bpp/agent/rollout_planner.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
 #include "rl/tsallis.h"
@@ -188,8 +192,34 @@ void BM_PlannerDecision(benchmark::State& state) {
   state.counters["tree nodes"] = benchmark::Counter(static_cast<double>(nodes), benchmark::Counter::kAvgIterations);
 }
 
+void BM_RolloutPlannerDecision(benchmark::State& state) {
+  const Bin bin{10, 10, 10};
+  const std::shared_ptr<const agent::GREViTNetwork> critic =
+      agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
+  agent::RolloutPlannerConfig c;
+  c.lookahead = static_cast<int>(state.range(0));
+  agent::RolloutPlanner planner(critic, c);
+  uint64_t seed = 1;
+  std::vector<Block> seq;
+  Environment env(bin);
+  for (auto _ : state) {
+    if (env.done()) {
+      state.PauseTiming();
+      seq = generate_sequence(Dataset::Cut2, bin, seed++);
+      env.reset(seq);
+      planner.reset(bin, kNumOrientations);
+      state.ResumeTiming();
+    }
+    const size_t next = env.step_index() + 1;
+    if (c.lookahead > 1)
+      planner.preview(seq.data() + next, std::min(static_cast<size_t>(c.lookahead - 1), seq.size() - next));
+    env.step(planner.choose(env.state(), env.current_block(), env.mask().data()));
+  }
+}
+
 }  // namespace
 
+BENCHMARK(BM_RolloutPlannerDecision)->Arg(1)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_PlannerDecision)->Arg(3)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutValues)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_FitActionValues)->Arg(32)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -34,7 +34,7 @@ namespace grevit::bpp::agent {
 
 struct RolloutPlannerConfig {
   int lookahead = 1;                     // k: blocks seen at each decision, the current one included
-  int candidates = 8;                    // M: the feasible actions of highest Q that are rolled out
+  int candidates = 32;                   // M: the feasible actions of highest Q that are rolled out
   int futures = 32;                      // F: sampled futures per decision, shared by the candidates
   std::string base_policy = "hm-full";   // the heuristic that plays the futures (rollout.h names)
   uint64_t seed = 1;                     // mixed into every decision's futures

@@ -37,18 +37,20 @@ std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags
 
 std::vector<FlagSpec> policy_flag_specs() {
   const bpp::agent::PlannerConfig d;
+  const bpp::agent::RolloutPlannerConfig r;
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,
            std::to_string(d.expansions)},
-          {"top-actions", "M", "MCTS children per node, or the rollout planner's candidates: the M feasible actions "
-           "of highest Q", false, std::to_string(d.top_actions)},
+          {"top-actions", "M", "MCTS children per node (default " + std::to_string(d.top_actions) +
+           "), or the rollout planner's candidates (default " + std::to_string(r.candidates) +
+           "): the M feasible actions of highest Q", false, ""},
           {"q-weight", "W", "MCTS leaf value = placed volume + W * Q, W in [0, 1]", false, "1"},
           {"exploration", "C", "MCTS exploration weight, in packing-ratio units", false, "0.02"},
           {"futures", "F", "F > 0: plan by rollouts instead of MCTS: each of the top M actions is scored by the "
-           "volume a heuristic packs on F futures (the preview, then Random blocks)", false, "0"},
+           "volume a heuristic packs on F futures (the preview, then Random blocks); 32 is a good value", false, "0"},
           {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
            "dbl, cp)", false, "hm-full"}};
 }
@@ -60,7 +62,7 @@ bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
                        "decides (its settings: --lookahead, --top-actions, --futures, --rollout-policy)");
   bpp::agent::RolloutPlannerConfig c;
   c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
-  c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
+  if (flags.has("top-actions")) c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   c.futures = static_cast<int>(flags.get_int("futures", 1, 100000));
   c.base_policy = flags.get("rollout-policy");
   c.validate();
@@ -73,7 +75,7 @@ bpp::agent::PlannerConfig planner_config(const Flags& flags) {
   bpp::agent::PlannerConfig c;
   c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
   c.expansions = static_cast<int>(flags.get_int("expansions", 0, 100000));
-  c.top_actions = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
+  if (flags.has("top-actions")) c.top_actions = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   c.q_weight = static_cast<float>(flags.get_double("q-weight", 0.0, 1.0));
   c.exploration = static_cast<float>(flags.get_double("exploration", 0.0, 100.0));
   return c;
