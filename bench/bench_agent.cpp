@@ -163,18 +163,15 @@ void BM_FitActionValues(benchmark::State& state) {
       benchmark::Counter(static_cast<double>(states.size()), benchmark::Counter::kIsIterationInvariantRate);
 }
 
-// Decisions along CUT-2 episodes (the planner keeps its subtree between them, as in evaluation).
-void BM_PlannerDecision(benchmark::State& state) {
+// Times `planner`'s decisions along CUT-2 episodes of the 10x10x10 bin, previewing as run_episode
+// does (a planner keeps what it learnt between decisions, as in evaluation); after(planner) runs
+// after each decision, inside the timing.
+template <class Planner, class After>
+void time_decisions(benchmark::State& state, Planner& planner, After after) {
   const Bin bin{10, 10, 10};
-  const std::shared_ptr<const agent::GREViTNetwork> critic =
-      agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
-  agent::PlannerConfig c;
-  c.lookahead = static_cast<int>(state.range(0));
-  agent::MctsPlanner planner(critic, c);
   uint64_t seed = 1;
   std::vector<Block> seq;
   Environment env(bin);
-  long nodes = 0;
   for (auto _ : state) {
     if (env.done()) {
       state.PauseTiming();
@@ -184,37 +181,31 @@ void BM_PlannerDecision(benchmark::State& state) {
       state.ResumeTiming();
     }
     const size_t next = env.step_index() + 1;
-    planner.preview(seq.data() + next, std::min(static_cast<size_t>(c.lookahead - 1), seq.size() - next));
-    const int a = planner.choose(env.state(), env.current_block(), env.mask().data());
-    nodes += planner.last_stats().nodes;
-    env.step(a);
+    if (planner.lookahead() > 1)
+      planner.preview(seq.data() + next, std::min(static_cast<size_t>(planner.lookahead() - 1), seq.size() - next));
+    env.step(planner.choose(env.state(), env.current_block(), env.mask().data()));
+    after(planner);
   }
+}
+
+std::shared_ptr<const agent::GREViTNetwork> shipped_critic() {
+  return agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
+}
+
+void BM_PlannerDecision(benchmark::State& state) {
+  agent::PlannerConfig c;
+  c.lookahead = static_cast<int>(state.range(0));
+  agent::MctsPlanner planner(shipped_critic(), c);
+  long nodes = 0;
+  time_decisions(state, planner, [&nodes](const agent::MctsPlanner& p) { nodes += p.last_stats().nodes; });
   state.counters["tree nodes"] = benchmark::Counter(static_cast<double>(nodes), benchmark::Counter::kAvgIterations);
 }
 
 void BM_RolloutPlannerDecision(benchmark::State& state) {
-  const Bin bin{10, 10, 10};
-  const std::shared_ptr<const agent::GREViTNetwork> critic =
-      agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
   agent::RolloutPlannerConfig c;
   c.lookahead = static_cast<int>(state.range(0));
-  agent::RolloutPlanner planner(critic, c);
-  uint64_t seed = 1;
-  std::vector<Block> seq;
-  Environment env(bin);
-  for (auto _ : state) {
-    if (env.done()) {
-      state.PauseTiming();
-      seq = generate_sequence(Dataset::Cut2, bin, seed++);
-      env.reset(seq);
-      planner.reset(bin, kNumOrientations);
-      state.ResumeTiming();
-    }
-    const size_t next = env.step_index() + 1;
-    if (c.lookahead > 1)
-      planner.preview(seq.data() + next, std::min(static_cast<size_t>(c.lookahead - 1), seq.size() - next));
-    env.step(planner.choose(env.state(), env.current_block(), env.mask().data()));
-  }
+  agent::RolloutPlanner planner(shipped_critic(), c);
+  time_decisions(state, planner, [](const agent::RolloutPlanner&) {});
 }
 
 }  // namespace

@@ -9,36 +9,14 @@
 #include "bpp/agent/rollout_planner.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
+#include "planning_situations.h"
 
 namespace {
 
 using namespace grevit;
 using namespace grevit::bpp;
 using namespace grevit::bpp::agent;
-
-std::shared_ptr<const GREViTNetwork> random_critic(uint64_t seed) {
-  tensor::Rng rng(seed);
-  const NetworkConfig c{.features = 8, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 16, .patch_side = 3,
-                        .max_side = 6};
-  return std::make_shared<const GREViTNetwork>(c, rng);
-}
-
-// A state part-way through a Random sequence, reached by HM, and the blocks still to come.
-struct Situation {
-  State state;
-  std::vector<Block> blocks;  // blocks[0] = the block to place now
-};
-
-Situation situation(const Bin& bin, uint64_t seed, size_t placed) {
-  const auto seq = generate_sequence(Dataset::Random, bin, seed);
-  Environment env(bin);
-  env.reset(seq);
-  auto hm = make_heuristic("hm-full");
-  for (size_t i = 0; i < placed && !env.done(); ++i)
-    env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
-  EXPECT_FALSE(env.done());
-  return {env.state(), std::vector<Block>(seq.begin() + static_cast<std::ptrdiff_t>(env.step_index()), seq.end())};
-}
+using namespace grevit::bpp::agent::fixtures;
 
 // Volume HM packs from `s` playing `blocks` in order until one fits nowhere: an Environment run,
 // no rollout code.
