@@ -21,6 +21,9 @@
 // two terms are the child's backed-up value: before the child is expanded, the reward to reach it
 // plus w_q times the best Q of its own (next) block; the parent's Q(s, b, a) only picks the M
 // children.
+//
+// rollout_planner.h plans with the same critic by heuristic rollouts instead; on the shipped test
+// sets it packs more, in less time (README, Results).
 #pragma once
 
 #include <cstddef>
