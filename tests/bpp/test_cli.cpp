@@ -193,6 +193,19 @@ TEST(Cli, RolloutPlannerRunsTheSameOnAnyThreadCountAndRefusesBadSettings) {
   const std::string pa((std::istreambuf_iterator<char>(a)), {}), pb((std::istreambuf_iterator<char>(b)), {});
   EXPECT_GT(pa.size(), 100u);
   EXPECT_EQ(pa, pb);
+  r = run(kChecker + " --bin 10,10,10 --sequences " + kSource + "/data/cut1_10x10x10.csv --placements " + dir +
+          "rp1.csv");
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("0 violation(s)"), std::string::npos) << r.out;
+  // Two-orientation mode on a smaller bin than the critic's: rollouts use the same two orientations.
+  r = run("GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy grevit --model " + kSource +
+          "/models/grevit-bin10.safetensors --data cut2 --bin 8,8,8 --count 3 --orientations 2 --futures 4 "
+          "--placements " + dir + "rp8.csv");
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run(kChecker + " --bin 8,8,8 --orientations 2 --sequences " + kSource + "/data/cut2_8x8x8.csv --placements " +
+          dir + "rp8.csv");
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("0 violation(s)"), std::string::npos) << r.out;
   r = run(base + " --futures 4 --expansions 8");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.out.find("--expansions sets the MCTS planner"), std::string::npos) << r.out;
