@@ -1,5 +1,7 @@
 #include "bpp/agent/rollout_planner.h"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <numeric>
 #include <stdexcept>
@@ -23,13 +25,11 @@ RolloutPlanner::RolloutPlanner(std::shared_ptr<const GREViTNetwork> critic, Roll
     : critic_(std::move(critic)), config_(std::move(config)) {
   if (!critic_) throw std::invalid_argument("RolloutPlanner: no critic");
   config_.validate();
-  base_ = make_rollout_policy(config_.base_policy);
 }
 
-void RolloutPlanner::reset(const Bin& bin, int num_orientations) {
+void RolloutPlanner::reset(const Bin&, int num_orientations) {
   num_orientations_ = num_orientations;
   upcoming_.clear();
-  base_->reset(bin, num_orientations);
 }
 
 void RolloutPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
@@ -75,17 +75,26 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
       f.insert(f.end(), tail.begin(), tail.end());
     }
 
-  scratch_mask_.resize(static_cast<size_t>(bin.num_actions()));
+  // Candidates are independent: OpenMP threads share them, each with its own base policy and mask
+  // buffer. A value depends on its candidate and the futures only, so any thread count gives the
+  // same values (inside `grevit eval --threads N`, N > 1, this runs on one thread per episode).
+  const int threads = std::max(1, std::min(omp_get_max_threads(), static_cast<int>(candidates_.size())));
+  while (bases_.size() < static_cast<size_t>(threads)) bases_.push_back(make_rollout_policy(config_.base_policy));
+  scratch_masks_.resize(static_cast<size_t>(threads) * static_cast<size_t>(bin.num_actions()));
   values_.assign(candidates_.size(), 0.0f);
-  for (size_t c = 0; c < candidates_.size(); ++c) {
+  const int num_candidates = static_cast<int>(candidates_.size());
+#pragma omp parallel for schedule(dynamic) num_threads(threads)
+  for (int c = 0; c < num_candidates; ++c) {
+    const size_t t = static_cast<size_t>(omp_get_thread_num());
+    uint8_t* scratch = scratch_masks_.data() + t * static_cast<size_t>(bin.num_actions());
     State after = state;
-    const Action act = decode_action(bin, candidates_[c]);
+    const Action act = decode_action(bin, candidates_[static_cast<size_t>(c)]);
     apply_placement(after, oriented(block, act.o), act.x, act.y);
     long total = 0;
     for (const auto& f : futures)
-      total += rollout_volume_into(*base_, after, f.data(), f.size(), num_orientations_, scratch_mask_.data());
+      total += rollout_volume_into(*bases_[t], after, f.data(), f.size(), num_orientations_, scratch);
     const double mean = static_cast<double>(total) / num_futures + block.volume();
-    values_[c] = static_cast<float>(mean / bin.volume());
+    values_[static_cast<size_t>(c)] = static_cast<float>(mean / bin.volume());
   }
   // The best value; ties keep the earlier (higher-Q) candidate.
   size_t best = 0;

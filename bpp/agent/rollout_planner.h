@@ -60,12 +60,12 @@ class RolloutPlanner : public PlacementPolicy {
  private:
   std::shared_ptr<const GREViTNetwork> critic_;
   RolloutPlannerConfig config_;
-  std::unique_ptr<PlacementPolicy> base_;
+  std::vector<std::unique_ptr<PlacementPolicy>> bases_;  // the base heuristic, one per OpenMP thread
   int num_orientations_ = kNumOrientations;
   std::vector<Block> upcoming_;
   std::vector<int> candidates_;
   std::vector<float> values_;
-  std::vector<uint8_t> scratch_mask_;
+  std::vector<uint8_t> scratch_masks_;  // one 6*X*Y mask buffer per thread
 };
 
 }  // namespace grevit::bpp::agent

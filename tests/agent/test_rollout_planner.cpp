@@ -1,6 +1,7 @@
 // The rollout planner (critic candidates scored by heuristic rollouts) against values computed
 // here from the environment and the heuristic alone.
 #include <gtest/gtest.h>
+#include <omp.h>
 
 #include <algorithm>
 #include <memory>
@@ -117,6 +118,13 @@ TEST(RolloutPlanner, ADecisionDependsOnlyOnItsStateSoEpisodesAreDeterministic) {
   b.reset(bin, kNumOrientations);
   b.preview(sit.blocks.data() + 1, 2);
   b.choose(sit.state, sit.blocks[0], mask.data());
+  EXPECT_EQ(b.last_values(), first);
+  // Candidates spread over OpenMP threads: the same values on two threads as on one.
+  const int threads_before = omp_get_max_threads();
+  omp_set_num_threads(2);
+  b.preview(sit.blocks.data() + 1, 2);
+  b.choose(sit.state, sit.blocks[0], mask.data());
+  omp_set_num_threads(threads_before);
   EXPECT_EQ(b.last_values(), first);
   c.seed = 2;
   RolloutPlanner other(critic, c);
