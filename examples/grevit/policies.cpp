@@ -41,7 +41,7 @@ std::vector<FlagSpec> policy_flag_specs() {
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
-           "them (heuristics never look ahead)", false, "1"},
+           "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,
            std::to_string(d.expansions)},
           {"top-actions", "M", "MCTS children per node (default " + std::to_string(d.top_actions) +
