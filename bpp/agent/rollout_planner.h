@@ -5,8 +5,8 @@
 // F futures from there; the candidate's value is the mean volume packed, its own block included.
 // The decision is the candidate of highest value (ties: the higher Q). This is Bertsekas' rollout
 // algorithm restricted to the critic's candidates, the same policy improvement over the base
-// heuristic that the critic was trained to approximate (`grevit train --targets rollout`), done
-// exactly at play time instead of through the critic's approximation error.
+// heuristic that the critic was trained to approximate (`grevit train --targets rollout`), here
+// estimated by simulation at play time instead of read from the critic.
 //
 // A future is what the policy knows of the sequence followed by what it does not: the previewed
 // blocks in their order (lookahead k: the k - 1 blocks after the current one), then i.i.d. blocks
