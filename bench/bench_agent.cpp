@@ -16,8 +16,6 @@
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
-#include <algorithm>
-
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout.h"
@@ -164,7 +162,7 @@ void BM_FitActionValues(benchmark::State& state) {
 }
 
 // Times `planner`'s decisions along CUT-2 episodes of the 10x10x10 bin, previewing as run_episode
-// does (a planner keeps what it learnt between decisions, as in evaluation); after(planner) runs
+// does (show_preview) (a planner keeps what it learnt between decisions, as in evaluation); after(planner) runs
 // after each decision, inside the timing.
 template <class Planner, class After>
 void time_decisions(benchmark::State& state, Planner& planner, After after) {
@@ -180,9 +178,7 @@ void time_decisions(benchmark::State& state, Planner& planner, After after) {
       planner.reset(bin, kNumOrientations);
       state.ResumeTiming();
     }
-    const size_t next = env.step_index() + 1;
-    if (planner.lookahead() > 1)
-      planner.preview(seq.data() + next, std::min(static_cast<size_t>(planner.lookahead() - 1), seq.size() - next));
+    show_preview(planner, seq, env.step_index());
     env.step(planner.choose(env.state(), env.current_block(), env.mask().data()));
     after(planner);
   }

@@ -49,6 +49,10 @@ struct EpisodeResult {
   std::vector<Placement> placements;
 };
 
+// Shows a policy with lookahead() > 1 the blocks after sequence[current] (lookahead() - 1 of them,
+// fewer near the end), as before each of its decisions; nothing for other policies.
+void show_preview(PlacementPolicy& policy, const std::vector<Block>& sequence, size_t current);
+
 // Plays one sequence with `policy` (reset, then choose/step/observe until done or until the policy
 // returns kNoPlacement). Throws std::logic_error if the policy returns an action that is not
 // feasible.

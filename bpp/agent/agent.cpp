@@ -1,5 +1,6 @@
 #include "bpp/agent/agent.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -368,6 +369,17 @@ std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std:
   net->load_state(f.tensors, path);
   if (metadata) *metadata = f.metadata;
   return net;
+}
+
+std::vector<int> highest_q_actions(const float* q, const uint8_t* mask, int num_actions, int m) {
+  std::vector<int> order;
+  for (int a = 0; a < num_actions; ++a)
+    if (mask[a]) order.push_back(a);
+  const size_t kept = std::min(order.size(), static_cast<size_t>(std::max(m, 0)));
+  std::partial_sort(order.begin(), order.begin() + static_cast<std::ptrdiff_t>(kept), order.end(),
+                    [q](int a, int b) { return q[a] != q[b] ? q[a] > q[b] : a < b; });
+  order.resize(kept);
+  return order;
 }
 
 std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block, const uint8_t* mask) const {

@@ -135,4 +135,8 @@ tensor::Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<
                                     const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
                                     float fill);
 
+// The feasible actions (mask[a] != 0) of highest Q, at most m of them, highest first; equal Q: the
+// lower action index. q and mask have num_actions entries. The planners' candidate sets.
+std::vector<int> highest_q_actions(const float* q, const uint8_t* mask, int num_actions, int m);
+
 }  // namespace grevit::bpp::agent

@@ -113,19 +113,10 @@ void MctsPlanner::evaluate_new_nodes(size_t first) {
       evaluate_all_actions(*critic_, states, blocks, mask_ptrs, -std::numeric_limits<float>::infinity()).to_vector();
   ++stats_.critic_calls;
   const int last = static_cast<int>(blocks_.size()) - 1;
-  std::vector<int> order;
   for (size_t k = 0; k < live.size(); ++k) {
     Node& n = nodes_[live[k]];
     const float* row = q.data() + k * static_cast<size_t>(A);
-    order.clear();
-    for (int a = 0; a < A; ++a)
-      if (masks[k][static_cast<size_t>(a)]) order.push_back(a);
-    // Highest Q first; equal Q by the lower action index (deterministic).
-    const size_t m = std::min(order.size(), static_cast<size_t>(config_.top_actions));
-    std::partial_sort(order.begin(), order.begin() + static_cast<std::ptrdiff_t>(m), order.end(), [&](int a, int b) {
-      return row[a] != row[b] ? row[a] > row[b] : a < b;
-    });
-    n.actions.assign(order.begin(), order.begin() + static_cast<std::ptrdiff_t>(m));
+    n.actions = highest_q_actions(row, masks[k].data(), A, config_.top_actions);
     n.q.clear();
     for (int a : n.actions) n.q.push_back(row[a]);
     n.value = n.reward + config_.q_weight * n.q.front();

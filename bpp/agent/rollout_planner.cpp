@@ -3,7 +3,6 @@
 #include <omp.h>
 
 #include <algorithm>
-#include <numeric>
 #include <stdexcept>
 
 #include "bpp/agent/agent.h"
@@ -55,14 +54,7 @@ uint64_t decision_seed(uint64_t seed, const State& state, const Block& block, co
 int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t* mask) {
   const Bin& bin = state.bin;
   const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
-  candidates_.clear();
-  for (int a = 0; a < bin.num_actions(); ++a)
-    if (mask[a]) candidates_.push_back(a);
-  // Highest Q first; equal Q: the lower action index.
-  std::stable_sort(candidates_.begin(), candidates_.end(),
-                   [&q](int a, int b) { return q[static_cast<size_t>(a)] > q[static_cast<size_t>(b)]; });
-  if (candidates_.size() > static_cast<size_t>(config_.candidates))
-    candidates_.resize(static_cast<size_t>(config_.candidates));
+  candidates_ = highest_q_actions(q.data(), mask, bin.num_actions(), config_.candidates);
 
   // The futures: the preview, then Random blocks unless the preview shows the sequence ending.
   const bool sequence_ends = upcoming_.size() < static_cast<size_t>(config_.lookahead - 1);
