@@ -24,7 +24,8 @@ namespace grevit::bpp::agent {
 
 struct AgentConfig {
   NetworkConfig critic;
-  NetworkConfig actor{.features = 32, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 64};
+  // The actor's outputs are logits: no sigmoid.
+  NetworkConfig actor{.features = 32, .heads = 2, .layers = 1, .radius = 3, .mlp_hidden = 64, .sigmoid_output = false};
   int num_orientations = kNumOrientations;
   float tsallis_q = 2.0f;        // entropic index (q = 1: Shannon, as SAC)
   float alpha = 0.01f;           // temperature
@@ -36,9 +37,10 @@ struct AgentConfig {
   // The actor (and its extra critic pass) is updated on every k-th critic update (a delayed
   // policy update, as TD3 does): most of an update's time is these all-orientation passes.
   int actor_update_every = 1;
-  // Leave the entropy bonus out of the critic target (REFERENCE §5 pitfall: with it, Q can exceed
-  // the packing ratio it is meant to predict).
-  bool entropy_in_target = false;
+  // V(s') of eq. (4) with its entropy term alpha S_q(pi) (the paper's target). With the critic's
+  // sigmoid head Q stays in (0, 1) whatever the bonus; false drops the bonus (a deviation, kept
+  // as a flag for measurements).
+  bool entropy_in_target = true;
   // Critic targets: false = the TD target r + gamma V(s') of the paper; true = the Monte Carlo
   // return of the transition where it is known (TD elsewhere). With gamma = 1 bootstrapped
   // targets let the critic's own overestimates compound along ~30-step episodes; the returns
@@ -48,10 +50,11 @@ struct AgentConfig {
   // lambda-return in miniature: the bootstrapped share of the target (and so the compounding of
   // its bias along an episode) shrinks by 1 - w, the variance of G enters with w^2.
   float return_weight = 0.0f;
-  // Clipped double Q (Fujimoto et al. 2018, as SAC and TAC use): two critics regress on one
-  // target built from the smaller of their two target copies. Counters the upward bias that a
-  // policy concentrated on the highest of ~300 noisy Q values puts into V(s').
-  bool twin_critics = true;
+  // Clipped double Q (Fujimoto et al. 2018, as SAC and TAC's code use): two critics regress on
+  // one target built from the smaller of their two target copies. Counters the upward bias that
+  // a policy concentrated on the highest of ~300 noisy Q values puts into V(s'). Not in the
+  // paper (one critic and its target network), and a third of an update's time: off by default.
+  bool twin_critics = false;
   // fit_action_values: the squared error of a sample splits exactly into the error of its mean
   // over the valued actions (the state's value: which, with one rollout per state, is mostly the
   // luck of that episode's future) and the error of the deviations from it (which action is

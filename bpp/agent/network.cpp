@@ -18,7 +18,8 @@ std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string&
           {prefix + "layers", std::to_string(layers)},       {prefix + "radius", std::to_string(radius)},
           {prefix + "mlp_hidden", std::to_string(mlp_hidden)}, {prefix + "patch_side", std::to_string(patch_side)},
           {prefix + "max_side", std::to_string(max_side)},   {prefix + "sigmoid_output", sigmoid_output ? "1" : "0"},
-          {prefix + "placement_features", placement_features ? "1" : "0"}};
+          {prefix + "placement_features", placement_features ? "1" : "0"},
+          {prefix + "height_scale", std::to_string(height_scale)}};
 }
 
 NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
@@ -47,12 +48,14 @@ NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::stri
   c.sigmoid_output = get("sigmoid_output") != 0;
   // Absent in models written before the option existed: those have none.
   c.placement_features = m.count(prefix + "placement_features") ? get("placement_features") != 0 : false;
+  c.height_scale = m.count(prefix + "height_scale") ? get("height_scale") : 0;
   return c;
 }
 
 GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : config_(config) {
   if (config.features < 1 || config.heads < 1 || config.features % config.heads != 0 || config.layers < 0 ||
-      config.radius < 0 || config.mlp_hidden < 1 || config.patch_side < 1 || config.max_side < 1)
+      config.radius < 0 || config.mlp_hidden < 1 || config.patch_side < 1 || config.max_side < 1 ||
+      config.height_scale < 0)
     throw std::invalid_argument("GREViTNetwork: invalid configuration (features " + std::to_string(config.features) +
                                 ", heads " + std::to_string(config.heads) + ")");
   const int64_t P2 = int64_t{config.patch_side} * config.patch_side, d = config.features;
@@ -190,6 +193,9 @@ Variable GREViTNetwork::forward(const PatchBatch& batch) const {
   if (batch.patch_side != config_.patch_side)
     throw std::invalid_argument("GREViT network: patch side " + std::to_string(batch.patch_side) +
                                 " differs from the model's " + std::to_string(config_.patch_side));
+  if (batch.height_scale != config_.height_scale)
+    throw std::invalid_argument("GREViT network: patches made with height scale " + std::to_string(batch.height_scale) +
+                                ", the model reads heights with " + std::to_string(config_.height_scale));
   if (batch.pairs.empty()) throw std::invalid_argument("GREViT network: no (sample, orientation) pairs to evaluate");
   const int64_t S = batch.samples, N = bin.cells(), P2 = int64_t{batch.patch_side} * batch.patch_side;
   const Variable state_in(Tensor::from_vector({S, N, P2}, batch.state_patches));

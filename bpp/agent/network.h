@@ -17,18 +17,30 @@ namespace grevit::bpp::agent {
 struct NetworkConfig {
   int features = 64;
   int heads = 4;
+  // GRE: each layer lets a token see the (2r+1)^2 grid neighbourhood at radius r, so after L
+  // layers token (i, j) sees the cells [i - rL, i + L_p - 1 + rL] (its own patch reaches L_p - 1
+  // cells towards +x, +y). Radius 3 x 3 layers covers a 10 x 10 bin from every token (rL >= 9),
+  // the cheapest such network here (bench_agent BM_Critic*: cheaper than radius 1 x 9 layers or
+  // radius 2 x 5 layers); the shipped bin-10 model of session 2 had radius 1 x 3 layers.
   int layers = 3;
-  int radius = 1;       // GRE: each layer sees the 3x3 grid neighbourhood at radius 1
+  int radius = 3;
   int mlp_hidden = 128;
   int patch_side = 5;   // L_p of the training bin
   int max_side = 10;    // largest bin side the positional tables cover (the training bin's)
-  bool sigmoid_output = false;  // squash outputs to (0, 1) (for a critic of packing ratios)
+  bool sigmoid_output = true;  // squash outputs to (0, 1): Q is a packing ratio (paper IV-B)
   // Add to every token's embedding a linear embedding of its placement's geometry, computed from
   // the token's own two patches (placement_features): resting height, top, void volume, support,
   // corners, fit. The paper's network must learn these max / equality tests over a footprint
   // from the raw patches; given them it fits placement values far faster. Off in the paper's
   // network (and in models written before the option existed).
   bool placement_features = false;
+  // Heights are read as (H + S - Z) / S with S = height_scale, the training bin's Z: the lid sits
+  // at 1 on every bin, and a unit of height is the same on every bin. A bin of height Z < S then
+  // reads as a bin of height S whose floor is raised by S - Z, which is the same free space above
+  // (the stability rule only compares heights), so a model trained on one bin sees a smaller
+  // one as a state it knows. 0: heights divided by each bin's own Z (models written before this
+  // option; they read differently on smaller bins).
+  int height_scale = 10;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
   // Throws std::runtime_error naming `origin` and the key when a field is missing or malformed.

@@ -1,10 +1,12 @@
 // GREViT's input (paper section IV-A): one token per grid cell of the bin.
 //
 // * State patch of cell (i, j): the L_p x L_p window of the heightmap with its min corner at
-//   (i, j), heights divided by the bin height Z, cells outside the bin read -1. Patches overlap:
-//   the window moves with stride one, so there are X*Y of them.
+//   (i, j), cells outside the bin read -1. Patches overlap: the window moves with stride one, so
+//   there are X*Y of them. Heights read (H + S - Z) / S, S = the height scale (the training
+//   bin's Z; S = Z gives the paper's H / Z): the lid is at 1 on every bin (network.h says why).
 // * Block patch of orientation o: an L_p x L_p zero grid whose w x l cells at the min corner hold
-//   the block's height h / Z (w, l clipped to L_p). The same for every token of that orientation.
+//   the block's height h / S (w, l clipped to L_p). The same for every token of that orientation.
+// Height scale 0 divides by each bin's own Z (models written before the scale existed).
 // * L_p = floor(max(X, Y) / 2) of the bin the model is trained on; a model keeps its L_p on
 //   smaller bins (REFERENCE §4).
 // A token of orientation o is [state patch | block patch]: since the embedding is linear, the
@@ -29,6 +31,7 @@ struct OrientationPair {
 struct PatchBatch {
   Bin bin;
   int patch_side = 0;
+  int height_scale = 0;
   int samples = 0;
   std::vector<float> state_patches;  // [samples, X*Y, L_p*L_p]
   std::vector<float> block_patches;  // [samples, 6, L_p*L_p]
@@ -36,13 +39,14 @@ struct PatchBatch {
 };
 
 // State patches of one heightmap into out[X*Y * L_p*L_p].
-void state_patches(const State& state, int patch_side, float* out);
-// Block patch of one orientation into out[L_p*L_p].
-void block_patch(const Block& block, int orientation, int Z, int patch_side, float* out);
+void state_patches(const State& state, int patch_side, int height_scale, float* out);
+// Block patch of one orientation into out[L_p*L_p] (Z: the bin's height, used when height_scale is 0).
+void block_patch(const Block& block, int orientation, int Z, int patch_side, int height_scale, float* out);
 
-// Patches of a batch of states (all on one bin). pairs left empty.
+// Patches of a batch of states (all on one bin). pairs left empty. Throws std::invalid_argument
+// when the bin is taller than a non-zero height scale (the model never saw such heights).
 PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                            int patch_side);
+                            int patch_side, int height_scale);
 // Adds every orientation of each sample whose mask row has a feasible action in it.
 // masks: [samples, 6*X*Y] bytes.
 void add_feasible_orientations(PatchBatch& batch, const std::vector<const uint8_t*>& masks);

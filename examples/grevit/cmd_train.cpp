@@ -2,6 +2,7 @@
 #include <omp.h>
 
 #include <atomic>
+#include <cstdio>
 #include <csignal>
 #include <cstdlib>
 #include <iostream>
@@ -17,6 +18,13 @@ namespace {
 
 std::atomic<bool> g_stop{false};
 extern "C" void on_interrupt(int) { g_stop.store(true); }
+
+// A library default as --help shows it (shortest text that reads back as the same float).
+std::string float_text(float v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", static_cast<double>(v));
+  return buf;
+}
 
 }  // namespace
 
@@ -57,8 +65,8 @@ int cmd_train(const std::vector<std::string>& args) {
           {"mlp", "N", "critic MLP hidden width", false, std::to_string(a.critic.mlp_hidden)},
           {"actor-features", "N", "actor width", false, std::to_string(a.actor.features)},
           {"actor-layers", "N", "actor GRE layers", false, std::to_string(a.actor.layers)},
-          {"q", "Q", "Tsallis entropic index (1 = Shannon)", false, "2"},
-          {"alpha", "A", "entropy temperature", false, "0.01"},
+          {"q", "Q", "Tsallis entropic index (1 = Shannon)", false, float_text(a.tsallis_q)},
+          {"alpha", "A", "entropy temperature", false, float_text(a.alpha)},
           {"gamma", "G", "discount", false, "1"},
           {"tau", "T", "target critic Polyak rate", false, "0.005"},
           {"lr", "LR", "critic learning rate", false, "0.0003"},
@@ -68,7 +76,9 @@ int cmd_train(const std::vector<std::string>& args) {
           {"placement-features", "", "give the critic's tokens their placement's geometry (height, void, support)",
            false, ""},
           {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
-          {"extraction", "P", "probability of an extraction (crop) augmentation", false, "0"},
+          {"extraction", "P",
+           "probability of an extraction (crop) augmentation (default 0.5 with td / mc targets, 0 with rollout)",
+           false, ""},
           {"no-symmetries", "", "turn off rotation/mirror augmentation", false, ""},
           {"targets", "td|mc|rollout",
            "critic targets: td (r + V(s'), the paper's TAC), mc (the episode's return), or rollout (every\n"
@@ -83,7 +93,10 @@ int cmd_train(const std::vector<std::string>& args) {
            "with --targets rollout: 0 = value on the episode's own future; M = mean over M sampled Random futures",
            false, "0"},
           {"epsilon", "E", "with --targets rollout: probability of a random feasible action", false, "0.05"},
-          {"single-critic", "", "one critic instead of clipped double Q", false, ""},
+          {"twin-critics", "", "clipped double Q (two critics, the smaller target) instead of the paper's one critic",
+           false, ""},
+          {"no-entropy-in-target", "", "leave the entropy term out of V(s') in the TD target (not the paper's eq. 4)",
+           false, ""},
           {"return-weight", "W", "with td targets: blend in the episode's return, y = (1-W) TD + W return", false, "0"},
       });
   if (!flags.parse(args)) return 0;
@@ -109,7 +122,6 @@ int cmd_train(const std::vector<std::string>& args) {
   o.validation_sequences = static_cast<int>(flags.get_int("validation-sequences", 1, 100000));
   o.checkpoint_every = flags.get_int("checkpoint-every", 1, 1000000000L);
   o.augment.symmetries = !flags.has("no-symmetries");
-  o.augment.extraction_probability = flags.get_double("extraction", 0, 1);
   o.agent.num_orientations = static_cast<int>(orient);
   auto& c = o.agent.critic;
   c.features = static_cast<int>(flags.get_int("features", 1, 4096));
@@ -120,6 +132,7 @@ int cmd_train(const std::vector<std::string>& args) {
   if (c.features % c.heads != 0) throw UsageError("grevit train: --features must be a multiple of --heads");
   c.patch_side = bpp::agent::patch_side_for(o.bin);
   c.max_side = std::max(o.bin.X, o.bin.Y);
+  c.height_scale = o.bin.Z;
   auto& ac = o.agent.actor;
   ac.features = static_cast<int>(flags.get_int("actor-features", 2, 4096));
   ac.layers = static_cast<int>(flags.get_int("actor-layers", 0, 64));
@@ -128,6 +141,8 @@ int cmd_train(const std::vector<std::string>& args) {
   ac.radius = c.radius;
   ac.patch_side = c.patch_side;
   ac.max_side = c.max_side;
+  ac.height_scale = c.height_scale;
+  ac.sigmoid_output = false;
   o.agent.tsallis_q = static_cast<float>(flags.get_double("q", 0.01, 100));
   o.agent.alpha = static_cast<float>(flags.get_double("alpha", 0, 100));
   o.agent.gamma = static_cast<float>(flags.get_double("gamma", 0, 1));
@@ -141,7 +156,12 @@ int cmd_train(const std::vector<std::string>& args) {
   if (targets != "td" && targets != "mc" && targets != "rollout")
     throw UsageError("grevit train: --targets '" + targets + "': expected td, mc or rollout");
   o.agent.monte_carlo_targets = targets == "mc";
-  o.agent.twin_critics = !flags.has("single-critic") && targets != "rollout";
+  o.agent.twin_critics = flags.has("twin-critics");
+  if (o.agent.twin_critics && targets == "rollout")
+    throw UsageError("grevit train: --twin-critics applies to td and mc targets, not to --targets rollout");
+  o.agent.entropy_in_target = !flags.has("no-entropy-in-target");
+  o.augment.extraction_probability =
+      flags.has("extraction") ? flags.get_double("extraction", 0, 1) : (targets == "rollout" ? 0.0 : 0.5);
   if (targets == "rollout") {
     o.rollout_policy = flags.get("rollout-policy");
     (void)bpp::agent::make_rollout_policy(o.rollout_policy);  // names the valid ones

@@ -1,7 +1,9 @@
 // Patches on hand-made states, and the GREViT network's shapes, pair handling and bin sizes.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "autograd/functions.h"
 #include "autograd/gradcheck.h"
@@ -29,7 +31,7 @@ TEST(Patches, StatePatchesOverlapWithMinusOneOutside) {
   for (int x = 0; x < 4; ++x)
     for (int y = 0; y < 4; ++y) s.set_height(x, y, std::min(x + y, 4));
   std::vector<float> p(16 * 4);
-  state_patches(s, 2, p.data());
+  state_patches(s, 2, 0, p.data());
   auto patch = [&](int x, int y) { return std::vector<float>(p.begin() + (x * 4 + y) * 4, p.begin() + (x * 4 + y) * 4 + 4); };
   // Cell (0,0): heights (0,0) (0,1) (1,0) (1,1) = 0 1 1 2, divided by Z.
   EXPECT_EQ(patch(0, 0), (std::vector<float>{0.0f, 0.25f, 0.25f, 0.5f}));
@@ -44,12 +46,42 @@ TEST(Patches, StatePatchesOverlapWithMinusOneOutside) {
 TEST(Patches, BlockPatchPerOrientation) {
   const Block b{2, 3, 4};  // o0 = (2,3,4), o3 = (4,2,3) -> w clipped to L_p
   std::vector<float> p(9);
-  block_patch(b, 0, 10, 3, p.data());
+  block_patch(b, 0, 10, 3, 0, p.data());
   EXPECT_EQ(p, (std::vector<float>{0.4f, 0.4f, 0.4f, 0.4f, 0.4f, 0.4f, 0, 0, 0}));
-  block_patch(b, 1, 10, 3, p.data());  // (3,2,4)
+  block_patch(b, 1, 10, 3, 0, p.data());  // (3,2,4)
   EXPECT_EQ(p, (std::vector<float>{0.4f, 0.4f, 0, 0.4f, 0.4f, 0, 0.4f, 0.4f, 0}));
-  block_patch(b, 3, 10, 3, p.data());  // (4,2,3): rows clipped to 3
+  block_patch(b, 3, 10, 3, 0, p.data());  // (4,2,3): rows clipped to 3
   EXPECT_EQ(p, (std::vector<float>{0.3f, 0.3f, 0, 0.3f, 0.3f, 0, 0.3f, 0.3f, 0}));
+}
+
+TEST(Patches, HeightsAreMeasuredFromTheLidInUnitsOfTheModelsScale) {
+  // Scale 6 on a 4-high bin: the lid at 1, a cell of height H reads (H + 2) / 6.
+  State s(Bin{4, 4, 4});
+  s.set_height(0, 0, 3);
+  std::vector<float> p(16 * 4);
+  state_patches(s, 2, 6, p.data());
+  EXPECT_FLOAT_EQ(p[0], 5.0f / 6.0f);
+  EXPECT_FLOAT_EQ(p[1], 2.0f / 6.0f);
+  std::vector<float> b(4);
+  block_patch(Block{1, 1, 3}, 0, 4, 2, 6, b.data());
+  EXPECT_FLOAT_EQ(b[0], 0.5f);
+  // A 6x6x8 bin and a 6x6x10 bin whose floor is two cells higher have the same free space above
+  // them: with scale 10 they read the same.
+  State low(Bin{6, 6, 8}), high(Bin{6, 6, 10});
+  tensor::Rng rng(3);
+  for (int x = 0; x < 6; ++x)
+    for (int y = 0; y < 6; ++y) {
+      const int h = static_cast<int>(rng.below(9));
+      low.set_height(x, y, h);
+      high.set_height(x, y, h + 2);
+    }
+  const PatchBatch a = make_patch_batch({&low}, {Block{2, 3, 4}}, 3, 10);
+  const PatchBatch c = make_patch_batch({&high}, {Block{2, 3, 4}}, 3, 10);
+  EXPECT_EQ(a.state_patches, c.state_patches);
+  EXPECT_EQ(a.block_patches, c.block_patches);
+  // A bin taller than the scale is refused: the model never saw such heights.
+  State tall(Bin{4, 4, 12});
+  EXPECT_THROW(make_patch_batch({&tall}, {Block{1, 1, 1}}, 2, 10), std::invalid_argument);
 }
 
 TEST(Patches, FeasibleOrientationsSkipDuplicatesAndBlocked) {
@@ -57,7 +89,7 @@ TEST(Patches, FeasibleOrientationsSkipDuplicatesAndBlocked) {
   State s(bin);
   std::vector<const State*> states{&s, &s};
   std::vector<Block> blocks{{2, 2, 2}, {2, 3, 4}};
-  PatchBatch batch = make_patch_batch(states, blocks, 5);
+  PatchBatch batch = make_patch_batch(states, blocks, 5, 10);
   const auto m0 = feasibility_mask(s, blocks[0], 6), m1 = feasibility_mask(s, blocks[1], 6);
   add_feasible_orientations(batch, {m0.data(), m1.data()});
   // The cube offers one orientation, the 2x3x4 block all six.
@@ -77,13 +109,13 @@ TEST(Network, OneOutputPerPairAndCellOnAnyBinUpToTheTrainingSize) {
   GREViTNetwork net(tiny_config(), rng);
   for (const Bin bin : {Bin{6, 6, 6}, Bin{4, 5, 6}, Bin{1, 1, 3}}) {
     State s(bin);
-    PatchBatch batch = make_patch_batch({&s}, {Block{1, 1, 1}}, 3);
+    PatchBatch batch = make_patch_batch({&s}, {Block{1, 1, 1}}, 3, 10);
     batch.pairs = {{0, 0}, {0, 2}};
     autograd::NoGradGuard g;
     EXPECT_EQ(net.forward(batch).shape(), (tensor::Shape{2, bin.cells()}));
   }
   State big(Bin{7, 6, 6});
-  PatchBatch batch = make_patch_batch({&big}, {Block{1, 1, 1}}, 3);
+  PatchBatch batch = make_patch_batch({&big}, {Block{1, 1, 1}}, 3, 10);
   batch.pairs = {{0, 0}};
   EXPECT_THROW(net.forward(batch), std::invalid_argument);
 }
@@ -100,7 +132,7 @@ TEST(Network, OrientationsAreIndependentInputs) {
   }
   State s(Bin{6, 6, 6});
   s.set_height(1, 1, 3);
-  PatchBatch all = make_patch_batch({&s}, {Block{1, 2, 3}}, 3);
+  PatchBatch all = make_patch_batch({&s}, {Block{1, 2, 3}}, 3, 10);
   all.pairs = {{0, 0}, {0, 1}, {0, 4}};
   PatchBatch one = all;
   one.pairs = {{0, 4}};
@@ -108,6 +140,52 @@ TEST(Network, OrientationsAreIndependentInputs) {
   const auto a = net.forward(all).value(), b = net.forward(one).value();
   for (int n = 0; n < 36; ++n) EXPECT_FLOAT_EQ(a.data()[2 * 36 + n], b.data()[n]);
   EXPECT_NE(a.data()[0], a.data()[36]);  // different orientations do differ
+}
+
+// Which tokens' outputs can depend on a cell: the cell's entries in every state patch are set to
+// NaN, and a token whose output comes out NaN read that cell somewhere (every op of the network
+// propagates NaN, and a token never touches a value outside its receptive field, so the test is
+// exact: no output change can round away). Returns, per cell, how many of the 6 * X * Y tokens
+// stayed finite (did not see it).
+std::vector<int> tokens_blind_to_each_cell(const NetworkConfig& config, const Bin& bin) {
+  tensor::Rng rng(11);
+  GREViTNetwork net(config, rng);
+  State s(bin);
+  for (int x = 0; x < bin.X; ++x)
+    for (int y = 0; y < bin.Y; ++y) s.set_height(x, y, static_cast<int>(rng.below(static_cast<uint64_t>(bin.Z / 2))));
+  PatchBatch clean = make_patch_batch({&s}, {Block{2, 3, 4}}, config.patch_side, config.height_scale);
+  for (int o = 0; o < kNumOrientations; ++o) clean.pairs.push_back({0, o});
+  const int L = config.patch_side;
+  std::vector<int> blind;
+  for (int x = 0; x < bin.X; ++x)
+    for (int y = 0; y < bin.Y; ++y) {
+      PatchBatch batch = clean;
+      for (int i = std::max(0, x - L + 1); i <= x; ++i)  // the tokens whose patch holds (x, y)
+        for (int j = std::max(0, y - L + 1); j <= y; ++j)
+          batch.state_patches[static_cast<size_t>(((i * bin.Y + j) * L + (x - i)) * L + (y - j))] =
+              std::numeric_limits<float>::quiet_NaN();
+      autograd::NoGradGuard g;
+      const std::vector<float> q = net.forward(batch).value().to_vector();
+      blind.push_back(static_cast<int>(std::count_if(q.begin(), q.end(), [](float v) { return std::isfinite(v); })));
+    }
+  return blind;
+}
+
+TEST(Network, TheDefaultCriticSeesTheWholeTrainingBinFromEveryToken) {
+  const std::vector<int> blind = tokens_blind_to_each_cell(AgentConfig{}.critic, Bin{10, 10, 10});
+  for (size_t c = 0; c < blind.size(); ++c) EXPECT_EQ(blind[c], 0) << "cell (" << c / 10 << ", " << c % 10 << ")";
+}
+
+TEST(Network, AShallowCriticDoesNotSeeTheWholeBin) {
+  // The coverage test above can fail: one radius-1 layer on L_p = 5 sees [i-1, i+5] x [j-1, j+5]
+  // only, so the corner cell (9, 9) is invisible to the tokens with x < 4 or y < 4.
+  NetworkConfig shallow = AgentConfig{}.critic;
+  shallow.layers = 1;
+  shallow.radius = 1;
+  const std::vector<int> blind = tokens_blind_to_each_cell(shallow, Bin{10, 10, 10});
+  const int tokens_left_of_4 = 6 * (100 - 6 * 6);  // tokens with x < 4 or y < 4, six orientations
+  EXPECT_EQ(blind[99], tokens_left_of_4);
+  EXPECT_EQ(blind[0], 6 * (100 - 2 * 2));  // cell (0, 0): only tokens with x, y <= 1 see it
 }
 
 TEST(Network, GradientsMatchFiniteDifferences) {
@@ -122,7 +200,7 @@ TEST(Network, GradientsMatchFiniteDifferences) {
   }
   State s(Bin{3, 3, 6});
   s.set_height(0, 1, 2);
-  PatchBatch batch = make_patch_batch({&s, &s}, {Block{1, 2, 3}, Block{2, 1, 1}}, 3);
+  PatchBatch batch = make_patch_batch({&s, &s}, {Block{1, 2, 3}, Block{2, 1, 1}}, 3, 10);
   batch.pairs = {{0, 0}, {1, 3}, {0, 5}};
   const auto r = autograd::gradcheck_parameters([&] { return net.forward(batch); }, net.parameters(),
                                                 {.eps = 1e-2f, .atol = 3e-3f, .rtol = 3e-2f}, 4);
@@ -158,7 +236,7 @@ TEST(Network, PlacementFeaturesMatchTheEnvironment) {
     for (int x = 0; x < bin.X; ++x)
       for (int y = 0; y < bin.Y; ++y) s.set_height(x, y, static_cast<int>(rng.below(3)) + (x > 3 ? 2 : 0));
     const Block b{1 + static_cast<int>(rng.below(3)), 2 + static_cast<int>(rng.below(2)), 1 + static_cast<int>(rng.below(3))};
-    PatchBatch batch = make_patch_batch({&s}, {b}, L);
+    PatchBatch batch = make_patch_batch({&s}, {b}, L, 0);
     for (int o = 0; o < kNumOrientations; ++o) batch.pairs.push_back({0, o});
     const tensor::Tensor f = placement_features(batch);
     for (int o = 0; o < kNumOrientations; ++o)
