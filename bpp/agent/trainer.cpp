@@ -31,7 +31,7 @@ namespace {
 constexpr uint64_t kValidationSeed = 900;  // below the shipped test sets' seeds (1000+)
 const char* kLogHeader =
     "step,episodes,updates,critic_loss,actor_loss,entropy,alpha,mean_q,mean_target,train_ratio,validation_ratio,"
-    "elapsed_s";
+    "elapsed_s,validation_q0";
 
 // A running episode: its sequence and the actions taken so far (enough to rebuild it on resume).
 // A step waiting for its episode to end (when its return becomes known) before entering the replay.
@@ -509,7 +509,7 @@ class Trainer {
     log << step_ << ',' << episodes_ << ',' << updates_ << ',' << sum_.critic_loss / n << ',' << sum_.actor_loss / n
         << ',' << sum_.entropy / n << ',' << o_.agent.alpha << ',' << sum_.mean_q / n << ',' << sum_.mean_target / n
         << ',' << train_ratio() << ',' << last_validation_ << ',' << std::fixed << std::setprecision(1) << elapsed_s_
-        << "\n";
+        << ',' << std::defaultfloat << std::setprecision(6) << last_validation_q0_ << "\n";
     log.flush();
     if (!log) throw std::runtime_error(log_path() + ": write failed");
     sum_ = {};
@@ -519,6 +519,7 @@ class Trainer {
 
   void validate() {
     last_validation_ = evaluate_greedy(agent_.critic(), o_.bin, validation_, o_.agent.num_orientations);
+    last_validation_q0_ = mean_first_state_value();
     const std::map<std::string, std::string> meta{{"step", std::to_string(step_)},
                                                   {"validation_ratio", std::to_string(last_validation_)},
                                                   {"train_bin", to_string(o_.bin)},
@@ -529,6 +530,38 @@ class Trainer {
       best_validation_ = last_validation_;
       save_model((fs::path(o_.out_dir) / "best_model.safetensors").string(), agent_, meta);
     }
+  }
+
+  // The critic's own forecast of the greedy validation ratio: the mean over the validation
+  // sequences of max_a Q(s_0, a) at their first state. Above the ratio the greedy policy then
+  // reaches, the critic overestimates (for TD targets: the bias bootstrapping compounds).
+  double mean_first_state_value() const {
+    std::vector<State> states;
+    std::vector<Block> blocks;
+    std::vector<std::vector<uint8_t>> masks;
+    for (const auto& seq : validation_) {
+      if (seq.empty()) continue;
+      states.emplace_back(o_.bin);
+      blocks.push_back(seq.front());
+      masks.push_back(feasibility_mask(states.back(), seq.front(), o_.agent.num_orientations));
+    }
+    std::vector<const State*> sp;
+    std::vector<const uint8_t*> mp;
+    for (size_t i = 0; i < states.size(); ++i) {
+      sp.push_back(&states[i]);
+      mp.push_back(masks[i].data());
+    }
+    if (sp.empty()) return std::numeric_limits<double>::quiet_NaN();
+    const Tensor q = evaluate_all_actions(agent_.critic(), sp, blocks, mp, -std::numeric_limits<float>::infinity());
+    const int A = o_.bin.num_actions();
+    double sum = 0;
+    for (size_t i = 0; i < sp.size(); ++i) {
+      float best = -std::numeric_limits<float>::infinity();
+      for (int a = 0; a < A; ++a)
+        if (mp[i][a]) best = std::max(best, q.data()[i * static_cast<size_t>(A) + static_cast<size_t>(a)]);
+      sum += best;
+    }
+    return sum / static_cast<double>(sp.size());
   }
 
   void print_progress(double elapsed, double elapsed_before) {
@@ -562,6 +595,7 @@ class Trainer {
     meta["elapsed_s"] = std::to_string(elapsed_s_);
     meta["best_validation"] = std::to_string(best_validation_);
     meta["last_validation"] = std::to_string(last_validation_);
+    meta["last_validation_q0"] = std::to_string(last_validation_q0_);
     meta["next_log"] = std::to_string(next_log_);
     meta["next_validation"] = std::to_string(next_validation_);
     meta["next_checkpoint"] = std::to_string(next_checkpoint_ > step_ ? next_checkpoint_ : step_ + o_.checkpoint_every);
@@ -618,6 +652,9 @@ class Trainer {
     elapsed_s_ = std::stod(get("elapsed_s"));
     best_validation_ = std::stod(get("best_validation"));
     last_validation_ = std::stod(get("last_validation"));
+    // Absent in checkpoints written before the column existed.
+    last_validation_q0_ = f.metadata.count("last_validation_q0") ? std::stod(f.metadata.at("last_validation_q0"))
+                                                                 : std::numeric_limits<double>::quiet_NaN();
     next_log_ = std::stoll(get("next_log"));
     next_validation_ = std::stoll(get("next_validation"));
     next_checkpoint_ = std::stoll(get("next_checkpoint"));
@@ -688,6 +725,7 @@ class Trainer {
   int64_t step_ = 0, start_step_ = 0, episodes_ = 0, updates_ = 0;
   double update_credit_ = 0.0, elapsed_s_ = 0.0;
   double best_validation_ = -1.0, last_validation_ = std::numeric_limits<double>::quiet_NaN();
+  double last_validation_q0_ = std::numeric_limits<double>::quiet_NaN();
   int64_t next_log_ = 0, next_validation_ = 0, next_checkpoint_ = 0, last_logged_step_ = -1;
   UpdateStats sum_;
   int64_t sum_count_ = 0;
