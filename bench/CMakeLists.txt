@@ -6,3 +6,8 @@ foreach(src ${sources})
   target_link_libraries(${name} PRIVATE grevit_agent benchmark::benchmark grevit_build_flags)
   target_compile_definitions(${name} PRIVATE GREVIT_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endforeach()
+
+# The PyTorch update peer's input: one GREViTAgent::update dumped to safetensors
+# (bench/peer_torch_update.py runs it).
+add_executable(dump_update ${CMAKE_CURRENT_SOURCE_DIR}/dump_update.cpp)
+target_link_libraries(dump_update PRIVATE grevit_agent grevit_build_flags)

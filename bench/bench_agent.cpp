@@ -16,12 +16,14 @@
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
+#include "bench/agent_fixtures.h"
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout.h"
 #include "bpp/agent/rollout_planner.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
+#include "autograd/functions.h"
 #include "rl/tsallis.h"
 
 namespace {
@@ -29,38 +31,59 @@ namespace {
 using namespace grevit;
 using namespace grevit::bpp;
 
-// Real transitions: HM episodes on random sequences.
-std::vector<agent::Transition> make_transitions(size_t count) {
-  const Bin bin{10, 10, 10};
-  std::vector<agent::Transition> out;
-  auto hm = make_heuristic("hm");
-  uint64_t seed = 1;
-  while (out.size() < count) {
-    auto seq = generate_sequence(Dataset::Random, bin, seed++);
-    Environment env(bin);
-    env.reset(seq);
-    hm->reset(bin, kNumOrientations);
-    while (!env.done() && out.size() < count) {
-      agent::Transition t;
-      t.state = env.state();
-      t.block = env.current_block();
-      t.action = hm->choose(env.state(), t.block, env.mask().data());
-      t.reward = static_cast<float>(env.step(t.action));
-      hm->observe(env.state(), env.placements().back());
-      t.next_state = env.state();
-      t.done = env.done();
-      if (!t.done) t.next_block = env.current_block();
-      out.push_back(t);
-    }
-  }
-  return out;
-}
-
 void BM_AgentUpdate(benchmark::State& state) {
   const auto batch = make_transitions(static_cast<size_t>(state.range(0)));
   agent::GREViTAgent a(agent::AgentConfig{}, 1);
   for (auto _ : state) benchmark::DoNotOptimize(a.update(batch).critic_loss);
   state.counters["samples/s"] = benchmark::Counter(static_cast<double>(batch.size()), benchmark::Counter::kIsIterationInvariantRate);
+}
+
+// The critic alone at training shapes: 64 states x every orientation (384 token sets of a
+// 10 x 10 bin), for a network of radius range(0) and range(1) layers (the rest default).
+// Forward without gradients (acting, targets), and forward + backward of a fixed output gradient.
+agent::NetworkConfig critic_config(int radius, int layers) {
+  agent::NetworkConfig c = agent::AgentConfig{}.critic;
+  c.radius = radius;
+  c.layers = layers;
+  return c;
+}
+
+agent::PatchBatch all_orientation_batch(size_t states) {
+  const auto t = make_transitions(states);
+  std::vector<const State*> sp;
+  std::vector<Block> blocks;
+  for (const auto& x : t) {
+    sp.push_back(&x.state);
+    blocks.push_back(x.block);
+  }
+  agent::PatchBatch batch = agent::make_patch_batch(sp, blocks, agent::AgentConfig{}.critic.patch_side, agent::AgentConfig{}.critic.height_scale);
+  for (int s = 0; s < batch.samples; ++s)
+    for (int o = 0; o < kNumOrientations; ++o) batch.pairs.push_back({s, o});
+  return batch;
+}
+
+void BM_CriticForward(benchmark::State& state) {
+  tensor::Rng rng(1);
+  agent::GREViTNetwork net(critic_config(static_cast<int>(state.range(0)), static_cast<int>(state.range(1))), rng);
+  const agent::PatchBatch batch = all_orientation_batch(64);
+  autograd::NoGradGuard no_grad;
+  for (auto _ : state) benchmark::DoNotOptimize(net.forward(batch).value().data());
+  state.counters["tokens/s"] = benchmark::Counter(static_cast<double>(batch.pairs.size()) * 100.0,
+                                                  benchmark::Counter::kIsIterationInvariantRate);
+}
+
+void BM_CriticForwardBackward(benchmark::State& state) {
+  tensor::Rng rng(1);
+  agent::GREViTNetwork net(critic_config(static_cast<int>(state.range(0)), static_cast<int>(state.range(1))), rng);
+  const agent::PatchBatch batch = all_orientation_batch(64);
+  const tensor::Tensor grad = tensor::randn({static_cast<int64_t>(batch.pairs.size()), 100}, rng, 1.0f);
+  for (auto _ : state) {
+    net.zero_grad();
+    autograd::Variable q = net.forward(batch);
+    autograd::sum_all(autograd::mul(q, autograd::Variable(grad))).backward();
+  }
+  state.counters["tokens/s"] = benchmark::Counter(static_cast<double>(batch.pairs.size()) * 100.0,
+                                                  benchmark::Counter::kIsIterationInvariantRate);
 }
 
 void BM_ActingStep(benchmark::State& state) {
@@ -212,6 +235,11 @@ BENCHMARK(BM_RolloutValues)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_FitActionValues)->Arg(32)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_AgentUpdate)->Arg(16)->Arg(32)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_ActingStep)->Arg(1)->Arg(16)->Unit(benchmark::kMillisecond)->UseRealTime();
+// {radius, layers}: the shipped 3-layer radius-1 critic, then the nets whose receptive field
+// covers a 10 x 10 bin from every token (radius x layers >= 9 with L_p = 5).
+#define GREVIT_CRITIC_SHAPES ->Args({1, 3})->Args({1, 9})->Args({2, 5})->Args({3, 3})
+BENCHMARK(BM_CriticForward) GREVIT_CRITIC_SHAPES->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_CriticForwardBackward) GREVIT_CRITIC_SHAPES->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_GreedyDecision)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();
