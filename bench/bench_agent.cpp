@@ -1,5 +1,8 @@
 // The GREViT agent's training costs on a 10x10x10 bin:
-//   BM_AgentUpdate/<batch>   one gradient update (critic + actor + target), default networks
+//   BM_AgentUpdate/<batch>   one gradient update (critic + actor + target), default networks;
+//                            GFLOP: its arithmetic (update_flops), GFLOP/s the rate reached
+//   BM_TrainingSteps         environment steps per second of the training loop with updates
+//   BM_CriticForward[Backward]/<radius>/<layers>  the critic at 64 states x 6 orientations
 //   BM_ActingStep/<envs>     one acting step of <envs> environments in lock-step (actor forward,
 //                            sampling, environment step), the data-collection side of training
 //   BM_GreedyDecision        one greedy critic decision (what `grevit eval --policy grevit` does)
@@ -16,11 +19,16 @@
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
+#include <filesystem>
+#include <sstream>
+
 #include "bench/agent_fixtures.h"
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout.h"
 #include "bpp/agent/rollout_planner.h"
+#include "bpp/agent/trainer.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
 #include "autograd/functions.h"
@@ -31,11 +39,102 @@ namespace {
 using namespace grevit;
 using namespace grevit::bpp;
 
+// The arithmetic of one forward pass of a GREViT network per token on a bin, in FLOPs (a
+// multiply-add counts 2): the linear layers (qkv, output projection, MLP, head), the attention
+// scores and weighted sums over each token's neighbours (the bin's mean key count), and the
+// state half of the patch embedding (computed once per state cell, shared by the orientations,
+// so passed separately). LayerNorm, GELU, softmax and the adds are left out: they are memory
+// passes, not arithmetic.
+struct TokenFlops {
+  double per_token = 0, per_state_cell = 0;
+};
+TokenFlops forward_flops(const agent::NetworkConfig& c, const Bin& bin) {
+  const double d = c.features, m = c.mlp_hidden, p2 = double{1} * c.patch_side * c.patch_side;
+  double keys = 0;  // mean neighbours per token, out-of-grid ones dropped
+  for (int x = 0; x < bin.X; ++x)
+    for (int y = 0; y < bin.Y; ++y)
+      keys += (std::min(bin.X - 1, x + c.radius) - std::max(0, x - c.radius) + 1.0) *
+              (std::min(bin.Y - 1, y + c.radius) - std::max(0, y - c.radius) + 1.0);
+  keys /= bin.cells();
+  const double layer = 2 * (d * 3 * d + d * d + 2 * d * m) + 2 * 2 * keys * d;
+  return {c.layers * layer + 2 * d + 2 * p2 * d /* block embedding, per token */, 2 * p2 * d};
+}
+
+// FLOPs of one GREViTAgent::update on `batch` (backward counted as twice the forward): the
+// target critic(s) and the actor over the next states' feasible orientations, the critic(s)
+// forward and backward on the taken orientation, and the actor step (the critic over every
+// feasible orientation of the states, the actor forward and backward).
+double update_flops(const agent::AgentConfig& config, const std::vector<agent::Transition>& batch) {
+  const Bin bin = batch.front().state.bin;
+  const double N = bin.cells();
+  auto orientations = [&](const State& s, const Block& b) {
+    const auto mask = feasibility_mask(s, b, config.num_orientations);
+    int n = 0;
+    for (int o = 0; o < kNumOrientations; ++o)
+      n += std::any_of(mask.begin() + o * bin.cells(), mask.begin() + (o + 1) * bin.cells(), [](uint8_t v) { return v; });
+    return n;
+  };
+  double next_tokens = 0, next_states = 0, tokens = 0;
+  for (const auto& t : batch) {
+    tokens += orientations(t.state, t.block) * N;
+    if (t.done) continue;
+    next_tokens += orientations(t.next_state, t.next_block) * N;
+    ++next_states;
+  }
+  const double states = static_cast<double>(batch.size());
+  const TokenFlops c = forward_flops(config.critic, bin), a = forward_flops(config.actor, bin);
+  const double critics = config.twin_critics ? 2 : 1;
+  const double targets = critics * (next_tokens * c.per_token + next_states * N * c.per_state_cell) +
+                         next_tokens * a.per_token + next_states * N * a.per_state_cell;
+  const double critic_step = critics * 3 * (states * N * (c.per_token + c.per_state_cell));
+  const double actor_step = tokens * c.per_token + states * N * c.per_state_cell +
+                            3 * (tokens * a.per_token + states * N * a.per_state_cell);
+  return targets + critic_step + actor_step;
+}
+
 void BM_AgentUpdate(benchmark::State& state) {
   const auto batch = make_transitions(static_cast<size_t>(state.range(0)));
-  agent::GREViTAgent a(agent::AgentConfig{}, 1);
+  const agent::AgentConfig config;
+  agent::GREViTAgent a(config, 1);
   for (auto _ : state) benchmark::DoNotOptimize(a.update(batch).critic_loss);
+  const double flops = update_flops(config, batch);
   state.counters["samples/s"] = benchmark::Counter(static_cast<double>(batch.size()), benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["GFLOP"] = flops * 1e-9;
+  state.counters["GFLOP/s"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+}
+
+// Training throughput: `grevit train`'s loop (bpp/agent/trainer.h) with the TAC defaults, 16
+// environments on mixed sequences, 0.25 updates per step at batch 32, for 2,000 steps after a
+// 500-step hm-full warm-up (the replay holds HM packings when updates start). Each iteration is
+// one such run into a fresh folder: acting, replay, augmentation (symmetries, extraction 0.5),
+// updates, one log row per 500 steps, the final validation (20 sequences) and checkpoint.
+void BM_TrainingSteps(benchmark::State& state) {
+  agent::TrainOptions o;
+  o.bin = Bin{10, 10, 10};
+  o.data = "mixed";
+  o.warmup_steps = 500;
+  o.warmup_policy = "hm-full";
+  o.steps = o.warmup_steps + 2000;
+  o.updates_per_step = 0.25;
+  o.replay_capacity = 20000;
+  o.log_every = 500;
+  o.validate_every = o.steps + 1;  // only the final validation
+  o.validation_sequences = 20;
+  o.checkpoint_every = o.steps + 1;
+  o.progress_seconds = 1e9;
+  o.augment.extraction_probability = 0.5;
+  o.agent.critic.height_scale = o.bin.Z;
+  o.agent.actor.height_scale = o.bin.Z;
+  int run = 0;
+  std::ostringstream progress;
+  for (auto _ : state) {
+    o.out_dir = (std::filesystem::temp_directory_path() / ("grevit_bench_train_" + std::to_string(run++))).string();
+    std::filesystem::remove_all(o.out_dir);
+    agent::train(o, progress);
+    std::filesystem::remove_all(o.out_dir);
+  }
+  state.counters["env_steps/s"] =
+      benchmark::Counter(static_cast<double>(o.steps - o.warmup_steps), benchmark::Counter::kIsIterationInvariantRate);
 }
 
 // The critic alone at training shapes: 64 states x every orientation (384 token sets of a
@@ -240,6 +339,7 @@ BENCHMARK(BM_ActingStep)->Arg(1)->Arg(16)->Unit(benchmark::kMillisecond)->UseRea
 #define GREVIT_CRITIC_SHAPES ->Args({1, 3})->Args({1, 9})->Args({2, 5})->Args({3, 3})
 BENCHMARK(BM_CriticForward) GREVIT_CRITIC_SHAPES->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_CriticForwardBackward) GREVIT_CRITIC_SHAPES->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_TrainingSteps)->Unit(benchmark::kSecond)->UseRealTime()->Iterations(1);
 BENCHMARK(BM_GreedyDecision)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();

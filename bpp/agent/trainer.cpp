@@ -1,10 +1,7 @@
 #include "bpp/agent/trainer.h"
 
-#include <omp.h>
-
 #include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <cstdio>
 #include <deque>
 #include <filesystem>
@@ -15,10 +12,9 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "bpp/agent/rollout.h"
+#include "bpp/agent/training_targets.h"
 #include "bpp/heuristics.h"
 #include "nn/safetensors.h"
-#include "rl/replay_buffer.h"
 #include "rl/tsallis.h"
 
 namespace grevit::bpp::agent {
@@ -34,19 +30,10 @@ const char* kLogHeader =
     "elapsed_s,validation_q0";
 
 // A running episode: its sequence and the actions taken so far (enough to rebuild it on resume).
-// A step waiting for its episode to end (when its return becomes known) before entering the replay.
-struct PendingStep {
-  std::vector<float> obs, mask, next_obs, next_mask;
-  int action = 0;
-  float reward = 0;
-  bool done = false;
-};
-
 struct Episode {
   Environment env;
   std::vector<int> actions;
   std::unique_ptr<PlacementPolicy> warmup;  // the warm-up heuristic (null for random warm-up)
-  std::vector<PendingStep> pending;
 };
 
 std::string join_blocks(const std::vector<Block>& seq) {
@@ -88,8 +75,8 @@ std::string hex(uint64_t v) {
   return buf;
 }
 
-// The settings a checkpoint must agree with to be resumed.
-std::map<std::string, std::string> fingerprint(const TrainOptions& o) {
+// The settings a checkpoint must agree with to be resumed, the kind's own ones included.
+std::map<std::string, std::string> fingerprint(const TrainOptions& o, const TrainingTargets& targets) {
   auto m = o.agent.to_metadata();
   m["bin"] = to_string(o.bin);
   m["data"] = o.data;
@@ -107,11 +94,7 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o) {
     m["lr_final_fraction"] = std::to_string(o.lr_final_fraction);
     m["steps"] = std::to_string(o.steps);
   }
-  if (!o.rollout_policy.empty()) {  // absent for TAC runs, so their checkpoints stay valid
-    m["rollout_policy"] = o.rollout_policy;
-    m["epsilon"] = std::to_string(o.epsilon);
-    m["rollout_futures"] = std::to_string(o.rollout_futures);
-  }
+  targets.add_fingerprint(m);
   return m;
 }
 
@@ -120,11 +103,7 @@ class Trainer {
   Trainer(const TrainOptions& o, std::ostream& progress)
       : o_(o),
         progress_(progress),
-        rollout_(!o.rollout_policy.empty()),
         agent_(o.agent, o.seed),
-        // In rollout mode the transition replay is unused: keep it minimal.
-        replay_(rollout_ ? 1 : o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
-        returns_(static_cast<size_t>(rollout_ ? 1 : o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
         rng_(o.seed ^ 0x5eed5eedull) {
     if (!(o.lr_final_fraction >= 0 && o.lr_final_fraction <= 1))
       throw std::invalid_argument("train: lr_final_fraction must be in [0, 1]");
@@ -139,14 +118,7 @@ class Trainer {
       throw InputError("train: warm-up policy '" + o.warmup_policy +
                        "': expected one of random, hm, dbl, hm-full, dbl-full (a policy that places every "
                        "block that fits; cp, ep and ems close the bin when their candidates fail)");
-    if (rollout_) {
-      (void)make_rollout_policy(o.rollout_policy);  // throws InputError listing names
-      if (!(o.epsilon >= 0 && o.epsilon <= 1)) throw std::invalid_argument("train: epsilon must be in [0, 1]");
-      if (o.augment.extraction_probability > 0)
-        throw InputError("train: extraction augmentation does not apply to rollout targets (a crop changes the "
-                         "future the rollout values were measured on); use --extraction 0");
-      values_ = std::make_unique<ActionValueBuffer>(o.replay_capacity, o.bin);
-    }
+    targets_ = make_training_targets(o);  // checks the options its kind cannot train with
     if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
       throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
     validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
@@ -237,7 +209,7 @@ class Trainer {
   }
 
   Episode make_episode() const {
-    Episode e{Environment(o_.bin, o_.agent.num_orientations), {}, nullptr, {}};
+    Episode e{Environment(o_.bin, o_.agent.num_orientations), {}, nullptr};
     if (o_.warmup_policy != "random") e.warmup = make_heuristic(o_.warmup_policy);
     return e;
   }
@@ -248,84 +220,38 @@ class Trainer {
       e.env.reset(new_sequence());
     } while (e.env.done());
     e.actions.clear();
-    e.pending.clear();
     if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
   }
 
-  // Steps an episode, records the transition as pending, and tells the warm-up heuristic
-  // (stateful heuristics track placements). Returns true when the episode ended.
-  bool step_episode(Episode& e, int action) {
-    if (rollout_) {  // the sample entered the value buffer when the state was valued (act())
-      e.env.step(action);
-      e.actions.push_back(action);
-      if (e.warmup) e.warmup->observe(e.env.state(), e.env.placements().back());
-      return e.env.done();
-    }
-    const int N = o_.bin.cells();
-    PendingStep p;
-    p.obs.resize(static_cast<size_t>(N + 3));
-    p.next_obs.resize(p.obs.size());
-    p.mask.assign(e.env.mask().begin(), e.env.mask().end());
-    encode(e.env.state(), e.env.current_block(), p.obs.data());
-    p.action = action;
-    p.reward = static_cast<float>(e.env.step(action));
+  // Steps episode i, telling the targets and the warm-up heuristic (stateful heuristics track
+  // placements). Returns true when the episode ended.
+  bool step_episode(size_t i, int action) {
+    Episode& e = episodes_list_[i];
+    targets_->before_step(i, e.env, action);
+    const float reward = static_cast<float>(e.env.step(action));
+    targets_->after_step(i, e.env, reward);
     e.actions.push_back(action);
     if (e.warmup) e.warmup->observe(e.env.state(), e.env.placements().back());
-    p.done = e.env.done();
-    const Block next_block = e.env.step_index() < e.env.sequence().size() ? e.env.current_block() : Block{};
-    encode(e.env.state(), next_block, p.next_obs.data());
-    p.next_mask.assign(e.env.mask().begin(), e.env.mask().end());
-    e.pending.push_back(std::move(p));
-    return e.pending.back().done;
-  }
-
-  // The episode ended: its transitions enter the replay with their returns-to-go.
-  void flush_episode(Episode& e) {
-    if (rollout_) return;
-    float to_go = 0.0f;
-    std::vector<float> returns(e.pending.size());
-    for (size_t i = e.pending.size(); i-- > 0;) {
-      to_go += e.pending[i].reward;
-      returns[i] = to_go;
-    }
-    for (size_t i = 0; i < e.pending.size(); ++i) {
-      const PendingStep& p = e.pending[i];
-      returns_[static_cast<size_t>(replay_.next_slot())] = returns[i];
-      replay_.add(p.obs, p.mask, p.action, p.reward, p.next_obs, p.next_mask, p.done);
-    }
-    e.pending.clear();
+    return e.env.done();
   }
 
   void act() {
-    std::vector<const State*> states;
-    std::vector<Block> blocks;
-    std::vector<const uint8_t*> masks;
-    for (auto& e : episodes_list_) {
-      states.push_back(&e.env.state());
-      blocks.push_back(e.env.current_block());
-      masks.push_back(e.env.mask().data());
+    DecisionBatch d;
+    for (const auto& e : episodes_list_) {
+      d.envs.push_back(&e.env);
+      d.states.push_back(&e.env.state());
+      d.blocks.push_back(e.env.current_block());
+      d.masks.push_back(e.env.mask().data());
     }
-    std::vector<int64_t> actions;
-    if (rollout_) {
-      value_states();
-      actions = rollout_behaviour(states, blocks, masks);
-    } else if (step_ < o_.warmup_steps && o_.warmup_policy != "random") {
-      for (auto& e : episodes_list_)
-        actions.push_back(e.warmup->choose(e.env.state(), e.env.current_block(), e.env.mask().data()));
-    } else if (step_ < o_.warmup_steps) {
-      for (auto& e : episodes_list_) {
-        const auto& m = e.env.mask();
-        actions.push_back(random_feasible(m));
-      }
-    } else {
-      actions = rl::sample_actions(agent_.policy(states, blocks, masks), rng_);
-    }
+    targets_->before_acting(d, rng_);
+    const std::vector<int64_t> actions =
+        step_ < o_.warmup_steps ? warmup_actions(d) : targets_->behaviour(agent_, d, rng_);
     for (size_t i = 0; i < episodes_list_.size(); ++i) {
-      Episode& e = episodes_list_[i];
-      const bool done = step_episode(e, static_cast<int>(actions[i]));
+      const bool done = step_episode(i, static_cast<int>(actions[i]));
       ++step_;
       if (done) {
-        flush_episode(e);
+        Episode& e = episodes_list_[i];
+        targets_->episode_ended(i);
         recent_ratios_.push_back(e.env.ratio());
         if (recent_ratios_.size() > 100) recent_ratios_.pop_front();
         ++episodes_;
@@ -334,128 +260,25 @@ class Trainer {
     }
   }
 
-  // A uniformly random feasible action (one draw from rng_).
-  int random_feasible(const std::vector<uint8_t>& mask) {
-    std::vector<int> feasible;
-    for (int a = 0; a < static_cast<int>(mask.size()); ++a)
-      if (mask[static_cast<size_t>(a)]) feasible.push_back(a);
-    return feasible[rng_.below(feasible.size())];
-  }
-
-  // Rollout mode: the action values of every running episode's current state enter the value
-  // buffer. Episodes are valued in parallel; each value depends on its episode alone, so the
-  // buffer's contents do not depend on the thread count.
-  void value_states() {
-    const int A = o_.bin.num_actions();
-    const int n = static_cast<int>(episodes_list_.size());
-    std::vector<std::vector<Block>> futures;
-    for (int m = 0; m < o_.rollout_futures; ++m) futures.push_back(generate_random(o_.bin, rng_.next_u64()));
-    std::vector<float> values(static_cast<size_t>(n) * static_cast<size_t>(A));
-#pragma omp parallel for schedule(dynamic, 1)
-    for (int i = 0; i < n; ++i) {
-      const Episode& e = episodes_list_[static_cast<size_t>(i)];
-      auto policy = make_rollout_policy(o_.rollout_policy);
-      // The futures to average over: the sampled ones, or the episode's own remaining blocks.
-      std::vector<std::pair<const Block*, size_t>> over;
-      for (const auto& f : futures) over.emplace_back(f.data(), f.size());
-      if (over.empty()) {
-        const auto& seq = e.env.sequence();
-        const size_t next = e.env.step_index() + 1;
-        over.emplace_back(seq.data() + next, seq.size() - next);
-      }
-      float* out = values.data() + static_cast<size_t>(i) * A;
-      std::vector<float> one(static_cast<size_t>(A));
-      std::fill(out, out + A, 0.0f);
-      for (const auto& [blocks, count] : over) {
-        rollout_action_values(*policy, e.env.state(), e.env.current_block(), e.env.mask().data(), blocks, count,
-                              o_.agent.num_orientations, one.data());
-        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
-      }
-    }
-    for (int i = 0; i < n; ++i)
-      values_->add(episodes_list_[static_cast<size_t>(i)].env.state(),
-                   episodes_list_[static_cast<size_t>(i)].env.current_block(), values.data() + static_cast<size_t>(i) * A);
-  }
-
-  // Rollout mode: the warm-up heuristic (or uniform random) during warm-up, then epsilon-greedy on
-  // the critic.
-  std::vector<int64_t> rollout_behaviour(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                                         const std::vector<const uint8_t*>& masks) {
+  // The warm-up heuristic's actions, or uniformly random feasible ones.
+  std::vector<int64_t> warmup_actions(const DecisionBatch& d) {
     std::vector<int64_t> actions;
-    const bool warm = step_ < o_.warmup_steps;
-    std::vector<int64_t> greedy;
-    if (!warm)
-      greedy = rl::greedy_actions(agent_.q_values(states, blocks, masks), mask_tensor(masks, o_.bin.num_actions()));
     for (size_t i = 0; i < episodes_list_.size(); ++i) {
-      Episode& e = episodes_list_[i];
-      const auto& m = e.env.mask();
-      const bool explore = warm ? o_.warmup_policy == "random" : rng_.uniform() < o_.epsilon;
-      if (explore) {
-        actions.push_back(random_feasible(m));
-      } else if (warm) {
-        actions.push_back(e.warmup->choose(e.env.state(), e.env.current_block(), m.data()));
-      } else {
-        actions.push_back(greedy[i]);
-      }
+      const Episode& e = episodes_list_[i];
+      actions.push_back(e.warmup ? e.warmup->choose(*d.states[i], d.blocks[i], d.masks[i])
+                                 : random_feasible(d.masks[i], o_.bin.num_actions(), rng_));
     }
     return actions;
-  }
-
-  // Rollout mode: one critic regression step on a batch of valued states (a random symmetry each).
-  UpdateStats learn_action_values() {
-    const int A = o_.bin.num_actions();
-    const auto syms = symmetries_for(o_.bin);
-    std::vector<State> states(static_cast<size_t>(o_.batch));
-    std::vector<Block> blocks(static_cast<size_t>(o_.batch));
-    std::vector<std::vector<float>> values(static_cast<size_t>(o_.batch), std::vector<float>(static_cast<size_t>(A)));
-    std::vector<float> raw(static_cast<size_t>(A));
-    for (int b = 0; b < o_.batch; ++b) {
-      State s;
-      Block blk;
-      values_->get(static_cast<int64_t>(rng_.below(static_cast<uint64_t>(values_->size()))), s, blk, raw.data());
-      const Symmetry sym = o_.augment.symmetries ? syms[rng_.below(syms.size())] : Symmetry::identity;
-      states[static_cast<size_t>(b)] = transform_state(s, sym);
-      blocks[static_cast<size_t>(b)] = blk;
-      auto& v = values[static_cast<size_t>(b)];
-      std::fill(v.begin(), v.end(), std::numeric_limits<float>::quiet_NaN());
-      for (int a = 0; a < A; ++a)
-        if (std::isfinite(raw[static_cast<size_t>(a)]))
-          v[static_cast<size_t>(transform_action(o_.bin, blk, a, sym, o_.agent.num_orientations))] =
-              raw[static_cast<size_t>(a)];
-    }
-    std::vector<const State*> sp;
-    std::vector<const float*> vp;
-    for (int b = 0; b < o_.batch; ++b) {
-      sp.push_back(&states[static_cast<size_t>(b)]);
-      vp.push_back(values[static_cast<size_t>(b)].data());
-    }
-    return agent_.fit_action_values(sp, blocks, vp);
-  }
-
-  static void encode(const State& s, const Block& b, float* out) {
-    const int N = s.bin.cells();
-    for (int i = 0; i < N; ++i) out[i] = s.h[static_cast<size_t>(i)];
-    out[N] = static_cast<float>(b.x);
-    out[N + 1] = static_cast<float>(b.y);
-    out[N + 2] = static_cast<float>(b.z);
-  }
-
-  void decode(const float* in, State& s, Block& b) const {
-    s = State(o_.bin);
-    const int N = o_.bin.cells();
-    for (int i = 0; i < N; ++i) s.h[static_cast<size_t>(i)] = static_cast<uint8_t>(in[i]);
-    b = {static_cast<int>(in[N]), static_cast<int>(in[N + 1]), static_cast<int>(in[N + 2])};
   }
 
   void learn() {
     const double progress = std::min(1.0, static_cast<double>(step_) / static_cast<double>(o_.steps));
     agent_.set_learning_rate_fraction(static_cast<float>(1.0 - (1.0 - o_.lr_final_fraction) * progress));
-    const int64_t stored = rollout_ ? values_->size() : replay_.size();
-    if (step_ < o_.warmup_steps || stored < o_.batch) return;
+    if (step_ < o_.warmup_steps || targets_->stored() < o_.batch) return;
     update_credit_ += o_.updates_per_step * o_.envs;
     while (update_credit_ >= 1.0) {
       update_credit_ -= 1.0;
-      const UpdateStats s = rollout_ ? learn_action_values() : learn_transitions();
+      const UpdateStats s = targets_->learn(agent_, rng_);
       ++updates_;
       sum_.critic_loss += s.critic_loss;
       sum_.actor_loss += s.actor_loss;
@@ -464,35 +287,6 @@ class Trainer {
       sum_.mean_target += s.mean_target;
       ++sum_count_;
     }
-  }
-
-  // TAC mode: one update on a replay batch (augmented).
-  UpdateStats learn_transitions() {
-    const int64_t obs_size = replay_.obs_size();
-    const auto slots = replay_.sample(o_.batch, rng_);
-    std::vector<float> obs(static_cast<size_t>(o_.batch * obs_size)), next(obs.size()), rewards(static_cast<size_t>(o_.batch)),
-        dones(static_cast<size_t>(o_.batch));
-    std::vector<int64_t> actions(static_cast<size_t>(o_.batch));
-    replay_.copy_observations(slots, obs.data());
-    replay_.copy_next_observations(slots, next.data());
-    replay_.copy_actions(slots, actions.data());
-    replay_.copy_rewards(slots, rewards.data());
-    replay_.copy_dones(slots, dones.data());
-    std::vector<Transition> batch(static_cast<size_t>(o_.batch));
-    for (int b = 0; b < o_.batch; ++b) {
-      Transition t;
-      decode(obs.data() + b * obs_size, t.state, t.block);
-      decode(next.data() + b * obs_size, t.next_state, t.next_block);
-      t.action = static_cast<int>(actions[static_cast<size_t>(b)]);
-      t.reward = rewards[static_cast<size_t>(b)];
-      t.done = dones[static_cast<size_t>(b)] != 0.0f;
-      t.return_to_go = returns_[static_cast<size_t>(slots[static_cast<size_t>(b)])];
-      Transition a = augment(t, rng_.next_u64(), o_.agent.num_orientations, o_.augment);
-      // A symmetry keeps the future (and so the return); an extraction to a smaller bin does not.
-      if (!(a.state.bin == t.state.bin)) a.return_to_go = std::numeric_limits<float>::quiet_NaN();
-      batch[static_cast<size_t>(b)] = std::move(a);
-    }
-    return agent_.update(batch);
   }
 
   double train_ratio() const {
@@ -582,11 +376,8 @@ class Trainer {
 
   void save_checkpoint() {
     const std::string replay_name = "replay-" + std::to_string(step_) + ".bin";
-    if (rollout_)
-      values_->save((fs::path(o_.out_dir) / replay_name).string());
-    else
-      replay_.save((fs::path(o_.out_dir) / replay_name).string());
-    auto meta = fingerprint(o_);
+    targets_->save_buffer((fs::path(o_.out_dir) / replay_name).string());
+    auto meta = fingerprint(o_, *targets_);
     meta["format"] = "grevit-checkpoint-1";
     meta["step"] = std::to_string(step_);
     meta["episodes"] = std::to_string(episodes_);
@@ -610,8 +401,7 @@ class Trainer {
       meta["episode." + std::to_string(i) + ".actions"] = join_ints(episodes_list_[i].actions);
     }
     auto tensors = agent_.state();
-    tensors.emplace_back("trainer.returns",
-                         Tensor::from_vector({static_cast<int64_t>(returns_.size())}, returns_));
+    targets_->add_checkpoint_tensors(tensors);
     nn::save_safetensors(checkpoint_path(), tensors, meta);
     // Older replay files are no longer referenced.
     for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
@@ -631,18 +421,14 @@ class Trainer {
       return it->second;
     };
     if (get("format") != "grevit-checkpoint-1") throw std::runtime_error(path + ": not a grevit training checkpoint");
-    for (const auto& [key, value] : fingerprint(o_)) {
+    for (const auto& [key, value] : fingerprint(o_, *targets_)) {
       auto it = f.metadata.find(key);
       if (it == f.metadata.end() || it->second != value)
         throw std::runtime_error(path + ": checkpoint was made with " + key + " = '" +
                                  (it == f.metadata.end() ? std::string("(absent)") : it->second) + "', this run has '" +
                                  value + "'; use the same settings or another --out folder");
     }
-    auto returns_it = f.tensors.find("trainer.returns");
-    if (returns_it == f.tensors.end() || returns_it->second.numel() != static_cast<int64_t>(returns_.size()))
-      throw std::runtime_error(path + ": checkpoint lacks the replay returns of this replay capacity");
-    returns_ = returns_it->second.to_vector();
-    f.tensors.erase(returns_it);
+    targets_->take_checkpoint_tensors(f.tensors, path);
     agent_.load_state(f.tensors, path);
     step_ = std::stoll(get("step"));
     start_step_ = step_;
@@ -658,10 +444,7 @@ class Trainer {
     next_log_ = std::stoll(get("next_log"));
     next_validation_ = std::stoll(get("next_validation"));
     next_checkpoint_ = std::stoll(get("next_checkpoint"));
-    if (rollout_)
-      values_->load((fs::path(o_.out_dir) / get("replay_file")).string());
-    else
-      replay_.load((fs::path(o_.out_dir) / get("replay_file")).string());
+    targets_->load_buffer((fs::path(o_.out_dir) / get("replay_file")).string());
     const std::string& r = get("rng");
     if (r.size() != 64) throw std::runtime_error(path + ": malformed rng state");
     tensor::Rng::State st;
@@ -678,9 +461,10 @@ class Trainer {
       Episode e = make_episode();
       e.env.reset(split_blocks(get("episode." + std::to_string(i) + ".sequence"), path));
       if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
-      // Replaying the actions rebuilds the episode's pending transitions too.
-      for (int a : split_ints(get("episode." + std::to_string(i) + ".actions"))) step_episode(e, a);
       episodes_list_.push_back(std::move(e));
+      // Replaying the actions rebuilds what the targets record of the running episode too.
+      for (int a : split_ints(get("episode." + std::to_string(i) + ".actions")))
+        step_episode(episodes_list_.size() - 1, a);
     }
     truncate_log();
     progress_ << "resumed from " << path << " at step " << step_ << "\n";
@@ -713,11 +497,8 @@ class Trainer {
 
   TrainOptions o_;
   std::ostream& progress_;
-  bool rollout_;
   GREViTAgent agent_;
-  rl::ReplayBuffer replay_;
-  std::vector<float> returns_;  // return-to-go of each replay slot
-  std::unique_ptr<ActionValueBuffer> values_;  // rollout mode
+  std::unique_ptr<TrainingTargets> targets_;
   tensor::Rng rng_;
   std::vector<Episode> episodes_list_;
   std::vector<std::vector<Block>> validation_;

@@ -1,9 +1,13 @@
 // `grevit train`: discrete TAC training of a GREViT agent on generated block sequences.
 //
+// One loop (trainer.cpp) runs every kind of critic target; what differs between the kinds (TD or
+// Monte Carlo targets on replayed transitions, rollout values of every feasible action) is behind
+// TrainingTargets (training_targets.h).
+//
 // Files in the output folder:
 //   log.csv                   one row per log interval (step, losses, alpha, ratios, time)
 //   checkpoint.safetensors    networks, optimisers, random state, the running episodes
-//   replay-<step>.bin         the replay buffer the checkpoint refers to
+//   replay-<step>.bin         the buffer the checkpoint refers to (transitions, or rollout values)
 //   model.safetensors         the latest validated critic (what `grevit eval --model` reads)
 //   best_model.safetensors    the critic with the best validation ratio so far
 // Checkpoints are written atomically (temporary file, then rename), the replay file before the

@@ -141,10 +141,14 @@ TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
 
   const auto a = lines(ref.out_dir + "/log.csv"), b = lines(second.out_dir + "/log.csv");
   ASSERT_EQ(a.size(), b.size());
-  // Same steps, episodes, updates, losses and training ratios row by row (the last two columns,
-  // validation ratio and elapsed time, depend on when a run ended and validated).
+  // Same steps, episodes, updates, losses and training ratios row by row: the first ten columns, up
+  // to train_ratio (the others, validation ratio, elapsed time and validation q0, depend on when a
+  // run ended and validated).
   auto training_columns = [](const std::string& row) {
-    return row.substr(0, row.rfind(',', row.rfind(',') - 1));
+    std::istringstream is(row);
+    std::string field, columns;
+    for (int column = 0; column < 10 && std::getline(is, field, ','); ++column) columns += field + ',';
+    return columns;
   };
   for (size_t i = 0; i < a.size(); ++i) EXPECT_EQ(training_columns(a[i]), training_columns(b[i]));
   const auto ca = nn::load_safetensors(ref.out_dir + "/checkpoint.safetensors");

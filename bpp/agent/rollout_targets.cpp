@@ -1,0 +1,151 @@
+// Rollout critic targets (training_targets.h): approximate policy iteration.
+//
+// Before the environments act, every feasible action of each running state is valued by rollouts
+// of the base heuristic (rollout.h) and the state enters the action-value buffer with its values:
+// nothing waits for the episode's end, so stepping records nothing. The behaviour is epsilon-greedy
+// on the critic (the actor is not used), and a learning step regresses the critic on a batch of
+// valued states (GREViTAgent::fit_action_values), each in a random symmetry of the bin. Extraction
+// is refused: a crop changes the future the values were measured on.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+#include "bpp/agent/augmentation.h"
+#include "bpp/agent/rollout.h"
+#include "bpp/agent/training_targets.h"
+#include "bpp/sequences.h"
+#include "rl/tsallis.h"
+
+namespace grevit::bpp::agent {
+
+namespace {
+
+using tensor::Tensor;
+
+class RolloutTargets final : public TrainingTargets {
+ public:
+  explicit RolloutTargets(const TrainOptions& o) : o_(o) {
+    (void)make_rollout_policy(o.rollout_policy);  // throws InputError listing names
+    if (!(o.epsilon >= 0 && o.epsilon <= 1)) throw std::invalid_argument("train: epsilon must be in [0, 1]");
+    if (o.augment.extraction_probability > 0)
+      throw InputError("train: extraction augmentation does not apply to rollout targets (a crop changes the "
+                       "future the rollout values were measured on); use --extraction 0");
+    values_ = std::make_unique<ActionValueBuffer>(o.replay_capacity, o.bin);
+  }
+
+  // The action values of every running state enter the value buffer. States are valued in
+  // parallel; each value depends on its episode alone, so the buffer's contents do not depend on
+  // the thread count.
+  void before_acting(const DecisionBatch& d, tensor::Rng& rng) override {
+    const int A = o_.bin.num_actions();
+    const int n = static_cast<int>(d.envs.size());
+    std::vector<std::vector<Block>> futures;
+    for (int m = 0; m < o_.rollout_futures; ++m) futures.push_back(generate_random(o_.bin, rng.next_u64()));
+    std::vector<float> values(static_cast<size_t>(n) * static_cast<size_t>(A));
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int i = 0; i < n; ++i) {
+      const Environment& env = *d.envs[static_cast<size_t>(i)];
+      auto policy = make_rollout_policy(o_.rollout_policy);
+      // The futures to average over: the sampled ones, or the episode's own remaining blocks.
+      std::vector<std::pair<const Block*, size_t>> over;
+      for (const auto& f : futures) over.emplace_back(f.data(), f.size());
+      if (over.empty()) {
+        const auto& seq = env.sequence();
+        const size_t next = env.step_index() + 1;
+        over.emplace_back(seq.data() + next, seq.size() - next);
+      }
+      float* out = values.data() + static_cast<size_t>(i) * A;
+      std::vector<float> one(static_cast<size_t>(A));
+      std::fill(out, out + A, 0.0f);
+      for (const auto& [blocks, count] : over) {
+        rollout_action_values(*policy, env.state(), env.current_block(), env.mask().data(), blocks, count,
+                              o_.agent.num_orientations, one.data());
+        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
+      }
+    }
+    for (int i = 0; i < n; ++i)
+      values_->add(*d.states[static_cast<size_t>(i)], d.blocks[static_cast<size_t>(i)],
+                   values.data() + static_cast<size_t>(i) * A);
+  }
+
+  // Epsilon-greedy on the critic.
+  std::vector<int64_t> behaviour(const GREViTAgent& agent, const DecisionBatch& d, tensor::Rng& rng) override {
+    const int A = o_.bin.num_actions();
+    const std::vector<int64_t> greedy =
+        rl::greedy_actions(agent.q_values(d.states, d.blocks, d.masks), mask_tensor(d.masks, A));
+    std::vector<int64_t> actions;
+    for (size_t i = 0; i < d.masks.size(); ++i)
+      actions.push_back(rng.uniform() < o_.epsilon ? random_feasible(d.masks[i], A, rng) : greedy[i]);
+    return actions;
+  }
+
+  // The sample entered the value buffer when its state was valued (before_acting).
+  void before_step(size_t, const Environment&, int) override {}
+  void after_step(size_t, const Environment&, float) override {}
+  void episode_ended(size_t) override {}
+
+  int64_t stored() const override { return values_->size(); }
+
+  // One critic regression step on a batch of valued states (a random symmetry each).
+  UpdateStats learn(GREViTAgent& agent, tensor::Rng& rng) override {
+    const int A = o_.bin.num_actions();
+    const auto syms = symmetries_for(o_.bin);
+    std::vector<State> states(static_cast<size_t>(o_.batch));
+    std::vector<Block> blocks(static_cast<size_t>(o_.batch));
+    std::vector<std::vector<float>> values(static_cast<size_t>(o_.batch), std::vector<float>(static_cast<size_t>(A)));
+    std::vector<float> raw(static_cast<size_t>(A));
+    for (int b = 0; b < o_.batch; ++b) {
+      State s;
+      Block blk;
+      values_->get(static_cast<int64_t>(rng.below(static_cast<uint64_t>(values_->size()))), s, blk, raw.data());
+      const Symmetry sym = o_.augment.symmetries ? syms[rng.below(syms.size())] : Symmetry::identity;
+      states[static_cast<size_t>(b)] = transform_state(s, sym);
+      blocks[static_cast<size_t>(b)] = blk;
+      auto& v = values[static_cast<size_t>(b)];
+      std::fill(v.begin(), v.end(), std::numeric_limits<float>::quiet_NaN());
+      for (int a = 0; a < A; ++a)
+        if (std::isfinite(raw[static_cast<size_t>(a)]))
+          v[static_cast<size_t>(transform_action(o_.bin, blk, a, sym, o_.agent.num_orientations))] =
+              raw[static_cast<size_t>(a)];
+    }
+    std::vector<const State*> sp;
+    std::vector<const float*> vp;
+    for (int b = 0; b < o_.batch; ++b) {
+      sp.push_back(&states[static_cast<size_t>(b)]);
+      vp.push_back(values[static_cast<size_t>(b)].data());
+    }
+    return agent.fit_action_values(sp, blocks, vp);
+  }
+
+  void save_buffer(const std::string& path) const override { values_->save(path); }
+  void load_buffer(const std::string& path) override { values_->load(path); }
+
+  // Rollout checkpoints have always held the TD kind's "trainer.returns" as one NaN (the trainer
+  // once kept a one-slot transition replay in this mode too): written so that their layout stays
+  // the same, and accepted but not needed on resume.
+  void add_checkpoint_tensors(nn::NamedTensors& tensors) const override {
+    tensors.emplace_back("trainer.returns", Tensor::from_vector({1}, {std::numeric_limits<float>::quiet_NaN()}));
+  }
+  void take_checkpoint_tensors(std::map<std::string, Tensor>& tensors, const std::string&) override {
+    tensors.erase("trainer.returns");
+  }
+
+  void add_fingerprint(std::map<std::string, std::string>& m) const override {
+    m["rollout_policy"] = o_.rollout_policy;
+    m["epsilon"] = std::to_string(o_.epsilon);
+    m["rollout_futures"] = std::to_string(o_.rollout_futures);
+  }
+
+ private:
+  TrainOptions o_;
+  std::unique_ptr<ActionValueBuffer> values_;
+};
+
+}  // namespace
+
+std::unique_ptr<TrainingTargets> make_rollout_targets(const TrainOptions& options) {
+  return std::make_unique<RolloutTargets>(options);
+}
+
+}  // namespace grevit::bpp::agent

@@ -1,0 +1,18 @@
+// Picking the kind of critic target, and the exploration draw the loop and a kind share
+// (training_targets.h).
+#include "bpp/agent/training_targets.h"
+
+namespace grevit::bpp::agent {
+
+std::unique_ptr<TrainingTargets> make_training_targets(const TrainOptions& options) {
+  return options.rollout_policy.empty() ? make_td_targets(options) : make_rollout_targets(options);
+}
+
+int random_feasible(const uint8_t* mask, int num_actions, tensor::Rng& rng) {
+  std::vector<int> feasible;
+  for (int a = 0; a < num_actions; ++a)
+    if (mask[a]) feasible.push_back(a);
+  return feasible[rng.below(feasible.size())];
+}
+
+}  // namespace grevit::bpp::agent
