@@ -539,9 +539,19 @@ namespace {
 
 // Rows per block in linear(): a block's input and output (about 512 KiB) stay in L2, and the
 // weights are packed once per block, so a block is as tall as that budget allows.
-int64_t linear_row_block(int64_t in, int64_t out) {
-  const int64_t rows = (int64_t{128} << 10) / std::max<int64_t>(std::max(in, out), 1);
-  return std::clamp<int64_t>(rows / 16 * 16, 256, 4096);
+// The block count is then rounded up to a multiple of the thread count and the rows shared out
+// evenly: at 3,200 rows (a TAC batch's taken orientations) five 672-row blocks on two threads
+// left one thread idle a third of the time. A row's arithmetic does not depend on the blocking
+// (the GEMM's sum over the input features runs in one order whatever the rows around it), so
+// results stay the same on any thread count.
+int64_t linear_row_block(int64_t rows_total, int64_t in, int64_t out) {
+  const int64_t cap = std::clamp<int64_t>((int64_t{128} << 10) / std::max<int64_t>(std::max(in, out), 1) / 16 * 16,
+                                          256, 4096);
+  const int64_t threads = std::max(1, omp_get_max_threads());
+  int64_t blocks = (rows_total + cap - 1) / cap;
+  blocks = (blocks + threads - 1) / threads * threads;
+  const int64_t rows = (rows_total + blocks - 1) / std::max<int64_t>(blocks, 1);
+  return std::clamp<int64_t>((rows + 15) / 16 * 16, 16, cap);
 }
 
 void check_linear(const Tensor& x, const Tensor& w, const Tensor& b, const char* op) {
@@ -563,7 +573,7 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
   Shape out_shape = x.shape();
   out_shape.back() = N;
   Tensor out = Tensor::empty(out_shape);
-  const int64_t row_block = linear_row_block(K, N), blocks = (M + row_block - 1) / row_block;
+  const int64_t row_block = linear_row_block(M, K, N), blocks = (M + row_block - 1) / row_block;
   const float* px = x.data();
   const float* pw = weight.data();
   const float* pb = bias.defined() ? bias.data() : nullptr;
@@ -595,7 +605,7 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
   if (need_dx) {
     g.dx = Tensor::empty(x.shape());
     float* pdx = g.dx.data();
-    const int64_t row_block = linear_row_block(K, N), blocks = (M + row_block - 1) / row_block;
+    const int64_t row_block = linear_row_block(M, K, N), blocks = (M + row_block - 1) / row_block;
 #pragma omp parallel for schedule(static)
     for (int64_t blk = 0; blk < blocks; ++blk) {
       const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
@@ -603,8 +613,10 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
     }
   }
   // dW = dY^T X and db = colsum(dY): a reduction over M, done in fixed chunks whose partial
-  // results are added in order, so the result does not depend on the thread count.
-  const int64_t chunk = 2048, chunks = (M + chunk - 1) / chunk;
+  // results are added in order, so the result does not depend on the thread count. Chunks of
+  // 256 rows keep two threads within a chunk of each other (2,048-row chunks split 3,200 rows
+  // 64:36); the extra partial sums are N x K each, small beside the chunk's GEMM.
+  const int64_t chunk = 256, chunks = (M + chunk - 1) / chunk;
   std::vector<RowMatrix> partial_w(static_cast<size_t>(chunks));
   std::vector<Eigen::RowVectorXf> partial_b(static_cast<size_t>(has_bias ? chunks : 0));
 #pragma omp parallel for schedule(static)

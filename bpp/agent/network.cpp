@@ -158,25 +158,47 @@ Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, c
                       y_shape = pos_y.shape();
   return ag::make_result(
       out, {state_emb, block_emb, pos_x, pos_y},
-      [pairs, s_shape, b_shape, x_shape, y_shape, N, d, Y](const Tensor& g) {
+      [pairs, s_shape, b_shape, x_shape, y_shape, N, d, Y, P](const Tensor& g) {
         Tensor ds = Tensor::zeros(s_shape), db = Tensor::zeros(b_shape), dx = Tensor::zeros(x_shape),
-               dy = Tensor::zeros(y_shape);
+               dy = Tensor::zeros(y_shape), total = Tensor::zeros({N, d}), per_pair = Tensor::zeros({
+                                                                             static_cast<int64_t>(pairs.size()), d});
         const float* pg = g.data();
-        // Serial over pairs (several pairs share a sample), parallel over the feature dimension:
-        // deterministic, no atomics.
+        // Every sum runs over the pairs in pair order and the cells in cell order, whatever the
+        // thread count; each loop writes contiguous feature rows (a loop over features outermost
+        // walked the gradient with a stride of d).
+        // ds[sample, n] and total[n] (= the gradient of both positional rows of cell n): parallel
+        // over cells.
 #pragma omp parallel for schedule(static)
-        for (int64_t k = 0; k < d; ++k)
-          for (size_t p = 0; p < pairs.size(); ++p) {
-            const auto& pr = pairs[p];
-            float bsum = 0.0f;
-            for (int64_t n = 0; n < N; ++n) {
-              const float v = pg[(static_cast<int64_t>(p) * N + n) * d + k];
-              ds.data()[(int64_t{pr.sample} * N + n) * d + k] += v;
-              dx.data()[(n / Y) * d + k] += v;
-              dy.data()[(n % Y) * d + k] += v;
-              bsum += v;
+        for (int64_t n = 0; n < N; ++n) {
+          float* t = total.data() + n * d;
+          for (int64_t p = 0; p < P; ++p) {
+            const float* row = pg + (p * N + n) * d;
+            float* srow = ds.data() + (int64_t{pairs[static_cast<size_t>(p)].sample} * N + n) * d;
+            for (int64_t k = 0; k < d; ++k) {
+              srow[k] += row[k];
+              t[k] += row[k];
             }
-            db.data()[(int64_t{pr.sample} * kNumOrientations + pr.orientation) * d + k] += bsum;
+          }
+        }
+        // The block embedding of a pair gets the sum over its cells: parallel over pairs, then
+        // added into its (sample, orientation) row in pair order.
+#pragma omp parallel for schedule(static)
+        for (int64_t p = 0; p < P; ++p) {
+          float* acc = per_pair.data() + p * d;
+          for (int64_t n = 0; n < N; ++n) {
+            const float* row = pg + (p * N + n) * d;
+            for (int64_t k = 0; k < d; ++k) acc[k] += row[k];
+          }
+        }
+        for (int64_t p = 0; p < P; ++p) {
+          const auto& pr = pairs[static_cast<size_t>(p)];
+          float* brow = db.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
+          for (int64_t k = 0; k < d; ++k) brow[k] += per_pair.data()[p * d + k];
+        }
+        for (int64_t n = 0; n < N; ++n)
+          for (int64_t k = 0; k < d; ++k) {
+            dx.data()[(n / Y) * d + k] += total.data()[n * d + k];
+            dy.data()[(n % Y) * d + k] += total.data()[n * d + k];
           }
         return std::vector<Tensor>{ds, db, dx, dy};
       },
