@@ -36,6 +36,18 @@ void BM_EigenGemm_Forward(benchmark::State& state) {
   set_gflops(state, 2.0 * M * N * K);
 }
 
+// Plain Eigen: a square n x n x n GEMM, the machine's GEMM rate on a shape that suits it (the
+// yardstick for "what fraction of this machine's GEMM rate does an update reach").
+void BM_EigenGemm_Square(benchmark::State& state) {
+  const int64_t n = state.range(0);
+  RowMatrix a = RowMatrix::Random(n, n), b = RowMatrix::Random(n, n), c(n, n);
+  for (auto _ : state) {
+    c.noalias() = a * b;
+    benchmark::DoNotOptimize(c.data());
+  }
+  set_gflops(state, 2.0 * n * n * n);
+}
+
 // Plain Eigen: the three GEMMs of a linear layer's forward and backward.
 void BM_EigenGemm_ForwardBackward(benchmark::State& state) {
   const int64_t M = kTokens, K = state.range(0), N = state.range(1);
@@ -130,6 +142,7 @@ void BM_GELU_ForwardBackward(benchmark::State& state) {
 
 }  // namespace
 
+BENCHMARK(BM_EigenGemm_Square)->Arg(1024)->Arg(2048)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_EigenGemm_Forward)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Linear_Forward)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_EigenGemm_ForwardBackward)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -4,10 +4,12 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <cstring>
 #include <csignal>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <sstream>
 #include <thread>
 
@@ -251,3 +253,46 @@ TEST(Training, RefusesACheckpointFromOtherSettings) {
 }
 
 }  // namespace
+
+namespace {
+
+int run_quietly(const std::string& command, std::string* output = nullptr) {
+  const std::string out_file = ::testing::TempDir() + "/grevit_train_cli_output.txt";
+  const int status = std::system((command + " > " + out_file + " 2>&1").c_str());
+  if (output) {
+    std::ifstream in(out_file);
+    *output = std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  }
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+}  // namespace
+
+TEST(Training, TheCliTrainsThePapersTacByDefaultAndTheDeviationsAreFlags) {
+  const std::string exe = std::string(GREVIT_BINARY_DIR) + "/examples/grevit";
+  if (!fs::exists(exe)) GTEST_SKIP() << "grevit CLI not built";
+  const std::string small = " train --bin 6,6,6 --steps 64 --envs 4 --warmup 32 --log-every 32 --checkpoint-every 64"
+                            " --validate-every 64 --validation-sequences 2 --features 8 --heads 2 --layers 1 --mlp 8"
+                            " --actor-features 4 --threads 1 --out ";
+  const std::string paper = fresh_dir("cli-defaults"), deviations = fresh_dir("cli-flags");
+  ASSERT_EQ(run_quietly(exe + small + paper), 0);
+  ASSERT_EQ(run_quietly(exe + small + deviations + " --twin-critics --no-entropy-in-target --extraction 0"), 0);
+  const auto m = nn::load_safetensors(paper + "/checkpoint.safetensors").metadata;
+  EXPECT_EQ(m.at("entropy_in_target"), "1");                 // V(s') of eq. (4)
+  EXPECT_EQ(m.at("twin_critics"), "0");                      // one critic and its target
+  EXPECT_EQ(std::stod(m.at("augment.extraction_probability")), 0.5);
+  EXPECT_EQ(m.at("critic.sigmoid_output"), "1");             // Q in (0, 1)
+  EXPECT_EQ(m.at("actor.sigmoid_output"), "0");              // logits
+  EXPECT_EQ(m.at("critic.height_scale"), "6");               // heights in units of the training Z
+  EXPECT_EQ(m.at("actor.height_scale"), "6");
+  const auto d = nn::load_safetensors(deviations + "/checkpoint.safetensors").metadata;
+  EXPECT_EQ(d.at("entropy_in_target"), "0");
+  EXPECT_EQ(d.at("twin_critics"), "1");
+  EXPECT_EQ(std::stod(d.at("augment.extraction_probability")), 0.0);
+  // The model file carries the height scale, so eval reads heights as training did.
+  EXPECT_EQ(nn::load_safetensors(paper + "/model.safetensors").metadata.at("critic.height_scale"), "6");
+  // Twin critics do not apply to rollout targets: refused by name, as a usage error.
+  std::string out;
+  EXPECT_EQ(run_quietly(exe + small + fresh_dir("cli-twin-rollout") + " --targets rollout --twin-critics", &out), 2);
+  EXPECT_NE(out.find("--twin-critics"), std::string::npos) << out;
+}
