@@ -212,6 +212,22 @@ Variable linear(const Variable& x, const Variable& weight, const Variable& bias)
                      "linear");
 }
 
+Variable linear_residual(const Variable& x, const Variable& weight, const Variable& bias, const Variable& residual) {
+  Tensor vx = x.value(), vw = weight.value();
+  const bool has_bias = bias.defined();
+  const bool gx = x.requires_grad();
+  std::vector<Variable> inputs{x, weight, residual};
+  if (has_bias) inputs.push_back(bias);
+  return make_result(T::linear(vx, vw, has_bias ? bias.value() : Tensor(), residual.value()), std::move(inputs),
+                     [vx, vw, has_bias, gx](const Tensor& g) {
+                       T::LinearGrads lg = T::linear_backward(vx, vw, g, gx, has_bias);
+                       std::vector<Tensor> out{lg.dx, lg.dweight, g};
+                       if (has_bias) out.push_back(lg.dbias);
+                       return out;
+                     },
+                     "linear_residual");
+}
+
 Variable layer_norm(const Variable& x, const Variable& gamma, const Variable& beta, float eps) {
   Tensor vx = x.value(), vg = gamma.value();
   T::LayerNormResult r = T::layer_norm(vx, vg, beta.value(), eps);

@@ -44,6 +44,9 @@ Variable log_softmax(const Variable& a, const Tensor& mask = Tensor());
 // Products and layers.
 Variable matmul(const Variable& a, const Variable& b, bool trans_a = false, bool trans_b = false);
 Variable linear(const Variable& x, const Variable& weight, const Variable& bias);  // bias may be undefined
+// residual + x W^T + b in one op (a pre-LN block's residual connection); the residual's gradient
+// is the output's.
+Variable linear_residual(const Variable& x, const Variable& weight, const Variable& bias, const Variable& residual);
 Variable layer_norm(const Variable& x, const Variable& gamma, const Variable& beta, float eps = 1e-5f);
 
 // Layout and indexing.

@@ -20,6 +20,10 @@ Linear::Linear(int64_t in_features, int64_t out_features, Rng& rng, bool bias) {
 
 Variable Linear::forward(const Variable& x) const { return ag::linear(x, weight_, bias_); }
 
+Variable Linear::forward_residual(const Variable& x, const Variable& residual) const {
+  return ag::linear_residual(x, weight_, bias_, residual);
+}
+
 LayerNorm::LayerNorm(int64_t features, float eps) : eps_(eps) {
   gamma_ = register_parameter("weight", Tensor::ones({features}));
   beta_ = register_parameter("bias", Tensor::zeros({features}));
@@ -52,6 +56,12 @@ Variable MLP::forward(const Variable& x) const {
     if (i + 1 < layers_.size()) h = activate(h, activation_);
   }
   return h;
+}
+
+Variable MLP::forward_residual(const Variable& x, const Variable& residual) const {
+  Variable h = x;
+  for (size_t i = 0; i + 1 < layers_.size(); ++i) h = activate(layers_[i]->forward(h), activation_);
+  return layers_.empty() ? ag::add(x, residual) : layers_.back()->forward_residual(h, residual);
 }
 
 PositionalTable::PositionalTable(int64_t positions, int64_t features, Rng& rng, float stddev) {

@@ -13,6 +13,8 @@ class Linear : public Module {
  public:
   Linear(int64_t in_features, int64_t out_features, Rng& rng, bool bias = true);
   Variable forward(const Variable& x) const;
+  // residual + forward(x), fused (autograd::linear_residual).
+  Variable forward_residual(const Variable& x, const Variable& residual) const;
   const Variable& weight() const { return weight_; }
   const Variable& bias() const { return bias_; }
 
@@ -39,6 +41,8 @@ class MLP : public Module {
  public:
   MLP(const std::vector<int64_t>& sizes, Activation activation, Rng& rng);
   Variable forward(const Variable& x) const;
+  // residual + forward(x), the residual added by the last layer (Linear::forward_residual).
+  Variable forward_residual(const Variable& x, const Variable& residual) const;
 
  private:
   std::vector<std::shared_ptr<Linear>> layers_;

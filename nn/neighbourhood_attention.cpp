@@ -60,11 +60,17 @@ NeighbourhoodAttention::NeighbourhoodAttention(int64_t features, int64_t heads, 
 }
 
 Variable NeighbourhoodAttention::forward(const Variable& x, int grid_x, int grid_y) const {
+  return forward_residual(x, grid_x, grid_y, Variable());
+}
+
+Variable NeighbourhoodAttention::forward_residual(const Variable& x, int grid_x, int grid_y,
+                                                  const Variable& residual) const {
   if (x.value().ndim() != 3 || x.dim(2) != features_ || x.dim(1) != int64_t{grid_x} * grid_y)
     throw tensor::ShapeError("NeighbourhoodAttention: input " + tensor::shape_string(x.shape()) + " must be [B, " +
                              std::to_string(grid_x * grid_y) + ", " + std::to_string(features_) + "]");
   auto grid = grid_neighbourhood(grid_x, grid_y, radius_);
-  return out_->forward(neighbourhood_attention(qkv_->forward(x), *grid, static_cast<int>(heads_)));
+  const Variable core = neighbourhood_attention(qkv_->forward(x), *grid, static_cast<int>(heads_));
+  return residual.defined() ? out_->forward_residual(core, residual) : out_->forward(core);
 }
 
 GridTransformerBlock::GridTransformerBlock(int64_t features, int64_t heads, int64_t mlp_hidden, int radius, Rng& rng) {
@@ -76,8 +82,9 @@ GridTransformerBlock::GridTransformerBlock(int64_t features, int64_t heads, int6
 }
 
 Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y) const {
-  Variable h = ag::add(x, attention_->forward(norm1_->forward(x), grid_x, grid_y));
-  return ag::add(h, mlp_->forward(norm2_->forward(h)));
+  // The residual adds ride on the output projections (no pass of their own).
+  Variable h = attention_->forward_residual(norm1_->forward(x), grid_x, grid_y, x);
+  return mlp_->forward_residual(norm2_->forward(h), h);
 }
 
 }  // namespace grevit::nn

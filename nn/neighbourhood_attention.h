@@ -25,6 +25,8 @@ class NeighbourhoodAttention : public Module {
   NeighbourhoodAttention(int64_t features, int64_t heads, int radius, Rng& rng);
   // x: [B, X*Y, features] -> [B, X*Y, features]
   Variable forward(const Variable& x, int grid_x, int grid_y) const;
+  // residual + forward(x), the residual added by the output projection.
+  Variable forward_residual(const Variable& x, int grid_x, int grid_y, const Variable& residual) const;
   int radius() const { return radius_; }
 
  private:

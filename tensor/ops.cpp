@@ -567,11 +567,18 @@ void check_linear(const Tensor& x, const Tensor& w, const Tensor& b, const char*
 
 }  // namespace
 
-Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
+Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const Tensor& residual) {
   check_linear(x, weight, bias, "linear");
   const int64_t K = weight.dim(1), N = weight.dim(0), M = x.numel() / std::max<int64_t>(K, 1);
   Shape out_shape = x.shape();
   out_shape.back() = N;
+  if (residual.defined()) {
+    check_cpu(residual, "linear");
+    if (residual.shape() != out_shape)
+      throw ShapeError("linear: residual " + shape_string(residual.shape()) + " must have the output's shape " +
+                       shape_string(out_shape));
+  }
+  const float* pr = residual.defined() ? residual.data() : nullptr;
   Tensor out = Tensor::empty(out_shape);
   const int64_t row_block = linear_row_block(M, K, N), blocks = (M + row_block - 1) / row_block;
   const float* px = x.data();
@@ -583,8 +590,13 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias) {
   for (int64_t blk = 0; blk < blocks; ++blk) {
     const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
     MutMapMatrix Y(py + r0 * N, rows, N);
-    // Starting from the bias and accumulating replaces both the GEMM's zero fill and a bias pass.
-    if (pb) {
+    // Starting from the bias (and the residual) and accumulating replaces both the GEMM's zero
+    // fill and a bias pass (and the residual add).
+    if (pr) {
+      Y = ConstMapMatrix(pr + r0 * N, rows, N);
+      if (pb) Y.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(pb, N);
+      Y.noalias() += ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
+    } else if (pb) {
       Y.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(pb, N);
       Y.noalias() += ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
     } else {

@@ -68,8 +68,10 @@ Tensor log_softmax_backward(const Tensor& y, const Tensor& dy);
 Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a = false, bool trans_b = false);
 
 // Fused y = x W^T + b over the last dimension of x ([..., in]); W is [out, in], b is [out]
-// or undefined. Rows are processed in cache-sized blocks with the bias added while hot.
-Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias);
+// or undefined. Rows are processed in cache-sized blocks with the bias added while hot. With a
+// residual r (the output's shape, or undefined) y = r + x W^T + b: the block starts from r + b
+// and the GEMM accumulates onto it, so a transformer's residual add costs no pass of its own.
+Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const Tensor& residual = Tensor());
 struct LinearGrads {
   Tensor dx, dweight, dbias;
 };

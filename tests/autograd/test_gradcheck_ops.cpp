@@ -197,6 +197,11 @@ TEST(GradCheck, LinearWithAndWithoutBias) {
   // A 3-D input.
   EXPECT_GRADCHECK([](const Vars& v) { return ag::linear(v[0], v[1], v[2]); },
                    std::vector<Tensor>{randn({2, 3, 4}, 63), in[1], in[2]});
+  // With a residual added, with and without bias.
+  EXPECT_GRADCHECK([](const Vars& v) { return ag::linear_residual(v[0], v[1], v[2], v[3]); },
+                   std::vector<Tensor>{randn({2, 3, 4}, 64), in[1], in[2], randn({2, 3, 2}, 65)});
+  EXPECT_GRADCHECK([](const Vars& v) { return ag::linear_residual(v[0], v[1], Variable(), v[2]); },
+                   std::vector<Tensor>{in[0], in[1], randn({3, 2}, 66)});
 }
 
 TEST(GradCheck, LinearWithAConstantInputStillGivesWeightGradients) {

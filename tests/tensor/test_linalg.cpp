@@ -152,6 +152,21 @@ TEST(Linear, MatchesNaiveWithAndWithoutBias) {
     for (int j = 0; j < 6; ++j) EXPECT_NEAR(y.data()[i * 6 + j], Y(i, j), 1e-5f);
 }
 
+TEST(Linear, AResidualIsAddedToTheOutput) {
+  Rng rng(17);
+  const Tensor w = T::randn({6, 5}, rng), b = T::randn({6}, rng);
+  for (const Shape& xs : {Shape{3, 5}, Shape{2, 4, 5}, Shape{700, 5}}) {
+    const Tensor x = T::randn(xs, rng);
+    Shape ys = xs;
+    ys.back() = 6;
+    const Tensor r = T::randn(ys, rng);
+    expect_close(T::linear(x, w, b, r), T::add(naive_linear(x, w, b), r), 1e-5f, "bias " + T::shape_string(xs));
+    expect_close(T::linear(x, w, Tensor(), r), T::add(naive_linear(x, w, Tensor()), r), 1e-5f,
+                 "no bias " + T::shape_string(xs));
+  }
+  EXPECT_THROW(T::linear(Tensor::zeros({2, 5}), w, b, Tensor::zeros({2, 5})), ShapeError);  // not the output's shape
+}
+
 TEST(Linear, ShapeErrors) {
   EXPECT_THROW(T::linear(Tensor::zeros({2, 4}), Tensor::zeros({3, 5}), Tensor()), ShapeError);
   EXPECT_THROW(T::linear(Tensor::zeros({2, 5}), Tensor::zeros({3, 5}), Tensor::zeros({4})), ShapeError);
