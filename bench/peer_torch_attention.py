@@ -32,30 +32,18 @@ peer is fair. The machine's load average is printed before and after, so readers
 the numbers were taken on an idle machine.
 """
 import argparse
-import json
 import math
 import os
 import statistics
-import subprocess
 import sys
 import time
 
-OPENBLAS_DIR = "/usr/lib/x86_64-linux-gnu/openblas-openmp"
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from peer_common import OPENBLAS_DIR, benchmark_medians, ensure_openblas, load_note  # noqa: E402
+
 BATCH, GRID, RADIUS, HEADS = 384, 10, 1, 4
 DIMS = (64, 128)
 
-
-def ensure_openblas():
-    """Re-exec with OpenBLAS first on the library path (only if that directory exists)."""
-    if not os.path.isdir(OPENBLAS_DIR):
-        print(f"note: {OPENBLAS_DIR} not found; PyTorch runs with its default BLAS", file=sys.stderr)
-        return
-    current = os.environ.get("LD_LIBRARY_PATH", "")
-    if OPENBLAS_DIR in current.split(":"):
-        return
-    env = dict(os.environ)
-    env["LD_LIBRARY_PATH"] = OPENBLAS_DIR + (":" + current if current else "")
-    os.execve(sys.executable, [sys.executable] + sys.argv, env)
 
 
 def parse_args():
@@ -75,13 +63,6 @@ def parse_args():
         p.error(f"unknown --cases {sorted(unknown)}; expected core, module, block")
     return args
 
-
-def load_note(when):
-    one, five, fifteen = os.getloadavg()
-    cpus = os.cpu_count() or 1
-    state = "idle" if one < 0.5 else ("busy" if one > 0.5 * cpus else "lightly loaded")
-    return (f"load average {when}: {one:.2f} {five:.2f} {fifteen:.2f} on {cpus} CPUs "
-            f"({state} by the 1-minute figure)")
 
 
 def grid_mask(torch, grid, radius):
@@ -184,34 +165,10 @@ def time_torch(args):
 
 def time_cpp(args):
     """Runs the Google Benchmark binary once; returns {name without /real_time: ms}."""
-    if not os.path.isfile(args.bench):
-        print(f"note: C++ benchmark {args.bench} not found (build it, or pass --bench)", file=sys.stderr)
-        return {}
-    env = dict(os.environ)
-    env["OMP_NUM_THREADS"] = str(args.threads)
     groups = "|".join(c.capitalize() for c in args.cases)
-    cmd = [args.bench, "--benchmark_format=json",
-           f"--benchmark_filter=^BM_({groups})_",
-           f"--benchmark_repetitions={max(1, min(args.repeats, 5))}",
-           "--benchmark_report_aggregates_only=true"]
-    print("running: OMP_NUM_THREADS=%d %s" % (args.threads, " ".join(cmd)), file=sys.stderr)
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        print(f"note: {args.bench} exited with {proc.returncode}: {proc.stderr[-500:]}", file=sys.stderr)
-    try:
-        data = json.loads(proc.stdout)
-    except json.JSONDecodeError:
-        print("note: could not parse the benchmark JSON output", file=sys.stderr)
-        return {}
-    scale = {"ns": 1e-6, "us": 1e-3, "ms": 1.0, "s": 1e3}
-    out = {}
-    for b in data.get("benchmarks", []):
-        # with repetitions, keep the median aggregate; without, the single run
-        if b.get("run_type") == "aggregate" and b.get("aggregate_name") != "median":
-            continue
-        name = b.get("run_name", b["name"]).replace("/real_time", "")
-        out[name] = b["real_time"] * scale.get(b.get("time_unit", "ns"), 1e-6)
-    return out
+    return benchmark_medians(args.bench, args.threads,
+                             [f"--benchmark_filter=^BM_({groups})_",
+                              f"--benchmark_repetitions={max(1, min(args.repeats, 5))}"]) or {}
 
 
 def main():

@@ -63,8 +63,9 @@ import subprocess
 import sys
 import time
 
-OPENBLAS_DIR = "/usr/lib/x86_64-linux-gnu/openblas-openmp"
-OPENBLAS_UNSET = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from peer_common import OPENBLAS_DIR, benchmark_medians, cpu_model, ensure_openblas, load_note  # noqa: E402
+
 NUM_ORIENTATIONS = 6          # kNumOrientations: the action layout is [6, X*Y] per state
 LAYER_NORM_EPS = 1e-5         # nn::LayerNorm's default
 LOG_FORM_THRESHOLD = 1e-4     # rl::kLogFormThreshold
@@ -78,19 +79,6 @@ AGENT_KEYS = {"num_orientations", "tsallis_q", "alpha", "gamma", "tau", "critic_
 REAL_INPUTS = {"input.reward"}
 DUMP_KEYS = {"format", "batch", "perturbed", "overrides", "adam.beta1", "adam.beta2", "adam.eps"}
 
-
-def ensure_openblas():
-    """Re-exec with OpenBLAS first on the library path (only if that directory exists)."""
-    if not os.path.isdir(OPENBLAS_DIR):
-        print(f"note: {OPENBLAS_DIR} not found; PyTorch runs with its default BLAS", file=sys.stderr)
-        return
-    current = os.environ.get("LD_LIBRARY_PATH", "")
-    if OPENBLAS_DIR in current.split(":") and not any(k in os.environ for k in OPENBLAS_UNSET):
-        return
-    env = {k: v for k, v in os.environ.items() if k not in OPENBLAS_UNSET}
-    if OPENBLAS_DIR not in current.split(":"):
-        env["LD_LIBRARY_PATH"] = OPENBLAS_DIR + (":" + current if current else "")
-    os.execve(sys.executable, [sys.executable] + sys.argv, env)
 
 
 def parse_args():
@@ -116,23 +104,6 @@ def parse_args():
     return args
 
 
-def load_note(when):
-    one, five, fifteen = os.getloadavg()
-    cpus = os.cpu_count() or 1
-    state = "idle" if one < 0.5 else ("busy" if one > 0.5 * cpus else "lightly loaded")
-    return (f"load average {when}: {one:.2f} {five:.2f} {fifteen:.2f} on {cpus} CPUs "
-            f"({state} by the 1-minute figure)")
-
-
-def cpu_model():
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-    except OSError:
-        return "unknown (no lscpu)"
-    for line in out.splitlines():
-        if line.startswith("Model name:"):
-            return line.split(":", 1)[1].strip()
-    return "unknown"
 
 
 # ------------------------------------------------------------------------------------- the dump
@@ -630,30 +601,14 @@ def time_torch(torch, cfg, tensors, inp, args):
 
 def time_cpp(args):
     """BM_AgentUpdate/32 real_time in ms (median of 3 repetitions), or None."""
-    if not os.path.isfile(args.bench):
-        print(f"note: C++ benchmark {args.bench} not found (build it, or pass --bench)", file=sys.stderr)
+    times = benchmark_medians(args.bench, args.threads,
+                              ["--benchmark_filter=BM_AgentUpdate/32/", f"--benchmark_min_time={args.min_time:g}",
+                               "--benchmark_repetitions=3"])
+    if not times:
+        if times is not None:
+            print("note: no BM_AgentUpdate/32 entry in the benchmark output", file=sys.stderr)
         return None
-    env = dict(os.environ)
-    env["OMP_NUM_THREADS"] = str(args.threads)
-    cmd = [args.bench, "--benchmark_filter=BM_AgentUpdate/32/", "--benchmark_format=json",
-           f"--benchmark_min_time={args.min_time:g}", "--benchmark_repetitions=3",
-           "--benchmark_report_aggregates_only=true"]
-    print("running: OMP_NUM_THREADS=%d %s" % (args.threads, " ".join(cmd)), file=sys.stderr)
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        print(f"note: {args.bench} exited with {proc.returncode}: {proc.stderr[-500:]}", file=sys.stderr)
-    try:
-        data = json.loads(proc.stdout)
-    except json.JSONDecodeError:
-        print("note: could not parse the benchmark JSON output", file=sys.stderr)
-        return None
-    scale = {"ns": 1e-6, "us": 1e-3, "ms": 1.0, "s": 1e3}
-    for b in data.get("benchmarks", []):
-        if b.get("run_type") == "aggregate" and b.get("aggregate_name") != "median":
-            continue
-        return b["real_time"] * scale.get(b.get("time_unit", "ns"), 1e-6)
-    print("note: no BM_AgentUpdate/32 entry in the benchmark output", file=sys.stderr)
-    return None
+    return next(iter(times.values()))
 
 
 def describe(cfg, meta, inp):
