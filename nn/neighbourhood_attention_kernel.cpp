@@ -998,6 +998,10 @@ GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius) {
     throw std::invalid_argument("make_grid_neighbourhood: grid " + std::to_string(X) + " x " +
                                 std::to_string(Y) + ", radius " + std::to_string(radius) +
                                 ": expected X >= 1, Y >= 1, radius >= 0");
+  // A radius past the grid's longer side adds no neighbours: every cell is already within reach.
+  // Clamping first keeps the table's size arithmetic in range for any radius (a model file's
+  // radius 2124266926 once overflowed it into a heap write past the table).
+  radius = std::min(radius, std::max(X, Y) - 1);
   const int64_t side = 2 * static_cast<int64_t>(radius) + 1;
   const int64_t table = side * side * static_cast<int64_t>(X) * Y;
   if (side * side > std::numeric_limits<int32_t>::max() || table > (int64_t{1} << 31))

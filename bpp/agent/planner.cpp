@@ -181,7 +181,9 @@ int MctsPlanner::choose(const State& state, const Block& block, const uint8_t* m
         const Node& ch = nodes_[static_cast<size_t>(c)];
         if (ch.complete) continue;
         const double u = ch.value + config_.exploration * std::sqrt(log_n / (ch.visits + 1.0));
-        if (u > best_u) best_u = u, best = c;
+        // The first incomplete child stands until one scores higher: a critic that gives NaN
+        // (a diverged model) makes every comparison false, and no child may then be chosen.
+        if (best < 0 || u > best_u) best_u = u, best = c;
       }
       cur = best;  // not -1: an incomplete node has an incomplete child
       path.push_back(cur);

@@ -147,6 +147,30 @@ TEST(Planner, EpisodesAreFeasibleDeterministicAndUseTheBudget) {
   EXPECT_EQ(a.last_stats().nodes, 1 + 5 * 4);
 }
 
+TEST(Planner, ACriticGivingNaNOrInfinityDoesNotBreakTheSearch) {
+  // A diverged training run writes such a model. The search used to select child -1 when every
+  // value compared false (NaN) and read outside its node vector.
+  const Bin bin{6, 6, 6};
+  for (const float bad : {std::numeric_limits<float>::quiet_NaN(), std::numeric_limits<float>::infinity(),
+                          -std::numeric_limits<float>::infinity()}) {
+    tensor::Rng rng(3);
+    NetworkConfig c{.features = 8, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 16, .patch_side = 3,
+                    .max_side = 6};
+    c.sigmoid_output = false;  // a sigmoid would squash an infinite head to 0 or 1
+    auto net = std::make_shared<GREViTNetwork>(c, rng);
+    for (auto& [name, p] : net->named_parameters())
+      if (name == "head.bias") p.value().data()[0] = bad;
+    PlannerConfig pc;
+    pc.lookahead = 3;
+    pc.expansions = 6;
+    pc.top_actions = 3;
+    MctsPlanner planner(net, pc);
+    const auto seq = generate_sequence(Dataset::Random, bin, 5);
+    const EpisodeResult r = run_episode(planner, bin, seq);  // throws on an infeasible action
+    EXPECT_GT(r.placements.size(), 0u) << bad;
+  }
+}
+
 TEST(Planner, BadSettingsAreRefusedByName) {
   const auto critic = random_critic(1);
   auto refused = [&](PlannerConfig c, const std::string& word) {

@@ -98,6 +98,17 @@ TEST(GridNeighbourhood, RejectsBadArguments) {
   EXPECT_THROW(make_grid_neighbourhood(3, 3, -1), std::invalid_argument);
 }
 
+TEST(GridNeighbourhood, AHugeRadiusIsTheWholeGrid) {
+  // A model file's radius, unchecked: 2124266926 on a 3 x 31 grid once overflowed the table size
+  // and wrote past it. Any radius past the longer side is full attention over the grid.
+  const GridNeighbourhood huge = make_grid_neighbourhood(3, 31, 2124266926);
+  const GridNeighbourhood full = make_grid_neighbourhood(3, 31, 30);
+  EXPECT_EQ(huge.max_keys, full.max_keys);
+  EXPECT_EQ(huge.keys, full.keys);
+  EXPECT_EQ(huge.reverse_slot, full.reverse_slot);
+  for (int n = 0; n < 3 * 31; ++n) EXPECT_EQ(huge.counts[static_cast<size_t>(n)], 3 * 31);
+}
+
 // ------------------------------------------------------------------ problem buffers
 
 struct Case {
