@@ -167,6 +167,28 @@ TEST(Linear, AResidualIsAddedToTheOutput) {
   EXPECT_THROW(T::linear(Tensor::zeros({2, 5}), w, b, Tensor::zeros({2, 5})), ShapeError);  // not the output's shape
 }
 
+TEST(Linear, ResultsAreTheSameOnAnyThreadCount) {
+  // The row blocks are shared out by the thread count; a row's arithmetic must not depend on
+  // them (nor the chunked weight-gradient reduction on the threads), bit for bit.
+  Rng rng(23);
+  const int saved = omp_get_max_threads();
+  for (const int64_t M : {777, 3200}) {
+    const Tensor x = T::randn({M, 64}, rng), w = T::randn({192, 64}, rng), b = T::randn({192}, rng),
+                 r = T::randn({M, 192}, rng), g = T::randn({M, 192}, rng);
+    omp_set_num_threads(1);
+    const Tensor y1 = T::linear(x, w, b, r);
+    const T::LinearGrads g1 = T::linear_backward(x, w, g, true, true);
+    omp_set_num_threads(3);
+    const Tensor y3 = T::linear(x, w, b, r);
+    const T::LinearGrads g3 = T::linear_backward(x, w, g, true, true);
+    EXPECT_EQ(y1.to_vector(), y3.to_vector()) << M;
+    EXPECT_EQ(g1.dx.to_vector(), g3.dx.to_vector()) << M;
+    EXPECT_EQ(g1.dweight.to_vector(), g3.dweight.to_vector()) << M;
+    EXPECT_EQ(g1.dbias.to_vector(), g3.dbias.to_vector()) << M;
+  }
+  omp_set_num_threads(saved);
+}
+
 TEST(Linear, ShapeErrors) {
   EXPECT_THROW(T::linear(Tensor::zeros({2, 4}), Tensor::zeros({3, 5}), Tensor()), ShapeError);
   EXPECT_THROW(T::linear(Tensor::zeros({2, 5}), Tensor::zeros({3, 5}), Tensor::zeros({4})), ShapeError);
