@@ -274,7 +274,7 @@ class Trainer {
   void learn() {
     const double progress = std::min(1.0, static_cast<double>(step_) / static_cast<double>(o_.steps));
     agent_.set_learning_rate_fraction(static_cast<float>(1.0 - (1.0 - o_.lr_final_fraction) * progress));
-    if (step_ < o_.warmup_steps || targets_->stored() < o_.batch) return;
+    if (step_ < o_.warmup_steps || step_ < learn_after_step_ || targets_->stored() < o_.batch) return;
     update_credit_ += o_.updates_per_step * o_.envs;
     while (update_credit_ >= 1.0) {
       update_credit_ -= 1.0;
@@ -391,6 +391,7 @@ class Trainer {
     meta["next_validation"] = std::to_string(next_validation_);
     meta["next_checkpoint"] = std::to_string(next_checkpoint_ > step_ ? next_checkpoint_ : step_ + o_.checkpoint_every);
     meta["replay_file"] = replay_name;
+    if (learn_after_step_ > 0) meta["learn_after_step"] = std::to_string(learn_after_step_);
     const auto st = rng_.state();
     meta["rng"] = hex(st.s[0]) + hex(st.s[1]) + hex(st.s[2]) + hex(st.s[3]);
     std::string ratios;
@@ -444,7 +445,16 @@ class Trainer {
     next_log_ = std::stoll(get("next_log"));
     next_validation_ = std::stoll(get("next_validation"));
     next_checkpoint_ = std::stoll(get("next_checkpoint"));
-    targets_->load_buffer((fs::path(o_.out_dir) / get("replay_file")).string());
+    // Absent in checkpoints written before a refill could happen.
+    learn_after_step_ = f.metadata.count("learn_after_step") ? std::stoll(f.metadata.at("learn_after_step")) : 0;
+    const fs::path buffer = fs::path(o_.out_dir) / get("replay_file");
+    if (o_.refill_missing_replay && !fs::exists(buffer)) {
+      learn_after_step_ = step_ + o_.warmup_steps;
+      progress_ << "the checkpoint's replay file " << buffer.string() << " is missing: the replay starts empty and "
+                << "the current policy refills it for " << o_.warmup_steps << " steps before the updates go on\n";
+    } else {
+      targets_->load_buffer(buffer.string());
+    }
     const std::string& r = get("rng");
     if (r.size() != 64) throw std::runtime_error(path + ": malformed rng state");
     tensor::Rng::State st;
@@ -504,6 +514,7 @@ class Trainer {
   std::vector<std::vector<Block>> validation_;
   std::deque<double> recent_ratios_;
   int64_t step_ = 0, start_step_ = 0, episodes_ = 0, updates_ = 0;
+  int64_t learn_after_step_ = 0;  // no updates before this step (a refilled replay, refill_missing_replay)
   double update_credit_ = 0.0, elapsed_s_ = 0.0;
   double best_validation_ = -1.0, last_validation_ = std::numeric_limits<double>::quiet_NaN();
   double last_validation_q0_ = std::numeric_limits<double>::quiet_NaN();

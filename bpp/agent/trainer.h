@@ -34,6 +34,11 @@ struct TrainOptions {
   std::string out_dir;
   uint64_t seed = 1;
   bool resume = false;
+  // With resume: a checkpoint whose replay file is gone (copied without it, e.g. into the
+  // repository, which cannot hold ~100 MB a checkpoint) resumes with an empty replay, refilled by
+  // the current policy for warmup_steps steps before the updates go on. Not bit-identical to an
+  // uninterrupted run; without this flag a missing replay file is an error.
+  bool refill_missing_replay = false;
   int envs = 16;                  // environments stepped in lock-step (one batched actor pass)
   int batch = 32;
   double updates_per_step = 0.25; // gradient updates per environment step

@@ -44,6 +44,9 @@ int cmd_train(const std::vector<std::string>& args) {
           {"out", "DIR", "output folder", true, ""},
           {"seed", "S", "random seed (sequences, exploration, initial weights)", false, "1"},
           {"resume", "", "continue from DIR/checkpoint.safetensors (same settings required)", false, ""},
+          {"refill-replay", "",
+           "with --resume: if the checkpoint's replay file is gone, start with an empty replay and let the\n"
+           "current policy refill it for --warmup steps before updating (not bit-identical)", false, ""},
           {"threads", "N", "OpenMP threads", false, "2"},
           {"orientations", "6|2", "allowed orientations", false, "6"},
           {"envs", "N", "environments stepped together", false, std::to_string(d.envs)},
@@ -109,6 +112,8 @@ int cmd_train(const std::vector<std::string>& args) {
   o.out_dir = flags.get("out");
   o.seed = flags.get_u64("seed");
   o.resume = flags.has("resume");
+  o.refill_missing_replay = flags.has("refill-replay");
+  if (o.refill_missing_replay && !o.resume) throw UsageError("grevit train: --refill-replay applies only with --resume");
   const long orient = flags.get_int("orientations", 2, 6);
   if (orient != 2 && orient != 6) throw UsageError("grevit train: --orientations: expected 6 or 2");
   o.envs = static_cast<int>(flags.get_int("envs", 1, 4096));

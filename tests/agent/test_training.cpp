@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <map>
 #include <sstream>
 #include <thread>
 
@@ -43,10 +44,11 @@ TrainOptions small_run(const std::string& dir) {
   o.validation_sequences = 8;
   o.checkpoint_every = 800;
   o.progress_seconds = 1000;
+  // As `grevit train` sets them: heights in units of the training Z, the actor's outputs logits.
   o.agent.critic = NetworkConfig{.features = 16, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 32,
-                                 .patch_side = 3, .max_side = 6};
+                                 .patch_side = 3, .max_side = 6, .height_scale = 6};
   o.agent.actor = NetworkConfig{.features = 8, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 16,
-                                .patch_side = 3, .max_side = 6};
+                                .patch_side = 3, .max_side = 6, .sigmoid_output = false, .height_scale = 6};
   o.agent.critic_lr = 1e-3f;
   o.agent.actor_lr = 1e-3f;
   return o;
@@ -213,6 +215,45 @@ TEST(Training, KilledProcessResumesToTheFullStepCount) {
   }
   EXPECT_EQ(previous, 3200);
   EXPECT_EQ(nn::load_safetensors(dir + "/checkpoint.safetensors").metadata.at("step"), "3200");
+}
+
+TEST(Training, ACheckpointWithoutItsReplayResumesOnlyWhenAskedAndRefillsFirst) {
+  TrainOptions o = small_run(fresh_dir("refill"));
+  o.steps = 800;
+  std::ostringstream quiet;
+  train(o, quiet);
+  const auto meta = nn::load_safetensors(o.out_dir + "/checkpoint.safetensors").metadata;
+  const int64_t updates_at_checkpoint = std::stoll(meta.at("updates"));
+  fs::remove(fs::path(o.out_dir) / meta.at("replay_file"));  // a checkpoint copied without its replay
+  TrainOptions more = o;
+  more.resume = true;
+  more.steps = 1600;
+  try {
+    train(more, quiet);
+    FAIL() << "expected the missing replay file to be an error";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(meta.at("replay_file")), std::string::npos) << e.what();
+  }
+  more.refill_missing_replay = true;
+  std::ostringstream progress;
+  train(more, progress);
+  EXPECT_NE(progress.str().find("refills it for 400 steps"), std::string::npos) << progress.str();
+  // No update during the 400 refill steps after step 800: the row of step 1200 counts only that
+  // step's own learning (8 environments x 0.25 = 2 updates), then 2 per step again.
+  const auto log = lines(o.out_dir + "/log.csv");
+  std::map<int64_t, int64_t> updates_at;
+  for (size_t i = 1; i < log.size(); ++i) {
+    std::istringstream row(log[i]);
+    std::string step, episodes, updates;
+    std::getline(row, step, ',');
+    std::getline(row, episodes, ',');
+    std::getline(row, updates, ',');
+    updates_at[std::stoll(step)] = std::stoll(updates);
+  }
+  ASSERT_TRUE(updates_at.count(1200) && updates_at.count(1600)) << log.size();
+  EXPECT_EQ(updates_at[1200], updates_at_checkpoint + 2);
+  EXPECT_EQ(updates_at[1600], updates_at[1200] + 100);
+  EXPECT_EQ(nn::load_safetensors(o.out_dir + "/checkpoint.safetensors").metadata.at("step"), "1600");
 }
 
 TEST(Training, RefusesAWarmupPolicyThatClosesTheBinEarly) {
