@@ -350,10 +350,9 @@ class Trainer {
     const int A = o_.bin.num_actions();
     double sum = 0;
     for (size_t i = 0; i < sp.size(); ++i) {
-      float best = -std::numeric_limits<float>::infinity();
-      for (int a = 0; a < A; ++a)
-        if (mp[i][a]) best = std::max(best, q.data()[i * static_cast<size_t>(A) + static_cast<size_t>(a)]);
-      sum += best;
+      const float* row = q.data() + i * static_cast<size_t>(A);
+      const std::vector<int> best = highest_q_actions(row, mp[i], A, 1);  // the greedy choice
+      sum += best.empty() ? -std::numeric_limits<double>::infinity() : row[best.front()];
     }
     return sum / static_cast<double>(sp.size());
   }
