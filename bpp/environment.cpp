@@ -62,8 +62,9 @@ bool orientation_offered(const Block& block, int o, int num_orientations) {
 }
 
 void validate_orientations(int num_orientations) {
-  if (num_orientations != 2 && num_orientations != 6) {
-    throw InputError("orientations = " + std::to_string(num_orientations) + ": expected 2 or 6");
+  if (num_orientations != 1 && num_orientations != 2 && num_orientations != 6) {
+    throw InputError("orientations = " + std::to_string(num_orientations) +
+                     ": expected 1 (as the block arrives), 2 (turned about z) or 6");
   }
 }
 

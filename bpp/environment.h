@@ -4,7 +4,7 @@
 // * Bin (X, Y, Z), every side 1..32 cells. State = heightmap h[x*Y + y], values 0..Z.
 // * Block (a, b, c). Orientation convention "paired": o0=(a,b,c) o1=(b,a,c) o2=(a,c,b) o3=(c,a,b)
 //   o4=(b,c,a) o5=(c,b,a), each triple = (w along x, l along y, h along z). Two-orientation mode
-//   uses o0, o1 only. A 90-degree turn of the bin maps o -> o ^ 1.
+//   uses o0, o1 only, one-orientation mode o0 only. A 90-degree turn of the bin maps o -> o ^ 1.
 // * Action index = o*X*Y + x*Y + y, (x, y) the min-corner cell of the footprint.
 // * A placement rests at z = max height over its footprint. It is feasible iff x+w <= X, y+l <= Y,
 //   z+h <= Z and, with s = (footprint cells at height z)/(w*l) and k = number of the 4 corner
@@ -58,11 +58,12 @@ struct Dims {
 // The extents of `block` in orientation o (0..5), paired convention.
 Dims oriented(const Block& block, int o);
 
-// True iff orientation o is offered for `block` with `num_orientations` (2 or 6) allowed: o is below
+// True iff orientation o is offered for `block` with `num_orientations` (1, 2 or 6) allowed: o is below
 // the count and no lower orientation gives the same (w, l, h) triple.
 bool orientation_offered(const Block& block, int o, int num_orientations);
 
-// Throws InputError unless num_orientations is 2 or 6.
+// Throws InputError unless num_orientations is 1 (the block as it arrives: o0), 2 (o0, o1: turned
+// about the vertical axis) or 6.
 void validate_orientations(int num_orientations);
 
 struct Action {

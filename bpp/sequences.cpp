@@ -59,18 +59,22 @@ std::vector<Block> generate_random(const Bin& bin, uint64_t seed) {
   return seq;
 }
 
-namespace {
+bool decomposable(int len, int lo, int hi) {
+  if (len < lo) return false;
+  for (int k = 1; k * lo <= len; ++k)
+    if (len <= k * hi) return true;
+  return false;
+}
 
-// A length splits into sides of 2..smax iff it is >= 2, and even when smax is 2.
-bool decomposable(int len, int smax) { return len >= 2 && (smax >= 3 || len % 2 == 0); }
-
-std::vector<CutPiece> cut_bin(const Bin& bin, int smax, Rng& rng) {
+std::vector<CutPiece> cut_bin(const Bin& bin, int lo, int hi, Rng& rng) {
+  if (lo < 1 || hi < lo) throw InputError("block sides " + std::to_string(lo) + ".." + std::to_string(hi) +
+                                          ": expected 1 <= lo <= hi");
   const int sides[3] = {bin.X, bin.Y, bin.Z};
   for (int a = 0; a < 3; ++a) {
-    if (!decomposable(sides[a], smax)) {
+    if (!decomposable(sides[a], lo, hi)) {
       throw InputError("bin " + to_string(bin) + ": a side of " + std::to_string(sides[a]) +
-                       " cannot be cut into pieces of 2.." + std::to_string(smax) +
-                       " (with a max side of 2 every bin side must be even)");
+                       " cannot be cut into pieces of " + std::to_string(lo) + ".." + std::to_string(hi) +
+                       (lo == 2 && hi == 2 ? " (with a max side of 2 every bin side must be even)" : ""));
     }
   }
   std::vector<CutPiece> done;
@@ -81,7 +85,7 @@ std::vector<CutPiece> cut_bin(const Bin& bin, int smax, Rng& rng) {
     int* ext[3] = {&p.dx, &p.dy, &p.dz};
     int axes[3], na = 0;
     for (int a = 0; a < 3; ++a)
-      if (*ext[a] > smax) axes[na++] = a;
+      if (*ext[a] > hi) axes[na++] = a;
     if (na == 0) {
       done.push_back(p);
       continue;
@@ -89,38 +93,38 @@ std::vector<CutPiece> cut_bin(const Bin& bin, int smax, Rng& rng) {
     const int axis = axes[rng.below(static_cast<uint64_t>(na))];
     const int len = *ext[axis];
     int cuts[kMaxBinSide], nc = 0;
-    for (int c = 2; c <= len - 2; ++c)
-      if (decomposable(c, smax) && decomposable(len - c, smax)) cuts[nc++] = c;
+    for (int c = lo; c <= len - lo; ++c)
+      if (decomposable(c, lo, hi) && decomposable(len - c, lo, hi)) cuts[nc++] = c;
     const int c = cuts[rng.below(static_cast<uint64_t>(nc))];
-    CutPiece lo = p, hi = p;
-    int* lo_ext[3] = {&lo.dx, &lo.dy, &lo.dz};
-    int* hi_ext[3] = {&hi.dx, &hi.dy, &hi.dz};
-    int* hi_pos[3] = {&hi.x, &hi.y, &hi.z};
-    *lo_ext[axis] = c;
-    *hi_ext[axis] = len - c;
-    *hi_pos[axis] += c;
-    work.push_back(hi);
-    work.push_back(lo);  // processed first
+    auto [lo_piece, hi_piece] = split_piece(p, axis, c);
+    work.push_back(hi_piece);
+    work.push_back(lo_piece);  // processed first
   }
   return done;
 }
 
-}  // namespace
+std::pair<CutPiece, CutPiece> split_piece(const CutPiece& p, int axis, int at) {
+  CutPiece lo = p, hi = p;
+  int* lo_ext[3] = {&lo.dx, &lo.dy, &lo.dz};
+  int* hi_ext[3] = {&hi.dx, &hi.dy, &hi.dz};
+  int* hi_pos[3] = {&hi.x, &hi.y, &hi.z};
+  const int len = *lo_ext[axis];
+  *lo_ext[axis] = at;
+  *hi_ext[axis] = len - at;
+  *hi_pos[axis] += at;
+  return {lo, hi};
+}
 
-std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t seed) {
-  if (dataset == Dataset::Random) throw std::invalid_argument("generate_cut: dataset must be cut1 or cut2");
-  const int smax = max_block_side(bin);
-  Rng rng(seed);
-  std::vector<CutPiece> pieces = cut_bin(bin, smax, rng);
-  if (dataset == Dataset::Cut1) {
-    // Shuffle first (Fisher-Yates) so that pieces of one z level come in random order rather than in
-    // the neat order of the cutting recursion; then a stable sort by the z of the min corner.
-    for (size_t i = pieces.size(); i > 1; --i) std::swap(pieces[i - 1], pieces[rng.below(i)]);
-    std::stable_sort(pieces.begin(), pieces.end(), [](const CutPiece& a, const CutPiece& b) { return a.z < b.z; });
+void order_bottom_up(std::vector<CutPiece>& pieces, bool swap_xy, Rng& rng) {
+  // Shuffle first (Fisher-Yates) so that pieces of one z level come in random order rather than in
+  // the neat order of the cutting recursion; then a stable sort by the z of the min corner.
+  for (size_t i = pieces.size(); i > 1; --i) std::swap(pieces[i - 1], pieces[rng.below(i)]);
+  std::stable_sort(pieces.begin(), pieces.end(), [](const CutPiece& a, const CutPiece& b) { return a.z < b.z; });
+  if (swap_xy)
     for (auto& p : pieces) p.swapped = rng.coin();
-    return pieces;
-  }
-  // CUT-2: random stacking order.
+}
+
+void order_stacking(const Bin& bin, std::vector<CutPiece>& pieces, bool swap_xy, Rng& rng) {
   std::vector<int> hmap(static_cast<size_t>(bin.cells()), 0);
   std::vector<char> emitted(pieces.size(), 0);
   std::vector<CutPiece> order;
@@ -142,10 +146,22 @@ std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t see
     emitted[pick] = 1;
     for (int x = p.x; x < p.x + p.dx; ++x)
       for (int y = p.y; y < p.y + p.dy; ++y) hmap[static_cast<size_t>(x * bin.Y + y)] = p.z + p.dz;
-    p.swapped = rng.coin();
+    if (swap_xy) p.swapped = rng.coin();
     order.push_back(p);
   }
-  return order;
+  pieces = std::move(order);
+}
+
+std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t seed) {
+  if (dataset == Dataset::Random) throw std::invalid_argument("generate_cut: dataset must be cut1 or cut2");
+  const int smax = max_block_side(bin);
+  Rng rng(seed);
+  std::vector<CutPiece> pieces = cut_bin(bin, 2, smax, rng);
+  if (dataset == Dataset::Cut1)
+    order_bottom_up(pieces, true, rng);
+  else
+    order_stacking(bin, pieces, true, rng);  // CUT-2: random stacking order
+  return pieces;
 }
 
 std::vector<Block> generate_sequence(Dataset dataset, const Bin& bin, uint64_t seed) {

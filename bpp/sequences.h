@@ -23,9 +23,11 @@
 #include <iosfwd>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "bpp/environment.h"
+#include "bpp/rng.h"
 
 namespace grevit::bpp {
 
@@ -55,6 +57,19 @@ std::vector<Block> generate_random(const Bin& bin, uint64_t seed);
 // CUT-1 / CUT-2 pieces in emission order (dataset must be Cut1 or Cut2). Throws InputError when the
 // bin cannot be cut into blocks of the side range.
 std::vector<CutPiece> generate_cut(const Bin& bin, Dataset dataset, uint64_t seed);
+// The cutting behind CUT-1 / CUT-2 and the perfect-fill item sets (bpp/items.h), for any side range:
+// true iff a length splits into parts of lo..hi.
+bool decomposable(int len, int lo, int hi);
+// Cuts the whole bin recursively until every piece has all sides <= hi, each cut on a uniformly
+// picked over-long axis at a uniform position that leaves both parts decomposable. Pieces in the
+// order of the recursion. Throws InputError when a bin side cannot be cut into lo..hi.
+std::vector<CutPiece> cut_bin(const Bin& bin, int lo, int hi, Rng& rng);
+// Piece p cut across `axis` (0 x, 1 y, 2 z) at `at` cells from its min corner: (low part, high part).
+std::pair<CutPiece, CutPiece> split_piece(const CutPiece& p, int axis, int at);
+// CUT-1's order (shuffled, then stably sorted by min-corner z) and CUT-2's (random stacking), each
+// drawing an x/y swap per piece when swap_xy.
+void order_bottom_up(std::vector<CutPiece>& pieces, bool swap_xy, Rng& rng);
+void order_stacking(const Bin& bin, std::vector<CutPiece>& pieces, bool swap_xy, Rng& rng);
 // One sequence of the dataset from a sequence seed.
 std::vector<Block> generate_sequence(Dataset dataset, const Bin& bin, uint64_t seed);
 // `count` sequences: sequence i from sequence_seed(seed, i).

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs the Debian packages grevit needs, only those that are missing (root or sudo).
 set -euo pipefail
-packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy)
+packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

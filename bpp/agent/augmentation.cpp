@@ -39,8 +39,8 @@ void map_cell(Symmetry s, int X, int Y, int x, int y, int& u, int& v) {
 }
 
 void check_orientations(const char* where, int num_orientations) {
-  if (num_orientations != 2 && num_orientations != 6)
-    throw std::invalid_argument(std::string(where) + ": num_orientations must be 2 or 6, got " +
+  if (num_orientations != 1 && num_orientations != 2 && num_orientations != 6)
+    throw std::invalid_argument(std::string(where) + ": num_orientations must be 1, 2 or 6, got " +
                                 std::to_string(num_orientations));
 }
 
@@ -160,6 +160,10 @@ int transform_orientation(const Block& block, int o, Symmetry s, int num_orienta
   const Dims target = oriented(block, turned);
   for (int c = 0; c < turned; ++c)
     if (oriented(block, c) == target) return c;
+  if (turned >= num_orientations)  // one orientation: a turned footprint cannot be placed
+    throw std::invalid_argument("transform_orientation: " + symmetry_name(s) + " turns the footprint of a " +
+                                std::to_string(block.x) + "x" + std::to_string(block.y) + "x" +
+                                std::to_string(block.z) + " block, which one orientation cannot express");
   return turned;
 }
 
@@ -246,7 +250,9 @@ Transition augment(const Transition& t, uint64_t random_bits, int num_orientatio
   const Bin& bin = t.state.bin;
   Symmetry s = Symmetry::identity;
   if (options.symmetries) {
-    const std::vector<Symmetry> valid = symmetries_for(bin);
+    std::vector<Symmetry> valid = symmetries_for(bin);
+    // One orientation: the block cannot turn, so only the symmetries that keep the axes apply.
+    if (num_orientations == 1) std::erase_if(valid, swaps_axes);
     s = valid[rng.below(valid.size())];
   }
   Transition out = transform(t, s, num_orientations);

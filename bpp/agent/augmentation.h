@@ -22,7 +22,8 @@
 // A block with equal sides offers only the lowest orientation index among those giving the same
 // (w, l, h) triple (orientation_offered), so a transformed action is re-expressed with that
 // canonical index: e.g. the block (2, 2, 3) in o1 is offered as o0. With two orientations (o0, o1)
-// every symmetry keeps the orientation within o0/o1.
+// every symmetry keeps the orientation within o0/o1; with one orientation augment() draws only
+// the symmetries that keep the axes.
 //
 // The stability rule, the resting height and the height limit depend only on the heights of the
 // footprint cells and on which of them are corners, all of which a symmetry preserves: the feasible
@@ -70,12 +71,13 @@ State transform_state(const State& state, Symmetry s);
 
 // The canonical orientation of `block` that gives the extents (w, l, h) of orientation o after the
 // symmetry: o itself or o ^ 1 when s swaps the axes, then lowered to the first orientation with the
-// same extents. Throws std::invalid_argument unless 0 <= o < num_orientations (2 or 6).
+// same extents. Throws std::invalid_argument unless 0 <= o < num_orientations (1, 2 or 6), and when
+// one orientation cannot express the turned footprint (an axis-swapping symmetry, x != y).
 int transform_orientation(const Block& block, int o, Symmetry s, int num_orientations);
 
 // The action index, in the transformed frame, of `action` (o*X*Y + x*Y + y in `bin`) for `block`:
 // the same physical placement, with the canonical orientation. Throws std::invalid_argument when the
-// symmetry is invalid for the bin, num_orientations is not 2 or 6, the action is out of range, its
+// symmetry is invalid for the bin, num_orientations is not 1, 2 or 6, the action is out of range, its
 // orientation is not below num_orientations, or its footprint is not inside the bin.
 int transform_action(const Bin& bin, const Block& block, int action, Symmetry s, int num_orientations);
 

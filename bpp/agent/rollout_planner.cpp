@@ -29,6 +29,7 @@ RolloutPlanner::RolloutPlanner(std::shared_ptr<const GREViTNetwork> critic, Roll
 void RolloutPlanner::reset(const Bin&, int num_orientations) {
   num_orientations_ = num_orientations;
   upcoming_.clear();
+  decisions_ = 0;
 }
 
 void RolloutPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
@@ -56,14 +57,18 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
   const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
   candidates_ = highest_q_actions(q.data(), mask, bin.num_actions(), config_.candidates);
 
-  // The futures: the preview, then Random blocks unless the preview shows the sequence ending.
+  // The futures: the preview, then Random blocks (or the distribution's) unless the preview shows
+  // the sequence ending.
   const bool sequence_ends = upcoming_.size() < static_cast<size_t>(config_.lookahead - 1);
   const int num_futures = sequence_ends ? 1 : config_.futures;  // a known future needs one rollout
   uint64_t stream = decision_seed(config_.seed, state, block, upcoming_);
   std::vector<std::vector<Block>> futures(static_cast<size_t>(num_futures), upcoming_);
   if (!sequence_ends)
     for (auto& f : futures) {
-      const std::vector<Block> tail = generate_random(bin, splitmix64(stream));
+      const uint64_t s = splitmix64(stream);
+      const size_t seen = decisions_ + 1 + upcoming_.size();
+      const std::vector<Block> tail =
+          config_.futures_from ? config_.futures_from->future(bin, s, seen) : generate_random(bin, s);
       f.insert(f.end(), tail.begin(), tail.end());
     }
 
@@ -93,6 +98,7 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
   for (size_t c = 1; c < values_.size(); ++c)
     if (values_[c] > values_[best]) best = c;
   upcoming_.clear();
+  ++decisions_;
   return candidates_.empty() ? kNoPlacement : candidates_[best];
 }
 

@@ -10,7 +10,8 @@
 //
 // A future is what the policy knows of the sequence followed by what it does not: the previewed
 // blocks in their order (lookahead k: the k - 1 blocks after the current one), then i.i.d. blocks
-// of the Random distribution for the bin (REFERENCE section 2), whatever the dataset. When fewer
+// of the Random distribution for the bin (REFERENCE section 2), whatever the dataset, or the
+// futures of an item distribution (bpp/items.h: a model trained on one keeps it). When fewer
 // than k - 1 blocks are previewed, the sequence ends after them and the futures are exactly the
 // preview. All candidates share the same F futures (common random numbers: their differences
 // carry far less noise than their values), and the futures are drawn from a seed hashed from the
@@ -28,6 +29,7 @@
 #include <vector>
 
 #include "bpp/agent/network.h"
+#include "bpp/items.h"
 #include "bpp/policy.h"
 
 namespace grevit::bpp::agent {
@@ -38,6 +40,8 @@ struct RolloutPlannerConfig {
   int futures = 32;                      // F: sampled futures per decision, shared by the candidates
   std::string base_policy = "hm-full";   // the heuristic that plays the futures (rollout.h names)
   uint64_t seed = 1;                     // mixed into every decision's futures
+  // Where the futures after the preview come from; null: i.i.d. blocks of the built-in Random.
+  std::shared_ptr<const ItemDistribution> futures_from;
   // Throws InputError naming the bad value.
   void validate() const;
 };
@@ -63,6 +67,7 @@ class RolloutPlanner : public PlacementPolicy {
   std::vector<std::unique_ptr<PlacementPolicy>> bases_;  // the base heuristic, one per OpenMP thread
   int num_orientations_ = kNumOrientations;
   std::vector<Block> upcoming_;
+  size_t decisions_ = 0;  // blocks placed so far in this episode (a perfect fill's futures need it)
   std::vector<int> candidates_;
   std::vector<float> values_;
   std::vector<uint8_t> scratch_masks_;  // one 6*X*Y mask buffer per thread

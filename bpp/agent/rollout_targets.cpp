@@ -40,8 +40,14 @@ class RolloutTargets final : public TrainingTargets {
   void before_acting(const DecisionBatch& d, tensor::Rng& rng) override {
     const int A = o_.bin.num_actions();
     const int n = static_cast<int>(d.envs.size());
+    // Sampled futures: i.i.d. Random blocks, shared by the step's environments; with an item
+    // distribution, its futures from the same seeds (a perfect fill's depend on each episode's step).
     std::vector<std::vector<Block>> futures;
-    for (int m = 0; m < o_.rollout_futures; ++m) futures.push_back(generate_random(o_.bin, rng.next_u64()));
+    std::vector<uint64_t> future_seeds;
+    for (int m = 0; m < o_.rollout_futures; ++m) {
+      future_seeds.push_back(rng.next_u64());
+      if (!o_.items) futures.push_back(generate_random(o_.bin, future_seeds.back()));
+    }
     std::vector<float> values(static_cast<size_t>(n) * static_cast<size_t>(A));
 #pragma omp parallel for schedule(dynamic, 1)
     for (int i = 0; i < n; ++i) {
@@ -49,8 +55,11 @@ class RolloutTargets final : public TrainingTargets {
       auto policy = make_rollout_policy(o_.rollout_policy);
       // The futures to average over: the sampled ones, or the episode's own remaining blocks.
       std::vector<std::pair<const Block*, size_t>> over;
-      for (const auto& f : futures) over.emplace_back(f.data(), f.size());
-      if (over.empty()) {
+      std::vector<std::vector<Block>> own_futures;
+      if (o_.items)
+        for (uint64_t s : future_seeds) own_futures.push_back(o_.items->future(o_.bin, s, env.step_index() + 1));
+      for (const auto& f : o_.items ? own_futures : futures) over.emplace_back(f.data(), f.size());
+      if (o_.rollout_futures == 0) {
         const auto& seq = env.sequence();
         const size_t next = env.step_index() + 1;
         over.emplace_back(seq.data() + next, seq.size() - next);

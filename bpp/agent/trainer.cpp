@@ -80,6 +80,7 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o, const Trai
   auto m = o.agent.to_metadata();
   m["bin"] = to_string(o.bin);
   m["data"] = o.data;
+  if (o.items) m["items"] = o.items->to_json();
   m["seed"] = std::to_string(o.seed);
   m["envs"] = std::to_string(o.envs);
   m["batch"] = std::to_string(o.batch);
@@ -119,10 +120,16 @@ class Trainer {
                        "': expected one of random, hm, dbl, hm-full, dbl-full (a policy that places every "
                        "block that fits; cp, ep and ems close the bin when their candidates fail)");
     targets_ = make_training_targets(o);  // checks the options its kind cannot train with
-    if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
-      throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
-    validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
-                                     o.validation_sequences, kValidationSeed);
+    if (o.data == "items") {
+      if (!o.items) throw std::invalid_argument("train: data 'items' needs an item distribution");
+      o.items->validate_for(o.bin, o.agent.num_orientations);
+      validation_ = o.items->sequences(o.bin, o.validation_sequences, kValidationSeed);
+    } else {
+      if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
+        throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
+      validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
+                                       o.validation_sequences, kValidationSeed);
+    }
     fs::create_directories(o.out_dir);
   }
 
@@ -185,6 +192,7 @@ class Trainer {
   std::string log_path() const { return (fs::path(o_.out_dir) / "log.csv").string(); }
 
   std::vector<Block> new_sequence() {
+    if (o_.items) return o_.items->sequence(o_.bin, rng_.next_u64() % 1000000000ull);
     Dataset d;
     if (o_.data == "mixed")
       d = static_cast<Dataset>(rng_.below(3));
@@ -314,11 +322,14 @@ class Trainer {
   void validate() {
     last_validation_ = evaluate_greedy(agent_.critic(), o_.bin, validation_, o_.agent.num_orientations);
     last_validation_q0_ = mean_first_state_value();
-    const std::map<std::string, std::string> meta{{"step", std::to_string(step_)},
-                                                  {"validation_ratio", std::to_string(last_validation_)},
-                                                  {"train_bin", to_string(o_.bin)},
-                                                  {"train_data", o_.data},
-                                                  {"num_orientations", std::to_string(o_.agent.num_orientations)}};
+    std::map<std::string, std::string> meta{{"step", std::to_string(step_)},
+                                            {"validation_ratio", std::to_string(last_validation_)},
+                                            {"train_bin", to_string(o_.bin)},
+                                            {"train_data", o_.data},
+                                            {"num_orientations", std::to_string(o_.agent.num_orientations)}};
+    // The planners draw a model's futures from its distribution (policies.cpp). A model trained on
+    // the built-in data records none and keeps the built-in Random futures the planners were tuned on.
+    if (o_.items) meta["items"] = o_.items->to_json();
     save_model((fs::path(o_.out_dir) / "model.safetensors").string(), agent_, meta);
     if (last_validation_ > best_validation_) {
       best_validation_ = last_validation_;

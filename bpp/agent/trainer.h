@@ -19,17 +19,22 @@
 #include <atomic>
 #include <cstdint>
 #include <iosfwd>
+#include <optional>
 #include <string>
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/augmentation.h"
+#include "bpp/items.h"
 #include "bpp/sequences.h"
 
 namespace grevit::bpp::agent {
 
 struct TrainOptions {
   Bin bin{10, 10, 10};
-  std::string data = "random";  // random | cut1 | cut2 | mixed (each new sequence picks one)
+  std::string data = "random";  // random | cut1 | cut2 | mixed (each new sequence picks one) | items
+  // data == "items": sequences (training and validation) come from this distribution, and the
+  // written models keep it in their metadata ("items") for their planners' futures.
+  std::optional<ItemDistribution> items;
   int64_t steps = 100000;        // environment steps (placed blocks) in total
   std::string out_dir;
   uint64_t seed = 1;
@@ -63,7 +68,7 @@ struct TrainOptions {
   double epsilon = 0.05;  // rollout mode: probability of a uniformly random feasible action
   // Rollout mode: 0 = value each state on its episode's own future (one unbiased sample of the
   // future); M > 0 = the mean over M futures of i.i.d. Random blocks drawn for the step (shared by
-  // the step's environments), whatever the dataset. One rollout's value has a noise of about 0.08
+  // the step's environments), whatever the dataset (with `items`: that distribution's futures). One rollout's value has a noise of about 0.08
   // against gaps of about 0.03 between the best actions; M futures divide it by sqrt(M). Rollouts
   // on Random futures rank placements well on CUT sequences too (README, "Training").
   int rollout_futures = 0;

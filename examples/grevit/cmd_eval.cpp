@@ -139,7 +139,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       {"sequences", "FILE", "sequence file to evaluate on (or --data)", false, ""},
       {"data", "NAMES", "shipped set(s): random, cut1, cut2, a comma list, or all (data/NAME_XxYxZ.csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
-      {"orientations", "6|2", "allowed orientations", false, "6"},
+      {"orientations", "1|2|6", "allowed orientations", false, "6"},
       {"count", "N", "evaluate only the first N sequences of each set", false, ""},
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
@@ -154,8 +154,7 @@ int cmd_eval(const std::vector<std::string>& args) {
               specs);
   if (!flags.parse(args)) return 0;
   const bpp::Bin bin = flags.get_bin("bin");
-  const long orient = flags.get_int("orientations", 2, 6);
-  if (orient != 2 && orient != 6) throw UsageError("grevit eval: --orientations '" + flags.get("orientations") + "': expected 6 or 2");
+  const int orient = orientations_flag(flags);
   const int threads = static_cast<int>(flags.get_int("threads", 1, 256));
   omp_set_num_threads(threads);  // the learned policy's kernels; heuristics use worker threads
   const long count = flags.has("count") ? flags.get_int("count", 1, 100000000) : 0;
@@ -169,6 +168,11 @@ int cmd_eval(const std::vector<std::string>& args) {
     if (!flags.has("model")) std::erase(policy_list, std::string("grevit"));
   }
   for (const auto& p : policy_list) (void)make_policy(p, flags);  // validates every name up front
+  const bool plans_by_rollouts =
+      std::find(policy_list.begin(), policy_list.end(), "grevit") != policy_list.end() && uses_rollout_planner(flags);
+  if (flags.has("items") && !plans_by_rollouts)
+    throw UsageError("grevit eval: --items sets the futures of the rollout planner (--policy grevit --futures F); "
+                     "the other policies do not use it");
 
   std::vector<SetToEval> sets;
   if (flags.has("sequences")) {
@@ -198,6 +202,24 @@ int cmd_eval(const std::vector<std::string>& args) {
     s.sequences = bpp::read_sequences_file(s.path, bin);
     if (count > 0 && static_cast<size_t>(count) < s.sequences.size()) s.sequences.resize(static_cast<size_t>(count));
   }
+  // The planner assumes its futures come from this distribution: say so when the sequences do not.
+  if (plans_by_rollouts) {
+    if (const auto items = planner_items(flags)) {
+      for (const auto& s : sets) {
+        size_t outside = 0, total = 0;
+        for (const auto& seq : s.sequences)
+          for (const auto& b : seq) {
+            ++total;
+            if (!items->contains(b, bin)) ++outside;
+          }
+        if (outside > 0)
+          std::cerr << "grevit eval: warning: " << outside << " of " << total << " blocks of " << s.path
+                    << " are outside the item distribution '" << items->label() << "' ("
+                    << (flags.has("items") ? flags.get("items") : "the model's own")
+                    << ") that the planner draws its futures from\n";
+      }
+    }
+  }
   const bool want_placements = flags.has("placements");
   if (want_placements && (policy_list.size() != 1 || sets.size() != 1)) {
     throw UsageError("grevit eval: --placements needs exactly one policy and one sequence set");
@@ -216,7 +238,7 @@ int cmd_eval(const std::vector<std::string>& args) {
     double seconds = 0;
     std::string ns;
     for (const auto& s : sets) {
-      const CellResult r = evaluate(p, flags, bin, s.sequences, static_cast<int>(orient), threads, want_placements);
+      const CellResult r = evaluate(p, flags, bin, s.sequences, orient, threads, want_placements);
       table << ' ' << fmt(r.mean, 3) << " ± " << fmt(r.stddev, 3) << " |";
       seconds += r.seconds;
       if (!ns.empty()) ns += '/';

@@ -40,6 +40,9 @@ int cmd_train(const std::vector<std::string>& args) {
       {
           {"bin", "X,Y,Z", "training bin", false, "10,10,10"},
           {"data", "NAME", "random, cut1, cut2 or mixed", false, "random"},
+          {"items", "FILE",
+           "train on sequences of this item distribution (a JSON file, README \"Item distributions\") instead\n"
+           "of --data; the model keeps it for its planners' futures", false, ""},
           {"steps", "N", "environment steps (placed blocks) in total", true, ""},
           {"out", "DIR", "output folder", true, ""},
           {"seed", "S", "random seed (sequences, exploration, initial weights)", false, "1"},
@@ -48,7 +51,7 @@ int cmd_train(const std::vector<std::string>& args) {
            "with --resume: if the checkpoint's replay file is gone, start with an empty replay and let the\n"
            "current policy refill it for --warmup steps before updating (not bit-identical)", false, ""},
           {"threads", "N", "OpenMP threads", false, "2"},
-          {"orientations", "6|2", "allowed orientations", false, "6"},
+          {"orientations", "1|2|6", "allowed orientations", false, "6"},
           {"envs", "N", "environments stepped together", false, std::to_string(d.envs)},
           {"batch", "N", "transitions per gradient update", false, std::to_string(d.batch)},
           {"updates-per-step", "R", "gradient updates per environment step", false, "0.25"},
@@ -108,14 +111,19 @@ int cmd_train(const std::vector<std::string>& args) {
   o.data = flags.get("data");
   if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
     throw UsageError("grevit train: --data '" + o.data + "': expected random, cut1, cut2 or mixed");
+  if (flags.has("items") && flags.has("data")) throw UsageError("grevit train: give --data NAME or --items FILE, not both");
   o.steps = flags.get_int("steps", 1, 1000000000L);
   o.out_dir = flags.get("out");
   o.seed = flags.get_u64("seed");
   o.resume = flags.has("resume");
   o.refill_missing_replay = flags.has("refill-replay");
   if (o.refill_missing_replay && !o.resume) throw UsageError("grevit train: --refill-replay applies only with --resume");
-  const long orient = flags.get_int("orientations", 2, 6);
-  if (orient != 2 && orient != 6) throw UsageError("grevit train: --orientations: expected 6 or 2");
+  const int orient = orientations_flag(flags);
+  if (flags.has("items")) {
+    o.items = bpp::ItemDistribution::read_file(flags.get("items"));
+    o.items->validate_for(o.bin, orient);
+    o.data = "items";
+  }
   o.envs = static_cast<int>(flags.get_int("envs", 1, 4096));
   o.batch = static_cast<int>(flags.get_int("batch", 1, 65536));
   o.updates_per_step = flags.get_double("updates-per-step", 0, 64);
@@ -127,7 +135,7 @@ int cmd_train(const std::vector<std::string>& args) {
   o.validation_sequences = static_cast<int>(flags.get_int("validation-sequences", 1, 100000));
   o.checkpoint_every = flags.get_int("checkpoint-every", 1, 1000000000L);
   o.augment.symmetries = !flags.has("no-symmetries");
-  o.agent.num_orientations = static_cast<int>(orient);
+  o.agent.num_orientations = orient;
   auto& c = o.agent.critic;
   c.features = static_cast<int>(flags.get_int("features", 1, 4096));
   c.heads = static_cast<int>(flags.get_int("heads", 1, 64));
@@ -135,7 +143,10 @@ int cmd_train(const std::vector<std::string>& args) {
   c.radius = static_cast<int>(flags.get_int("radius", 0, 16));
   c.mlp_hidden = static_cast<int>(flags.get_int("mlp", 1, 16384));
   if (c.features % c.heads != 0) throw UsageError("grevit train: --features must be a multiple of --heads");
+  // L_p holds the longest block side of the distribution (the built-in sides always fit floor(max
+  // side / 2)), so that no block patch is clipped.
   c.patch_side = bpp::agent::patch_side_for(o.bin);
+  if (o.items) c.patch_side = std::max(c.patch_side, std::min(o.items->largest_side(o.bin), std::max(o.bin.X, o.bin.Y)));
   c.max_side = std::max(o.bin.X, o.bin.Y);
   c.height_scale = o.bin.Z;
   auto& ac = o.agent.actor;

@@ -159,4 +159,11 @@ std::vector<std::string> Flags::get_list(const std::string& name) const {
   return items;
 }
 
+int orientations_flag(const Flags& flags) {
+  const std::string v = flags.get("orientations");
+  if (v == "1" || v == "2" || v == "6") return std::stoi(v);
+  throw UsageError("grevit " + flags.command() + ": --orientations '" + v +
+                   "': expected 1 (blocks as they arrive), 2 (turned about the vertical axis) or 6 (all)");
+}
+
 }  // namespace grevit::cli

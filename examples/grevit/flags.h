@@ -56,4 +56,7 @@ class Flags {
   std::map<std::string, std::string> values_;
 };
 
+// --orientations: 1, 2 or 6 (default 6 when the flag has that default). Throws UsageError.
+int orientations_flag(const Flags& flags);
+
 }  // namespace grevit::cli

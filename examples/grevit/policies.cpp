@@ -12,15 +12,20 @@ namespace grevit::cli {
 
 namespace {
 
+struct LoadedModel {
+  std::shared_ptr<const bpp::agent::GREViTNetwork> network;
+  std::map<std::string, std::string> metadata;
+};
+
 // One loaded model per file, shared read-only by every thread's policy.
-std::shared_ptr<const bpp::agent::GREViTNetwork> load_model_once(const std::string& path) {
+const LoadedModel& load_model_once(const std::string& path) {
   static std::mutex mutex;
-  static std::map<std::string, std::shared_ptr<const bpp::agent::GREViTNetwork>> cache;
+  static std::map<std::string, LoadedModel> cache;
   std::lock_guard<std::mutex> lock(mutex);
   auto& entry = cache[path];
-  if (!entry) {
+  if (!entry.network) {
     try {
-      entry = bpp::agent::load_model(path);
+      entry.network = bpp::agent::load_model(path, &entry.metadata);
     } catch (const std::runtime_error& e) {
       throw bpp::InputError(e.what());
     }
@@ -28,11 +33,31 @@ std::shared_ptr<const bpp::agent::GREViTNetwork> load_model_once(const std::stri
   return entry;
 }
 
+// One parsed items file per path.
+std::shared_ptr<const bpp::ItemDistribution> read_items_once(const std::string& path) {
+  static std::mutex mutex;
+  static std::map<std::string, std::shared_ptr<const bpp::ItemDistribution>> cache;
+  std::lock_guard<std::mutex> lock(mutex);
+  auto& entry = cache[path];
+  if (!entry) entry = std::make_shared<const bpp::ItemDistribution>(bpp::ItemDistribution::read_file(path));
+  return entry;
+}
+
 }  // namespace
 
 std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags) {
   if (!flags.has("model")) throw UsageError("--policy grevit needs --model FILE (a model written by grevit train)");
-  return load_model_once(flags.get("model"));
+  return load_model_once(flags.get("model")).network;
+}
+
+std::shared_ptr<const bpp::ItemDistribution> planner_items(const Flags& flags) {
+  if (flags.has("items")) return read_items_once(flags.get("items"));
+  if (!flags.has("model")) return nullptr;
+  const LoadedModel& m = load_model_once(flags.get("model"));
+  auto it = m.metadata.find("items");
+  if (it == m.metadata.end()) return nullptr;
+  return std::make_shared<const bpp::ItemDistribution>(
+      bpp::ItemDistribution::parse(it->second, flags.get("model") + " (metadata 'items')"));
 }
 
 std::vector<FlagSpec> policy_flag_specs() {
@@ -52,7 +77,9 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"futures", "F", "F > 0: plan by rollouts instead of MCTS: each of the top M actions is scored by the "
            "volume a heuristic packs on F futures (the preview, then Random blocks); 32 is a good value", false, "0"},
           {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
-           "dbl, cp)", false, "hm-full"}};
+           "dbl, cp)", false, "hm-full"},
+          {"items", "FILE", "the item distribution the rollout planner draws its futures from (default: the "
+           "model's own, else Random blocks)", false, ""}};
 }
 
 bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
@@ -65,6 +92,7 @@ bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
   if (flags.has("top-actions")) c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   c.futures = static_cast<int>(flags.get_int("futures", 1, 100000));
   c.base_policy = flags.get("rollout-policy");
+  c.futures_from = planner_items(flags);
   c.validate();
   return c;
 }
@@ -95,6 +123,7 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
     if (uses_rollout_planner(flags))
       return std::make_unique<bpp::agent::RolloutPlanner>(grevit_model(flags), rollout_planner_config(flags));
     if (flags.has("rollout-policy")) throw UsageError("--rollout-policy needs --futures F (F > 0)");
+    if (flags.has("items")) throw UsageError("--items sets the rollout planner's futures: it needs --futures F (F > 0)");
     const bpp::agent::PlannerConfig c = planner_config(flags);
     if (c.lookahead > 1) return std::make_unique<bpp::agent::MctsPlanner>(grevit_model(flags), c);
     return std::make_unique<bpp::agent::GREViTPolicy>(grevit_model(flags));

@@ -10,6 +10,7 @@
 #include "bpp/agent/network.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout_planner.h"
+#include "bpp/items.h"
 #include "bpp/policy.h"
 #include "flags.h"
 
@@ -34,5 +35,9 @@ bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags);
 // The critic named by --model (loaded once per file and shared). Throws UsageError without
 // --model and bpp::InputError for a bad file.
 std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags);
+
+// The item distribution of --items FILE, else the one in --model's metadata ("items", written by
+// `grevit train --items`), else null (the built-in Random futures). Throws InputError for a bad file.
+std::shared_ptr<const bpp::ItemDistribution> planner_items(const Flags& flags);
 
 }  // namespace grevit::cli

@@ -1,0 +1,98 @@
+// Item distributions as data: what boxes a user's sequences are made of, read from a JSON file
+// (README, "Item distributions"; examples in data/items/). One format for `grevit gen`, `grevit
+// train`, the planners' futures and a model's metadata.
+//
+//   {"kind": "uniform",   "sides": [lo, hi] | {"x": [lo, hi], "y": [..], "z": [..]}, "length": N}
+//       i.i.d. blocks, each side uniform in its range (x, then y, then z drawn).
+//   {"kind": "catalogue", "boxes": [{"size": [a, b, c], "weight": w}, ...], "length": N}
+//       i.i.d. blocks drawn from a list of box sizes (a warehouse's SKUs) with weights (default 1).
+//   {"kind": "perfect-fill", "sides": [lo, hi], "count": N, "order": "random" | "bottom-up" | "stacking"}
+//       the bin cut (guillotine cuts, as CUT-1 / CUT-2) into blocks with sides in lo..hi, split further
+//       until there are exactly N of them when "count" is given; the blocks fill the bin exactly.
+//       "bottom-up" is CUT-1's arrival order, "stacking" CUT-2's, "random" a uniform shuffle.
+//   {"kind": "mixture", "of": [distribution, ...], "weights": [w, ...]}
+//       each sequence drawn from one of the distributions (uniformly unless weighted).
+// Every kind takes an optional "name". "sides" left out means the built-in range 2..floor(min side
+// / 2) of the bin; "length" left out means ceil(bin volume / smallest block volume), so an i.i.d.
+// sequence cannot run out before the bin is full. perfect-fill takes "swap_xy" (default true, as
+// the built-in CUT sets: each block arrives with x and y swapped with probability 1/2).
+// {"kind": "uniform"}, {"kind": "perfect-fill", "order": "bottom-up"} and {"kind": "perfect-fill",
+// "order": "stacking"} are exactly the built-in Random, CUT-1 and CUT-2 (the same sequences for the
+// same seed; tests check it).
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/sequences.h"
+
+namespace grevit::bpp {
+
+struct SideRange {
+  int lo = 2, hi = 2;
+  bool operator==(const SideRange&) const = default;
+};
+
+class ItemDistribution {
+ public:
+  enum class Kind { Uniform, Catalogue, PerfectFill, Mixture };
+  enum class FillOrder { BottomUp, Stacking, Random };
+  struct Box {
+    Block size;
+    double weight = 1;
+  };
+
+  // Parses the JSON text of a distribution; `source` (a file name) starts every error message,
+  // which names the field and what was expected. Throws InputError.
+  static ItemDistribution parse(const std::string& json_text, const std::string& source);
+  static ItemDistribution read_file(const std::string& path);
+  // The built-in Random / CUT-1 / CUT-2, and training's "mixed" (a third of each).
+  static ItemDistribution builtin(Dataset dataset);
+  static ItemDistribution builtin_mixed();
+
+  // Compact canonical JSON; parse(to_json()) gives an equal distribution.
+  std::string to_json() const;
+  // "random", "robot-8", ...: the "name" field, or the kind.
+  std::string label() const;
+  Kind kind() const { return kind_; }
+
+  // Throws InputError (naming the field) unless every block the distribution can produce fits
+  // `bin` in one of its first num_orientations orientations, and a perfect fill can be cut.
+  void validate_for(const Bin& bin, int num_orientations) const;
+  // One sequence from a sequence seed, and `count` of them (sequence i from sequence_seed(seed, i)).
+  std::vector<Block> sequence(const Bin& bin, uint64_t seed) const;
+  SequenceSet sequences(const Bin& bin, int count, uint64_t seed) const;
+  // What a planner may assume follows the first `seen` blocks of a sequence: an i.i.d. kind gives
+  // a whole fresh sequence; a perfect fill the blocks of a fresh one after the first `seen` (its
+  // length is known). Deterministic in the seed.
+  std::vector<Block> future(const Bin& bin, uint64_t seed, size_t seen) const;
+  // True when the block (as it arrives, or with x and y swapped) can come from the distribution.
+  bool contains(const Block& block, const Bin& bin) const;
+  // The longest side any block can have on `bin` (patch sides must hold it).
+  int largest_side(const Bin& bin) const;
+
+  bool operator==(const ItemDistribution& other) const { return to_json() == other.to_json(); }
+
+  friend struct ItemDistributionParser;
+
+ private:
+  SideRange range(int axis, const Bin& bin) const;  // sides_[axis], or the built-in range
+  int sequence_length(const Bin& bin) const;
+  std::vector<CutPiece> perfect_fill(const Bin& bin, Rng& rng) const;
+
+  Kind kind_ = Kind::Uniform;
+  std::string name_;
+  bool has_sides_ = false;
+  SideRange sides_[3];
+  int length_ = 0;      // 0: enough to fill the bin
+  int count_ = 0;       // perfect fill: 0 = as the cutting gives
+  FillOrder order_ = FillOrder::Random;
+  bool swap_xy_ = true;
+  std::vector<Box> boxes_;
+  std::vector<ItemDistribution> parts_;
+  std::vector<double> weights_;
+};
+
+}  // namespace grevit::bpp
