@@ -1,7 +1,9 @@
 #include "bpp/items.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
@@ -177,7 +179,7 @@ struct ItemDistributionParser {
       read_length();
     } else if (kind == "perfect-fill") {
       d.kind_ = ItemDistribution::Kind::PerfectFill;
-      r.only_keys(v, path, {"kind", "name", "sides", "count", "order", "swap_xy"});
+      r.only_keys(v, path, {"kind", "name", "sides", "count", "order", "swap_xy", "cuts"});
       read_sides(false);
       if (v.contains("count")) d.count_ = r.integer(v["count"], join(path, "count"), 1, kMaxBinSide * kMaxBinSide * kMaxBinSide);
       if (v.contains("order")) {
@@ -187,6 +189,15 @@ struct ItemDistributionParser {
         else if (name == "bottom-up") d.order_ = ItemDistribution::FillOrder::BottomUp;
         else if (name == "stacking") d.order_ = ItemDistribution::FillOrder::Stacking;
         else r.fail(join(path, "order"), "'" + name + "': expected random, bottom-up (CUT-1) or stacking (CUT-2)");
+      }
+      if (v.contains("cuts")) {
+        const json& c = v["cuts"];
+        const std::string name = c.is_string() ? c.get<std::string>() : c.dump();
+        if (name == "guillotine") d.cuts_ = ItemDistribution::Cuts::Guillotine;
+        else if (name == "grid") d.cuts_ = ItemDistribution::Cuts::Grid;
+        else r.fail(join(path, "cuts"), "'" + name + "': expected guillotine or grid");
+        if (d.cuts_ == ItemDistribution::Cuts::Grid && d.count_ == 0)
+          r.fail(join(path, "cuts"), "grid cuts need 'count' (the number of blocks, nx * ny * nz)");
       }
       if (v.contains("swap_xy")) {
         if (!v["swap_xy"].is_boolean()) r.fail(join(path, "swap_xy"), "expected true or false");
@@ -239,6 +250,7 @@ struct ItemDistributionParser {
     if (d.kind_ == ItemDistribution::Kind::PerfectFill) {
       if (d.count_ > 0) j["count"] = d.count_;
       j["order"] = order_name(d.order_);
+      if (d.cuts_ == ItemDistribution::Cuts::Grid) j["cuts"] = "grid";
       if (!d.swap_xy_) j["swap_xy"] = false;
     }
     if (d.kind_ == ItemDistribution::Kind::Mixture) {
@@ -261,6 +273,8 @@ ItemDistribution ItemDistribution::parse(const std::string& json_text, const std
 }
 
 ItemDistribution ItemDistribution::read_file(const std::string& path) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) throw InputError(path + ": is a directory, expected an items JSON file");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError(path + ": cannot open the items file");
   std::string text;
@@ -269,7 +283,7 @@ ItemDistribution ItemDistribution::read_file(const std::string& path) {
     text.append(buf, static_cast<size_t>(in.gcount()));
     if (text.size() > (size_t{1} << 20)) throw InputError(path + ": larger than 1 MiB; an items file is a small JSON object");
   }
-  if (in.bad()) throw InputError(path + ": read error (is it a directory?)");
+  if (in.bad()) throw InputError(path + ": read error");
   return parse(text, path);
 }
 
@@ -312,36 +326,137 @@ int ItemDistribution::sequence_length(const Bin& bin) const {
   return static_cast<int>((bin.volume() + smallest - 1) / smallest);
 }
 
+namespace {
+
+// Fewest and most parts of lo..hi a length splits into (0 when it cannot be split).
+int min_parts(int len, int lo, int hi) {
+  for (int k = 1; k * lo <= len; ++k)
+    if (len <= k * hi) return k;
+  return 0;
+}
+int max_parts(int len, int lo, int hi) {
+  for (int k = len / lo; k >= 1; --k)
+    if (len <= k * hi) return k;
+  return 0;
+}
+// Grid cuts reach both: the product over the axes of the fewest (most) parts.
+int min_pieces(const CutPiece& p, int lo, int hi) {
+  return min_parts(p.dx, lo, hi) * min_parts(p.dy, lo, hi) * min_parts(p.dz, lo, hi);
+}
+int max_pieces(const CutPiece& p, int lo, int hi) {
+  return max_parts(p.dx, lo, hi) * max_parts(p.dy, lo, hi) * max_parts(p.dz, lo, hi);
+}
+
+// Number of ways to write len as an ordered sum of n parts of lo..hi.
+double compositions(int len, int n, int lo, int hi) {
+  std::vector<double> ways(static_cast<size_t>(len) + 1, 0.0), next;
+  ways[0] = 1;
+  for (int k = 0; k < n; ++k) {
+    next.assign(ways.size(), 0.0);
+    for (int s = 0; s <= len; ++s)
+      if (ways[static_cast<size_t>(s)] > 0)
+        for (int p = lo; p <= hi && s + p <= len; ++p) next[static_cast<size_t>(s + p)] += ways[static_cast<size_t>(s)];
+    ways.swap(next);
+  }
+  return ways[static_cast<size_t>(len)];
+}
+
+// A uniformly drawn ordered split of len into n parts of lo..hi (compositions(len, n) > 0).
+std::vector<int> draw_composition(int len, int n, int lo, int hi, Rng& rng) {
+  std::vector<int> parts;
+  for (int k = n; k > 0; --k) {
+    std::vector<double> w;
+    for (int p = lo; p <= hi; ++p) w.push_back(p <= len ? compositions(len - p, k - 1, lo, hi) : 0.0);
+    const int p = lo + static_cast<int>(weighted_pick(w, rng));
+    parts.push_back(p);
+    len -= p;
+  }
+  return parts;
+}
+
+// Grid cuts: (nx, ny, nz) drawn uniformly among the splits of count_ whose axes can each be cut
+// into that many parts, then each axis's parts uniformly among its compositions.
+std::vector<CutPiece> grid_fill(const Bin& bin, int count, SideRange r, Rng& rng) {
+  std::vector<std::array<int, 3>> shapes;
+  for (int nx = 1; nx <= count; ++nx)
+    for (int ny = 1; nx * ny <= count; ++ny)
+      if (count % (nx * ny) == 0) {
+        const int nz = count / (nx * ny);
+        if (compositions(bin.X, nx, r.lo, r.hi) > 0 && compositions(bin.Y, ny, r.lo, r.hi) > 0 &&
+            compositions(bin.Z, nz, r.lo, r.hi) > 0)
+          shapes.push_back({nx, ny, nz});
+      }
+  if (shapes.empty()) return {};
+  const auto n = shapes[rng.below(shapes.size())];
+  const int sides[3] = {bin.X, bin.Y, bin.Z};
+  std::vector<int> parts[3];
+  for (int a = 0; a < 3; ++a) parts[a] = draw_composition(sides[a], n[static_cast<size_t>(a)], r.lo, r.hi, rng);
+  std::vector<CutPiece> pieces;
+  for (int i = 0, x = 0; i < n[0]; x += parts[0][static_cast<size_t>(i)], ++i)
+    for (int j = 0, y = 0; j < n[1]; y += parts[1][static_cast<size_t>(j)], ++j)
+      for (int k = 0, z = 0; k < n[2]; z += parts[2][static_cast<size_t>(k)], ++k)
+        pieces.push_back(CutPiece{x, y, z, parts[0][static_cast<size_t>(i)], parts[1][static_cast<size_t>(j)],
+                                  parts[2][static_cast<size_t>(k)], false});
+  return pieces;
+}
+
+}  // namespace
+
 std::vector<CutPiece> ItemDistribution::perfect_fill(const Bin& bin, Rng& rng) const {
   const SideRange r = range(0, bin);
-  for (int attempt = 0; attempt < kMaxPerfectFillTries; ++attempt) {
-    std::vector<CutPiece> pieces = cut_bin(bin, r.lo, r.hi, rng);
-    if (count_ == 0) return pieces;
-    // More pieces: split a uniformly drawn (piece, axis) that can be cut into two decomposable
-    // parts, at a uniform such position, until there are count_ of them.
-    while (static_cast<int>(pieces.size()) < count_) {
-      std::vector<std::pair<size_t, int>> splittable;
-      for (size_t i = 0; i < pieces.size(); ++i) {
-        const int ext[3] = {pieces[i].dx, pieces[i].dy, pieces[i].dz};
-        for (int a = 0; a < 3; ++a)
-          if (ext[a] >= 2 * r.lo && decomposable(ext[a] - r.lo, r.lo, r.hi)) splittable.emplace_back(i, a);
-      }
-      if (splittable.empty()) break;
-      const auto [i, axis] = splittable[rng.below(splittable.size())];
-      const int len = axis == 0 ? pieces[i].dx : axis == 1 ? pieces[i].dy : pieces[i].dz;
-      std::vector<int> cuts;
-      for (int c = r.lo; c <= len - r.lo; ++c)
-        if (decomposable(c, r.lo, r.hi) && decomposable(len - c, r.lo, r.hi)) cuts.push_back(c);
-      if (cuts.empty()) break;
-      auto [a, b] = split_piece(pieces[i], axis, cuts[rng.below(cuts.size())]);
-      pieces[i] = a;
-      pieces.push_back(b);
-    }
-    if (static_cast<int>(pieces.size()) == count_) return pieces;
+  if (count_ == 0) return cut_bin(bin, r.lo, r.hi, rng);  // the built-in CUT process
+  if (cuts_ == Cuts::Grid) {
+    std::vector<CutPiece> pieces = grid_fill(bin, count_, r, rng);
+    if (!pieces.empty()) return pieces;
+    throw InputError("items '" + label() + "': bin " + to_string(bin) + " has no grid of exactly " +
+                     std::to_string(count_) + " blocks with sides " + std::to_string(r.lo) + ".." +
+                     std::to_string(r.hi) + " ('count' or 'sides')");
   }
-  throw InputError("items '" + label() + "': bin " + to_string(bin) + " could not be cut into exactly " +
+  // Exactly count_ pieces: cut a uniformly drawn (piece, axis, position) among the cuts after
+  // which count_ pieces stay within reach (between the fewest and the most pieces the parts can
+  // still be cut into), until every side is <= hi and there are count_ pieces. Mostly the first
+  // try succeeds; a dead end (the reach is only bounds) starts over.
+  const CutPiece whole{0, 0, 0, bin.X, bin.Y, bin.Z, false};
+  if (min_pieces(whole, r.lo, r.hi) > 0 && min_pieces(whole, r.lo, r.hi) <= count_ &&
+      count_ <= max_pieces(whole, r.lo, r.hi)) {
+    struct Cut {
+      size_t piece;
+      int axis, at;
+    };
+    std::vector<Cut> cuts;
+    for (int attempt = 0; attempt < kMaxPerfectFillTries; ++attempt) {
+      std::vector<CutPiece> pieces{whole};
+      int lo_sum = min_pieces(whole, r.lo, r.hi), hi_sum = max_pieces(whole, r.lo, r.hi);
+      while (static_cast<int>(pieces.size()) < count_) {
+        cuts.clear();
+        for (size_t i = 0; i < pieces.size(); ++i) {
+          const int ext[3] = {pieces[i].dx, pieces[i].dy, pieces[i].dz};
+          const int lo_i = min_pieces(pieces[i], r.lo, r.hi), hi_i = max_pieces(pieces[i], r.lo, r.hi);
+          for (int a = 0; a < 3; ++a)
+            for (int c = r.lo; c <= ext[a] - r.lo; ++c) {
+              if (!decomposable(c, r.lo, r.hi) || !decomposable(ext[a] - c, r.lo, r.hi)) continue;
+              const auto [p, q] = split_piece(pieces[i], a, c);
+              const int lo_new = lo_sum - lo_i + min_pieces(p, r.lo, r.hi) + min_pieces(q, r.lo, r.hi);
+              const int hi_new = hi_sum - hi_i + max_pieces(p, r.lo, r.hi) + max_pieces(q, r.lo, r.hi);
+              if (lo_new <= count_ && count_ <= hi_new) cuts.push_back({i, a, c});
+            }
+        }
+        if (cuts.empty()) break;
+        const Cut cut = cuts[rng.below(cuts.size())];
+        const auto [p, q] = split_piece(pieces[cut.piece], cut.axis, cut.at);
+        lo_sum += min_pieces(p, r.lo, r.hi) + min_pieces(q, r.lo, r.hi) - min_pieces(pieces[cut.piece], r.lo, r.hi);
+        hi_sum += max_pieces(p, r.lo, r.hi) + max_pieces(q, r.lo, r.hi) - max_pieces(pieces[cut.piece], r.lo, r.hi);
+        pieces[cut.piece] = p;
+        pieces.push_back(q);
+      }
+      bool sides_ok = static_cast<int>(pieces.size()) == count_;
+      for (const auto& p : pieces) sides_ok = sides_ok && std::max({p.dx, p.dy, p.dz}) <= r.hi;
+      if (sides_ok) return pieces;
+    }
+  }
+  throw InputError("items '" + label() + "': bin " + to_string(bin) + " cannot be cut into exactly " +
                    std::to_string(count_) + " blocks with sides " + std::to_string(r.lo) + ".." +
-                   std::to_string(r.hi) + " in " + std::to_string(kMaxPerfectFillTries) + " tries ('count' or 'sides')");
+                   std::to_string(r.hi) + " ('count' or 'sides')");
 }
 
 std::vector<Block> ItemDistribution::sequence(const Bin& bin, uint64_t seed) const {

@@ -6,10 +6,14 @@
 //       i.i.d. blocks, each side uniform in its range (x, then y, then z drawn).
 //   {"kind": "catalogue", "boxes": [{"size": [a, b, c], "weight": w}, ...], "length": N}
 //       i.i.d. blocks drawn from a list of box sizes (a warehouse's SKUs) with weights (default 1).
-//   {"kind": "perfect-fill", "sides": [lo, hi], "count": N, "order": "random" | "bottom-up" | "stacking"}
-//       the bin cut (guillotine cuts, as CUT-1 / CUT-2) into blocks with sides in lo..hi, split further
-//       until there are exactly N of them when "count" is given; the blocks fill the bin exactly.
-//       "bottom-up" is CUT-1's arrival order, "stacking" CUT-2's, "random" a uniform shuffle.
+//   {"kind": "perfect-fill", "sides": [lo, hi], "count": N, "order": "random" | "bottom-up" | "stacking",
+//    "cuts": "guillotine" | "grid"}
+//       the bin cut into blocks with sides in lo..hi that fill it exactly. "guillotine" (default):
+//       recursive cuts as CUT-1 / CUT-2, each piece cut on its own, until there are exactly N
+//       pieces when "count" is given. "grid" (needs "count"): each axis split once into parts of
+//       lo..hi, shared by the whole bin, into nx * ny * nz = N blocks (the paper's robot sets:
+//       8 blocks, each axis of 8 split as 3+5, 4+4 or 5+3). "bottom-up" is CUT-1's arrival order,
+//       "stacking" CUT-2's, "random" a uniform shuffle.
 //   {"kind": "mixture", "of": [distribution, ...], "weights": [w, ...]}
 //       each sequence drawn from one of the distributions (uniformly unless weighted).
 // Every kind takes an optional "name". "sides" left out means the built-in range 2..floor(min side
@@ -39,6 +43,7 @@ class ItemDistribution {
  public:
   enum class Kind { Uniform, Catalogue, PerfectFill, Mixture };
   enum class FillOrder { BottomUp, Stacking, Random };
+  enum class Cuts { Guillotine, Grid };
   struct Box {
     Block size;
     double weight = 1;
@@ -89,6 +94,7 @@ class ItemDistribution {
   int length_ = 0;      // 0: enough to fill the bin
   int count_ = 0;       // perfect fill: 0 = as the cutting gives
   FillOrder order_ = FillOrder::Random;
+  Cuts cuts_ = Cuts::Guillotine;
   bool swap_xy_ = true;
   std::vector<Box> boxes_;
   std::vector<ItemDistribution> parts_;

@@ -1,0 +1,231 @@
+// Item distributions (bpp/items.h): the JSON format, what each kind generates, the refusals.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <map>
+#include <set>
+
+#include "bpp/items.h"
+
+using namespace grevit::bpp;
+
+namespace {
+
+const std::string kItems = std::string(GREVIT_SOURCE_DIR) + "/data/items/";
+
+ItemDistribution parse(const std::string& text) { return ItemDistribution::parse(text, "test.json"); }
+
+long volume(const std::vector<Block>& seq) {
+  long v = 0;
+  for (const auto& b : seq) v += b.volume();
+  return v;
+}
+
+// The message of the InputError that `f` throws ("" when it throws none).
+template <class F>
+std::string error_of(F f) {
+  try {
+    f();
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+}  // namespace
+
+TEST(Items, TheShippedFilesOfTheBuiltInDatasetsGiveTheBuiltInSequences) {
+  for (const Bin bin : {Bin{10, 10, 10}, Bin{8, 8, 8}, Bin{7, 7, 7}, Bin{10, 6, 8}}) {
+    for (Dataset d : {Dataset::Random, Dataset::Cut1, Dataset::Cut2}) {
+      const ItemDistribution file = ItemDistribution::read_file(kItems + dataset_name(d) + ".json");
+      EXPECT_EQ(file, ItemDistribution::builtin(d));
+      EXPECT_EQ(file.sequences(bin, 20, 77), generate_sequences(d, bin, 20, 77)) << dataset_name(d) << " " << to_string(bin);
+    }
+  }
+}
+
+TEST(Items, UniformSidesPerAxisAndTheDefaultLengthFillTheBin) {
+  const ItemDistribution d = parse(R"({"kind": "uniform", "sides": {"x": [1, 2], "y": [3, 4], "z": [5, 6]}})");
+  const Bin bin{10, 10, 12};
+  const auto seq = d.sequence(bin, 3);
+  // ceil(volume / smallest block volume) = ceil(1200 / (1 * 3 * 5)) = 80: never runs out before the bin is full.
+  ASSERT_EQ(seq.size(), 80u);
+  std::set<int> xs, ys, zs;
+  for (const auto& b : seq) {
+    xs.insert(b.x);
+    ys.insert(b.y);
+    zs.insert(b.z);
+  }
+  EXPECT_EQ(xs, (std::set<int>{1, 2}));
+  EXPECT_EQ(ys, (std::set<int>{3, 4}));
+  EXPECT_EQ(zs, (std::set<int>{5, 6}));
+  EXPECT_EQ(parse(R"({"kind": "uniform", "sides": [2, 3], "length": 7})").sequence(bin, 1).size(), 7u);
+  EXPECT_TRUE(d.contains(Block{2, 3, 5}, bin));
+  EXPECT_TRUE(d.contains(Block{3, 2, 5}, bin));  // x and y swapped
+  EXPECT_FALSE(d.contains(Block{3, 3, 5}, bin));
+  EXPECT_EQ(d.largest_side(bin), 6);
+}
+
+TEST(Items, ACatalogueDrawsItsBoxesByWeight) {
+  const ItemDistribution d = parse(R"({"kind": "catalogue", "length": 4000, "boxes": [
+      {"size": [2, 3, 4], "weight": 3}, {"size": [5, 5, 2]}, {"size": [1, 1, 1], "weight": 0}]})");
+  const auto seq = d.sequence(Bin{12, 12, 12}, 9);
+  ASSERT_EQ(seq.size(), 4000u);
+  std::map<int, int> by_x;
+  for (const auto& b : seq) {
+    ASSERT_TRUE((b == Block{2, 3, 4}) || (b == Block{5, 5, 2})) << b.x << "x" << b.y << "x" << b.z;
+    ++by_x[b.x];
+  }
+  // 3 : 1, within a few standard deviations (sd of the share ~ 0.007 for 4000 draws).
+  EXPECT_NEAR(by_x[2] / 4000.0, 0.75, 0.03);
+  EXPECT_FALSE(d.contains(Block{1, 1, 1}, Bin{12, 12, 12}));  // weight 0 is never drawn
+  EXPECT_TRUE(d.contains(Block{3, 2, 4}, Bin{12, 12, 12}));
+  // Default length: ceil(1728 / 24) (the smallest box that can be drawn is 2x3x4).
+  EXPECT_EQ(parse(R"({"kind": "catalogue", "boxes": [{"size": [2, 3, 4]}, {"size": [1, 1, 1], "weight": 0}]})")
+                .sequence(Bin{12, 12, 12}, 1)
+                .size(),
+            72u);
+}
+
+TEST(Items, TheRobotSetFillsTheBinExactlyWithEightBlocksOfSidesThreeToFive) {
+  const ItemDistribution d = ItemDistribution::read_file(kItems + "robot-8.json");
+  const Bin bin{8, 8, 8};
+  d.validate_for(bin, 2);
+  std::set<std::vector<int>> orders;
+  for (uint64_t s = 0; s < 200; ++s) {
+    const auto seq = d.sequence(bin, s);
+    ASSERT_EQ(seq.size(), 8u);
+    EXPECT_EQ(volume(seq), 512);
+    for (const auto& b : seq) {
+      EXPECT_TRUE(b.x >= 3 && b.x <= 5 && b.y >= 3 && b.y <= 5 && b.z >= 3 && b.z <= 5);
+      EXPECT_TRUE(d.contains(b, bin));
+    }
+    std::vector<int> heights;
+    for (const auto& b : seq) heights.push_back(b.z);
+    orders.insert(heights);
+  }
+  EXPECT_GT(orders.size(), 50u);  // random arrival order, not one fixed pattern
+  // Grid cuts: every axis split once, shared by the whole bin, so there are at most 2 x 2 x 2
+  // distinct sizes up to the x/y swap, all from one cut per axis.
+  const auto seq = d.sequence(bin, 11);
+  std::set<int> zs;
+  for (const auto& b : seq) zs.insert(b.z);
+  EXPECT_LE(zs.size(), 2u);
+  if (zs.size() == 2) {
+    EXPECT_EQ(*zs.begin() + *zs.rbegin(), 8);
+  }
+  // The future after k blocks is the rest of a fresh sequence: 8 - k blocks.
+  EXPECT_EQ(d.future(bin, 5, 3).size(), 5u);
+  EXPECT_TRUE(d.future(bin, 5, 8).empty());
+}
+
+TEST(Items, APerfectFillWithACountSplitsFurtherUntilItHasThatMany) {
+  const ItemDistribution d = parse(R"({"kind": "perfect-fill", "sides": [2, 5], "count": 30, "order": "bottom-up"})");
+  const Bin bin{10, 10, 10};
+  for (uint64_t s = 0; s < 20; ++s) {
+    const auto seq = d.sequence(bin, s);
+    ASSERT_EQ(seq.size(), 30u);
+    EXPECT_EQ(volume(seq), 1000);
+    for (const auto& b : seq) EXPECT_TRUE(std::max({b.x, b.y, b.z}) <= 5 && std::min({b.x, b.y, b.z}) >= 2);
+  }
+  // No x/y swap with swap_xy false and stacking order: deterministic and volume-exact too.
+  const ItemDistribution ns = parse(R"({"kind": "perfect-fill", "order": "stacking", "swap_xy": false})");
+  EXPECT_EQ(volume(ns.sequence(Bin{6, 8, 8}, 4)), 6 * 8 * 8);
+}
+
+TEST(Items, AMixtureDrawsEachSequenceFromOneOfItsParts) {
+  const ItemDistribution d = parse(R"({"kind": "mixture", "weights": [1, 0],
+      "of": [{"kind": "uniform", "sides": [3, 3]}, {"kind": "uniform", "sides": [2, 2]}]})");
+  for (uint64_t s = 0; s < 10; ++s)
+    for (const auto& b : d.sequence(Bin{9, 9, 9}, s)) EXPECT_EQ(b, (Block{3, 3, 3}));
+  const ItemDistribution mixed = ItemDistribution::builtin_mixed();
+  std::set<size_t> lengths;
+  for (uint64_t s = 0; s < 30; ++s) lengths.insert(mixed.sequence(Bin{10, 10, 10}, s).size());
+  EXPECT_GT(lengths.size(), 2u);  // Random (125 blocks) and cut sequences of varying length
+}
+
+TEST(Items, JsonRoundTripsToAnEqualDistribution) {
+  for (const std::string text :
+       {R"({"kind": "uniform", "sides": {"x": [1, 2], "y": [3, 4], "z": [5, 6]}, "length": 9, "name": "a"})",
+        R"({"kind": "catalogue", "boxes": [{"size": [2, 3, 4], "weight": 0.5}]})",
+        R"({"kind": "perfect-fill", "sides": [3, 5], "count": 8, "order": "random", "swap_xy": false})",
+        R"({"kind": "perfect-fill", "sides": [3, 5], "count": 8, "cuts": "grid"})",
+        R"({"kind": "mixture", "of": [{"kind": "uniform"}, {"kind": "perfect-fill"}], "weights": [2, 1]})"}) {
+    const ItemDistribution d = parse(text);
+    const ItemDistribution again = ItemDistribution::parse(d.to_json(), "again");
+    EXPECT_EQ(again, d) << text;
+    EXPECT_EQ(again.sequences(Bin{10, 10, 10}, 5, 1), d.sequences(Bin{10, 10, 10}, 5, 1)) << text;
+  }
+}
+
+TEST(Items, MalformedFilesAreRefusedNamingTheField) {
+  const std::vector<std::pair<std::string, std::string>> cases{
+      {"{", "not valid JSON"},
+      {"[1, 2]", "expected an object"},
+      {R"({"sides": [2, 3]})", "'kind'"},
+      {R"({"kind": "gaussian"})", "'kind': 'gaussian'"},
+      {R"({"kind": "uniform", "sidez": [2, 3]})", "'sidez': unknown field"},
+      {R"({"kind": "uniform", "sides": [4, 2]})", "'sides': lo 4 is above hi 2"},
+      {R"({"kind": "uniform", "sides": [0, 2]})", "'sides[0]'"},
+      {R"({"kind": "uniform", "sides": [2, 40]})", "'sides[1]'"},
+      {R"({"kind": "uniform", "sides": [2, "3"]})", "'sides[1]'"},
+      {R"({"kind": "uniform", "sides": {"x": [1, 2], "y": [1, 2]}})", "missing the range of z"},
+      {R"({"kind": "uniform", "length": 0})", "'length'"},
+      {R"({"kind": "catalogue", "boxes": []})", "'boxes'"},
+      {R"({"kind": "catalogue", "boxes": [{"size": [2, 2]}]})", "'boxes[0].size'"},
+      {R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 2], "weight": -1}]})", "'boxes[0].weight'"},
+      {R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 2], "weight": 0}]})", "every weight is 0"},
+      {R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 2], "colour": 1}]})", "'boxes[0].colour'"},
+      {R"({"kind": "perfect-fill", "order": "sideways"})", "'order': 'sideways'"},
+      {R"({"kind": "perfect-fill", "sides": {"x": [1, 2], "y": [1, 2], "z": [1, 2]}})", "'sides'"},
+      {R"({"kind": "perfect-fill", "swap_xy": 1})", "'swap_xy'"},
+      {R"({"kind": "perfect-fill", "cuts": "grid"})", "'cuts': grid cuts need 'count'"},
+      {R"({"kind": "perfect-fill", "count": 8, "cuts": "voronoi"})", "'cuts': 'voronoi'"},
+      {R"({"kind": "mixture", "of": []})", "'of'"},
+      {R"({"kind": "mixture", "of": [{"kind": "uniform", "sides": [9, 1]}]})", "'of[0].sides'"},
+      {R"({"kind": "mixture", "of": [{"kind": "uniform"}], "weights": [1, 2]})", "'weights'"},
+  };
+  for (const auto& [text, expected] : cases) {
+    const std::string msg = error_of([&] { (void)parse(text); });
+    EXPECT_NE(msg.find("test.json"), std::string::npos) << text << " -> " << msg;
+    EXPECT_NE(msg.find(expected), std::string::npos) << text << " -> " << msg;
+  }
+  EXPECT_NE(error_of([] { (void)ItemDistribution::read_file("/nonexistent/items.json"); }).find("cannot open"),
+            std::string::npos);
+  EXPECT_NE(error_of([] { (void)ItemDistribution::read_file("/tmp"); }).find("/tmp: is a directory"), std::string::npos);
+}
+
+TEST(Items, BlocksThatCannotFitTheBinOrACutThatCannotBeMadeAreRefused) {
+  const Bin bin{10, 10, 10};
+  EXPECT_NE(error_of([&] { parse(R"({"kind": "uniform", "sides": [2, 11]})").validate_for(bin, 6); })
+                .find("does not fit bin 10x10x10"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] {
+              parse(R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 2]}, {"size": [12, 2, 2]}]})")
+                  .validate_for(bin, 6);
+            }).find("'boxes[1].size' 12x2x2"),
+            std::string::npos);
+  // A 4 x 4 x 8 block fits a 10 x 10 x 5 bin lying down (6 orientations), not standing (1 or 2).
+  const ItemDistribution tall = parse(R"({"kind": "catalogue", "boxes": [{"size": [4, 4, 8]}]})");
+  EXPECT_EQ(error_of([&] { tall.validate_for(Bin{10, 10, 5}, 6); }), "");
+  EXPECT_NE(error_of([&] { tall.validate_for(Bin{10, 10, 5}, 2); }).find("2 allowed orientations"), std::string::npos);
+  // One orientation: a 6 x 3 block does not fit a 4 x 8 floor as it arrives, only turned.
+  const ItemDistribution wide = parse(R"({"kind": "catalogue", "boxes": [{"size": [6, 3, 2]}]})");
+  EXPECT_EQ(error_of([&] { wide.validate_for(Bin{4, 8, 4}, 2); }), "");
+  EXPECT_NE(error_of([&] { wide.validate_for(Bin{4, 8, 4}, 1); }).find("1 allowed orientation"), std::string::npos);
+  // Sides 3..5 cut every side of a 10-cube at least once: at least 8 blocks, never 7.
+  EXPECT_NE(error_of([&] { parse(R"({"kind": "perfect-fill", "sides": [3, 5], "count": 7})").validate_for(bin, 6); })
+                .find("exactly 7 blocks"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] {
+              parse(R"({"kind": "perfect-fill", "sides": [3, 5], "count": 5, "cuts": "grid"})").validate_for(bin, 6);
+            }).find("no grid of exactly 5 blocks"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse(R"({"kind": "perfect-fill", "sides": [4, 4]})").validate_for(bin, 6); })
+                .find("cannot be cut"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse(R"({"kind": "uniform"})").validate_for(Bin{3, 10, 10}, 6); }).find("at least 4"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse(R"({"kind": "uniform"})").validate_for(bin, 3); }).find("orientations = 3"),
+            std::string::npos);
+}
