@@ -10,3 +10,6 @@ for S in 10 9 8 7; do
   "$GREVIT" gen --data cut1   --bin $S,$S,$S --count 500 --seed $((1000 + S * 10 + 2)) --out cut1_${S}x${S}x${S}.csv
   "$GREVIT" gen --data cut2   --bin $S,$S,$S --count 500 --seed $((1000 + S * 10 + 3)) --out cut2_${S}x${S}x${S}.csv
 done
+# Item-distribution sets (data/items/*.json): the paper's robot setting and a warehouse catalogue.
+"$GREVIT" gen --items items/robot-8.json --bin 8,8,8 --count 200 --seed 2008 --out robot_8x8x8.csv
+"$GREVIT" gen --items items/warehouse-12.json --bin 12,12,12 --count 200 --seed 3012 --out warehouse_12x12x12.csv

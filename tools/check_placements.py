@@ -7,7 +7,8 @@ placement that
   * steps of a sequence are 0, 1, 2, ... (blocks are placed in arrival order; step = index in the
     sequence) and the sequence exists,
   * the placed extents (dx, dy, dz) are a permutation of the sequence block at that step (with
-    --orientations 2, the height must stay the block's z and the footprint is (x,y) or (y,x)),
+    --orientations 2, the height must stay the block's z and the footprint is (x,y) or (y,x); with
+    --orientations 1, the extents are the block's own (x,y,z)),
   * the block is inside the bin: x, y >= 0, x+dx <= X, y+dy <= Y, z+dz <= Z,
   * z equals the maximum height under the footprint (the block rests where it claims),
   * the stability rule of Zhao et al.: with s = share of footprint cells at height z and k = number
@@ -61,7 +62,7 @@ def main(argv):
     ap.add_argument("--bin", required=True, help="X,Y,Z")
     ap.add_argument("--sequences", required=True)
     ap.add_argument("--placements", required=True)
-    ap.add_argument("--orientations", type=int, default=6, choices=[2, 6])
+    ap.add_argument("--orientations", type=int, default=6, choices=[1, 2, 6])
     args = ap.parse_args(argv)
     try:
         X, Y, Z = parse_bin(args.bin)
@@ -100,6 +101,8 @@ def main(argv):
         bx, by, bz = seqs[s][step]
         if args.orientations == 6:
             ok_ext = sorted((dx, dy, dz)) == sorted((bx, by, bz))
+        elif args.orientations == 1:
+            ok_ext = (dx, dy, dz) == (bx, by, bz)
         else:
             ok_ext = dz == bz and sorted((dx, dy)) == sorted((bx, by))
         if not ok_ext:

@@ -21,6 +21,12 @@
 namespace grevit::bpp::agent {
 
 inline int patch_side_for(const Bin& bin) { return std::max(1, std::max(bin.X, bin.Y) / 2); }
+// L_p for a bin whose blocks can have sides up to `largest_block_side` (an item distribution's,
+// bpp/items.h): at least floor(max side / 2), and long enough that no block patch is clipped
+// (up to the bin's floor, beyond which no block can lie anyway).
+inline int patch_side_for(const Bin& bin, int largest_block_side) {
+  return std::max(patch_side_for(bin), std::min(largest_block_side, std::max(bin.X, bin.Y)));
+}
 
 // Which (sample, orientation) pairs a network evaluates: every offered orientation of a state's
 // block (acting, targets), or one chosen orientation per sample (training on taken actions).

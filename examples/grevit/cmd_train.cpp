@@ -145,8 +145,7 @@ int cmd_train(const std::vector<std::string>& args) {
   if (c.features % c.heads != 0) throw UsageError("grevit train: --features must be a multiple of --heads");
   // L_p holds the longest block side of the distribution (the built-in sides always fit floor(max
   // side / 2)), so that no block patch is clipped.
-  c.patch_side = bpp::agent::patch_side_for(o.bin);
-  if (o.items) c.patch_side = std::max(c.patch_side, std::min(o.items->largest_side(o.bin), std::max(o.bin.X, o.bin.Y)));
+  c.patch_side = o.items ? bpp::agent::patch_side_for(o.bin, o.items->largest_side(o.bin)) : bpp::agent::patch_side_for(o.bin);
   c.max_side = std::max(o.bin.X, o.bin.Y);
   c.height_scale = o.bin.Z;
   auto& ac = o.agent.actor;

@@ -559,3 +559,37 @@ TEST(Augmentation, AugmentIsDeterministicAndConsistent) {
   bad.extraction_probability = -0.1;
   EXPECT_THROW((void)augment(t, 1, 6, bad), std::invalid_argument);
 }
+
+TEST(Augmentation, OneOrientationKeepsTheBlockAsItArrives) {
+  // With one orientation a turn of the bin would need the block turned: augment() draws only the
+  // symmetries that keep the axes, and transform_orientation() refuses the others.
+  const Bin bin{10, 10, 10};
+  Transition t;
+  t.state = State(bin);
+  t.state.set_height(0, 0, 3);  // so that the symmetries give different states
+  t.state.set_height(9, 2, 1);
+  t.block = Block{2, 3, 4};
+  const auto mask = feasibility_mask(t.state, t.block, 1);
+  int action = -1;
+  for (int a = 0; a < bin.num_actions() && action < 0; ++a)
+    if (mask[static_cast<size_t>(a)]) action = a;
+  ASSERT_GE(action, 0);
+  ASSERT_LT(action, bin.cells());  // o0 only
+  t.action = action;
+  t.next_state = t.state;
+  apply_action(t.next_state, t.block, action, 1);
+  std::set<int> seen;
+  AugmentOptions options;
+  options.extraction_probability = 0.5;
+  for (uint64_t bits = 0; bits < 400; ++bits) {
+    const Transition u = augment(t, bits, 1, options);
+    EXPECT_EQ(decode_action(u.state.bin, u.action).o, 0);
+    expect_consistent(u, 1, "one orientation");
+    seen.insert(u.action);
+  }
+  EXPECT_GE(seen.size(), 4u);  // identity, rot180 and the two mirrors (plus crops) all occur
+  EXPECT_THROW((void)transform_orientation(t.block, 0, Symmetry::rot90, 1), std::invalid_argument);
+  EXPECT_EQ(transform_orientation(t.block, 0, Symmetry::rot180, 1), 0);
+  // A block with a square footprint turns onto itself: o1 is o0.
+  EXPECT_EQ(transform_orientation(Block{3, 3, 2}, 0, Symmetry::rot90, 1), 0);
+}

@@ -23,6 +23,24 @@ TEST(Patches, PatchSideIsHalfTheLongerSide) {
   EXPECT_EQ(patch_side_for(Bin{9, 9, 9}), 4);
   EXPECT_EQ(patch_side_for(Bin{7, 10, 5}), 5);
   EXPECT_EQ(patch_side_for(Bin{3, 2, 4}), 1);
+  // An item distribution with longer sides than floor(max side / 2) gets a patch that holds them,
+  // up to the bin's floor.
+  EXPECT_EQ(patch_side_for(Bin{10, 10, 10}, 4), 5);
+  EXPECT_EQ(patch_side_for(Bin{10, 10, 10}, 7), 7);
+  EXPECT_EQ(patch_side_for(Bin{8, 8, 12}, 12), 8);
+}
+
+TEST(Patches, ABlockLongerThanHalfTheBinFitsItsPatchWhole) {
+  // A 7 x 6 footprint on a 10 x 10 bin: L_p = 5 clips it to 5 x 5, the distribution's L_p = 7 holds
+  // every one of its 42 cells.
+  const Block b{7, 6, 3};
+  auto cells = [&](int patch_side) {
+    std::vector<float> p(static_cast<size_t>(patch_side * patch_side));
+    block_patch(b, 0, 10, patch_side, 10, p.data());
+    return static_cast<int>(std::count_if(p.begin(), p.end(), [](float v) { return v != 0.0f; }));
+  };
+  EXPECT_EQ(cells(patch_side_for(Bin{10, 10, 10})), 25);
+  EXPECT_EQ(cells(patch_side_for(Bin{10, 10, 10}, 7)), 42);
 }
 
 TEST(Patches, StatePatchesOverlapWithMinusOneOutside) {

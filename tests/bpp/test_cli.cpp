@@ -7,6 +7,8 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <map>
+#include <tuple>
 #include <sstream>
 
 namespace fs = std::filesystem;
@@ -225,4 +227,131 @@ TEST(Cli, HeuristicTableOnShippedSets) {
   for (const char* s : {"| Random | CUT-1 | CUT-2 |", "| cp |", "| ep |", "| ems |", "| hm |", "| dbl |", "100/100/100"}) {
     EXPECT_NE(r.out.find(s), std::string::npos) << s << "\n" << r.out;
   }
+}
+
+namespace {
+
+std::string file_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+void write_text(const std::string& path, const std::string& text) { std::ofstream(path) << text; }
+
+}  // namespace
+
+TEST(Cli, GenFromAnItemsFileAndItsRefusals) {
+  REQUIRE_GREVIT();
+  const std::string robot = kSource + "/data/items/robot-8.json";
+  CmdResult r = run(kGrevit + " gen --items " + robot + " --bin 8,8,8 --count 200 --seed 2008 --out " + tmp("robot.csv"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("200 robot-8 sequences, 1600 blocks"), std::string::npos) << r.out;
+  EXPECT_EQ(file_text(tmp("robot.csv")), file_text(kSource + "/data/robot_8x8x8.csv"));  // the shipped set's command
+  // The built-in datasets as items files give the shipped sets (make_all.sh's seeds).
+  r = run(kGrevit + " gen --items " + kSource + "/data/items/cut2.json --bin 10,10,10 --count 500 --seed 1103 --out " +
+          tmp("cut2.csv"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(file_text(tmp("cut2.csv")), file_text(kSource + "/data/cut2_10x10x10.csv"));
+
+  write_text(tmp("big.json"), R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 2]}, {"size": [9, 2, 2]}]})");
+  write_text(tmp("bad.json"), R"({"kind": "uniform", "sides": [2, 3], "lenght": 4})");
+  const std::vector<std::tuple<std::string, int, std::string>> cases{
+      {"gen --items " + robot + " --data random --bin 8,8,8 --count 1 --seed 1 --out " + tmp("x.csv"), 2,
+       "exactly one of --data NAME or --items FILE"},
+      {"gen --items " + tmp("big.json") + " --bin 8,8,8 --count 1 --seed 1 --out " + tmp("x.csv"), 1,
+       "'boxes[1].size' 9x2x2 does not fit bin 8x8x8"},
+      {"gen --items " + tmp("bad.json") + " --bin 8,8,8 --count 1 --seed 1 --out " + tmp("x.csv"), 1,
+       "'lenght': unknown field"},
+      {"gen --items " + tmp("missing.json") + " --bin 8,8,8 --count 1 --seed 1 --out " + tmp("x.csv"), 1,
+       "cannot open the items file"},
+      {"gen --items " + robot + " --bin 12,12,12 --count 1 --seed 1 --out " + tmp("x.csv"), 1, "no grid of exactly 8"},
+      {"gen --items " + robot + " --bin 8,8,8 --orientations 4 --count 1 --seed 1 --out " + tmp("x.csv"), 2,
+       "--orientations '4'"},
+      {"eval --policy hm --data random --bin 10,10,10 --orientations 3", 2, "--orientations '3'"},
+      {"eval --policy hm --data random --bin 10,10,10 --items " + robot, 2, "--items sets the futures"},
+      {"train --bin 8,8,8 --data random --items " + robot + " --steps 10 --out " + tmp("t"), 2, "not both"},
+      {"train --bin 12,12,12 --items " + robot + " --steps 10 --out " + tmp("t"), 1, "no grid of exactly 8"},
+  };
+  for (const auto& [args, code, message] : cases) {
+    r = run(kGrevit + " " + args);
+    EXPECT_EQ(r.code, code) << args << "\n" << r.out;
+    EXPECT_NE(r.out.find(message), std::string::npos) << args << "\n" << r.out;
+  }
+}
+
+TEST(Cli, OneTwoAndSixOrientationsPassTheChecker) {
+  REQUIRE_GREVIT();
+  const std::string seqs = kSource + "/data/random_10x10x10.csv";
+  std::string ratios;
+  for (const std::string n : {"1", "2", "6"}) {
+    const std::string pl = tmp("pl_o" + n + ".csv");
+    CmdResult r = run(kGrevit + " eval --policy hm --sequences " + seqs + " --bin 10,10,10 --count 30 --orientations " +
+                      n + " --placements " + pl);
+    ASSERT_EQ(r.code, 0) << r.out;
+    EXPECT_NE(r.out.find(n + " orientations"), std::string::npos) << r.out;
+    r = run(kChecker + " --sequences " + seqs + " --placements " + pl + " --bin 10,10,10 --orientations " + n);
+    EXPECT_EQ(r.code, 0) << n << " orientations: " << r.out;
+    ratios += r.out;
+  }
+  // One orientation: every placement keeps the block as it arrived (dx, dy, dz) = (x, y, z).
+  std::ifstream seq_in(seqs), pl_in(tmp("pl_o1.csv"));
+  std::string sl, pl;
+  std::getline(seq_in, sl);
+  std::getline(pl_in, pl);
+  std::map<std::pair<int, int>, std::string> arrived;  // (sequence, step) -> "x,y,z"
+  for (int last = -1, step = 0; std::getline(seq_in, sl);) {
+    int s, x, y, z;
+    char c;
+    std::istringstream(sl) >> s >> c >> x >> c >> y >> c >> z;
+    if (s >= 30) break;
+    step = s == last ? step + 1 : 0;
+    last = s;
+    arrived[{s, step}] = std::to_string(x) + "," + std::to_string(y) + "," + std::to_string(z);
+  }
+  int checked = 0;
+  while (std::getline(pl_in, pl)) {
+    std::vector<std::string> f;
+    std::istringstream ss(pl);
+    for (std::string v; std::getline(ss, v, ',');) f.push_back(v);
+    ASSERT_EQ(f.size(), 8u);
+    const std::pair<int, int> key{std::stoi(f[0]), std::stoi(f[1])};
+    EXPECT_EQ(f[5] + "," + f[6] + "," + f[7], arrived[key]) << pl;
+    ++checked;
+  }
+  EXPECT_GT(checked, 100);
+}
+
+TEST(Cli, AModelTrainedOnAnItemsFileKeepsItForThePlannersFutures) {
+  REQUIRE_GREVIT();
+  const std::string robot = kSource + "/data/items/robot-8.json";
+  const std::string out = tmp("robot-model");
+  fs::remove_all(out);
+  CmdResult r = run(kGrevit + " train --bin 8,8,8 --items " + robot + " --orientations 2 --steps 200 --out " + out +
+                    " --targets rollout --rollout-futures 2 --warmup 64 --warmup-policy hm-full --features 8 --heads 2"
+                    " --layers 1 --mlp 16 --validate-every 200 --validation-sequences 4 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::string model = out + "/model.safetensors";
+  EXPECT_NE(file_text(model).find(R"(robot-8)"), std::string::npos);
+  // The rollout planner draws its futures from the model's distribution with no --items: sequences
+  // of other blocks (sides of 2 in the shipped Random set) are flagged, the robot set is not.
+  const std::string eval = kGrevit + " eval --policy grevit --model " + model + " --bin 8,8,8 --orientations 2 --futures 2 --count 3 ";
+  r = run(eval + "--sequences " + kSource + "/data/random_8x8x8.csv");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("outside the item distribution 'robot-8' (the model's own)"), std::string::npos) << r.out;
+  r = run(eval + "--sequences " + kSource + "/data/robot_8x8x8.csv");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(r.out.find("outside the item distribution"), std::string::npos) << r.out;
+  // --items overrides the model's.
+  r = run(eval + "--sequences " + kSource + "/data/robot_8x8x8.csv --items " + kSource + "/data/items/random.json");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("outside the item distribution 'random'"), std::string::npos) << r.out;
+
+  // A distribution with a block side longer than floor(max side / 2) gets a patch that holds it.
+  write_text(tmp("wide.json"), R"({"kind": "catalogue", "boxes": [{"size": [7, 6, 3]}, {"size": [2, 2, 2]}]})");
+  const std::string wide = tmp("wide-model");
+  fs::remove_all(wide);
+  r = run(kGrevit + " train --bin 10,10,10 --items " + tmp("wide.json") + " --steps 40 --out " + wide +
+          " --warmup 32 --features 8 --heads 2 --layers 1 --mlp 16 --validate-every 40 --validation-sequences 2 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(file_text(wide + "/model.safetensors").find(R"("critic.patch_side":"7")"), std::string::npos);
 }

@@ -149,6 +149,12 @@ TEST(Mask, DuplicateOrientationsOfEqualSidedBlocks) {
   EXPECT_TRUE(orientation_offered({2, 3, 3}, 4, 6));
   EXPECT_FALSE(orientation_offered({2, 3, 3}, 5, 6));
   EXPECT_FALSE(orientation_offered({2, 3, 4}, 2, 2));
+  // One orientation: the block as it arrives, o0 only.
+  EXPECT_EQ(count_orient({2, 3, 4}, 1), (std::vector<int>{20, 0, 0, 0, 0, 0}));
+  EXPECT_FALSE(orientation_offered({2, 3, 4}, 1, 1));
+  EXPECT_NO_THROW(validate_orientations(1));
+  EXPECT_THROW(validate_orientations(3), InputError);
+  EXPECT_THROW(validate_orientations(0), InputError);
 }
 
 namespace {
