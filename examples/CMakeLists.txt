@@ -2,7 +2,7 @@
 file(GLOB grevit_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/grevit/*.cpp)
 if(grevit_sources)
   add_executable(grevit ${grevit_sources})
-  target_link_libraries(grevit PRIVATE grevit_agent grevit_build_flags)
+  target_link_libraries(grevit PRIVATE grevit_agent grevit_render grevit_build_flags)
   install(TARGETS grevit RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 endif()
 # Small API demos: one program per examples/*.cpp.

@@ -14,6 +14,8 @@ const std::vector<Command>& commands() {
       {"gen", "generate block sequences (random, cut1, cut2) into a sequence file", cmd_gen},
       {"eval", "evaluate placement policies on sequence files or the shipped data sets", cmd_eval},
       {"train", "train a GREViT agent (discrete Tsallis actor-critic) and write its model", cmd_train},
+      {"render", "draw packed bins from a placements file as a PNG or SVG picture", cmd_render},
+      {"view", "write an HTML page that shows packed bins in 3D in the browser (offline)", cmd_view},
   };
   return list;
 }
