@@ -1,7 +1,8 @@
 #!/usr/bin/python3
 """Plots a `grevit train` log.csv: the validation ratio (and the critic's own forecast of it,
-validation_q0, where logged) against environment steps and against wall time, and the critic
-loss against steps, with a reference level (e.g. hm-full on the validation sequences) drawn.
+validation_q0, where logged) with a reference level (e.g. hm-full on the validation sequences)
+drawn, and the losses (critic, and actor where the log has one that is not all zero), each
+against environment steps (left) and against wall time (right).
 
     /usr/bin/python3 scripts/plot_log.py LOG.csv OUT.png [--reference 0.624] [--label hm-full]
         [--title TEXT]
@@ -38,7 +39,7 @@ def read_log(path):
     out = []
     for i, row in enumerate(rows, start=2):
         out.append({k: number(row, k, i) for k in ("step", "elapsed_s", "validation_ratio", "critic_loss",
-                                                    "validation_q0")})
+                                                    "actor_loss", "validation_q0")})
     return out
 
 
@@ -61,9 +62,9 @@ def main():
     val = [r for r in rows if not math.isnan(r["validation_ratio"])]
     # A validation shows in every row until the next one: keep the first row of each value.
     firsts = [r for i, r in enumerate(val) if i == 0 or r["validation_ratio"] != val[i - 1]["validation_ratio"]]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for ax, key, xlabel, scale in ((axes[0], "step", "environment steps", 1.0),
-                                   (axes[1], "elapsed_s", "wall time (hours)", 1 / 3600.0)):
+    fig, axes = plt.subplots(2, 2, figsize=(13, 8))
+    axes_x = (("step", "environment steps", 1.0), ("elapsed_s", "wall time (hours)", 1 / 3600.0))
+    for ax, (key, xlabel, scale) in zip(axes[0], axes_x):
         ax.plot([r[key] * scale for r in firsts], [r["validation_ratio"] for r in firsts], "o-",
                 label="validation ratio (greedy critic)")
         q0 = [r for r in firsts if not math.isnan(r["validation_q0"])]
@@ -76,12 +77,25 @@ def main():
         ax.set_ylabel("packing ratio")
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
-    loss = [r for r in rows if not math.isnan(r["critic_loss"]) and r["critic_loss"] > 0]
-    axes[2].plot([r["step"] for r in loss], [r["critic_loss"] for r in loss])
-    axes[2].set_yscale("log")
-    axes[2].set_xlabel("environment steps")
-    axes[2].set_ylabel("critic loss")
-    axes[2].grid(alpha=0.3)
+    critic = [r for r in rows if not math.isnan(r["critic_loss"]) and r["critic_loss"] > 0]
+    actor = [r for r in rows if not math.isnan(r["actor_loss"])]
+    has_actor = any(r["actor_loss"] != 0 for r in actor)
+    for ax, (key, xlabel, scale) in zip(axes[1], axes_x):
+        ax.plot([r[key] * scale for r in critic], [r["critic_loss"] for r in critic], color="C0", label="critic loss")
+        ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("critic loss (log scale)")
+        ax.grid(alpha=0.3)
+        handles, labels = ax.get_legend_handles_labels()
+        if has_actor:
+            # The actor's loss is signed (it includes the entropy term): its own linear axis.
+            twin = ax.twinx()
+            twin.plot([r[key] * scale for r in actor], [r["actor_loss"] for r in actor], color="C3", alpha=0.7,
+                      label="actor loss")
+            twin.set_ylabel("actor loss")
+            h2, l2 = twin.get_legend_handles_labels()
+            handles, labels = handles + h2, labels + l2
+        ax.legend(handles, labels, loc="best", fontsize=8)
     fig.suptitle(a.title or a.log)
     fig.tight_layout()
     fig.savefig(a.out, dpi=90)
