@@ -168,7 +168,7 @@ void SvgCanvas::line(Point a, Point b, Rgb colour, double width) {
 
 void SvgCanvas::text(Point top_left, const std::string& text, Rgb colour, double size) {
   // A monospace capital is about 0.7 of the font size.
-  body_ << "<text x=\"" << num(top_left.x) << "\" y=\"" << num(top_left.y + size) << "\" font-family=\"monospace\" font-size=\""
+  body_ << "<text x=\"" << num(top_left.x) << "\" y=\"" << num(top_left.y + size) << "\" font-family=\"monospace\" xml:space=\"preserve\" font-size=\""
         << num(size / 0.7) << "\" fill=\"" << hex(colour) << "\">" << xml_escape(printable(text)) << "</text>\n";
 }
 

@@ -1,4 +1,5 @@
 // grevit render: pictures (PNG or SVG) of packed bins from a sequence file and placements files.
+#include <cstdio>
 #include <filesystem>
 #include <iostream>
 
