@@ -1,10 +1,25 @@
 # The grevit command-line program: one file per subcommand under examples/grevit/.
-file(GLOB grevit_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/grevit/*.cpp)
-if(grevit_sources)
-  add_executable(grevit ${grevit_sources})
-  target_link_libraries(grevit PRIVATE grevit_agent grevit_build_flags)
-  install(TARGETS grevit RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-endif()
+# grevit_cli: the flag parser and the policy-name mapping (policies.h) that `grevit eval`, the
+# service and the Python bindings share, so that a name means the same policy everywhere.
+add_library(grevit_cli STATIC grevit/flags.cpp grevit/policies.cpp grevit/data_dir.cpp)
+target_include_directories(grevit_cli PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/grevit)
+target_link_libraries(grevit_cli PUBLIC grevit_agent PRIVATE grevit_build_flags)
+
+# grevit_service: the placement service's bins and journal, without HTTP (unit-tested alone).
+find_package(nlohmann_json 3.2 REQUIRED)
+find_package(ZLIB REQUIRED)
+add_library(grevit_service STATIC grevit/service/bin_service.cpp grevit/service/journal.cpp)
+target_link_libraries(grevit_service PUBLIC grevit_cli nlohmann_json::nlohmann_json PRIVATE ZLIB::ZLIB grevit_build_flags)
+
+# cpp-httplib from Debian (libcpp-httplib-dev) ships a pkg-config file, no CMake package.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)  # GLOBAL: tests/service uses it too
+
+file(GLOB grevit_commands CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/grevit/cmd_*.cpp)
+add_executable(grevit grevit/main.cpp ${grevit_commands})
+target_link_libraries(grevit PRIVATE grevit_cli grevit_service PkgConfig::HTTPLIB grevit_build_flags)
+install(TARGETS grevit RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+
 # Small API demos: one program per examples/*.cpp.
 file(GLOB demo_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 foreach(src ${demo_sources})

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the Debian packages grevit needs, only those that are missing (root or sudo).
 set -euo pipefail
-packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy)
+packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy
+          libcpp-httplib-dev nlohmann-json3-dev zlib1g-dev python3-pybind11 python3-pytest)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -20,6 +20,7 @@ const std::vector<Command>& commands();
 int cmd_gen(const std::vector<std::string>& args);
 int cmd_eval(const std::vector<std::string>& args);
 int cmd_train(const std::vector<std::string>& args);
+int cmd_serve(const std::vector<std::string>& args);
 
 // Finds the folder of the shipped data sets: $GREVIT_DATA_DIR, ./data, <exe dir>/../data,
 // <exe dir>/../../data, <exe dir>/../share/grevit/data (first one that exists). Throws

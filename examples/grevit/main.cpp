@@ -14,6 +14,7 @@ const std::vector<Command>& commands() {
       {"gen", "generate block sequences (random, cut1, cut2) into a sequence file", cmd_gen},
       {"eval", "evaluate placement policies on sequence files or the shipped data sets", cmd_eval},
       {"train", "train a GREViT agent (discrete Tsallis actor-critic) and write its model", cmd_train},
+      {"serve", "serve the packer over HTTP/JSON, one block at a time, journalled", cmd_serve},
   };
   return list;
 }

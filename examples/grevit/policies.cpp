@@ -1,5 +1,6 @@
 #include "policies.h"
 
+#include <algorithm>
 #include <map>
 #include <mutex>
 
@@ -55,6 +56,18 @@ std::vector<FlagSpec> policy_flag_specs() {
            "dbl, cp)", false, "hm-full"}};
 }
 
+Flags policy_options(const std::vector<std::pair<std::string, std::string>>& options, const std::string& context) {
+  std::vector<std::string> args;
+  for (const auto& [name, value] : options) {
+    std::string flag = name;
+    std::replace(flag.begin(), flag.end(), '_', '-');
+    args.push_back("--" + flag + "=" + value);
+  }
+  Flags flags(context, "policy settings", policy_flag_specs());
+  flags.parse(args);
+  return flags;
+}
+
 bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
   for (const char* mcts_only : {"expansions", "q-weight", "exploration"})
     if (flags.has(mcts_only))
@@ -88,16 +101,22 @@ std::vector<std::string> policy_names() {
 }
 
 std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags) {
+  return make_policy(name, flags, nullptr);
+}
+
+std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags,
+                                                  std::shared_ptr<const bpp::agent::GREViTNetwork> model) {
   for (const auto& h : bpp::heuristic_names()) {
     if (name == h) return bpp::make_heuristic(name);
   }
   if (name == "grevit") {
+    auto critic = [&] { return model ? model : grevit_model(flags); };
     if (uses_rollout_planner(flags))
-      return std::make_unique<bpp::agent::RolloutPlanner>(grevit_model(flags), rollout_planner_config(flags));
+      return std::make_unique<bpp::agent::RolloutPlanner>(critic(), rollout_planner_config(flags));
     if (flags.has("rollout-policy")) throw UsageError("--rollout-policy needs --futures F (F > 0)");
     const bpp::agent::PlannerConfig c = planner_config(flags);
-    if (c.lookahead > 1) return std::make_unique<bpp::agent::MctsPlanner>(grevit_model(flags), c);
-    return std::make_unique<bpp::agent::GREViTPolicy>(grevit_model(flags));
+    if (c.lookahead > 1) return std::make_unique<bpp::agent::MctsPlanner>(critic(), c);
+    return std::make_unique<bpp::agent::GREViTPolicy>(critic());
   }
   std::string valid;
   for (const auto& n : policy_names()) valid += (valid.empty() ? "" : ", ") + n;

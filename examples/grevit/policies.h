@@ -22,6 +22,15 @@ std::vector<std::string> policy_names();
 // Builds a fresh policy (one per thread: policies may keep per-episode state). Throws UsageError
 // for an unknown name (listing the valid ones) or missing / bad policy flags.
 std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags);
+// The same with the critic given (the Python bindings' loaded model) instead of read from --model.
+std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags,
+                                                  std::shared_ptr<const bpp::agent::GREViTNetwork> model);
+
+// Policy settings given as (name, value) pairs instead of command-line flags (the service's JSON
+// fields, the Python keyword arguments): '_' in a name reads as '-' (top_actions = --top-actions),
+// and they are parsed and later checked exactly as grevit eval's flags. `context` prefixes error
+// messages. Throws UsageError naming an unknown setting (and listing the valid ones).
+Flags policy_options(const std::vector<std::pair<std::string, std::string>>& options, const std::string& context);
 
 // The planner settings of --lookahead, --expansions, --top-actions, --q-weight, --exploration.
 bpp::agent::PlannerConfig planner_config(const Flags& flags);

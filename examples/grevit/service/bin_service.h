@@ -1,0 +1,100 @@
+// The placement service's logic without HTTP (cmd_serve.cpp puts it on the wire): open bins, each
+// with its own placement policy, heightmap and journal, driven one block at a time.
+//
+// A bin is created from a JSON request {"bin": [X, Y, Z], "orientations": 6, "policy": NAME, ...}
+// (NAME any `grevit eval --policy` name; "grevit" takes "model", "lookahead", "futures",
+// "top_actions", "expansions", "q_weight", "exploration", "rollout_policy", read as the eval flags
+// of the same names, so a bin plays exactly as `grevit eval` does). Each block is placed by
+// {"block": [a, b, c], "preview": [[a, b, c], ...], "step": n}: the policy decides as in
+// bpp::run_episode (the preview is shown to a policy that looks ahead), the decision is journalled
+// and synced, and only then applied and answered. A block that fits nowhere closes the bin.
+//
+// "step" (optional) makes a placement idempotent: it is the number of blocks this bin has been
+// given before. A retried request (the answer was lost, e.g. the service was killed after the
+// journal write) gets the recorded answer again instead of a second placement; a step ahead of the
+// bin is refused. Without "step" every request places a new block.
+//
+// Journal: one file per bin, <journal dir>/<id>.journal (journal.h): a "create" record with the
+// settings as resolved (the model's path included), then one "place" record per decision (its
+// step, block and action) or a "close" record. On start the service replays every journal: the
+// recorded actions are applied (not decided again) and the policy observes each placement, so
+// heuristics with state (EP's points, EMS's spaces) continue exactly. A torn last line is dropped.
+// The one thing not restored is an MCTS planner's search tree kept between decisions
+// (planner.h, reuse_tree): after a restart its next decision searches from a fresh tree.
+//
+// Thread safety: any number of threads may call any method at once; one bin's requests are
+// serialised by its own mutex, different bins run in parallel (the critic's forward pass is
+// const and shares nothing mutable between threads).
+#pragma once
+
+#include <cstddef>
+#include <map>
+#include <memory>
+#include <random>
+#include <shared_mutex>
+#include <stdexcept>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+namespace grevit::service {
+
+// A request the service refuses: an HTTP status (4xx) and a message naming what was wrong.
+class RequestError : public std::runtime_error {
+ public:
+  RequestError(int status, const std::string& what) : std::runtime_error(what), status_(status) {}
+  int status() const { return status_; }
+
+ private:
+  int status_;
+};
+
+struct ServiceConfig {
+  std::string journal_dir;    // empty: no journal, bins live in memory only
+  std::string default_model;  // the model of "grevit" bins that name none (empty: they must)
+  size_t max_bins = 10000;    // open bins at most (a create beyond: 429)
+  size_t max_preview = 64;    // previewed blocks per request at most
+};
+
+struct RecoveryReport {
+  size_t bins = 0;        // bins restored from the journal
+  size_t placements = 0;  // decisions replayed
+  size_t torn_tails = 0;  // journals whose torn last line was dropped
+  size_t dropped = 0;     // journals without a whole create record (never answered), removed
+};
+
+class BinSession;
+
+class BinService {
+ public:
+  // Restores every bin journalled in config.journal_dir (created when missing). Throws
+  // bpp::InputError when a journal is damaged beyond a torn last line or names a model that
+  // cannot be loaded.
+  explicit BinService(ServiceConfig config);
+  ~BinService();
+
+  // POST /bins: answers {"id": ...}.
+  nlohmann::json create(const nlohmann::json& request);
+  // POST /bins/{id}/place.
+  nlohmann::json place(const std::string& id, const nlohmann::json& request);
+  // GET /bins/{id}: settings, heightmap (X rows of Y heights), placements, ratio, closed.
+  nlohmann::json describe(const std::string& id) const;
+  // GET /bins: {"bins": [{"id", "policy", "placed", "ratio", "closed"}, ...]} in id order.
+  nlohmann::json list() const;
+  // DELETE /bins/{id}: forgets the bin and removes its journal.
+  void remove(const std::string& id);
+
+  const RecoveryReport& recovery() const { return recovery_; }
+
+ private:
+  std::shared_ptr<BinSession> find(const std::string& id) const;
+  std::string new_id();  // called with mutex_ held
+
+  ServiceConfig config_;
+  mutable std::shared_mutex mutex_;  // guards bins_ and rng_
+  std::map<std::string, std::shared_ptr<BinSession>> bins_;
+  std::mt19937_64 rng_;
+  RecoveryReport recovery_;
+};
+
+}  // namespace grevit::service

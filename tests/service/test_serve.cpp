@@ -1,0 +1,384 @@
+// grevit serve over HTTP on loopback: the placements equal grevit eval's, a bounded load test, a
+// SIGKILL-and-restart test on the journal, and bad requests (each a 4xx, the service live after).
+#include <arpa/inet.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+
+#include <algorithm>
+#include <atomic>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <random>
+#include <sstream>
+
+#include "bpp/heuristics.h"
+#include "bpp/sequences.h"
+#include "serve_process.h"
+
+namespace fs = std::filesystem;
+namespace bpp = grevit::bpp;
+using grevit_test::JsonClient;
+using grevit_test::Reply;
+using grevit_test::ServeProcess;
+using nlohmann::json;
+
+namespace {
+
+const std::string kSource = GREVIT_SOURCE_DIR;
+const std::string kModel = kSource + "/models/grevit-bin10.safetensors";
+
+fs::path scratch(const std::string& name) {
+  const fs::path d = fs::path(GREVIT_BINARY_DIR) / ("test_serve_" + std::to_string(getpid())) / name;
+  fs::remove_all(d);
+  fs::create_directories(d);
+  return d;
+}
+
+std::string read_file(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+const bpp::SequenceSet& shipped(const std::string& data) {
+  static std::map<std::string, bpp::SequenceSet> sets;
+  static std::mutex mutex;
+  std::lock_guard lock(mutex);
+  auto& s = sets[data];
+  if (s.empty()) s = bpp::read_sequences_file(kSource + "/data/" + data + "_10x10x10.csv", bpp::Bin{10, 10, 10});
+  return s;
+}
+
+json block_json(const bpp::Block& b) { return json::array({b.x, b.y, b.z}); }
+
+// `grevit eval --placements` for the first `count` sequences of a shipped set.
+std::string eval_placements(const std::string& data, const std::string& policy_flags, int count) {
+  const fs::path out = scratch("eval") / "placements.csv";
+  const std::string cmd = grevit_test::kGrevitBinary + " eval " + policy_flags + " --sequences " + kSource + "/data/" +
+                          data + "_10x10x10.csv --bin 10,10,10 --count " + std::to_string(count) +
+                          " --placements " + out.string() + " > /dev/null";
+  EXPECT_EQ(std::system(cmd.c_str()), 0) << cmd;
+  return read_file(out);
+}
+
+// The same sequences played through the service, one request per block (with the next
+// `lookahead - 1` blocks as the preview), written in eval's placements format.
+std::string served_placements(int port, const json& create, const std::string& data, int count, int lookahead) {
+  JsonClient client(port);
+  std::ostringstream csv;
+  csv << "sequence,step,x,y,z,dx,dy,dz\n";
+  const auto& set = shipped(data);
+  for (int s = 0; s < count; ++s) {
+    const Reply made = client.post("/bins", create);
+    EXPECT_EQ(made.status, 201) << made.raw;
+    const std::string id = made.body.value("id", "");
+    const auto& seq = set[static_cast<size_t>(s)];
+    for (size_t i = 0; i < seq.size(); ++i) {
+      json preview = json::array();
+      for (size_t k = i + 1; k < seq.size() && k < i + static_cast<size_t>(lookahead); ++k) preview.push_back(block_json(seq[k]));
+      const Reply r = client.post("/bins/" + id + "/place", json{{"block", block_json(seq[i])}, {"preview", preview}});
+      EXPECT_EQ(r.status, 200) << r.raw;
+      if (r.status != 200 || !r.body["placed"].get<bool>()) break;
+      const auto& e = r.body["extents"];
+      csv << s << ',' << i << ',' << r.body["x"] << ',' << r.body["y"] << ',' << r.body["z"] << ',' << e[0] << ','
+          << e[1] << ',' << e[2] << '\n';
+    }
+    EXPECT_EQ(client.del("/bins/" + id).status, 200);
+  }
+  return csv.str();
+}
+
+#define REQUIRE_SERVE() \
+  if (!fs::exists(grevit_test::kGrevitBinary)) GTEST_SKIP() << grevit_test::kGrevitBinary << " not built"
+
+}  // namespace
+
+TEST(Serve, PlacementsEqualGrevitEvalByteForByte) {
+  REQUIRE_SERVE();
+  ServeProcess server(0, {"--model", kModel});
+  // A whole shipped set with the strongest heuristic, and one stateful heuristic.
+  EXPECT_EQ(served_placements(server.port(), {{"bin", {10, 10, 10}}, {"policy", "hm-full"}}, "cut2", 500, 1),
+            eval_placements("cut2", "--policy hm-full", 500));
+  EXPECT_EQ(served_placements(server.port(), {{"bin", {10, 10, 10}}, {"policy", "ems"}}, "random", 100, 1),
+            eval_placements("random", "--policy ems", 100));
+  // The learned policy: greedy, then both planners with three blocks previewed.
+  EXPECT_EQ(served_placements(server.port(), {{"bin", {10, 10, 10}}, {"policy", "grevit"}}, "cut2", 20, 1),
+            eval_placements("cut2", "--policy grevit --model " + kModel, 20));
+  EXPECT_EQ(served_placements(server.port(),
+                              {{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"futures", 4}, {"lookahead", 3}, {"top_actions", 8}},
+                              "cut1", 3, 3),
+            eval_placements("cut1", "--policy grevit --model " + kModel + " --futures 4 --lookahead 3 --top-actions 8", 3));
+  EXPECT_EQ(served_placements(server.port(),
+                              {{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"lookahead", 3}, {"expansions", 8}},
+                              "cut2", 3, 3),
+            eval_placements("cut2", "--policy grevit --model " + kModel + " --lookahead 3 --expansions 8", 3));
+}
+
+TEST(Serve, LoadTestSixteenClientsFiveHundredPlacementsEach) {
+  REQUIRE_SERVE();
+  const fs::path journal = scratch("load_journal");
+  ServeProcess server(0, {"--journal", journal.string()});
+  constexpr int kClients = 16, kPlacements = 500;
+  std::vector<std::vector<double>> latencies(kClients);
+  std::atomic<int> errors{0}, bins{0};
+  const auto t0 = std::chrono::steady_clock::now();
+  std::vector<std::thread> clients;
+  for (int c = 0; c < kClients; ++c) {
+    clients.emplace_back([&, c] {
+      JsonClient client(server.port());
+      const auto& set = shipped("cut2");
+      size_t seq = static_cast<size_t>(c);
+      std::string id;
+      size_t step = 0;
+      for (int n = 0; n < kPlacements; ++n) {
+        if (id.empty()) {
+          const Reply made = client.post("/bins", json{{"bin", {10, 10, 10}}, {"policy", "hm-full"}});
+          if (made.status != 201) {
+            ++errors;
+            ADD_FAILURE() << "client " << c << " after " << n << " placements: create answered " << made.status << " " << made.raw;
+            return;
+          }
+          id = made.body["id"];
+          ++bins;
+          step = 0;
+        }
+        const auto& blocks = set[seq % set.size()];
+        const auto s = std::chrono::steady_clock::now();
+        const Reply r = client.post("/bins/" + id + "/place", json{{"block", block_json(blocks[step])}, {"step", step}});
+        latencies[static_cast<size_t>(c)].push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - s).count());
+        if (r.status != 200) {
+          ++errors;
+          ADD_FAILURE() << "client " << c << ": place answered " << r.status << " " << r.raw;
+          return;
+        }
+        if (!r.body["placed"].get<bool>() || ++step == blocks.size()) {
+          id.clear();  // closed or sequence done: the next placement opens a new bin
+          seq += kClients;
+        }
+      }
+    });
+  }
+  for (auto& t : clients) t.join();
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_EQ(errors.load(), 0);
+  std::vector<double> all;
+  for (const auto& l : latencies) all.insert(all.end(), l.begin(), l.end());
+  ASSERT_EQ(all.size(), static_cast<size_t>(kClients * kPlacements));
+  std::sort(all.begin(), all.end());
+  const auto pct = [&](double p) { return all[std::min(all.size() - 1, static_cast<size_t>(p * static_cast<double>(all.size())))]; };
+  std::printf("load test: %d clients x %d placements (hm-full, journal synced per decision) in %.2f s: %.0f placements/s, "
+              "p50 %.2f ms, p99 %.2f ms, %d bins\n",
+              kClients, kPlacements, seconds, static_cast<double>(all.size()) / seconds, pct(0.50), pct(0.99), bins.load());
+  EXPECT_EQ(JsonClient(server.port()).get("/health").status, 200);
+}
+
+TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
+  REQUIRE_SERVE();
+  const fs::path journal = scratch("kill_journal");
+  auto server = std::make_unique<ServeProcess>(0, std::vector<std::string>{"--journal", journal.string()});
+  const int port = server->port();
+  // 24 bins on CUT-2 sequences, with heuristics that keep state between decisions among them.
+  const std::vector<std::string> policies = {"hm-full", "ep", "ems", "dbl-full"};
+  constexpr int kBins = 24, kClients = 4, kKills = 5;
+  std::atomic<int> retries{0}, finished{0};
+  std::vector<std::string> ids(kBins);
+  std::vector<std::thread> clients;
+  for (int c = 0; c < kClients; ++c) {
+    clients.emplace_back([&, c] {
+      JsonClient client(port);
+      // A request is repeated, unchanged, until it is answered: "id" and "step" make repeats safe.
+      auto until_answered = [&](const std::string& path, const json& body) {
+        while (true) {
+          const Reply r = client.post(path, body);
+          if (r.status >= 0) return r;
+          ++retries;
+          std::this_thread::sleep_for(std::chrono::milliseconds(20));
+        }
+      };
+      for (int b = c; b < kBins; b += kClients) {
+        const std::string id = "kill-" + std::to_string(b);
+        const Reply made = until_answered("/bins", {{"id", id}, {"bin", {10, 10, 10}}, {"policy", policies[b % policies.size()]}});
+        EXPECT_TRUE(made.status == 201 || made.status == 200) << made.raw;
+        ids[static_cast<size_t>(b)] = id;
+        const auto& seq = shipped("cut2")[static_cast<size_t>(b)];
+        for (size_t i = 0; i < seq.size(); ++i) {
+          const Reply r = until_answered("/bins/" + id + "/place", {{"block", block_json(seq[i])}, {"step", i}});
+          ASSERT_EQ(r.status, 200) << r.raw;
+          if (!r.body["placed"].get<bool>()) break;
+          std::this_thread::sleep_for(std::chrono::milliseconds(10));  // so that every kill falls mid-run
+        }
+      }
+      ++finished;
+    });
+  }
+  std::mt19937 rng(12345);
+  int kills = 0;
+  std::vector<std::string> restarts;
+  while (finished.load() < kClients && kills < kKills) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(std::uniform_int_distribution<int>(50, 250)(rng)));
+    if (finished.load() == kClients) break;
+    server->kill_now();
+    ++kills;
+    server = std::make_unique<ServeProcess>(port, std::vector<std::string>{"--journal", journal.string()});
+    restarts.push_back(server->first_line());
+  }
+  for (auto& t : clients) t.join();
+  EXPECT_EQ(kills, kKills) << "the run ended before every kill; make the clients slower";
+  for (const auto& r : restarts) std::printf("restart: %s", r.c_str());
+  std::printf("%d kills, %d requests repeated after a lost answer\n", kills, retries.load());
+  // Every bin holds exactly the placements of an uninterrupted run of its policy.
+  JsonClient client(port);
+  for (int b = 0; b < kBins; ++b) {
+    const Reply d = client.get("/bins/" + ids[static_cast<size_t>(b)]);
+    ASSERT_EQ(d.status, 200) << d.raw;
+    auto policy = bpp::make_heuristic(policies[b % policies.size()]);
+    const auto expected = bpp::run_episode(*policy, bpp::Bin{10, 10, 10}, shipped("cut2")[static_cast<size_t>(b)]);
+    std::vector<bpp::Placement> got;
+    for (const auto& p : d.body["placements"]) {
+      const auto& e = p["extents"];
+      got.push_back({p["x"], p["y"], p["z"], e[0], e[1], e[2], p["orientation"], p["action"]});
+    }
+    EXPECT_EQ(got, expected.placements) << "bin " << b << " (" << policies[b % policies.size()] << ")";
+    EXPECT_DOUBLE_EQ(d.body["ratio"].get<double>(), expected.ratio);
+  }
+  EXPECT_EQ(client.get("/bins").body["bins"].size(), static_cast<size_t>(kBins));
+}
+
+namespace {
+
+// Sends raw bytes on a fresh TCP connection; returns what came back (maybe nothing).
+std::string raw_exchange(int port, const std::string& bytes) {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_port = htons(static_cast<uint16_t>(port));
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  timeval tv{2, 0};
+  setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+  std::string got;
+  if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0) {
+    (void)!send(fd, bytes.data(), bytes.size(), MSG_NOSIGNAL);
+    shutdown(fd, SHUT_WR);
+    char buf[4096];
+    ssize_t n;
+    while ((n = recv(fd, buf, sizeof buf, 0)) > 0) got.append(buf, static_cast<size_t>(n));
+  }
+  close(fd);
+  return got;
+}
+
+}  // namespace
+
+TEST(Serve, EveryBadRequestGetsA4xxJsonErrorAndTheServiceKeepsServing) {
+  REQUIRE_SERVE();
+  ServeProcess server(0, {});
+  JsonClient client(server.port());
+  const std::string bin = client.post("/bins", json{{"bin", {10, 10, 10}}}).body["id"];
+  const std::string place = "/bins/" + bin + "/place";
+  // A bin that is then closed: a 2x2x2 block fills it, the next block fits nowhere.
+  const std::string tiny = client.post("/bins", json{{"bin", {2, 2, 2}}}).body["id"];
+  ASSERT_TRUE(client.post("/bins/" + tiny + "/place", json{{"block", {2, 2, 2}}}).body["placed"].get<bool>());
+  const Reply closing = client.post("/bins/" + tiny + "/place", json{{"block", {1, 1, 1}}});
+  EXPECT_EQ(closing.status, 200);
+  EXPECT_EQ(closing.body, (json{{"placed", false}, {"closed", true}, {"step", 1}, {"ratio", 1.0}}));
+
+  json sixty_five = json::array();
+  for (int i = 0; i < 65; ++i) sixty_five.push_back({2, 2, 2});
+  const std::string sixty_five_blocks = sixty_five.dump();
+  struct Case {
+    std::string method, path, body;
+    int status;
+    std::string says;  // a piece of the error message
+  };
+  const std::vector<Case> cases = {
+      {"POST", "/bins", "{", 400, "malformed JSON"},
+      {"POST", "/bins", "", 400, "malformed JSON"},
+      {"POST", "/bins", "[10,10,10]", 400, "JSON object"},
+      {"POST", "/bins", "null", 400, "JSON object"},
+      {"POST", "/bins", "{}", 400, "missing field \"bin\""},
+      {"POST", "/bins", R"({"bin":"10,10,10"})", 400, "array of three integers"},
+      {"POST", "/bins", R"({"bin":[10,10]})", 400, "array of three integers"},
+      {"POST", "/bins", R"({"bin":[0,10,10]})", 400, "out of range"},
+      {"POST", "/bins", R"({"bin":[10,10,33]})", 400, "out of range"},
+      {"POST", "/bins", R"({"bin":[10,1.5,10]})", 400, "must be an integer"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"orientations":3})", 400, "expected 6 or 2"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"orientations":"6"})", 400, "must be an integer"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":7})", 400, "must be a string"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"best"})", 400, "unknown policy"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"hm","futures":32})", 400, "takes none"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit"})", 400, "needs \"model\""},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":"/no/such.safetensors"})", 400, "/no/such"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":")" + kModel + R"(","futures":"many"})", 400, "must be a number"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":")" + kModel + R"(","lookahead":0})", 400, "--lookahead"},
+      {"POST", "/bins", R"({"bin":[12,12,12],"policy":"grevit","model":")" + kModel + R"("})", 400, "larger than the model"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"colour":"red"})", 400, "unknown field \"colour\""},
+      {"POST", "/bins", R"({"bin":[10,10,10],"id":"no spaces"})", 400, "\"id\""},
+      {"POST", "/bins", R"({"bin":[10,10,11],"id":")" + tiny + R"("})", 409, "other settings"},
+      {"POST", "/bins/nope/place", R"({"block":[2,2,2]})", 404, "no bin \"nope\""},
+      {"POST", place, "{\"block\":", 400, "malformed JSON"},
+      {"POST", place, "{}", 400, "missing field \"block\""},
+      {"POST", place, R"({"block":"2x2x2"})", 400, "array of three integers"},
+      {"POST", place, R"({"block":[2,2]})", 400, "array of three integers"},
+      {"POST", place, R"({"block":[0,2,2]})", 400, "out of range"},
+      {"POST", place, R"({"block":[2,2,-1]})", 400, "out of range"},
+      {"POST", place, R"({"block":[2,2,true]})", 400, "must be an integer"},
+      {"POST", place, R"({"block":[11,3,3]})", 422, "fits the empty 10x10x10 bin in none"},
+      {"POST", place, R"({"block":[2,2,2],"preview":5})", 400, "\"preview\" must be an array"},
+      {"POST", place, R"({"block":[2,2,2],"preview":[[2,2,2],[2,2]]})", 400, "preview[1]"},
+      {"POST", place, R"({"block":[2,2,2],"preview":)" + sixty_five_blocks + "}", 400, "at most 64"},
+      {"POST", place, R"({"block":[2,2,2],"step":-1})", 400, "out of range"},
+      {"POST", place, R"({"block":[2,2,2],"step":"0"})", 400, "must be an integer"},
+      {"POST", place, R"({"block":[2,2,2],"step":5})", 409, "ahead"},
+      {"POST", place, R"({"block":[2,2,2],"speed":1})", 400, "unknown field \"speed\""},
+      {"POST", "/bins/" + tiny + "/place", R"({"block":[1,1,1]})", 409, "closed"},
+      {"POST", "/bins", std::string(70000, ' '), 413, "larger than 65536 bytes"},
+      {"GET", "/bins/nope", "", 404, "no bin"},
+      {"DELETE", "/bins/nope", "", 404, "no bin"},
+      {"GET", "/nothing/here", "", 404, "no endpoint GET /nothing/here"},
+      {"PUT", "/bins", "{}", 404, "no endpoint PUT /bins"},
+  };
+  for (const auto& c : cases) {
+    httplib::Result r = c.method == "POST"     ? client.raw().Post(c.path, c.body, "application/json")
+                        : c.method == "GET"    ? client.raw().Get(c.path)
+                        : c.method == "DELETE" ? client.raw().Delete(c.path)
+                                               : client.raw().Put(c.path, c.body, "application/json");
+    ASSERT_TRUE(r) << c.method << " " << c.path << ": no answer";
+    EXPECT_EQ(r->status, c.status) << c.method << " " << c.path << " " << c.body.substr(0, 200) << " -> " << r->body;
+    const json body = json::parse(r->body, nullptr, false);
+    ASSERT_TRUE(body.is_object() && body.contains("error")) << r->body;
+    EXPECT_NE(body["error"].get<std::string>().find(c.says), std::string::npos)
+        << c.method << " " << c.path << ": expected the error to say '" << c.says << "', got " << r->body;
+  }
+  // Random byte strings: as request bodies of every POST endpoint, and as whole raw requests.
+  std::mt19937 rng(7);
+  auto random_bytes = [&](size_t max_len) {
+    std::string s(std::uniform_int_distribution<size_t>(0, max_len)(rng), '\0');
+    for (auto& ch : s) ch = static_cast<char>(std::uniform_int_distribution<int>(0, 255)(rng));
+    return s;
+  };
+  for (int i = 0; i < 200; ++i) {
+    const std::string path = i % 2 ? "/bins" : place;
+    const Reply r = client.post(path, random_bytes(2000));
+    EXPECT_GE(r.status, 400) << path;
+    EXPECT_LT(r.status, 500) << path << ": " << r.raw;
+    EXPECT_TRUE(r.body.is_object() && r.body.contains("error")) << r.raw;
+  }
+  for (int i = 0; i < 50; ++i) {
+    const std::string got = raw_exchange(server.port(), random_bytes(3000));
+    // httplib answers a request it cannot parse with 400, or closes the connection.
+    if (!got.empty()) {
+      EXPECT_EQ(got.rfind("HTTP/1.1 4", 0), 0u) << got.substr(0, 200);
+    }
+  }
+  // Still serving, and the bad requests changed nothing.
+  JsonClient fresh(server.port());
+  EXPECT_EQ(fresh.get("/health").status, 200);
+  const Reply d = fresh.get("/bins/" + bin);
+  EXPECT_EQ(d.status, 200);
+  EXPECT_EQ(d.body["placements"].size(), 0u);
+  EXPECT_EQ(fresh.post(place, json{{"block", {2, 2, 2}}}).status, 200);
+  EXPECT_EQ(fresh.get("/bins").body["bins"].size(), 2u);
+}
