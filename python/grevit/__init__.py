@@ -1,0 +1,113 @@
+"""grevit: online 3D bin packing from Python (the C++ environment, heuristics and planners).
+
+    import grevit
+    env = grevit.PackingEnv(bin=(10, 10, 10), orientations=6, items="cut2", seed=0)
+    obs, info = env.reset()
+    hm = grevit.policy("hm-full")
+    while True:
+        obs, reward, terminated, truncated, info = env.step(hm.act(env))
+        if terminated:
+            break
+    print(env.ratio)
+
+Observation: {"heightmap": uint8 (X, Y), heights 0..Z; "block": int32 (3,), the block to place
+as it arrived, (0, 0, 0) once the episode is over}. Action: Discrete(6*X*Y), index
+o*X*Y + x*Y + y (orientation o of bpp/environment.h, min corner (x, y)); info["action_mask"] is a
+uint8 (6*X*Y,) 0/1 array of the feasible ones. Reward: the block's volume / the bin's volume, so
+an episode's return is its packing ratio. terminated: the sequence is exhausted or the next block
+fits nowhere; truncated: never.
+
+The arrays in obs and info are read-only views onto the environment's own storage (no copy):
+they always show the current state, so copy them (np.array(x)) to keep one.
+"""
+from . import spaces
+from ._grevit import (  # noqa: F401
+    Model,
+    Policy,
+    generate_sequence,
+    generate_sequences,
+    heuristic_names,
+    load_model,
+    policy,
+    policy_names,
+    read_sequences,
+    sequence_seed,
+    write_sequences,
+)
+from ._grevit import PackingEnv as _PackingEnv
+from ._grevit import VectorPackingEnv as _VectorPackingEnv
+
+__all__ = [
+    "PackingEnv", "VectorPackingEnv", "Model", "Policy", "policy", "heuristic", "greedy", "mcts_planner",
+    "rollout_planner", "load_model", "heuristic_names", "policy_names", "generate_sequence",
+    "generate_sequences", "read_sequences", "write_sequences", "sequence_seed", "spaces",
+]
+
+
+def _observation_space(bin):
+    X, Y, Z = bin
+    return spaces.Dict({
+        "heightmap": spaces.Box(0, Z, (X, Y), "uint8"),
+        "block": spaces.Box(0, 32, (3,), "int32"),
+    })
+
+
+class PackingEnv(_PackingEnv):
+    """One bin with the Gymnasium API: reset(seed=None, options=None) -> (obs, info) and
+    step(action) -> (obs, reward, terminated, truncated, info).
+
+    items: "random", "cut1" or "cut2" (episode k is the sequence `grevit gen --data NAME --seed
+    SEED` writes as its sequence k: reset(seed=s) restarts at k = 0), a list of blocks
+    [(a, b, c), ...] played by every episode, or a list of such sequences played in turn.
+    reset(options={"sequence": [...]}) plays the given blocks for that episode.
+    """
+
+    metadata = {"render_modes": []}
+    render_mode = None
+
+    def __init__(self, bin=(10, 10, 10), orientations=6, items="random", seed=0):
+        super().__init__(tuple(bin), orientations, items, seed)
+        self.observation_space = _observation_space(self.bin)
+        self.action_space = spaces.Discrete(self.num_actions)
+
+    def close(self):
+        pass
+
+
+class VectorPackingEnv(_VectorPackingEnv):
+    """num_envs environments stepped together in C++: reset(seed=None) -> (obs, info),
+    step(actions) -> (obs, rewards, terminated, truncated, info), every array batched on axis 0
+    (obs["heightmap"] (n, X, Y), obs["block"] (n, 3), info["action_mask"] (n, 6*X*Y)). An
+    episode that ends is reset in the same step: obs shows the new episode and
+    info["final_ratio"][i] the ratio of the one that ended (NaN where none ended). Environment i
+    plays the episodes of seed sequence_seed(seed, i).
+    """
+
+    def __init__(self, num_envs, bin=(10, 10, 10), orientations=6, items="random", seed=0):
+        super().__init__(num_envs, tuple(bin), orientations, items, seed)
+        self.single_observation_space = _observation_space(self.bin)
+        self.single_action_space = spaces.Discrete(self.num_actions)
+
+
+def heuristic(name):
+    """A heuristic by its grevit eval name: cp, ep, ems, hm, dbl, hm-full, dbl-full."""
+    if name not in heuristic_names():
+        raise ValueError("unknown heuristic %r; valid: %s" % (name, ", ".join(heuristic_names())))
+    return policy(name)
+
+
+def greedy(model):
+    """The paper's greedy GREViT policy: the feasible action of highest Q (model: Model or path)."""
+    return policy("grevit", model=model)
+
+
+def mcts_planner(model, lookahead=8, expansions=32, top_actions=8, q_weight=1.0, exploration=0.02):
+    """The MCTS lookahead planner (bpp/agent/planner.h) over `lookahead` blocks, the current one included."""
+    return policy("grevit", model=model, lookahead=lookahead, expansions=expansions, top_actions=top_actions,
+                  q_weight=q_weight, exploration=exploration)
+
+
+def rollout_planner(model, futures=32, lookahead=1, top_actions=32, rollout_policy="hm-full"):
+    """The rollout planner (bpp/agent/rollout_planner.h): the critic's top actions scored by heuristic rollouts."""
+    return policy("grevit", model=model, futures=futures, lookahead=lookahead, top_actions=top_actions,
+                  rollout_policy=rollout_policy)

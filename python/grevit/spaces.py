@@ -1,0 +1,85 @@
+"""Observation and action spaces of grevit's environments.
+
+With Gymnasium installed these are gymnasium.spaces objects. Without it (Debian 12 has no
+python3-gymnasium package) they are the small classes below, with the same attribute names
+(shape, dtype, low, high, n, spaces) and sample() / contains().
+"""
+import numpy as np
+
+try:  # pragma: no cover - depends on the machine
+    from gymnasium.spaces import Box, Dict, Discrete  # noqa: F401
+    GYMNASIUM = True
+except ImportError:
+    GYMNASIUM = False
+
+    class Box:
+        """Values in [low, high] of a fixed shape and dtype."""
+
+        def __init__(self, low, high, shape, dtype):
+            self.shape = tuple(shape)
+            self.dtype = np.dtype(dtype)
+            self.low = np.full(self.shape, low, dtype=self.dtype)
+            self.high = np.full(self.shape, high, dtype=self.dtype)
+            self._rng = np.random.default_rng()
+
+        def seed(self, seed=None):
+            self._rng = np.random.default_rng(seed)
+
+        def sample(self):
+            return self._rng.integers(self.low, self.high, endpoint=True, dtype=self.dtype)
+
+        def contains(self, x):
+            x = np.asarray(x)
+            return x.shape == self.shape and bool(np.all(x >= self.low) and np.all(x <= self.high))
+
+        def __repr__(self):
+            return "Box(%s, %s, %s, %s)" % (self.low.min(), self.high.max(), self.shape, self.dtype)
+
+    class Discrete:
+        """The integers 0 .. n-1."""
+
+        def __init__(self, n):
+            self.n = int(n)
+            self.shape = ()
+            self.dtype = np.dtype(np.int64)
+            self._rng = np.random.default_rng()
+
+        def seed(self, seed=None):
+            self._rng = np.random.default_rng(seed)
+
+        def sample(self, mask=None):
+            """A uniform action; with a 0/1 mask (info["action_mask"]) a uniform feasible one."""
+            if mask is None:
+                return int(self._rng.integers(self.n))
+            allowed = np.flatnonzero(mask)
+            if allowed.size == 0:
+                raise ValueError("Discrete.sample: the mask allows no action")
+            return int(self._rng.choice(allowed))
+
+        def contains(self, x):
+            return isinstance(x, (int, np.integer)) and 0 <= int(x) < self.n
+
+        def __repr__(self):
+            return "Discrete(%d)" % self.n
+
+    class Dict:
+        """A dictionary of named spaces."""
+
+        def __init__(self, spaces):
+            self.spaces = dict(spaces)
+
+        def __getitem__(self, key):
+            return self.spaces[key]
+
+        def seed(self, seed=None):
+            for i, s in enumerate(self.spaces.values()):
+                s.seed(None if seed is None else seed + i)
+
+        def sample(self):
+            return {k: s.sample() for k, s in self.spaces.items()}
+
+        def contains(self, x):
+            return set(x) == set(self.spaces) and all(s.contains(x[k]) for k, s in self.spaces.items())
+
+        def __repr__(self):
+            return "Dict(%s)" % ", ".join("%s: %r" % kv for kv in self.spaces.items())

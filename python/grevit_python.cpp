@@ -1,0 +1,554 @@
+// The grevit Python module (pybind11): the packing environment with the Gymnasium API, a vectorised
+// form stepped in C++, the heuristics and planners as policies, the sequence generators and
+// readers. A thin layer: episodes are bpp::Environment, policies are the PlacementPolicy objects
+// that `grevit eval` builds from the same names and settings (examples/grevit/policies.h), so a
+// policy played here places exactly as it does there. python/grevit/__init__.py adds the
+// observation and action spaces and the planner shortcuts.
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bpp/agent/agent.h"
+#include "bpp/environment.h"
+#include "bpp/error.h"
+#include "bpp/heuristics.h"
+#include "bpp/policy.h"
+#include "bpp/rng.h"
+#include "bpp/sequences.h"
+#include "flags.h"
+#include "policies.h"
+
+namespace py = pybind11;
+
+namespace grevit::python {
+
+using bpp::Bin;
+using bpp::Block;
+
+namespace {
+
+Bin bin_of(const std::array<int, 3>& b) {
+  const Bin bin{b[0], b[1], b[2]};
+  bpp::validate_bin(bin);
+  return bin;
+}
+
+std::string block_text(const Block& b) {
+  return "(" + std::to_string(b.x) + ", " + std::to_string(b.y) + ", " + std::to_string(b.z) + ")";
+}
+
+// A block of an explicit sequence: sides 1..32 that fit the bin in an allowed orientation.
+Block checked_block(py::handle h, const Bin& bin, int orientations, const std::string& where) {
+  std::array<int, 3> t{};
+  try {
+    t = h.cast<std::array<int, 3>>();
+  } catch (const py::cast_error&) {
+    throw bpp::InputError(where + ": expected a block (a, b, c) of three integers, got " + std::string(py::repr(h)));
+  }
+  const Block b{t[0], t[1], t[2]};
+  for (int o = 0; o < orientations; ++o) {
+    const bpp::Dims d = bpp::oriented(b, o);
+    if (b.x >= 1 && b.y >= 1 && b.z >= 1 && d.w <= bin.X && d.l <= bin.Y && d.h <= bin.Z) return b;
+  }
+  throw bpp::InputError(where + ": block " + block_text(b) + " fits the " + bpp::to_string(bin) + " bin in none of its " +
+                        std::to_string(orientations) + " orientations");
+}
+
+std::vector<Block> checked_sequence(py::handle seq, const Bin& bin, int orientations, const std::string& where) {
+  std::vector<Block> out;
+  size_t i = 0;
+  for (py::handle b : seq) out.push_back(checked_block(b, bin, orientations, where + "[" + std::to_string(i++) + "]"));
+  if (out.empty()) throw bpp::InputError(where + ": an empty sequence");
+  return out;
+}
+
+bool looks_like_block(py::handle h) {
+  return py::len(h) == 3 && py::isinstance<py::int_>(h[py::int_(0)]);
+}
+
+}  // namespace
+
+// Where an environment's episodes come from. Episode k of seed s is episode(s, k).
+// To accept another kind of `items` (an items-distribution file, say), add a subclass and a
+// branch in make_item_source(); nothing else in the environment changes.
+class ItemSource {
+ public:
+  virtual ~ItemSource() = default;
+  virtual std::vector<Block> episode(uint64_t seed, uint64_t index) const = 0;
+  virtual std::string describe() const = 0;
+};
+
+namespace {
+
+// A built-in generator: episode k is the sequence of seed bpp::sequence_seed(s, k), the same
+// sequence that `grevit gen --data NAME --seed s` writes as its sequence k.
+class GeneratedItems : public ItemSource {
+ public:
+  GeneratedItems(bpp::Dataset d, const Bin& bin) : dataset_(d), bin_(bin) { (void)bpp::max_block_side(bin); }
+  std::vector<Block> episode(uint64_t seed, uint64_t index) const override {
+    return bpp::generate_sequence(dataset_, bin_, bpp::sequence_seed(seed, index));
+  }
+  std::string describe() const override { return bpp::dataset_name(dataset_); }
+
+ private:
+  bpp::Dataset dataset_;
+  Bin bin_;
+};
+
+// Given sequences: episode k plays sequence k mod n (one sequence: every episode plays it).
+class FixedItems : public ItemSource {
+ public:
+  explicit FixedItems(bpp::SequenceSet set) : set_(std::move(set)) {}
+  std::vector<Block> episode(uint64_t, uint64_t index) const override { return set_[index % set_.size()]; }
+  std::string describe() const override { return std::to_string(set_.size()) + " given sequence(s)"; }
+
+ private:
+  bpp::SequenceSet set_;
+};
+
+std::shared_ptr<ItemSource> make_item_source(py::handle items, const Bin& bin, int orientations) {
+  if (py::isinstance<py::str>(items)) {
+    const std::string name = items.cast<std::string>();
+    bpp::Dataset d;
+    try {
+      d = bpp::parse_dataset(name);
+    } catch (const bpp::InputError&) {
+      throw bpp::InputError("items '" + name + "': expected a generator name (random, cut1, cut2), a list of blocks "
+                            "[(a, b, c), ...] or a list of such sequences");
+    }
+    return std::make_shared<GeneratedItems>(d, bin);
+  }
+  if (!py::isinstance<py::sequence>(items) || py::len(items) == 0)
+    throw bpp::InputError("items: expected a generator name (random, cut1, cut2), a list of blocks [(a, b, c), ...] "
+                          "or a list of such sequences, got " + std::string(py::repr(items)));
+  bpp::SequenceSet set;
+  if (looks_like_block(items[py::int_(0)])) {
+    set.push_back(checked_sequence(items, bin, orientations, "items"));
+  } else {
+    size_t i = 0;
+    for (py::handle seq : items) {
+      set.push_back(checked_sequence(seq, bin, orientations, "items[" + std::to_string(i) + "]"));
+      ++i;
+    }
+  }
+  return std::make_shared<FixedItems>(std::move(set));
+}
+
+// The C++ side of one environment. Its storage never moves: numpy views of the heightmap, the
+// block and the mask point into it and hold a reference to it (not to the Python object).
+struct EnvCore {
+  EnvCore(const Bin& bin, int orientations) : env(bin, orientations) {}
+  bpp::Environment env;
+  std::array<int32_t, 3> block{};  // the current block as arrived (0, 0, 0 once the episode is over)
+  uint64_t serial = 0;              // bumped at every reset (policies notice a new episode)
+
+  void refresh_block() {
+    if (env.done()) block = {0, 0, 0};
+    else block = {env.current_block().x, env.current_block().y, env.current_block().z};
+  }
+};
+
+template <typename T>
+py::array view(const std::shared_ptr<EnvCore>& core, const T* data, std::vector<py::ssize_t> shape,
+               std::vector<py::ssize_t> strides, bool writeable = false) {
+  py::capsule owner(new std::shared_ptr<EnvCore>(core),
+                    [](void* p) { delete static_cast<std::shared_ptr<EnvCore>*>(p); });
+  py::array a(py::dtype::of<T>(), std::move(shape), std::move(strides), data, owner);
+  if (!writeable) a.attr("flags").attr("writeable") = false;  // the environment's state: read it, never write it
+  return a;
+}
+
+}  // namespace
+
+// grevit.PackingEnv (the Gymnasium-style single environment).
+class PackingEnv {
+ public:
+  PackingEnv(const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed)
+      : seed_(seed) {
+    const Bin b = bin_of(bin);
+    bpp::validate_orientations(orientations);
+    core_ = std::make_shared<EnvCore>(b, orientations);
+    items_ = make_item_source(items, b, orientations);
+    const auto cells = static_cast<py::ssize_t>(b.cells());
+    heightmap_ = view(core_, core_->env.state().h.data(), {b.X, b.Y}, {b.Y, 1});
+    block_ = view(core_, core_->block.data(), {3}, {sizeof(int32_t)});
+    mask_ = view(core_, core_->env.mask().data(), {6 * cells}, {1});
+    obs_["heightmap"] = heightmap_;
+    obs_["block"] = block_;
+    info_["action_mask"] = mask_;
+  }
+
+  py::tuple reset(std::optional<uint64_t> seed, std::optional<py::dict> options) {
+    if (seed) {
+      seed_ = *seed;
+      episode_ = 0;
+    }
+    std::vector<Block> seq;
+    if (options && options->contains("sequence")) {
+      seq = checked_sequence((*options)["sequence"], core_->env.bin(), core_->env.num_orientations(), "options['sequence']");
+    } else {
+      seq = items_->episode(seed_, episode_++);
+    }
+    core_->env.reset(std::move(seq));
+    ++core_->serial;
+    core_->refresh_block();
+    update_info();
+    return py::make_tuple(obs_, info_);
+  }
+
+  py::tuple step(int action) {
+    bpp::Environment& env = core_->env;
+    if (core_->serial == 0) throw std::logic_error("PackingEnv.step: call reset() first");
+    if (env.done()) throw std::logic_error("PackingEnv.step: the episode is over; call reset()");
+    if (action < 0 || action >= env.num_actions() || !env.mask()[static_cast<size_t>(action)])
+      throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) + " is not feasible for block " +
+                            block_text(env.current_block()) + " (see info['action_mask'])");
+    const double reward = env.step(action);
+    core_->refresh_block();
+    update_info();
+    return py::make_tuple(obs_, reward, env.done(), false, info_);
+  }
+
+  // The action that places the current block with extents (dx, dy, dz) at (x, y), or -1 when
+  // those extents are no offered orientation of it or the place is outside the bin.
+  int placement_action(int x, int y, int dx, int dy, int dz) const {
+    const bpp::Environment& env = core_->env;
+    if (env.done()) return -1;
+    const Block& b = env.current_block();
+    for (int o = 0; o < env.num_orientations(); ++o) {
+      const bpp::Dims d = bpp::oriented(b, o);
+      if (d.w == dx && d.l == dy && d.h == dz && bpp::orientation_offered(b, o, env.num_orientations())) {
+        if (x < 0 || y < 0 || x >= env.bin().X || y >= env.bin().Y) return -1;
+        return bpp::encode_action(env.bin(), o, x, y);
+      }
+    }
+    return -1;
+  }
+
+  std::shared_ptr<EnvCore> core() const { return core_; }
+  py::array heightmap() const { return heightmap_; }
+  py::array action_mask() const { return mask_; }
+  py::dict observation() const { return obs_; }
+  std::array<int, 3> bin() const { return {core_->env.bin().X, core_->env.bin().Y, core_->env.bin().Z}; }
+  int orientations() const { return core_->env.num_orientations(); }
+  int num_actions() const { return core_->env.num_actions(); }
+  bool done() const { return core_->env.done(); }
+  double ratio() const { return core_->env.ratio(); }
+  std::string items() const { return items_->describe(); }
+  std::vector<std::array<int, 3>> sequence() const {
+    std::vector<std::array<int, 3>> out;
+    for (const auto& b : core_->env.sequence()) out.push_back({b.x, b.y, b.z});
+    return out;
+  }
+  // (x, y, z, dx, dy, dz, orientation, action) per placed block.
+  std::vector<std::array<int, 8>> placements() const {
+    std::vector<std::array<int, 8>> out;
+    for (const auto& p : core_->env.placements()) out.push_back({p.x, p.y, p.z, p.dx, p.dy, p.dz, p.orientation, p.action});
+    return out;
+  }
+
+ private:
+  void update_info() {
+    info_["ratio"] = core_->env.ratio();
+    info_["step"] = core_->env.step_index();
+  }
+
+  std::shared_ptr<EnvCore> core_;
+  std::shared_ptr<ItemSource> items_;
+  uint64_t seed_ = 0, episode_ = 0;
+  py::array heightmap_, block_, mask_;
+  py::dict obs_, info_;
+};
+
+// grevit.VectorPackingEnv: n environments stepped together in C++. Observations and masks are
+// batched arrays (views onto buffers this object fills); an episode that ends is reset at once
+// (its final ratio is in info["final_ratio"], NaN for the others).
+class VectorPackingEnv {
+ public:
+  VectorPackingEnv(int num_envs, const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed)
+      : seed_(seed) {
+    if (num_envs < 1 || num_envs > 65536) throw bpp::InputError("num_envs " + std::to_string(num_envs) + ": expected 1..65536");
+    bin_ = bin_of(bin);
+    bpp::validate_orientations(orientations);
+    items_ = make_item_source(items, bin_, orientations);
+    for (int i = 0; i < num_envs; ++i) envs_.emplace_back(bin_, orientations);
+    const auto n = static_cast<py::ssize_t>(num_envs);
+    const auto cells = static_cast<py::ssize_t>(bin_.cells());
+    heightmaps_ = py::array_t<uint8_t>({n, static_cast<py::ssize_t>(bin_.X), static_cast<py::ssize_t>(bin_.Y)});
+    blocks_ = py::array_t<int32_t>({n, py::ssize_t{3}});
+    masks_ = py::array_t<uint8_t>({n, 6 * cells});
+    rewards_ = py::array_t<double>(n);
+    terminated_ = py::array_t<bool>(n);
+    truncated_ = py::array_t<bool>(n);
+    final_ratio_ = py::array_t<double>(n);
+    std::fill_n(truncated_.mutable_data(), n, false);
+    heightmap_data_ = heightmaps_.mutable_data();
+    mask_data_ = masks_.mutable_data();
+    block_data_ = blocks_.mutable_data();
+    obs_["heightmap"] = heightmaps_;
+    obs_["block"] = blocks_;
+    info_["action_mask"] = masks_;
+    info_["final_ratio"] = final_ratio_;
+  }
+
+  // Env i plays episodes (seed_i, 0), (seed_i, 1), ... with seed_i = sequence_seed(seed, i).
+  py::tuple reset(std::optional<uint64_t> seed) {
+    if (seed) seed_ = *seed;
+    episodes_.assign(envs_.size(), 0);
+    for (size_t i = 0; i < envs_.size(); ++i) start_episode(i);
+    std::fill_n(final_ratio_.mutable_data(), envs_.size(), std::numeric_limits<double>::quiet_NaN());
+    return py::make_tuple(obs_, info_);
+  }
+
+  py::tuple step(py::array_t<int64_t, py::array::c_style | py::array::forcecast> actions) {
+    if (episodes_.empty()) throw std::logic_error("VectorPackingEnv.step: call reset() first");
+    if (actions.ndim() != 1 || static_cast<size_t>(actions.shape(0)) != envs_.size())
+      throw bpp::InputError("VectorPackingEnv.step: expected " + std::to_string(envs_.size()) + " actions, got shape " +
+                            std::string(py::repr(py::cast(std::vector<py::ssize_t>(actions.shape(), actions.shape() + actions.ndim())))));
+    const int64_t* a = actions.data();
+    for (size_t i = 0; i < envs_.size(); ++i) {
+      const auto& mask = envs_[i].mask();
+      if (a[i] < 0 || a[i] >= envs_[i].num_actions() || !mask[static_cast<size_t>(a[i])])
+        throw bpp::InputError("VectorPackingEnv.step: action " + std::to_string(a[i]) + " of environment " +
+                              std::to_string(i) + " is not feasible (see info['action_mask'])");
+    }
+    double* rewards = rewards_.mutable_data();
+    bool* terminated = terminated_.mutable_data();
+    double* final_ratio = final_ratio_.mutable_data();
+    {
+      py::gil_scoped_release release;
+      for (size_t i = 0; i < envs_.size(); ++i) {
+        rewards[i] = envs_[i].step(static_cast<int>(a[i]));
+        const bool done = envs_[i].done();
+        terminated[i] = done;
+        final_ratio[i] = done ? envs_[i].ratio() : std::numeric_limits<double>::quiet_NaN();
+        if (done) start_episode(i);
+        else copy_out(i);
+      }
+    }
+    return py::make_tuple(obs_, rewards_, terminated_, truncated_, info_);
+  }
+
+  int num_envs() const { return static_cast<int>(envs_.size()); }
+  std::array<int, 3> bin() const { return {bin_.X, bin_.Y, bin_.Z}; }
+  int orientations() const { return envs_.front().num_orientations(); }
+  int num_actions() const { return bin_.num_actions(); }
+  std::vector<double> ratios() const {
+    std::vector<double> r;
+    for (const auto& e : envs_) r.push_back(e.ratio());
+    return r;
+  }
+
+ private:
+  void start_episode(size_t i) {
+    envs_[i].reset(items_->episode(bpp::sequence_seed(seed_, i), episodes_[i]++));
+    copy_out(i);
+  }
+  // Writes environment i's heightmap, mask and block into the batch buffers (no Python calls:
+  // runs without the GIL).
+  void copy_out(size_t i) {
+    const bpp::Environment& e = envs_[i];
+    std::copy_n(e.state().h.data(), bin_.cells(), heightmap_data_ + i * static_cast<size_t>(bin_.cells()));
+    std::copy(e.mask().begin(), e.mask().end(), mask_data_ + i * static_cast<size_t>(bin_.num_actions()));
+    int32_t* b = block_data_ + 3 * i;
+    if (e.done()) b[0] = b[1] = b[2] = 0;
+    else {
+      b[0] = e.current_block().x;
+      b[1] = e.current_block().y;
+      b[2] = e.current_block().z;
+    }
+  }
+
+  Bin bin_;
+  std::shared_ptr<ItemSource> items_;
+  uint64_t seed_;
+  std::vector<bpp::Environment> envs_;
+  std::vector<uint64_t> episodes_;
+  py::array_t<uint8_t> heightmaps_, masks_;
+  py::array_t<int32_t> blocks_;
+  py::array_t<double> rewards_, final_ratio_;
+  py::array_t<bool> terminated_, truncated_;
+  uint8_t* heightmap_data_ = nullptr;
+  uint8_t* mask_data_ = nullptr;
+  int32_t* block_data_ = nullptr;
+  py::dict obs_, info_;
+};
+
+using Model = std::shared_ptr<const bpp::agent::GREViTNetwork>;
+
+// A placement policy playing a PackingEnv: told of every placement of the environment's episode
+// (whoever chose it) before it decides, and shown the blocks after the current one when it looks
+// ahead, exactly as bpp::run_episode does.
+class Policy {
+ public:
+  Policy(std::unique_ptr<bpp::PlacementPolicy> p) : policy_(std::move(p)) {}
+
+  int act(const PackingEnv& env) {
+    const auto core = env.core();
+    const bpp::Environment& e = core->env;
+    if (core->serial == 0 || e.done()) throw std::logic_error("Policy.act: the environment's episode is over or not started");
+    if (core.get() != last_env_ || core->serial != last_serial_) {
+      policy_->reset(e.bin(), e.num_orientations());
+      last_env_ = core.get();
+      last_serial_ = core->serial;
+      observed_ = 0;
+    }
+    const auto& placed = e.placements();
+    if (placed.size() == observed_ + 1) {
+      policy_->observe(e.state(), placed.back());  // the usual case: the state right after it
+    } else if (placed.size() > observed_) {
+      bpp::State s(e.bin());  // placements it has not seen: rebuild each state after them
+      for (size_t i = 0; i < placed.size(); ++i) {
+        bpp::apply_placement(s, {placed[i].dx, placed[i].dy, placed[i].dz}, placed[i].x, placed[i].y);
+        if (i >= observed_) policy_->observe(s, placed[i]);
+      }
+    }
+    observed_ = placed.size();
+    bpp::show_preview(*policy_, e.sequence(), e.step_index());
+    py::gil_scoped_release release;
+    return policy_->choose(e.state(), e.current_block(), e.mask().data());
+  }
+
+  std::string name() const { return policy_->name(); }
+  int lookahead() const { return policy_->lookahead(); }
+
+ private:
+  std::unique_ptr<bpp::PlacementPolicy> policy_;
+  const EnvCore* last_env_ = nullptr;
+  uint64_t last_serial_ = 0;
+  size_t observed_ = 0;
+};
+
+namespace {
+
+std::vector<std::array<int, 3>> to_py(const std::vector<Block>& seq) {
+  std::vector<std::array<int, 3>> out;
+  for (const auto& b : seq) out.push_back({b.x, b.y, b.z});
+  return out;
+}
+
+std::vector<std::vector<std::array<int, 3>>> to_py(const bpp::SequenceSet& set) {
+  std::vector<std::vector<std::array<int, 3>>> out;
+  for (const auto& s : set) out.push_back(to_py(s));
+  return out;
+}
+
+Policy make_policy(const std::string& name, py::object model, const py::kwargs& settings) {
+  std::vector<std::pair<std::string, std::string>> options;
+  Model critic;
+  if (!model.is_none()) {
+    if (py::isinstance<py::str>(model)) options.emplace_back("model", model.cast<std::string>());
+    else critic = model.cast<std::shared_ptr<bpp::agent::GREViTNetwork>>();
+  }
+  for (auto [k, v] : settings) options.emplace_back(k.cast<std::string>(), py::str(v).cast<std::string>());
+  const cli::Flags flags = cli::policy_options(options, "policy");
+  return Policy(cli::make_policy(name, flags, critic));
+}
+
+}  // namespace
+
+}  // namespace grevit::python
+
+PYBIND11_MODULE(_grevit, m) {
+  using namespace grevit;
+  using namespace grevit::python;
+  m.doc() = "grevit: online 3D bin packing (the C++ environment, heuristics and GREViT planners)";
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const bpp::InputError& e) {
+      PyErr_SetString(PyExc_ValueError, e.what());
+    } catch (const cli::UsageError& e) {
+      PyErr_SetString(PyExc_ValueError, e.what());
+    } catch (const std::logic_error& e) {
+      PyErr_SetString(PyExc_RuntimeError, e.what());
+    }
+  });
+
+  py::class_<EnvCore, std::shared_ptr<EnvCore>>(m, "_EnvCore");
+  py::class_<PackingEnv>(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)")
+      .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("bin") = std::array<int, 3>{10, 10, 10},
+           py::arg("orientations") = 6, py::arg("items") = "random", py::arg("seed") = 0)
+      .def("reset", &PackingEnv::reset, py::arg("seed") = py::none(), py::arg("options") = py::none())
+      .def("step", &PackingEnv::step, py::arg("action"))
+      .def("placement_action", &PackingEnv::placement_action, py::arg("x"), py::arg("y"), py::arg("dx"), py::arg("dy"),
+           py::arg("dz"))
+      .def_property_readonly("heightmap", &PackingEnv::heightmap)
+      .def_property_readonly("action_mask", &PackingEnv::action_mask)
+      .def_property_readonly("observation", &PackingEnv::observation)
+      .def_property_readonly("bin", &PackingEnv::bin)
+      .def_property_readonly("orientations", &PackingEnv::orientations)
+      .def_property_readonly("num_actions", &PackingEnv::num_actions)
+      .def_property_readonly("done", &PackingEnv::done)
+      .def_property_readonly("ratio", &PackingEnv::ratio)
+      .def_property_readonly("items", &PackingEnv::items)
+      .def_property_readonly("sequence", &PackingEnv::sequence)
+      .def_property_readonly("placements", &PackingEnv::placements);
+
+  py::class_<VectorPackingEnv>(m, "VectorPackingEnv", "n environments stepped together in C++")
+      .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("num_envs"),
+           py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
+           py::arg("seed") = 0)
+      .def("reset", &VectorPackingEnv::reset, py::arg("seed") = py::none())
+      .def("step", &VectorPackingEnv::step, py::arg("actions"))
+      .def_property_readonly("num_envs", &VectorPackingEnv::num_envs)
+      .def_property_readonly("bin", &VectorPackingEnv::bin)
+      .def_property_readonly("orientations", &VectorPackingEnv::orientations)
+      .def_property_readonly("num_actions", &VectorPackingEnv::num_actions)
+      .def_property_readonly("ratios", &VectorPackingEnv::ratios);
+
+  py::class_<bpp::agent::GREViTNetwork, std::shared_ptr<bpp::agent::GREViTNetwork>>(m, "Model", "a GREViT critic")
+      .def_property_readonly("max_side", [](const bpp::agent::GREViTNetwork& n) { return n.config().max_side; })
+      .def("q_values", [](std::shared_ptr<bpp::agent::GREViTNetwork> n, const PackingEnv& env) {
+        const auto& e = env.core()->env;
+        if (e.done()) throw std::logic_error("Model.q_values: the episode is over");
+        bpp::agent::GREViTPolicy greedy(n);
+        std::vector<float> q;
+        {
+          py::gil_scoped_release release;
+          q = greedy.q_values(e.state(), e.current_block(), e.mask().data());
+        }
+        return py::array_t<float>(static_cast<py::ssize_t>(q.size()), q.data());
+      }, py::arg("env"), "Q of every action of the environment's current block (-inf where not evaluated)");
+  m.def("load_model", [](const std::string& path) {
+    try {
+      return std::shared_ptr<bpp::agent::GREViTNetwork>(bpp::agent::load_model(path));
+    } catch (const std::runtime_error& e) {
+      throw bpp::InputError(e.what());
+    }
+  }, py::arg("path"), "loads a model written by grevit train (e.g. models/grevit-bin10.safetensors)");
+
+  py::class_<Policy>(m, "Policy", "a placement policy: act(env) -> action index, or -1 when it closes the bin")
+      .def("act", &Policy::act, py::arg("env"))
+      .def_property_readonly("name", &Policy::name)
+      .def_property_readonly("lookahead", &Policy::lookahead);
+  m.def("policy", &make_policy, py::arg("name"), py::arg("model") = py::none(),
+        "a policy by its grevit eval name; settings as keyword arguments named as eval's flags (top_actions=8)");
+  m.def("heuristic_names", [] { return bpp::heuristic_names(); });
+  m.def("policy_names", [] { return cli::policy_names(); });
+
+  m.def("generate_sequence", [](const std::string& dataset, const std::array<int, 3>& bin, uint64_t seed) {
+    return to_py(bpp::generate_sequence(bpp::parse_dataset(dataset), bin_of(bin), seed));
+  }, py::arg("dataset"), py::arg("bin"), py::arg("seed"));
+  m.def("generate_sequences", [](const std::string& dataset, const std::array<int, 3>& bin, int count, uint64_t seed) {
+    return to_py(bpp::generate_sequences(bpp::parse_dataset(dataset), bin_of(bin), count, seed));
+  }, py::arg("dataset"), py::arg("bin"), py::arg("count"), py::arg("seed"), "as grevit gen: sequence i from sequence_seed(seed, i)");
+  m.def("sequence_seed", &bpp::sequence_seed, py::arg("seed"), py::arg("index"));
+  m.def("read_sequences", [](const std::string& path, std::optional<std::array<int, 3>> bin) {
+    std::optional<Bin> b;
+    if (bin) b = bin_of(*bin);
+    return to_py(bpp::read_sequences_file(path, b));
+  }, py::arg("path"), py::arg("bin") = py::none(), "reads a sequence file (CSV sequence,x,y,z)");
+  m.def("write_sequences", [](const std::string& path, const std::vector<std::vector<std::array<int, 3>>>& set) {
+    bpp::SequenceSet s;
+    for (const auto& seq : set) {
+      s.emplace_back();
+      for (const auto& b : seq) s.back().push_back({b[0], b[1], b[2]});
+    }
+    bpp::write_sequences_file(path, s);
+  }, py::arg("path"), py::arg("sequences"));
+}

@@ -1,0 +1,235 @@
+"""pytest of the grevit Python module (run by ctest: PYTHONPATH=build/python)."""
+import gc
+import os
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import grevit
+
+SOURCE = os.environ.get("GREVIT_SOURCE_DIR", os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+BINARY = os.environ.get("GREVIT_BINARY_DIR", os.path.join(SOURCE, "build"))
+GREVIT = os.path.join(BINARY, "examples", "grevit")
+MODEL = os.path.join(SOURCE, "models", "grevit-bin10.safetensors")
+CUT2 = os.path.join(SOURCE, "data", "cut2_10x10x10.csv")
+# data/make_all.sh: the bin-10 CUT-2 set is `grevit gen --data cut2 --seed 1103`.
+CUT2_SEED = 1103
+
+
+@pytest.fixture(scope="module")
+def cut2():
+    return grevit.read_sequences(CUT2, (10, 10, 10))
+
+
+def eval_placements(tmp_path, policy_flags, count, data=CUT2):
+    out = tmp_path / "placements.csv"
+    subprocess.run([GREVIT, "eval", *policy_flags, "--sequences", data, "--bin", "10,10,10", "--count", str(count),
+                    "--placements", str(out)], check=True, stdout=subprocess.DEVNULL)
+    return out.read_text()
+
+
+def played_placements(policy, sequences):
+    """The placements of `policy` played through PackingEnv, in grevit eval's placements format."""
+    env = grevit.PackingEnv(items=sequences)
+    lines = ["sequence,step,x,y,z,dx,dy,dz"]
+    env.reset(seed=0)
+    for s in range(len(sequences)):
+        if s:
+            env.reset()
+        while not env.done:
+            a = policy.act(env)
+            if a < 0:
+                break
+            env.step(a)
+        for k, (x, y, z, dx, dy, dz, _, _) in enumerate(env.placements):
+            lines.append("%d,%d,%d,%d,%d,%d,%d,%d" % (s, k, x, y, z, dx, dy, dz))
+    return "\n".join(lines) + "\n"
+
+
+def test_generated_items_are_grevit_gen_sequences(cut2):
+    env = grevit.PackingEnv(items="cut2", seed=CUT2_SEED)
+    env.reset()
+    for k in range(5):
+        if k:
+            env.reset()
+        assert env.sequence == cut2[k]
+    env.reset(seed=CUT2_SEED)  # reseeding restarts at the set's first sequence
+    assert env.sequence == cut2[0]
+    assert grevit.generate_sequences("cut2", (10, 10, 10), 3, CUT2_SEED) == cut2[:3]
+    assert grevit.generate_sequence("cut2", (10, 10, 10), grevit.sequence_seed(CUT2_SEED, 7)) == cut2[7]
+
+
+def test_gymnasium_api_rewards_and_masks(cut2):
+    env = grevit.PackingEnv(bin=(10, 10, 10), orientations=6, items=cut2[0], seed=0)
+    obs, info = env.reset(seed=3)
+    assert set(obs) == {"heightmap", "block"} and {"action_mask", "ratio", "step"} <= set(info)
+    assert obs["heightmap"].shape == (10, 10) and obs["heightmap"].dtype == np.uint8
+    assert obs["block"].tolist() == list(cut2[0][0])
+    assert info["action_mask"].shape == (600,) and env.action_space.n == 600
+    assert env.observation_space.contains(obs)
+    total, steps = 0.0, 0
+    rng = np.random.default_rng(0)
+    while True:
+        mask = info["action_mask"]
+        infeasible = np.flatnonzero(mask == 0)
+        with pytest.raises(ValueError, match="not feasible"):
+            env.step(int(infeasible[0]))
+        obs, reward, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(mask))))
+        total += reward
+        steps += 1
+        assert truncated is False and info["step"] == steps
+        if terminated:
+            break
+    assert total == pytest.approx(env.ratio) and info["ratio"] == env.ratio
+    assert obs["block"].tolist() == [0, 0, 0] and info["action_mask"].sum() == 0
+    # The heightmap agrees with the placements.
+    h = np.zeros((10, 10), dtype=np.uint8)
+    for x, y, z, dx, dy, dz, _, _ in env.placements:
+        assert h[x:x + dx, y:y + dy].max() == z
+        h[x:x + dx, y:y + dy] = z + dz
+    assert (obs["heightmap"] == h).all()
+    with pytest.raises(RuntimeError, match="episode is over"):
+        env.step(0)
+
+
+def test_heightmap_is_a_live_read_only_view_that_keeps_its_storage_alive(cut2):
+    env = grevit.PackingEnv(items=cut2)
+    obs, info = env.reset(seed=0)
+    hm = obs["heightmap"]
+    assert not hm.flags.writeable and not hm.flags.owndata
+    with pytest.raises(ValueError):
+        hm[0, 0] = 1
+    assert np.shares_memory(hm, env.heightmap)
+    before = hm.copy()
+    obs2, *_ = env.step(int(np.flatnonzero(info["action_mask"])[0]))
+    assert obs2["heightmap"] is hm  # no copy: the same view, showing the new state
+    assert (hm != before).any() and hm.sum() > 0
+    kept, mask = hm, info["action_mask"]
+    snapshot = kept.copy()
+    del env, obs, obs2, info, hm
+    gc.collect()
+    assert (kept == snapshot).all() and mask.shape == (600,)  # the views hold the storage
+
+
+def test_heuristics_place_as_grevit_eval(tmp_path, cut2):
+    for name in ("hm-full", "ep", "cp"):
+        assert played_placements(grevit.heuristic(name), cut2[:50]) == eval_placements(tmp_path, ["--policy", name], 50)
+
+
+def test_planners_place_as_grevit_eval(tmp_path, cut2):
+    model = grevit.load_model(MODEL)
+    assert model.max_side == 10
+    assert played_placements(grevit.greedy(model), cut2[:5]) == eval_placements(
+        tmp_path, ["--policy", "grevit", "--model", MODEL], 5)
+    assert played_placements(grevit.mcts_planner(model, lookahead=3, expansions=8), cut2[:2]) == eval_placements(
+        tmp_path, ["--policy", "grevit", "--model", MODEL, "--lookahead", "3", "--expansions", "8"], 2)
+    assert played_placements(grevit.rollout_planner(MODEL, futures=4, lookahead=3, top_actions=8), cut2[:2]) == \
+        eval_placements(tmp_path, ["--policy", "grevit", "--model", MODEL, "--futures", "4", "--lookahead", "3",
+                                   "--top-actions", "8"], 2)
+    env = grevit.PackingEnv(items=cut2)
+    env.reset(seed=0)
+    q = model.q_values(env)
+    assert q.shape == (600,) and np.isfinite(q[env.action_mask == 1]).all()
+    assert grevit.greedy(model).act(env) == int(np.argmax(np.where(env.action_mask == 1, q, -np.inf)))
+
+
+def test_a_policy_catches_up_with_placements_it_did_not_choose(cut2):
+    # EP keeps a list of extreme points updated by every placement: acting after three placements
+    # chosen elsewhere must equal acting after observing them one by one.
+    seq = cut2[4]
+    first = grevit.PackingEnv(items=seq)
+    first.reset()
+    follower = grevit.heuristic("ep")
+    other = grevit.heuristic("hm-full")
+    for _ in range(3):
+        a = other.act(first)
+        follower.act(first)  # observes each placement as it happens
+        first.step(a)
+    late = grevit.heuristic("ep")
+    assert late.act(first) == follower.act(first)
+
+
+def test_vector_env_steps_like_single_envs():
+    n, seed = 6, 42
+    venv = grevit.VectorPackingEnv(n, items="random", seed=seed)
+    obs, info = venv.reset()
+    singles = [grevit.PackingEnv(items="random", seed=grevit.sequence_seed(seed, i)) for i in range(n)]
+    for e in singles:
+        e.reset()
+    ended = 0
+    for _ in range(60):
+        actions = np.array([int(np.flatnonzero(m)[-1]) for m in info["action_mask"]])
+        obs, rewards, terminated, truncated, info = venv.step(actions)
+        for i, e in enumerate(singles):
+            _, r, term, _, _ = e.step(int(actions[i]))
+            assert rewards[i] == r and terminated[i] == term
+            if term:
+                assert info["final_ratio"][i] == e.ratio
+                e.reset()
+                ended += 1
+            else:
+                assert np.isnan(info["final_ratio"][i])
+            assert (obs["heightmap"][i] == e.heightmap).all()
+            assert (info["action_mask"][i] == e.action_mask).all()
+    assert ended > 0 and obs["heightmap"].shape == (n, 10, 10)
+    with pytest.raises(ValueError, match="expected 6 actions"):
+        venv.step(np.zeros(5, dtype=np.int64))
+
+
+def test_bad_input_is_refused_with_a_message():
+    with pytest.raises(ValueError, match="bin"):
+        grevit.PackingEnv(bin=(0, 10, 10))
+    with pytest.raises(ValueError, match="orientations"):
+        grevit.PackingEnv(orientations=3)
+    with pytest.raises(ValueError, match="items 'boxes'"):
+        grevit.PackingEnv(items="boxes")
+    with pytest.raises(ValueError, match=r"items\[1\]: block \(11, 1, 1\) fits"):
+        grevit.PackingEnv(items=[(2, 2, 2), (11, 1, 1)])
+    with pytest.raises(ValueError, match="three integers"):
+        grevit.PackingEnv(items=[(2, 2, 2), "box"])
+    with pytest.raises(RuntimeError, match="reset"):
+        grevit.PackingEnv().step(0)
+    with pytest.raises(ValueError, match="unknown policy"):
+        grevit.policy("best")
+    with pytest.raises(ValueError, match="--model"):
+        grevit.policy("grevit")
+    with pytest.raises(ValueError, match="--futures"):
+        grevit.rollout_planner(MODEL, futures=-1)
+    with pytest.raises(ValueError, match="unknown flag --speed"):
+        grevit.policy("grevit", model=MODEL, speed=3)
+    with pytest.raises(ValueError, match="/no/such"):
+        grevit.load_model("/no/such.safetensors")
+    with pytest.raises(ValueError):
+        grevit.read_sequences("/no/such.csv")
+
+
+def test_the_example_prints_grevit_evals_ratios():
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    out = subprocess.run([sys.executable, os.path.join(SOURCE, "examples", "python", "pack_cut2.py"), "--count", "40"],
+                         check=True, capture_output=True, text=True, env=env).stdout
+    ref = subprocess.run([GREVIT, "eval", "--policy", "hm,hm-full,grevit", "--model", MODEL, "--sequences", CUT2,
+                          "--bin", "10,10,10", "--count", "40"], check=True, capture_output=True, text=True).stdout
+    ratios = lambda text: re.findall(r"^\| (\S+) \| ([0-9.]+ ± [0-9.]+) \| 40 \|", text, re.M)
+    assert ratios(out) == ratios(ref) and len(ratios(ref)) == 3
+
+
+def test_replaying_placements_through_step_reproduces_them(tmp_path, cut2):
+    sys.path.insert(0, os.path.join(SOURCE, "bench"))
+    import python_replay
+
+    pl = tmp_path / "hm.csv"
+    subprocess.run([GREVIT, "eval", "--policy", "hm-full", "--sequences", CUT2, "--bin", "10,10,10", "--placements",
+                    str(pl)], check=True, stdout=subprocess.DEVNULL)
+    ratios = python_replay.replay(cut2, python_replay.read_placements(str(pl)))
+    env = grevit.PackingEnv(items=cut2)
+    hm = grevit.heuristic("hm-full")
+    env.reset(seed=0)
+    for s in range(3):
+        if s:
+            env.reset()
+        while not env.done:
+            env.step(hm.act(env))
+        assert env.ratio == ratios[s]
