@@ -469,7 +469,6 @@ PYBIND11_MODULE(_grevit, m) {
     }
   });
 
-  py::class_<EnvCore, std::shared_ptr<EnvCore>>(m, "_EnvCore");
   py::class_<PackingEnv>(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)")
       .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("bin") = std::array<int, 3>{10, 10, 10},
            py::arg("orientations") = 6, py::arg("items") = "random", py::arg("seed") = 0)
