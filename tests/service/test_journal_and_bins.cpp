@@ -4,6 +4,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 
 #include "bpp/error.h"
 #include "bpp/heuristics.h"
@@ -198,4 +199,35 @@ TEST(BinService, StepsMakePlacementsIdempotentAndClosedBinsStayClosed) {
   }
   EXPECT_EQ(service.describe(id)["placements"].size(), 1u);
   EXPECT_TRUE(service.describe(id)["closed"].get<bool>());
+}
+
+TEST(BinService, RefusesAJournalInUseOrDamagedInTheMiddle) {
+  const fs::path dir = fresh_dir("refuse");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  std::string id;
+  {
+    BinService service(config);
+    EXPECT_THROW(BinService second(config), bpp::InputError);  // one service per journal folder
+    id = service.create({{"bin", {10, 10, 10}}, {"policy", "hm-full"}})["id"];
+    place_range(service, id, cut2()[0], 0, 3);
+  }
+  // A line of the middle changed on disk: the service refuses to start rather than misread it.
+  const fs::path path = dir / (id + ".journal");
+  std::string text;
+  {
+    std::ifstream in(path);
+    std::stringstream ss;
+    ss << in.rdbuf();
+    text = ss.str();
+  }
+  const size_t second_line = text.find('\n') + 1;
+  text[second_line + 12] = text[second_line + 12] == '1' ? '2' : '1';
+  std::ofstream(path, std::ios::trunc) << text;
+  try {
+    BinService damaged(config);
+    ADD_FAILURE() << "a damaged journal was accepted";
+  } catch (const bpp::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find(id + ".journal:2"), std::string::npos) << e.what();
+  }
 }

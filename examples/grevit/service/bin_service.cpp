@@ -1,5 +1,9 @@
 #include "bin_service.h"
 
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -333,6 +337,14 @@ BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(
   fs::create_directories(config_.journal_dir, ec);
   if (!fs::is_directory(config_.journal_dir))
     throw bpp::InputError(config_.journal_dir + ": cannot create the journal folder");
+  const std::string lock_path = (fs::path(config_.journal_dir) / "LOCK").string();
+  lock_fd_ = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (lock_fd_ < 0) throw bpp::InputError(lock_path + ": cannot open the journal folder's lock file");
+  if (::flock(lock_fd_, LOCK_EX | LOCK_NB) != 0) {
+    ::close(lock_fd_);
+    lock_fd_ = -1;
+    throw bpp::InputError(config_.journal_dir + ": the journal folder is in use by another grevit serve");
+  }
   std::vector<fs::path> files;
   for (const auto& e : fs::directory_iterator(config_.journal_dir))
     if (e.is_regular_file() && e.path().extension() == ".journal") files.push_back(e.path());
@@ -370,7 +382,10 @@ BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(
   if (recovery_.dropped > 0) sync_directory(config_.journal_dir);
 }
 
-BinService::~BinService() = default;
+BinService::~BinService() {
+  bins_.clear();  // every journal closed before the folder is unlocked
+  if (lock_fd_ >= 0) ::close(lock_fd_);
+}
 
 std::string BinService::new_id() {
   while (true) {

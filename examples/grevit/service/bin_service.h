@@ -67,9 +67,11 @@ class BinSession;
 
 class BinService {
  public:
-  // Restores every bin journalled in config.journal_dir (created when missing). Throws
-  // bpp::InputError when a journal is damaged beyond a torn last line or names a model that
-  // cannot be loaded.
+  // Restores every bin journalled in config.journal_dir (created when missing), which it holds
+  // locked (DIR/LOCK, flock) while it lives: two services appending to one journal would
+  // interleave their records. Throws bpp::InputError when the folder is locked by another
+  // service, or a journal is damaged beyond a torn last line or names a model that cannot be
+  // loaded.
   explicit BinService(ServiceConfig config);
   ~BinService();
 
@@ -95,6 +97,7 @@ class BinService {
   std::map<std::string, std::shared_ptr<BinSession>> bins_;
   std::mt19937_64 rng_;
   RecoveryReport recovery_;
+  int lock_fd_ = -1;  // the journal folder's lock, held while the service lives
 };
 
 }  // namespace grevit::service
