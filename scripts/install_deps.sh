@@ -2,7 +2,7 @@
 # Installs the Debian packages grevit needs, only those that are missing (root or sudo).
 set -euo pipefail
 packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy
-          libcpp-httplib-dev nlohmann-json3-dev zlib1g-dev python3-pybind11 python3-pytest)
+          libcpp-httplib-dev nlohmann-json3-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -117,6 +117,39 @@ TEST(Serve, PlacementsEqualGrevitEvalByteForByte) {
             eval_placements("cut2", "--policy grevit --model " + kModel + " --lookahead 3 --expansions 8", 3));
 }
 
+TEST(Serve, ParallelClientsOfTheLearnedPolicyPlaceAsGrevitEval) {
+  REQUIRE_SERVE();
+  // Four clients drive greedy GREViT bins at once (the critic's forward passes run concurrently
+  // in the service's worker threads on one shared model); each bin must still place as eval.
+  ServeProcess server(0, {"--model", kModel});
+  constexpr int kClients = 4, kPerClient = 3;
+  std::vector<std::string> csv(kClients * kPerClient);
+  std::vector<std::thread> clients;
+  for (int c = 0; c < kClients; ++c) {
+    clients.emplace_back([&, c] {
+      JsonClient client(server.port());
+      for (int k = 0; k < kPerClient; ++k) {
+        const int s = c * kPerClient + k;
+        const std::string id = client.post("/bins", json{{"bin", {10, 10, 10}}, {"policy", "grevit"}}).body.value("id", "");
+        const auto& seq = shipped("cut2")[static_cast<size_t>(s)];
+        std::ostringstream out;
+        for (size_t i = 0; i < seq.size(); ++i) {
+          const Reply r = client.post("/bins/" + id + "/place", json{{"block", block_json(seq[i])}});
+          if (r.status != 200 || !r.body["placed"].get<bool>()) break;
+          const auto& e = r.body["extents"];
+          out << s << ',' << i << ',' << r.body["x"] << ',' << r.body["y"] << ',' << r.body["z"] << ',' << e[0] << ','
+              << e[1] << ',' << e[2] << '\n';
+        }
+        csv[static_cast<size_t>(s)] = out.str();
+      }
+    });
+  }
+  for (auto& t : clients) t.join();
+  std::string served = "sequence,step,x,y,z,dx,dy,dz\n";
+  for (const auto& part : csv) served += part;
+  EXPECT_EQ(served, eval_placements("cut2", "--policy grevit --model " + kModel, kClients * kPerClient));
+}
+
 TEST(Serve, LoadTestSixteenClientsFiveHundredPlacementsEach) {
   REQUIRE_SERVE();
   const fs::path journal = scratch("load_journal");
