@@ -13,6 +13,7 @@
 #include <random>
 #include <sstream>
 
+#include "bpp/agent/agent.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
 #include "serve_process.h"
@@ -214,7 +215,8 @@ TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
   auto server = std::make_unique<ServeProcess>(0, std::vector<std::string>{"--journal", journal.string()});
   const int port = server->port();
   // 24 bins on CUT-2 sequences, with heuristics that keep state between decisions among them.
-  const std::vector<std::string> policies = {"hm-full", "ep", "ems", "dbl-full"};
+  // The learned policy among them: its bins are restored by reloading the model the journal names.
+  const std::vector<std::string> policies = {"hm-full", "ep", "ems", "dbl-full", "grevit", "hm-full"};
   constexpr int kBins = 24, kClients = 4, kKills = 5;
   std::atomic<int> retries{0}, finished{0};
   std::vector<std::string> ids(kBins);
@@ -233,7 +235,9 @@ TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
       };
       for (int b = c; b < kBins; b += kClients) {
         const std::string id = "kill-" + std::to_string(b);
-        const Reply made = until_answered("/bins", {{"id", id}, {"bin", {10, 10, 10}}, {"policy", policies[b % policies.size()]}});
+        json create = {{"id", id}, {"bin", {10, 10, 10}}, {"policy", policies[b % policies.size()]}};
+        if (create["policy"] == "grevit") create["model"] = kModel;
+        const Reply made = until_answered("/bins", create);
         EXPECT_TRUE(made.status == 201 || made.status == 200) << made.raw;
         ids[static_cast<size_t>(b)] = id;
         const auto& seq = shipped("cut2")[static_cast<size_t>(b)];
@@ -241,7 +245,7 @@ TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
           const Reply r = until_answered("/bins/" + id + "/place", {{"block", block_json(seq[i])}, {"step", i}});
           ASSERT_EQ(r.status, 200) << r.raw;
           if (!r.body["placed"].get<bool>()) break;
-          std::this_thread::sleep_for(std::chrono::milliseconds(10));  // so that every kill falls mid-run
+          std::this_thread::sleep_for(std::chrono::milliseconds(20));  // >= 2.2 s per client: every kill falls mid-run
         }
       }
       ++finished;
@@ -261,13 +265,16 @@ TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
   for (auto& t : clients) t.join();
   EXPECT_EQ(kills, kKills) << "the run ended before every kill; make the clients slower";
   for (const auto& r : restarts) std::printf("restart: %s", r.c_str());
-  std::printf("%d kills, %d requests repeated after a lost answer\n", kills, retries.load());
+  std::printf("%d kills, %d request attempts refused or cut (then repeated)\n", kills, retries.load());
   // Every bin holds exactly the placements of an uninterrupted run of its policy.
   JsonClient client(port);
   for (int b = 0; b < kBins; ++b) {
     const Reply d = client.get("/bins/" + ids[static_cast<size_t>(b)]);
     ASSERT_EQ(d.status, 200) << d.raw;
-    auto policy = bpp::make_heuristic(policies[b % policies.size()]);
+    const std::string& name = policies[b % policies.size()];
+    std::unique_ptr<bpp::PlacementPolicy> policy;
+    if (name == "grevit") policy = std::make_unique<bpp::agent::GREViTPolicy>(bpp::agent::load_model(kModel));
+    else policy = bpp::make_heuristic(name);
     const auto expected = bpp::run_episode(*policy, bpp::Bin{10, 10, 10}, shipped("cut2")[static_cast<size_t>(b)]);
     std::vector<bpp::Placement> got;
     for (const auto& p : d.body["placements"]) {
