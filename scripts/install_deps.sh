@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # Installs the Debian packages grevit needs, only those that are missing (root or sudo).
 set -euo pipefail
-# nlohmann-json3-dev: item distribution files; libstb-dev: PNG writing and the bitmap font of
-# grevit render; libjs-three: the three.js that grevit view inlines; chromium: the viewer's
-# headless-browser test; python3-matplotlib: scripts/plot_log.py.
-packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy
-          libstb-dev libjs-three chromium python3-matplotlib)
+# nlohmann-json3-dev: item distribution files, safetensors headers and the service; libstb-dev: PNG
+# writing and the bitmap font of grevit render; libjs-three: the three.js that grevit view inlines;
+# chromium: the viewer's headless-browser test; python3-matplotlib: scripts/plot_log.py;
+# libcpp-httplib-dev, zlib1g-dev: grevit serve; python3-dev, python3-pybind11, python3-pytest: the
+# Python module and its tests.
+packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy
+          libstb-dev libjs-three chromium python3-matplotlib
+          libcpp-httplib-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

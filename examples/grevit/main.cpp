@@ -16,6 +16,7 @@ const std::vector<Command>& commands() {
       {"train", "train a GREViT agent (discrete Tsallis actor-critic) and write its model", cmd_train},
       {"render", "draw packed bins from a placements file as a PNG or SVG picture", cmd_render},
       {"view", "write an HTML page that shows packed bins in 3D in the browser (offline)", cmd_view},
+      {"serve", "serve the packer over HTTP/JSON, one block at a time, journalled", cmd_serve},
   };
   return list;
 }
