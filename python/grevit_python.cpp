@@ -16,6 +16,7 @@
 #include "bpp/environment.h"
 #include "bpp/error.h"
 #include "bpp/heuristics.h"
+#include "bpp/items.h"
 #include "bpp/policy.h"
 #include "bpp/rng.h"
 #include "bpp/sequences.h"
@@ -73,8 +74,8 @@ bool looks_like_block(py::handle h) {
 }  // namespace
 
 // Where an environment's episodes come from. Episode k of seed s is episode(s, k).
-// To accept another kind of `items` (an items-distribution file, say), add a subclass and a
-// branch in make_item_source(); nothing else in the environment changes.
+// A new kind of `items` is a subclass and a branch in make_item_source(); nothing else in the
+// environment changes.
 class ItemSource {
  public:
   virtual ~ItemSource() = default;
@@ -84,18 +85,21 @@ class ItemSource {
 
 namespace {
 
-// A built-in generator: episode k is the sequence of seed bpp::sequence_seed(s, k), the same
-// sequence that `grevit gen --data NAME --seed s` writes as its sequence k.
-class GeneratedItems : public ItemSource {
+// An item distribution (bpp/items.h): a built-in generator name or an items JSON file. Episode k
+// is the sequence of seed bpp::sequence_seed(s, k), the same sequence that `grevit gen --data
+// NAME --seed s` (or `--items FILE`) writes as its sequence k.
+class DistributionItems : public ItemSource {
  public:
-  GeneratedItems(bpp::Dataset d, const Bin& bin) : dataset_(d), bin_(bin) { (void)bpp::max_block_side(bin); }
-  std::vector<Block> episode(uint64_t seed, uint64_t index) const override {
-    return bpp::generate_sequence(dataset_, bin_, bpp::sequence_seed(seed, index));
+  DistributionItems(bpp::ItemDistribution d, const Bin& bin, int orientations) : items_(std::move(d)), bin_(bin) {
+    items_.validate_for(bin, orientations);
   }
-  std::string describe() const override { return bpp::dataset_name(dataset_); }
+  std::vector<Block> episode(uint64_t seed, uint64_t index) const override {
+    return items_.sequence(bin_, bpp::sequence_seed(seed, index));
+  }
+  std::string describe() const override { return items_.label(); }
 
  private:
-  bpp::Dataset dataset_;
+  bpp::ItemDistribution items_;
   Bin bin_;
 };
 
@@ -113,17 +117,20 @@ class FixedItems : public ItemSource {
 std::shared_ptr<ItemSource> make_item_source(py::handle items, const Bin& bin, int orientations) {
   if (py::isinstance<py::str>(items)) {
     const std::string name = items.cast<std::string>();
+    if (name.size() > 5 && name.substr(name.size() - 5) == ".json")
+      return std::make_shared<DistributionItems>(bpp::ItemDistribution::read_file(name), bin, orientations);
     bpp::Dataset d;
     try {
       d = bpp::parse_dataset(name);
     } catch (const bpp::InputError&) {
-      throw bpp::InputError("items '" + name + "': expected a generator name (random, cut1, cut2), a list of blocks "
-                            "[(a, b, c), ...] or a list of such sequences");
+      throw bpp::InputError("items '" + name + "': expected a generator name (random, cut1, cut2), an items file "
+                            "(*.json), a list of blocks [(a, b, c), ...] or a list of such sequences");
     }
-    return std::make_shared<GeneratedItems>(d, bin);
+    return std::make_shared<DistributionItems>(bpp::ItemDistribution::builtin(d), bin, orientations);
   }
   if (!py::isinstance<py::sequence>(items) || py::len(items) == 0)
-    throw bpp::InputError("items: expected a generator name (random, cut1, cut2), a list of blocks [(a, b, c), ...] "
+    throw bpp::InputError("items: expected a generator name (random, cut1, cut2), an items file (*.json), a list of "
+                          "blocks [(a, b, c), ...] "
                           "or a list of such sequences, got " + std::string(py::repr(items)));
   bpp::SequenceSet set;
   if (looks_like_block(items[py::int_(0)])) {

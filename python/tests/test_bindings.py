@@ -62,6 +62,23 @@ def test_generated_items_are_grevit_gen_sequences(cut2):
     assert grevit.generate_sequence("cut2", (10, 10, 10), grevit.sequence_seed(CUT2_SEED, 7)) == cut2[7]
 
 
+def test_an_items_file_gives_grevit_gen_sequences_of_it():
+    robot = os.path.join(SOURCE, "data", "items", "robot-8.json")
+    shipped = grevit.read_sequences(os.path.join(SOURCE, "data", "robot_8x8x8.csv"))
+    env = grevit.PackingEnv(bin=(8, 8, 8), orientations=2, items=robot, seed=2008)
+    for k in range(4):
+        env.reset()
+        assert env.sequence == shipped[k]
+    # The items file of a built-in dataset is that dataset.
+    cut2 = grevit.PackingEnv(items=os.path.join(SOURCE, "data", "items", "cut2.json"), seed=CUT2_SEED)
+    cut2.reset()
+    named = grevit.PackingEnv(items="cut2", seed=CUT2_SEED)
+    named.reset()
+    assert cut2.sequence == named.sequence
+    with pytest.raises(ValueError, match="no grid of exactly 8"):
+        grevit.PackingEnv(bin=(12, 12, 12), orientations=2, items=robot)
+
+
 def test_gymnasium_api_rewards_and_masks(cut2):
     env = grevit.PackingEnv(bin=(10, 10, 10), orientations=6, items=cut2[0], seed=0)
     obs, info = env.reset(seed=3)
