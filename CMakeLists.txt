@@ -10,6 +10,8 @@ option(GREVIT_NATIVE "Compile for the host CPU (-march=native)" ON)
 option(GREVIT_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(GREVIT_BUILD_BENCH "Build the Google Benchmark programs" ON)
 option(GREVIT_BUILD_EXAMPLES "Build the example programs (grevit CLI, demos)" ON)
+option(GREVIT_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer (scripts/test-sanitizers.sh)" OFF)
+option(GREVIT_BUILD_FUZZERS "Build the libFuzzer harnesses in fuzz/ (clang++; implies GREVIT_SANITIZE)" OFF)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -19,14 +21,29 @@ set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
+find_package(nlohmann_json 3 REQUIRED)  # the safetensors header parser (nn/, private)
 
 # Warnings and optimisation flags for the project's own targets only (not for consumers).
 add_library(grevit_build_flags INTERFACE)
 # -Wno-maybe-uninitialized: GCC 12 reports false positives inside its own AVX-512 intrinsics
 # headers when Eigen inlines them (GCC bug 105593); every other warning stays on.
-target_compile_options(grevit_build_flags INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wno-maybe-uninitialized)
+target_compile_options(grevit_build_flags INTERFACE -Wall -Wextra -Wpedantic -Wshadow
+                       $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)
 if(GREVIT_NATIVE)
   target_compile_options(grevit_build_flags INTERFACE -march=native)
+endif()
+
+# Sanitizers and fuzzing instrument every target, so they are set before the layers are added.
+if(GREVIT_BUILD_FUZZERS)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "GREVIT_BUILD_FUZZERS needs clang++ (configure with -DCMAKE_CXX_COMPILER=clang++)")
+  endif()
+  set(GREVIT_SANITIZE ON)
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
+if(GREVIT_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
 endif()
 
 include(GNUInstallDirs)
@@ -44,6 +61,9 @@ endif()
 if(GREVIT_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
+endif()
+if(GREVIT_BUILD_FUZZERS)
+  add_subdirectory(fuzz)
 endif()
 if(GREVIT_BUILD_TESTS)
   enable_testing()

@@ -1,6 +1,7 @@
 #include "bpp/sequences.h"
 
 #include <algorithm>
+#include <filesystem>
 #include <fstream>
 #include <istream>
 #include <ostream>
@@ -207,7 +208,7 @@ SequenceSet read_sequences(std::istream& in, const std::string& source, const st
   }
   line_no = 1;
   if (!line.empty() && line.back() == '\r') line.pop_back();
-  if (line.size() >= 3 && static_cast<unsigned char>(line[0]) == 0xEF) line.erase(0, 3);  // UTF-8 BOM
+  if (line.rfind("\xEF\xBB\xBF", 0) == 0) line.erase(0, 3);  // a UTF-8 byte order mark, and only that
   if (line != "sequence,x,y,z") throw fail("header '" + line + "': expected 'sequence,x,y,z'");
   std::vector<int> bin_sorted;
   if (bin) bin_sorted = {bin->X, bin->Y, bin->Z};
@@ -267,6 +268,8 @@ SequenceSet read_sequences(std::istream& in, const std::string& source, const st
 }
 
 SequenceSet read_sequences_file(const std::string& path, const std::optional<Bin>& bin) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) throw InputError(path + ": is a directory, not a sequence file");
   std::ifstream in(path);
   if (!in) throw InputError(path + ": cannot open the sequence file");
   return read_sequences(in, path, bin);

@@ -1,11 +1,17 @@
 #include "nn/safetensors.h"
 
-#include <cstdio>
+#include <algorithm>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
-#include <sstream>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
 #include <stdexcept>
+#include <system_error>
 #include <vector>
+
+#include "nn/durable_file.h"
 
 namespace grevit::nn {
 
@@ -13,245 +19,240 @@ namespace {
 
 static_assert(sizeof(float) == 4, "safetensors F32 needs 4-byte floats");
 
-std::string json_escape(const std::string& s) {
-  std::string out;
-  for (char c : s) {
-    if (c == '"' || c == '\\') {
-      out += '\\';
-      out += c;
-    } else if (static_cast<unsigned char>(c) < 0x20) {
-      char buf[8];
-      std::snprintf(buf, sizeof buf, "\\u%04x", c);
-      out += buf;
-    } else {
-      out += c;
-    }
+using nlohmann::json;
+using nlohmann::ordered_json;
+
+// The bound of the reference implementation (safetensors' MAX_HEADER_SIZE): a header claiming
+// more is refused before anything is allocated for it.
+constexpr uint64_t kMaxHeaderBytes = 100'000'000;
+// Streams of unknown size (pipes) are read in pieces of at most this, so that a stream which
+// claims more than it holds costs only what it holds.
+constexpr uint64_t kReadChunk = uint64_t{64} << 20;
+
+[[noreturn]] void fail(const std::string& path, const std::string& what) { throw std::runtime_error(path + ": " + what); }
+
+// Appends up to n bytes from `is` to `out`; returns false when the stream ends first.
+bool read_up_to(std::istream& is, uint64_t n, std::string& out) {
+  while (n > 0) {
+    const uint64_t piece = std::min(n, kReadChunk);
+    const size_t at = out.size();
+    out.resize(at + piece);
+    is.read(out.data() + at, static_cast<std::streamsize>(piece));
+    const auto got = static_cast<uint64_t>(is.gcount());
+    out.resize(at + got);
+    if (got < piece) return false;
+    n -= piece;
   }
+  return true;
+}
+
+// One tensor's header entry, validated against itself (dtype, shape, byte count).
+struct Entry {
+  std::string name;
+  tensor::Shape shape;
+  uint64_t begin = 0, end = 0;
+};
+
+Entry parse_entry(const std::string& path, const std::string& name, const json& e) {
+  const std::string where = "tensor '" + name + "'";
+  if (!e.is_object()) fail(path, where + ": expected an object with dtype, shape and data_offsets");
+  for (const auto& [key, value] : e.items()) {
+    (void)value;
+    if (key != "dtype" && key != "shape" && key != "data_offsets")
+      fail(path, "malformed safetensors header: unknown key '" + key + "' in " + where);
+  }
+  if (!e.contains("dtype") || !e.contains("shape") || !e.contains("data_offsets"))
+    fail(path, where + " lacks a dtype, a shape or a [begin, end] data_offsets");
+  const json& dtype = e.at("dtype");
+  if (!dtype.is_string()) fail(path, where + ": dtype is not a string");
+  if (dtype.get<std::string>() != "F32")
+    fail(path, where + " has dtype '" + dtype.get<std::string>() + "', only F32 is supported");
+  auto unsigned_ints = [&](const char* key) {
+    const json& a = e.at(key);
+    std::vector<uint64_t> out;
+    if (!a.is_array()) fail(path, where + ": " + key + " is not an array");
+    for (const json& v : a) {
+      if (!v.is_number_unsigned()) fail(path, where + ": " + key + " holds " + v.dump() + ", expected non-negative integers");
+      out.push_back(v.get<uint64_t>());
+    }
+    return out;
+  };
+  Entry out;
+  out.name = name;
+  for (uint64_t s : unsigned_ints("shape")) {
+    if (s > static_cast<uint64_t>(tensor::kMaxNumel)) fail(path, where + ": shape dimension " + std::to_string(s) + " is too large");
+    out.shape.push_back(static_cast<int64_t>(s));
+  }
+  const std::vector<uint64_t> offsets = unsigned_ints("data_offsets");
+  if (offsets.size() != 2) fail(path, where + " lacks a shape or a [begin, end] data_offsets");
+  out.begin = offsets[0];
+  out.end = offsets[1];
+  int64_t numel = 0;
+  try {
+    numel = tensor::shape_numel(out.shape);  // checked: at most kMaxNumel, so 4 * numel fits
+  } catch (const tensor::ShapeError& err) {
+    fail(path, where + ": " + err.what());
+  }
+  const auto bytes = static_cast<uint64_t>(numel) * 4;
+  if (out.end < out.begin || out.end - out.begin != bytes)
+    fail(path, where + " has data_offsets [" + std::to_string(out.begin) + ", " + std::to_string(out.end) +
+                   "] that do not hold shape " + tensor::shape_string(out.shape) + " of F32 (" +
+                   std::to_string(bytes) + " bytes)");
   return out;
 }
 
-// A minimal JSON reader for the safetensors header: objects, arrays, strings, integers.
-class HeaderParser {
- public:
-  HeaderParser(const std::string& text, const std::string& file) : s_(text), file_(file) {}
-
-  SafetensorsFile parse(const std::vector<char>& data) {
-    SafetensorsFile out;
-    expect('{');
-    if (peek() == '}') {
-      ++i_;
-      return out;
-    }
-    while (true) {
-      const std::string name = string();
-      expect(':');
-      if (name == "__metadata__") {
-        expect('{');
-        if (peek() != '}')
-          while (true) {
-            std::string k = string();
-            expect(':');
-            out.metadata[k] = string();
-            if (peek() == ',') {
-              ++i_;
-              continue;
-            }
-            break;
-          }
-        expect('}');
-      } else {
-        out.tensors[name] = tensor_entry(name, data);
-      }
-      if (peek() == ',') {
-        ++i_;
-        continue;
-      }
-      expect('}');
-      break;
-    }
-    return out;
+// Parses the JSON header (strict JSON: UTF-8 checked, \u escapes decoded; the format allows
+// trailing spaces as padding) and refuses duplicate keys, which JSON readers resolve differently.
+json parse_header(const std::string& path, const std::string& text) {
+  std::vector<std::set<std::string>> keys;  // one set per open object
+  std::string duplicate;
+  auto track = [&](int, json::parse_event_t event, json& parsed) {
+    if (event == json::parse_event_t::object_start) keys.emplace_back();
+    else if (event == json::parse_event_t::object_end) keys.pop_back();
+    else if (event == json::parse_event_t::key && !keys.back().insert(parsed.get<std::string>()).second && duplicate.empty())
+      duplicate = parsed.get<std::string>();
+    return true;
+  };
+  json h;
+  try {
+    h = json::parse(text, track);
+  } catch (const json::exception& e) {
+    fail(path, std::string("malformed safetensors header (") + e.what() + ")");
   }
-
- private:
-  [[noreturn]] void fail(const std::string& what) const {
-    throw std::runtime_error(file_ + ": malformed safetensors header (" + what + " at byte " + std::to_string(i_) + ")");
-  }
-  void skip_ws() {
-    while (i_ < s_.size() && (s_[i_] == ' ' || s_[i_] == '\n' || s_[i_] == '\r' || s_[i_] == '\t')) ++i_;
-  }
-  char peek() {
-    skip_ws();
-    if (i_ >= s_.size()) fail("unexpected end");
-    return s_[i_];
-  }
-  void expect(char c) {
-    if (peek() != c) fail(std::string("expected '") + c + "'");
-    ++i_;
-  }
-  std::string string() {
-    expect('"');
-    std::string out;
-    while (i_ < s_.size() && s_[i_] != '"') {
-      if (s_[i_] == '\\') {
-        ++i_;
-        if (i_ >= s_.size()) fail("bad escape");
-        const char e = s_[i_];
-        if (e == 'u') {
-          if (i_ + 4 >= s_.size()) fail("bad \\u escape");
-          out += static_cast<char>(std::stoi(s_.substr(i_ + 1, 4), nullptr, 16));
-          i_ += 4;
-        } else {
-          out += e == 'n' ? '\n' : e == 't' ? '\t' : e;
-        }
-      } else {
-        out += s_[i_];
-      }
-      ++i_;
-    }
-    if (i_ >= s_.size()) fail("unterminated string");
-    ++i_;
-    return out;
-  }
-  int64_t integer() {
-    skip_ws();
-    size_t start = i_;
-    while (i_ < s_.size() && (std::isdigit(static_cast<unsigned char>(s_[i_])) != 0)) ++i_;
-    if (start == i_) fail("expected a non-negative integer");
-    return std::stoll(s_.substr(start, i_ - start));
-  }
-  std::vector<int64_t> int_array() {
-    std::vector<int64_t> out;
-    expect('[');
-    if (peek() == ']') {
-      ++i_;
-      return out;
-    }
-    while (true) {
-      out.push_back(integer());
-      if (peek() == ',') {
-        ++i_;
-        continue;
-      }
-      expect(']');
-      return out;
-    }
-  }
-  Tensor tensor_entry(const std::string& name, const std::vector<char>& data) {
-    std::string dtype;
-    std::vector<int64_t> shape, offsets;
-    bool has_shape = false;
-    expect('{');
-    while (true) {
-      const std::string key = string();
-      expect(':');
-      if (key == "dtype") {
-        dtype = string();
-      } else if (key == "shape") {
-        shape = int_array();
-        has_shape = true;
-      } else if (key == "data_offsets") {
-        offsets = int_array();
-      } else {
-        fail("unknown key '" + key + "' in tensor '" + name + "'");
-      }
-      if (peek() == ',') {
-        ++i_;
-        continue;
-      }
-      expect('}');
-      break;
-    }
-    if (dtype != "F32")
-      throw std::runtime_error(file_ + ": tensor '" + name + "' has dtype '" + dtype + "', only F32 is supported");
-    if (!has_shape || offsets.size() != 2)
-      throw std::runtime_error(file_ + ": tensor '" + name + "' lacks a shape or a [begin, end] data_offsets");
-    const int64_t bytes = tensor::shape_numel(shape) * 4;
-    if (offsets[1] < offsets[0] || offsets[1] - offsets[0] != bytes)
-      throw std::runtime_error(file_ + ": tensor '" + name + "' has data_offsets [" + std::to_string(offsets[0]) + ", " +
-                               std::to_string(offsets[1]) + "] that do not hold shape " + tensor::shape_string(shape));
-    if (offsets[1] > static_cast<int64_t>(data.size()))
-      throw std::runtime_error(file_ + ": truncated: tensor '" + name + "' needs bytes up to " +
-                               std::to_string(offsets[1]) + " of the data section, the file has " +
-                               std::to_string(data.size()));
-    Tensor t = Tensor::empty(shape);
-    std::memcpy(t.data(), data.data() + offsets[0], static_cast<size_t>(bytes));
-    return t;
-  }
-
-  const std::string& s_;
-  const std::string& file_;
-  size_t i_ = 0;
-};
-
-void write_u64_le(std::ostream& os, uint64_t v) {
-  unsigned char b[8];
-  for (int i = 0; i < 8; ++i) b[i] = static_cast<unsigned char>(v >> (8 * i));
-  os.write(reinterpret_cast<const char*>(b), 8);
+  if (!duplicate.empty()) fail(path, "malformed safetensors header: key '" + duplicate + "' appears twice");
+  if (!h.is_object()) fail(path, "malformed safetensors header: expected a JSON object");
+  return h;
 }
 
 }  // namespace
 
 void save_safetensors(const std::string& path, const NamedTensors& tensors,
                       const std::map<std::string, std::string>& metadata) {
-  std::ostringstream header;
-  header << '{';
-  bool first = true;
+  ordered_json header = ordered_json::object();
   if (!metadata.empty()) {
-    header << "\"__metadata__\":{";
-    for (auto it = metadata.begin(); it != metadata.end(); ++it)
-      header << (it == metadata.begin() ? "" : ",") << '"' << json_escape(it->first) << "\":\""
-             << json_escape(it->second) << '"';
-    header << '}';
-    first = false;
+    ordered_json m = ordered_json::object();
+    for (const auto& [k, v] : metadata) m[k] = v;
+    header["__metadata__"] = m;
   }
   int64_t offset = 0;
   for (const auto& [name, t] : tensors) {
     if (name == "__metadata__") throw std::runtime_error(path + ": '__metadata__' cannot name a tensor");
-    header << (first ? "" : ",") << '"' << json_escape(name) << "\":{\"dtype\":\"F32\",\"shape\":[";
-    for (size_t i = 0; i < t.shape().size(); ++i) header << (i ? "," : "") << t.shape()[i];
-    header << "],\"data_offsets\":[" << offset << ',' << offset + t.numel() * 4 << "]}";
+    if (header.contains(name)) throw std::runtime_error(path + ": two tensors are named '" + name + "'");
+    header[name] = {{"dtype", "F32"}, {"shape", t.shape()}, {"data_offsets", {offset, offset + t.numel() * 4}}};
     offset += t.numel() * 4;
-    first = false;
   }
-  header << '}';
-  std::string h = header.str();
+  std::string h;
+  try {
+    h = header.dump();
+  } catch (const ordered_json::exception& e) {  // a name or metadata value that is not UTF-8
+    throw std::runtime_error(path + ": cannot write the header: " + e.what());
+  }
   while (h.size() % 8 != 0) h += ' ';  // the format pads the header to 8 bytes with spaces
 
   const std::string tmp = path + ".tmp";
   {
     std::ofstream os(tmp, std::ios::binary | std::ios::trunc);
     if (!os) throw std::runtime_error(path + ": cannot open '" + tmp + "' for writing");
-    write_u64_le(os, h.size());
+    unsigned char len[8];
+    for (int i = 0; i < 8; ++i) len[i] = static_cast<unsigned char>(static_cast<uint64_t>(h.size()) >> (8 * i));
+    os.write(reinterpret_cast<const char*>(len), 8);
     os.write(h.data(), static_cast<std::streamsize>(h.size()));
     for (const auto& [name, t] : tensors)
       os.write(reinterpret_cast<const char*>(t.data()), static_cast<std::streamsize>(t.numel() * 4));
     os.flush();
-    if (!os) throw std::runtime_error(path + ": write to '" + tmp + "' failed (disk full?)");
+    if (!os) {
+      os.close();
+      std::remove(tmp.c_str());
+      throw std::runtime_error(path + ": write to '" + tmp + "' failed (disk full?)");
+    }
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0)
-    throw std::runtime_error(path + ": cannot rename '" + tmp + "' over it");
+  commit_file(tmp, path);
 }
 
 SafetensorsFile load_safetensors(const std::string& path) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  const fs::file_status status = fs::status(path, ec);
+  if (fs::is_directory(status)) fail(path, "is a directory, not a safetensors file");
   std::ifstream is(path, std::ios::binary);
-  if (!is) throw std::runtime_error(path + ": cannot open the file (does it exist?)");
-  unsigned char len_bytes[8];
-  if (!is.read(reinterpret_cast<char*>(len_bytes), 8))
-    throw std::runtime_error(path + ": truncated: shorter than the 8-byte safetensors header length");
+  if (!is) fail(path, "cannot open the file (does it exist?)");
+  // Regular files are checked against their size up front; pipes and other streams are read to
+  // the sizes the header claims, in bounded pieces.
+  std::optional<uint64_t> size;
+  if (fs::is_regular_file(status)) size = fs::file_size(path, ec);
+  return read_safetensors(is, path, ec ? std::nullopt : size);
+}
+
+SafetensorsFile read_safetensors(std::istream& is, const std::string& path, std::optional<uint64_t> stream_size) {
+  const bool regular = stream_size.has_value();
+  const uint64_t file_size = stream_size.value_or(0);
+  std::string bytes;
+  if (!read_up_to(is, 8, bytes)) fail(path, "truncated: shorter than the 8-byte safetensors header length");
   uint64_t header_len = 0;
-  for (int i = 0; i < 8; ++i) header_len |= static_cast<uint64_t>(len_bytes[i]) << (8 * i);
-  is.seekg(0, std::ios::end);
-  const uint64_t file_size = static_cast<uint64_t>(is.tellg());
-  if (header_len > file_size - 8)
-    throw std::runtime_error(path + ": truncated or not safetensors: header length " + std::to_string(header_len) +
-                             " exceeds the file size " + std::to_string(file_size));
-  is.seekg(8);
-  std::string header(header_len, '\0');
-  is.read(header.data(), static_cast<std::streamsize>(header_len));
-  std::vector<char> data(file_size - 8 - header_len);
-  is.read(data.data(), static_cast<std::streamsize>(data.size()));
-  if (!is) throw std::runtime_error(path + ": read failed");
-  return HeaderParser(header, path).parse(data);
+  for (int i = 0; i < 8; ++i) header_len |= static_cast<uint64_t>(static_cast<unsigned char>(bytes[static_cast<size_t>(i)])) << (8 * i);
+  if (header_len > kMaxHeaderBytes)
+    fail(path, "not safetensors: header length " + std::to_string(header_len) + " exceeds the format's limit of " +
+                   std::to_string(kMaxHeaderBytes) + " bytes");
+  if (regular && (file_size < 8 || header_len > file_size - 8))
+    fail(path, "truncated or not safetensors: header length " + std::to_string(header_len) + " exceeds the file size " +
+                   std::to_string(file_size));
+  std::string header_text;
+  if (!read_up_to(is, header_len, header_text))
+    fail(path, "truncated: the header is shorter than its length " + std::to_string(header_len));
+  const json header = parse_header(path, header_text);
+
+  SafetensorsFile out;
+  std::vector<Entry> entries;
+  for (const auto& [name, value] : header.items()) {
+    if (name == "__metadata__") {
+      if (!value.is_object()) fail(path, "__metadata__ is not an object of strings");
+      for (const auto& [k, v] : value.items()) {
+        if (!v.is_string()) fail(path, "__metadata__ '" + k + "' is " + v.dump() + ", expected a string");
+        out.metadata[k] = v.get<std::string>();
+      }
+    } else {
+      entries.push_back(parse_entry(path, name, value));
+    }
+  }
+  // The data section is exactly the tensors, back to back: no holes, no overlaps, no aliases,
+  // nothing after the last one (the format's own rule; it rules out polyglot files).
+  std::sort(entries.begin(), entries.end(),
+            [](const Entry& a, const Entry& b) { return a.begin != b.begin ? a.begin < b.begin : a.end < b.end; });
+  uint64_t data_size = 0;
+  for (const Entry& e : entries) {
+    if (e.begin != data_size)
+      fail(path, "tensor '" + e.name + "' has data_offsets [" + std::to_string(e.begin) + ", " + std::to_string(e.end) +
+                     "]: tensors must lie back to back from byte 0 without overlapping (expected it to begin at " +
+                     std::to_string(data_size) + ")");
+    data_size = e.end;
+  }
+  if (regular) {
+    const uint64_t have = file_size - 8 - header_len;
+    if (have < data_size)
+      fail(path, "truncated: the tensors need " + std::to_string(data_size) + " bytes of data, the file has " +
+                     std::to_string(have));
+    if (have > data_size)
+      fail(path, std::to_string(have - data_size) + " trailing bytes after the last tensor (data section of " +
+                     std::to_string(data_size) + " bytes)");
+  }
+  std::string data;  // only for streams of unknown size
+  if (!regular) {
+    if (!read_up_to(is, data_size, data))
+      fail(path, "truncated: the tensors need " + std::to_string(data_size) + " bytes of data, the stream had " +
+                     std::to_string(data.size()));
+    if (is.peek() != std::char_traits<char>::eof()) fail(path, "trailing bytes after the last tensor");
+  }
+  for (const Entry& e : entries) {
+    tensor::Tensor t = tensor::Tensor::empty(e.shape);
+    const uint64_t n = e.end - e.begin;
+    if (regular)
+      is.read(reinterpret_cast<char*>(t.data()), static_cast<std::streamsize>(n));
+    else if (n > 0)
+      std::memcpy(t.data(), data.data() + e.begin, n);
+    out.tensors.emplace(e.name, std::move(t));
+  }
+  if (!is) fail(path, "read failed");
+  return out;
 }
 
 void save_module(const std::string& path, const Module& module, const std::map<std::string, std::string>& metadata) {

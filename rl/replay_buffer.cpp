@@ -6,6 +6,8 @@
 #include <fstream>
 #include <stdexcept>
 
+#include "nn/durable_file.h"
+
 namespace grevit::rl {
 
 using tensor::Tensor;
@@ -242,9 +244,7 @@ void ReplayBuffer::save(const std::string& path) const {
       throw std::runtime_error("ReplayBuffer::save: writing " + tmp + " failed (disk full?)");
     }
   }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw std::runtime_error("ReplayBuffer::save: renaming " + tmp + " to " + path + " failed: " + ec.message());
+  nn::commit_file(tmp, path);  // fsync, rename, fsync the folder
 }
 
 void ReplayBuffer::load(const std::string& path) {

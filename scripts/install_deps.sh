@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the Debian packages grevit needs, only those that are missing (root or sudo).
 set -euo pipefail
-packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy)
+# nlohmann-json3-dev: the safetensors header parser; clang: the fuzzers and the sanitizer build.
+packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy nlohmann-json3-dev clang)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

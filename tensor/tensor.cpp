@@ -102,9 +102,18 @@ std::string shape_string(const Shape& shape) {
 }
 
 int64_t shape_numel(const Shape& shape) {
-  int64_t n = 1;
+  bool any_zero = false;
   for (int64_t s : shape) {
     if (s < 0) throw ShapeError("negative dimension in shape " + shape_string(shape));
+    any_zero = any_zero || s == 0;
+  }
+  if (any_zero) return 0;
+  int64_t n = 1;
+  for (int64_t s : shape) {
+    // Checked: a shape read from a file may ask for more elements than int64 counts (or than a
+    // byte count of 4 per element can hold), which would wrap into a small, wrong size.
+    if (n > kMaxNumel / s)
+      throw ShapeError("shape " + shape_string(shape) + " has more than " + std::to_string(kMaxNumel) + " elements");
     n *= s;
   }
   return n;

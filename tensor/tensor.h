@@ -25,6 +25,10 @@ enum class Device { CPU };
 using Shape = std::vector<int64_t>;
 
 std::string shape_string(const Shape& shape);
+// The most elements a tensor may have: its float byte count (4 per element) still fits int64.
+constexpr int64_t kMaxNumel = INT64_MAX / 4;
+// The element count of a shape; throws ShapeError for a negative dimension or a count above
+// kMaxNumel (checked arithmetic: shapes come from files too).
 int64_t shape_numel(const Shape& shape);
 
 // Thrown for shape mismatches and other misuse of the API; the message names the op and shapes.

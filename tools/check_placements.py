@@ -18,14 +18,22 @@ Prints a summary (sequences, placements, mean packing ratio) and exits 1 on the 
 """
 import argparse
 import csv
+import re
 import sys
 from fractions import Fraction
+
+# The largest bin side grevit accepts (bpp::kMaxBinSide): larger bins are refused up front rather
+# than building a huge heightmap.
+MAX_BIN_SIDE = 32
+# Fields are ASCII decimal integers of at most 9 digits (str.isdigit() also accepts other scripts'
+# digits and superscripts, which int() then rejects or reads as something else).
+INTEGER = re.compile(r"[0-9]{1,9}")
 
 
 def parse_bin(text):
     parts = text.split(",")
-    if len(parts) != 3 or not all(p.isdigit() and int(p) > 0 for p in parts):
-        raise SystemExit2("--bin '%s': expected X,Y,Z positive integers" % text)
+    if len(parts) != 3 or not all(INTEGER.fullmatch(p) and 1 <= int(p) <= MAX_BIN_SIDE for p in parts):
+        raise SystemExit2("--bin '%s': expected X,Y,Z, integers in 1..%d" % (text, MAX_BIN_SIDE))
     return tuple(int(p) for p in parts)
 
 
@@ -34,19 +42,28 @@ class SystemExit2(Exception):
 
 
 def read_csv(path, header):
+    rows = []
     try:
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.reader(f)
+            for r in reader:
+                rows.append((reader.line_num, r))
     except OSError as e:
         raise SystemExit2("%s: cannot read: %s" % (path, e))
-    if not rows or rows[0] != header:
+    except UnicodeDecodeError as e:
+        raise SystemExit2("%s: not UTF-8 text (byte %d): expected a CSV file" % (path, e.start))
+    except csv.Error as e:  # e.g. a field longer than the csv module's limit
+        raise SystemExit2("%s:%d: malformed CSV: %s" % (path, len(rows) + 1, e))
+    if not rows or rows[0][1] != header:
         raise SystemExit2("%s:1: expected header %s" % (path, ",".join(header)))
     out = []
-    for i, r in enumerate(rows[1:], start=2):
+    for i, r in rows[1:]:
         if not r:
             continue
-        if len(r) != len(header) or not all(v.strip().isdigit() for v in r):
-            raise SystemExit2("%s:%d: expected %d non-negative integers, got %r" % (path, i, len(header), r))
+        if len(r) != len(header) or not all(INTEGER.fullmatch(v.strip()) for v in r):
+            shown = repr(r) if len(repr(r)) <= 200 else repr(r)[:200] + "..."
+            raise SystemExit2("%s:%d: expected %d non-negative integers of at most 9 digits, got %s"
+                              % (path, i, len(header), shown))
         out.append((i, [int(v) for v in r]))
     return out
 

@@ -44,6 +44,19 @@ float parse_float(const std::map<std::string, std::string>& m, const std::string
   }
 }
 
+int parse_int(const std::map<std::string, std::string>& m, const std::string& key, int lo, int hi,
+              const std::string& origin) {
+  auto it = m.find(key);
+  if (it == m.end()) throw std::runtime_error(origin + ": metadata lacks '" + key + "'");
+  const std::string& text = it->second;
+  const bool digits = !text.empty() && text.size() <= 9 && text.find_first_not_of("0123456789") == std::string::npos;
+  const int v = digits ? std::stoi(text) : -1;
+  if (!digits || v < lo || v > hi)
+    throw std::runtime_error(origin + ": metadata '" + key + "' = '" + text + "': expected an integer in " +
+                             std::to_string(lo) + ".." + std::to_string(hi));
+  return v;
+}
+
 }  // namespace
 
 std::map<std::string, std::string> AgentConfig::to_metadata() const {
@@ -70,7 +83,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   AgentConfig c;
   c.critic = NetworkConfig::from_metadata(m, "critic.", origin);
   c.actor = NetworkConfig::from_metadata(m, "actor.", origin);
-  c.num_orientations = static_cast<int>(parse_float(m, "num_orientations", origin));
+  c.num_orientations = parse_int(m, "num_orientations", 1, kNumOrientations, origin);
   c.tsallis_q = parse_float(m, "tsallis_q", origin);
   c.alpha = parse_float(m, "alpha", origin);
   c.gamma = parse_float(m, "gamma", origin);
@@ -79,7 +92,7 @@ AgentConfig AgentConfig::from_metadata(const std::map<std::string, std::string>&
   c.actor_lr = parse_float(m, "actor_lr", origin);
   c.grad_clip = parse_float(m, "grad_clip", origin);
   c.entropy_in_target = parse_float(m, "entropy_in_target", origin) != 0.0f;
-  c.actor_update_every = static_cast<int>(parse_float(m, "actor_update_every", origin));
+  c.actor_update_every = parse_int(m, "actor_update_every", 1, 1000000, origin);
   c.monte_carlo_targets = parse_float(m, "monte_carlo_targets", origin) != 0.0f;
   c.twin_critics = parse_float(m, "twin_critics", origin) != 0.0f;
   c.return_weight = parse_float(m, "return_weight", origin);
@@ -364,6 +377,17 @@ std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std:
   if (fmt == f.metadata.end() || fmt->second != "grevit-critic-1")
     throw std::runtime_error(path + ": not a grevit model file (metadata 'format' should be 'grevit-critic-1')");
   const NetworkConfig config = NetworkConfig::from_metadata(f.metadata, "critic.", path);
+  // The tensors are in memory already: check that they can be the described network before
+  // building it, so a small file cannot make the loader build (and time) a huge one.
+  int64_t floats = 0;
+  for (const auto& [name, t] : f.tensors) floats += t.numel();
+  if (floats != config.parameter_count())
+    throw std::runtime_error(path + ": the file's tensors hold " + std::to_string(floats) +
+                             " floats, but its metadata (critic.features " + std::to_string(config.features) +
+                             ", critic.layers " + std::to_string(config.layers) + ", critic.mlp_hidden " +
+                             std::to_string(config.mlp_hidden) + ", critic.max_side " +
+                             std::to_string(config.max_side) + ") describes a network of " +
+                             std::to_string(config.parameter_count()));
   tensor::Rng rng(0);
   auto net = std::make_unique<GREViTNetwork>(config, rng);
   net->load_state(f.tensors, path);

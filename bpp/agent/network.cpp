@@ -22,34 +22,50 @@ std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string&
           {prefix + "height_scale", std::to_string(height_scale)}};
 }
 
+static_assert(kLimits.side == kMaxBinSide, "model sides are bounded by the bin side");
+
 NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
                                            const std::string& origin) {
-  auto get = [&](const std::string& key) {
+  // Every field is bounded, so that a small file cannot ask for a huge network (the bounds are
+  // those of `grevit train`'s flags, kLimits).
+  auto get = [&](const std::string& key, int lo, int hi) {
     auto it = m.find(prefix + key);
     if (it == m.end()) throw std::runtime_error(origin + ": metadata lacks '" + prefix + key + "'");
-    try {
-      size_t used = 0;
-      const int v = std::stoi(it->second, &used);
-      if (used != it->second.size() || v < 0) throw std::invalid_argument("");
-      return v;
-    } catch (const std::exception&) {
-      throw std::runtime_error(origin + ": metadata '" + prefix + key + "' = '" + it->second +
-                               "' is not a non-negative integer");
-    }
+    const std::string& text = it->second;
+    const bool digits = !text.empty() && text.size() <= 9 && text.find_first_not_of("0123456789") == std::string::npos;
+    const int v = digits ? std::stoi(text) : -1;
+    if (!digits || v < lo || v > hi)
+      throw std::runtime_error(origin + ": metadata '" + prefix + key + "' = '" + text + "': expected an integer in " +
+                               std::to_string(lo) + ".." + std::to_string(hi));
+    return v;
   };
+  const NetworkLimits& b = kLimits;
   NetworkConfig c;
-  c.features = get("features");
-  c.heads = get("heads");
-  c.layers = get("layers");
-  c.radius = get("radius");
-  c.mlp_hidden = get("mlp_hidden");
-  c.patch_side = get("patch_side");
-  c.max_side = get("max_side");
-  c.sigmoid_output = get("sigmoid_output") != 0;
+  c.features = get("features", 1, b.features);
+  c.heads = get("heads", 1, b.heads);
+  c.layers = get("layers", 0, b.layers);
+  c.radius = get("radius", 0, b.radius);
+  c.mlp_hidden = get("mlp_hidden", 1, b.mlp_hidden);
+  c.patch_side = get("patch_side", 1, b.side);
+  c.max_side = get("max_side", 1, b.side);
+  c.sigmoid_output = get("sigmoid_output", 0, 1) != 0;
   // Absent in models written before the option existed: those have none.
-  c.placement_features = m.count(prefix + "placement_features") ? get("placement_features") != 0 : false;
-  c.height_scale = m.count(prefix + "height_scale") ? get("height_scale") : 0;
+  c.placement_features = m.count(prefix + "placement_features") ? get("placement_features", 0, 1) != 0 : false;
+  c.height_scale = m.count(prefix + "height_scale") ? get("height_scale", 0, b.side) : 0;
+  if (c.features % c.heads != 0)
+    throw std::runtime_error(origin + ": metadata '" + prefix + "features' = " + std::to_string(c.features) +
+                             " is not a multiple of '" + prefix + "heads' = " + std::to_string(c.heads));
   return c;
+}
+
+int64_t NetworkConfig::parameter_count() const {
+  const int64_t d = features, P2 = int64_t{patch_side} * patch_side, h = mlp_hidden;
+  const int64_t per_block = 2 * (2 * d)                   // norm1, norm2
+                            + (d * 3 * d + 3 * d)         // attention qkv
+                            + (d * d + d)                 // attention out
+                            + (d * h + h) + (h * d + d);  // MLP
+  return (P2 * d + d) + P2 * d + 2 * int64_t{max_side} * d + layers * per_block + 2 * d + (d + 1) +
+         (placement_features ? int64_t{kPlacementFeatures} * d : 0);
 }
 
 GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : config_(config) {

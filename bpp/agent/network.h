@@ -43,11 +43,22 @@ struct NetworkConfig {
   int height_scale = 10;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
-  // Throws std::runtime_error naming `origin` and the key when a field is missing or malformed.
+  // Throws std::runtime_error naming `origin` and the key when a field is missing, malformed or
+  // outside kLimits.
   static NetworkConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
                                      const std::string& origin);
+  // The number of floats in the network's parameters (GREViTNetwork::parameters()), computed
+  // without building it: a model file's tensors are checked against it first.
+  int64_t parameter_count() const;
   bool operator==(const NetworkConfig&) const = default;
 };
+
+// The largest settings a model file (and `grevit train`) may ask for.
+struct NetworkLimits {
+  int features = 4096, heads = 64, layers = 64, radius = 32, mlp_hidden = 16384;
+  int side = 32;  // patch_side, max_side, height_scale: at most a bin side (bpp::kMaxBinSide)
+};
+inline constexpr NetworkLimits kLimits{};
 
 class GREViTNetwork : public nn::Module {
  public:

@@ -10,6 +10,7 @@
 #include <utility>
 
 #include "bpp/heuristics.h"
+#include "nn/durable_file.h"
 
 namespace grevit::bpp::agent {
 
@@ -123,9 +124,7 @@ void ActionValueBuffer::save(const std::string& path) const {
     f.flush();
     if (!f) throw std::runtime_error("ActionValueBuffer::save: writing " + tmp + " failed (disk full?)");
   }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw std::runtime_error("ActionValueBuffer::save: renaming " + tmp + " to " + path + " failed: " + ec.message());
+  nn::commit_file(tmp, path);  // fsync, rename, fsync the folder
 }
 
 void ActionValueBuffer::load(const std::string& path) {

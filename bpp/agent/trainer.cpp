@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <deque>
 #include <filesystem>
+#include <functional>
 #include <fstream>
 #include <iomanip>
 #include <limits>
@@ -14,6 +15,7 @@
 
 #include "bpp/agent/training_targets.h"
 #include "bpp/heuristics.h"
+#include "nn/durable_file.h"
 #include "nn/safetensors.h"
 #include "rl/tsallis.h"
 
@@ -24,7 +26,8 @@ using tensor::Tensor;
 
 namespace {
 
-constexpr uint64_t kValidationSeed = 900;  // below the shipped test sets' seeds (1000+)
+constexpr uint64_t kValidationSeed = 900;
+constexpr int64_t kMaxCheckpointCount = int64_t{1} << 62;  // steps, episodes, updates read from files  // below the shipped test sets' seeds (1000+)
 const char* kLogHeader =
     "step,episodes,updates,critic_loss,actor_loss,entropy,alpha,mean_q,mean_target,train_ratio,validation_ratio,"
     "elapsed_s,validation_q0";
@@ -42,15 +45,51 @@ std::string join_blocks(const std::vector<Block>& seq) {
   return os.str();
 }
 
-std::vector<Block> split_blocks(const std::string& text, const std::string& origin) {
+// The exact text of a double (it reads back bit for bit): the running values a checkpoint keeps
+// must resume to what an uninterrupted run holds.
+std::string exact(double v) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
+// Strict readers of checkpoint and log fields: the whole text, in range, or an error naming
+// `what` (the file and the field) and the text.
+int64_t parse_int(const std::string& text, int64_t lo, int64_t hi, const std::string& what) {
+  const bool negative = !text.empty() && text[0] == '-';
+  const std::string digits = negative ? text.substr(1) : text;
+  int64_t v = 0;
+  bool ok = !digits.empty() && digits.size() <= 18 && digits.find_first_not_of("0123456789") == std::string::npos;
+  if (ok) {
+    v = std::stoll(digits);
+    v = negative ? -v : v;
+    ok = v >= lo && v <= hi;
+  }
+  if (!ok)
+    throw std::runtime_error(what + " = '" + text + "': expected an integer in " + std::to_string(lo) + ".." +
+                             std::to_string(hi));
+  return v;
+}
+
+double parse_double(const std::string& text, const std::string& what) {
+  char* end = nullptr;
+  const double v = text.empty() ? 0.0 : std::strtod(text.c_str(), &end);
+  if (text.empty() || end != text.c_str() + text.size())
+    throw std::runtime_error(what + " = '" + text + "': expected a number");
+  return v;
+}
+
+std::vector<Block> split_blocks(const std::string& text, const std::string& what) {
   std::vector<Block> out;
   std::istringstream is(text);
   std::string item;
   while (std::getline(is, item, ';')) {
-    Block b;
-    if (std::sscanf(item.c_str(), "%d,%d,%d", &b.x, &b.y, &b.z) != 3)
-      throw std::runtime_error(origin + ": malformed episode block '" + item + "'");
-    out.push_back(b);
+    const size_t c1 = item.find(','), c2 = c1 == std::string::npos ? c1 : item.find(',', c1 + 1);
+    if (c2 == std::string::npos) throw std::runtime_error(what + ": malformed block '" + item + "': expected x,y,z");
+    const std::string side = what + ": block '" + item + "' side";
+    out.push_back(Block{static_cast<int>(parse_int(item.substr(0, c1), 1, kMaxBinSide, side)),
+                        static_cast<int>(parse_int(item.substr(c1 + 1, c2 - c1 - 1), 1, kMaxBinSide, side)),
+                        static_cast<int>(parse_int(item.substr(c2 + 1), 1, kMaxBinSide, side))});
   }
   return out;
 }
@@ -61,11 +100,11 @@ std::string join_ints(const std::vector<int>& v) {
   return os.str();
 }
 
-std::vector<int> split_ints(const std::string& text) {
+std::vector<int> split_actions(const std::string& text, int num_actions, const std::string& what) {
   std::vector<int> out;
   std::istringstream is(text);
   std::string item;
-  while (std::getline(is, item, ',')) out.push_back(std::stoi(item));
+  while (std::getline(is, item, ',')) out.push_back(static_cast<int>(parse_int(item, 0, num_actions - 1, what)));
   return out;
 }
 
@@ -123,7 +162,11 @@ class Trainer {
       throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
     validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
                                      o.validation_sequences, kValidationSeed);
-    fs::create_directories(o.out_dir);
+    std::error_code ec;
+    if (fs::exists(o.out_dir, ec) && !fs::is_directory(o.out_dir, ec))
+      throw InputError(o.out_dir + ": exists and is not a folder (--out names the run's folder)");
+    fs::create_directories(o.out_dir, ec);
+    if (ec) throw InputError(o.out_dir + ": cannot create the output folder: " + ec.message());
   }
 
   void run(const std::atomic<bool>* stop) {
@@ -194,6 +237,7 @@ class Trainer {
   }
 
   void start_fresh() {
+    remove_stale_files("");
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
       Episode e = make_episode();
@@ -203,6 +247,8 @@ class Trainer {
     std::ofstream log(log_path(), std::ios::trunc);
     if (!log) throw std::runtime_error(log_path() + ": cannot write the training log");
     log << kLogHeader << "\n";
+    log.close();
+    nn::sync_file(log_path());
     next_log_ = o_.log_every;
     next_validation_ = o_.validate_every;
     next_checkpoint_ = o_.checkpoint_every;
@@ -304,8 +350,9 @@ class Trainer {
         << ',' << sum_.entropy / n << ',' << o_.agent.alpha << ',' << sum_.mean_q / n << ',' << sum_.mean_target / n
         << ',' << train_ratio() << ',' << last_validation_ << ',' << std::fixed << std::setprecision(1) << elapsed_s_
         << ',' << std::defaultfloat << std::setprecision(6) << last_validation_q0_ << "\n";
-    log.flush();
+    log.close();
     if (!log) throw std::runtime_error(log_path() + ": write failed");
+    nn::sync_file(log_path());
     sum_ = {};
     sum_count_ = 0;
     last_logged_step_ = step_;
@@ -381,11 +428,17 @@ class Trainer {
     meta["step"] = std::to_string(step_);
     meta["episodes"] = std::to_string(episodes_);
     meta["updates"] = std::to_string(updates_);
-    meta["update_credit"] = std::to_string(update_credit_);
-    meta["elapsed_s"] = std::to_string(elapsed_s_);
-    meta["best_validation"] = std::to_string(best_validation_);
-    meta["last_validation"] = std::to_string(last_validation_);
-    meta["last_validation_q0"] = std::to_string(last_validation_q0_);
+    meta["update_credit"] = exact(update_credit_);
+    meta["elapsed_s"] = exact(elapsed_s_);
+    meta["best_validation"] = exact(best_validation_);
+    meta["last_validation"] = exact(last_validation_);
+    meta["last_validation_q0"] = exact(last_validation_q0_);
+    meta["log.sum_count"] = std::to_string(sum_count_);
+    meta["log.critic_loss"] = exact(sum_.critic_loss);
+    meta["log.actor_loss"] = exact(sum_.actor_loss);
+    meta["log.entropy"] = exact(sum_.entropy);
+    meta["log.mean_q"] = exact(sum_.mean_q);
+    meta["log.mean_target"] = exact(sum_.mean_target);
     meta["next_log"] = std::to_string(next_log_);
     meta["next_validation"] = std::to_string(next_validation_);
     meta["next_checkpoint"] = std::to_string(next_checkpoint_ > step_ ? next_checkpoint_ : step_ + o_.checkpoint_every);
@@ -394,7 +447,7 @@ class Trainer {
     const auto st = rng_.state();
     meta["rng"] = hex(st.s[0]) + hex(st.s[1]) + hex(st.s[2]) + hex(st.s[3]);
     std::string ratios;
-    for (double r : recent_ratios_) ratios += (ratios.empty() ? "" : ",") + std::to_string(r);
+    for (double r : recent_ratios_) ratios += (ratios.empty() ? "" : ",") + exact(r);
     meta["recent_ratios"] = ratios;
     for (size_t i = 0; i < episodes_list_.size(); ++i) {
       meta["episode." + std::to_string(i) + ".sequence"] = join_blocks(episodes_list_[i].env.sequence());
@@ -430,23 +483,44 @@ class Trainer {
     }
     targets_->take_checkpoint_tensors(f.tensors, path);
     agent_.load_state(f.tensors, path);
-    step_ = std::stoll(get("step"));
+    auto integer = [&](const std::string& key, int64_t lo = 0, int64_t hi = kMaxCheckpointCount) {
+      return parse_int(get(key), lo, hi, path + ": checkpoint metadata '" + key + "'");
+    };
+    auto number = [&](const std::string& key) { return parse_double(get(key), path + ": checkpoint metadata '" + key + "'"); };
+    step_ = integer("step");
     start_step_ = step_;
-    episodes_ = std::stoll(get("episodes"));
-    updates_ = std::stoll(get("updates"));
-    update_credit_ = std::stod(get("update_credit"));
-    elapsed_s_ = std::stod(get("elapsed_s"));
-    best_validation_ = std::stod(get("best_validation"));
-    last_validation_ = std::stod(get("last_validation"));
+    episodes_ = integer("episodes");
+    updates_ = integer("updates");
+    update_credit_ = number("update_credit");
+    elapsed_s_ = number("elapsed_s");
+    best_validation_ = number("best_validation");
+    last_validation_ = number("last_validation");
     // Absent in checkpoints written before the column existed.
-    last_validation_q0_ = f.metadata.count("last_validation_q0") ? std::stod(f.metadata.at("last_validation_q0"))
+    last_validation_q0_ = f.metadata.count("last_validation_q0") ? number("last_validation_q0")
                                                                  : std::numeric_limits<double>::quiet_NaN();
-    next_log_ = std::stoll(get("next_log"));
-    next_validation_ = std::stoll(get("next_validation"));
-    next_checkpoint_ = std::stoll(get("next_checkpoint"));
+    next_log_ = integer("next_log");
+    next_validation_ = integer("next_validation");
+    next_checkpoint_ = integer("next_checkpoint");
     // Absent in checkpoints written before a refill could happen.
-    learn_after_step_ = f.metadata.count("learn_after_step") ? std::stoll(f.metadata.at("learn_after_step")) : 0;
-    const fs::path buffer = fs::path(o_.out_dir) / get("replay_file");
+    learn_after_step_ = f.metadata.count("learn_after_step") ? integer("learn_after_step") : 0;
+    // The log's running sums since its last row (absent in checkpoints written before they were
+    // kept: those resume with empty sums, and the first row after the resume differs).
+    sum_ = {};
+    sum_count_ = 0;
+    if (f.metadata.count("log.sum_count")) {
+      sum_count_ = integer("log.sum_count");
+      sum_.critic_loss = static_cast<float>(number("log.critic_loss"));
+      sum_.actor_loss = static_cast<float>(number("log.actor_loss"));
+      sum_.entropy = static_cast<float>(number("log.entropy"));
+      sum_.mean_q = static_cast<float>(number("log.mean_q"));
+      sum_.mean_target = static_cast<float>(number("log.mean_target"));
+    }
+    const std::string replay_name = get("replay_file");
+    if (replay_name.rfind("replay-", 0) != 0 || replay_name.find('/') != std::string::npos)
+      throw std::runtime_error(path + ": checkpoint metadata 'replay_file' = '" + replay_name +
+                               "': expected a file name replay-<step>.bin");
+    remove_stale_files(replay_name);
+    const fs::path buffer = fs::path(o_.out_dir) / replay_name;
     if (o_.refill_missing_replay && !fs::exists(buffer)) {
       learn_after_step_ = step_ + o_.warmup_steps;
       progress_ << "the checkpoint's replay file " << buffer.string() << " is missing: the replay starts empty and "
@@ -455,7 +529,8 @@ class Trainer {
       targets_->load_buffer(buffer.string());
     }
     const std::string& r = get("rng");
-    if (r.size() != 64) throw std::runtime_error(path + ": malformed rng state");
+    if (r.size() != 64 || r.find_first_not_of("0123456789abcdef") != std::string::npos)
+      throw std::runtime_error(path + ": malformed rng state (expected 64 hex digits)");
     tensor::Rng::State st;
     for (int i = 0; i < 4; ++i) st.s[i] = std::stoull(r.substr(static_cast<size_t>(16 * i), 16), nullptr, 16);
     rng_.set_state(st);
@@ -463,17 +538,25 @@ class Trainer {
     {
       std::istringstream is(get("recent_ratios"));
       std::string item;
-      while (std::getline(is, item, ',')) recent_ratios_.push_back(std::stod(item));
+      while (std::getline(is, item, ','))
+        recent_ratios_.push_back(parse_double(item, path + ": checkpoint metadata 'recent_ratios'"));
     }
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
+      const std::string key = "episode." + std::to_string(i);
       Episode e = make_episode();
-      e.env.reset(split_blocks(get("episode." + std::to_string(i) + ".sequence"), path));
+      e.env.reset(split_blocks(get(key + ".sequence"), path + ": checkpoint metadata '" + key + ".sequence'"));
       if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
       episodes_list_.push_back(std::move(e));
       // Replaying the actions rebuilds what the targets record of the running episode too.
-      for (int a : split_ints(get("episode." + std::to_string(i) + ".actions")))
+      const std::string what = path + ": checkpoint metadata '" + key + ".actions'";
+      for (int a : split_actions(get(key + ".actions"), o_.bin.num_actions(), what)) {
+        Environment& env = episodes_list_.back().env;
+        if (env.done() || !env.mask()[static_cast<size_t>(a)])
+          throw std::runtime_error(what + ": action " + std::to_string(a) + " is not feasible at step " +
+                                   std::to_string(env.placements().size()) + " of its episode");
         step_episode(episodes_list_.size() - 1, a);
+      }
     }
     truncate_log();
     progress_ << "resumed from " << path << " at step " << step_ << "\n";
@@ -484,10 +567,13 @@ class Trainer {
     std::ifstream in(log_path());
     std::vector<std::string> keep;
     std::string line;
+    int64_t line_no = 1;
     if (in && std::getline(in, line)) keep.push_back(line);
     while (std::getline(in, line)) {
+      ++line_no;
       if (line.empty()) continue;
-      const int64_t row_step = std::stoll(line.substr(0, line.find(',')));
+      const int64_t row_step = parse_int(line.substr(0, line.find(',')), 0, kMaxCheckpointCount,
+                                         log_path() + ":" + std::to_string(line_no) + ": step");
       if (row_step <= step_) {
         keep.push_back(line);
         last_logged_step_ = row_step;
@@ -499,9 +585,30 @@ class Trainer {
     {
       std::ofstream out(tmp, std::ios::trunc);
       for (const auto& l : keep) out << l << "\n";
+      out.flush();
       if (!out) throw std::runtime_error(tmp + ": cannot write");
     }
-    fs::rename(tmp, log_path());
+    nn::commit_file(tmp, log_path());
+  }
+
+  // What a crash can leave behind: temporary files of interrupted writes, and replay files no
+  // checkpoint refers to (a kill between a replay write and its checkpoint's; ~100 MB each).
+  // `keep_replay` is the current checkpoint's replay file (empty: there is none).
+  void remove_stale_files(const std::string& keep_replay) {
+    for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
+      const std::string name = entry.path().filename().string();
+      auto ends_with = [&](const std::string& tail) {
+        return name.size() >= tail.size() && name.compare(name.size() - tail.size(), tail.size(), tail) == 0;
+      };
+      const bool ours_tmp = ends_with(".tmp") && (name.rfind("replay-", 0) == 0 || name == "checkpoint.safetensors.tmp" ||
+                                                  name == "model.safetensors.tmp" ||
+                                                  name == "best_model.safetensors.tmp" || name == "log.csv.tmp");
+      const bool stale_replay = name.rfind("replay-", 0) == 0 && ends_with(".bin") && name != keep_replay;
+      if (ours_tmp || stale_replay) {
+        progress_ << "removing " << entry.path().string() << " (left by an interrupted run)\n";
+        fs::remove(entry.path());
+      }
+    }
   }
 
   TrainOptions o_;
@@ -524,39 +631,50 @@ class Trainer {
 
 }  // namespace
 
-std::vector<EpisodeResult> run_greedy_episodes(const GREViTNetwork& critic, const Bin& bin,
-                                               const std::vector<std::vector<Block>>& sequences, int num_orientations,
-                                               int max_batch) {
+void for_each_greedy_episode(const GREViTNetwork& critic, const Bin& bin,
+                             const std::vector<std::vector<Block>>& sequences, int num_orientations,
+                             const std::function<void(size_t, const Environment&)>& finished, int max_batch) {
   // The sequences advance in lock-step, so each decision of up to max_batch of them is one
-  // batched forward pass; results are those of GREViTPolicy played on each sequence alone.
-  std::vector<Environment> envs;
-  for (const auto& seq : sequences) {
-    envs.emplace_back(bin, num_orientations);
-    envs.back().reset(seq);
-  }
+  // batched forward pass; results are those of GREViTPolicy played on each sequence alone. Only
+  // one batch of environments exists at a time (memory stays flat however many sequences).
   const int A = bin.num_actions();
-  for (size_t start = 0; start < envs.size(); start += static_cast<size_t>(max_batch)) {
-    const size_t end = std::min(envs.size(), start + static_cast<size_t>(max_batch));
+  const size_t batch = static_cast<size_t>(std::max(max_batch, 1));
+  std::vector<Environment> envs;
+  for (size_t start = 0; start < sequences.size(); start += batch) {
+    const size_t end = std::min(sequences.size(), start + batch);
+    envs.clear();
+    for (size_t i = start; i < end; ++i) {
+      envs.emplace_back(bin, num_orientations);
+      envs.back().reset(sequences[i]);
+    }
     while (true) {
       std::vector<size_t> live;
       std::vector<const State*> states;
       std::vector<Block> blocks;
       std::vector<const uint8_t*> masks;
-      for (size_t i = start; i < end; ++i)
-        if (!envs[i].done()) {
-          live.push_back(i);
-          states.push_back(&envs[i].state());
-          blocks.push_back(envs[i].current_block());
-          masks.push_back(envs[i].mask().data());
+      for (size_t k = 0; k < envs.size(); ++k)
+        if (!envs[k].done()) {
+          live.push_back(k);
+          states.push_back(&envs[k].state());
+          blocks.push_back(envs[k].current_block());
+          masks.push_back(envs[k].mask().data());
         }
       if (live.empty()) break;
       const Tensor q = evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
       const std::vector<int64_t> best = rl::greedy_actions(q, mask_tensor(masks, A));
       for (size_t k = 0; k < live.size(); ++k) envs[live[k]].step(static_cast<int>(best[k]));
     }
+    for (size_t k = 0; k < envs.size(); ++k) finished(start + k, envs[k]);
   }
-  std::vector<EpisodeResult> out;
-  for (const auto& e : envs) out.push_back({e.ratio(), e.placements()});
+}
+
+std::vector<EpisodeResult> run_greedy_episodes(const GREViTNetwork& critic, const Bin& bin,
+                                               const std::vector<std::vector<Block>>& sequences, int num_orientations,
+                                               int max_batch) {
+  std::vector<EpisodeResult> out(sequences.size());
+  for_each_greedy_episode(
+      critic, bin, sequences, num_orientations,
+      [&](size_t i, const Environment& e) { out[i] = {e.ratio(), e.placements()}; }, max_batch);
   return out;
 }
 
@@ -568,8 +686,64 @@ double evaluate_greedy(const GREViTNetwork& critic, const Bin& bin, const std::v
   return results.empty() ? 0.0 : sum / static_cast<double>(results.size());
 }
 
+MemoryEstimate estimate_memory(const TrainOptions& o) {
+  MemoryEstimate m;
+  const int64_t cells = o.bin.cells(), actions = o.bin.num_actions(), cap = o.replay_capacity;
+  if (o.rollout_policy.empty()) {
+    // rl::ReplayBuffer: two observations (cells + 3 floats), two action masks (bits), action,
+    // reward, done; and the trainer's return per slot.
+    const int64_t obs = cells + 3, words = (actions + 63) / 64;
+    m.replay_bytes = cap * (2 * obs * 4 + 2 * words * 8 + 8 + 4 + 1 + 4);
+  } else {
+    m.replay_bytes = cap * ((cells + 3) + actions * 2);  // ActionValueBuffer: a state row, a uint16 per action
+  }
+  // Trained networks hold value, gradient and Adam's two moments; target networks a value.
+  const AgentConfig& a = o.agent;
+  const int64_t critic = a.critic.parameter_count(), actor = a.actor.parameter_count();
+  const int64_t critics = a.twin_critics ? 2 : 1;
+  m.network_bytes = 4 * (critics * critic * (4 + 1) + actor * 4);
+  // What one update keeps for its backward pass, per token (batch x 6 orientations x cells) and
+  // layer: layer-norm outputs and residuals, q/k/v, attention weights over the neighbourhood,
+  // the MLP's hidden activations before and after GELU.
+  auto per_update = [&](const NetworkConfig& c) {
+    const int64_t k = int64_t{2 * c.radius + 1} * (2 * c.radius + 1);
+    const int64_t per_token_layer = 10 * int64_t{c.features} + 2 * int64_t{c.mlp_hidden} + c.heads * k;
+    const int64_t tokens = int64_t{o.batch} * kNumOrientations * cells;
+    return 4 * tokens * (per_token_layer * std::max(c.layers, 1) + 4 * int64_t{c.features});
+  };
+  m.activation_bytes = critics * per_update(a.critic) + (o.rollout_policy.empty() ? per_update(a.actor) : 0);
+  m.total_bytes = m.replay_bytes + m.network_bytes + m.activation_bytes + m.base_bytes;
+  return m;
+}
+
+int64_t machine_memory_bytes() {
+  std::ifstream in("/proc/meminfo");
+  std::string key, unit;
+  int64_t kb = 0;
+  while (in >> key >> kb >> unit)
+    if (key == "MemTotal:") return kb * 1024;
+  return 0;
+}
+
 void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop) {
-  Trainer(options, progress).run(stop);
+  const MemoryEstimate m = estimate_memory(options);
+  const int64_t machine = machine_memory_bytes();
+  auto mb = [](int64_t bytes) { return std::to_string((bytes + (1 << 20) - 1) >> 20) + " MB"; };
+  const std::string estimate = "memory estimate " + mb(m.total_bytes) + " (replay " + mb(m.replay_bytes) +
+                               ", networks " + mb(m.network_bytes) + ", activations of one update " +
+                               mb(m.activation_bytes) + ")";
+  if (machine > 0 && m.total_bytes > machine)
+    throw InputError("train: " + estimate + " exceeds this machine's memory (" + mb(machine) +
+                     ", /proc/meminfo MemTotal); lower --replay, --batch or the network's size");
+  progress << estimate << (machine > 0 ? ", machine " + mb(machine) : std::string()) << "\n";
+  try {
+    Trainer(options, progress).run(stop);
+  } catch (const fs::filesystem_error& e) {
+    // A folder that vanished, a full disk, lost permissions: name the path and the reason.
+    std::string paths = e.path1().string();
+    if (!e.path2().empty()) paths += "' -> '" + e.path2().string();
+    throw InputError(options.out_dir + ": file operation on '" + paths + "' failed: " + e.code().message());
+  }
 }
 
 }  // namespace grevit::bpp::agent

@@ -18,6 +18,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <iosfwd>
 #include <string>
 
@@ -78,8 +79,26 @@ struct TrainOptions {
 // or a checkpoint from another configuration (the message names the setting that differs).
 void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop = nullptr);
 
+// The memory a training run needs, estimated up front from its options (train() refuses a run
+// whose total exceeds the machine's memory, /proc/meminfo MemTotal, and prints the estimate).
+struct MemoryEstimate {
+  int64_t replay_bytes = 0;      // the replay buffer (transitions, or rollout values), allocated whole
+  int64_t network_bytes = 0;     // parameters, gradients, Adam moments, target networks
+  int64_t activation_bytes = 0;  // what one update keeps for its backward pass
+  int64_t base_bytes = int64_t{256} << 20;  // the process, validation and acting batches, allocator cache
+  int64_t total_bytes = 0;
+};
+MemoryEstimate estimate_memory(const TrainOptions& options);
+// MemTotal of /proc/meminfo in bytes; 0 when it cannot be read.
+int64_t machine_memory_bytes();
+
 // Plays every sequence with the greedy critic (GREViTPolicy), up to max_batch sequences in
-// lock-step so that each decision is one batched forward pass.
+// lock-step so that each decision is one batched forward pass, and calls finished(i, env) for
+// sequence i once it is over. Only max_batch environments exist at a time.
+void for_each_greedy_episode(const GREViTNetwork& critic, const Bin& bin,
+                             const std::vector<std::vector<Block>>& sequences, int num_orientations,
+                             const std::function<void(size_t, const Environment&)>& finished, int max_batch = 64);
+// The same, collecting every episode's result.
 std::vector<EpisodeResult> run_greedy_episodes(const GREViTNetwork& critic, const Bin& bin,
                                                const std::vector<std::vector<Block>>& sequences, int num_orientations,
                                                int max_batch = 64);

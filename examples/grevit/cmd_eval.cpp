@@ -45,6 +45,16 @@ void summarise(CellResult& r) {
   r.stddev = std::sqrt(ss / static_cast<double>(r.n));
 }
 
+// The greedy learned policy on every sequence, streamed: one batch of environments at a time,
+// placements kept only when asked for (200,000 sequences then fit in a few hundred MB).
+void greedy_episodes(const bpp::agent::GREViTNetwork& model, const bpp::Bin& bin, const bpp::SequenceSet& set,
+                     int orientations, bool keep_placements, std::vector<bpp::EpisodeResult>& out) {
+  bpp::agent::for_each_greedy_episode(model, bin, set, orientations, [&](size_t i, const bpp::Environment& e) {
+    out[i].ratio = e.ratio();
+    if (keep_placements) out[i].placements = e.placements();
+  });
+}
+
 CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bin& bin, const bpp::SequenceSet& set,
                     int orientations, int threads, bool keep_placements) {
   CellResult r;
@@ -59,9 +69,7 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
     if (planner_config(flags).lookahead == 1 && !uses_rollout_planner(flags)) {
       // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
       // decision (threads go to the network's kernels instead of to separate episodes).
-      r.episodes = bpp::agent::run_greedy_episodes(*model, bin, set, orientations);
-      if (!keep_placements)
-        for (auto& e : r.episodes) e.placements.clear();
+      greedy_episodes(*model, bin, set, orientations, keep_placements, r.episodes);
       r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       summarise(r);
       return r;
@@ -123,6 +131,14 @@ void write_placements(const std::string& path, const CellResult& r) {
   }
   out.flush();
   if (!out) throw bpp::InputError(path + ": write failed");
+}
+
+// --placements must not name the sequence file it is computed from (it would be overwritten).
+void refuse_overwriting_an_input(const std::string& placements, const std::string& sequences) {
+  std::error_code ec;
+  if (std::filesystem::equivalent(placements, sequences, ec))
+    throw UsageError("grevit eval: --placements '" + placements + "' is the sequence file '" + sequences +
+                     "' itself; write the placements to another file");
 }
 
 std::string fmt(double v, int prec) {
@@ -202,6 +218,7 @@ int cmd_eval(const std::vector<std::string>& args) {
   if (want_placements && (policy_list.size() != 1 || sets.size() != 1)) {
     throw UsageError("grevit eval: --placements needs exactly one policy and one sequence set");
   }
+  if (want_placements) refuse_overwriting_an_input(flags.get("placements"), sets.front().path);
 
   std::ostringstream table;
   table << "| policy |";

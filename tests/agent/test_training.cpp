@@ -3,6 +3,7 @@
 // from other settings is refused.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstdlib>
 #include <cstring>
@@ -291,6 +292,166 @@ TEST(Training, RefusesACheckpointFromOtherSettings) {
   } catch (const std::runtime_error& e) {
     EXPECT_NE(std::string(e.what()).find("alpha"), std::string::npos) << e.what();
   }
+}
+
+// ---- Crash hygiene and hostile checkpoints (issue 14).
+
+// A run interrupted between two log rows (its checkpoint then holds the log's running sums)
+// and resumed writes the log an uninterrupted run writes: every row byte for byte, but for the
+// elapsed_s column.
+TEST(Training, AResumedLogEqualsAnUninterruptedOne) {
+  auto options = [](const std::string& dir) {
+    TrainOptions o = small_run(fresh_dir(dir));
+    o.steps = 2000;
+    o.log_every = 400;
+    o.checkpoint_every = 100000;
+    return o;
+  };
+  std::ostringstream quiet;
+  const TrainOptions ref = options("log_reference");
+  train(ref, quiet);
+
+  const TrainOptions first = options("log_interrupted");
+  // Stop (as Ctrl-C does) at step 1000, halfway between the rows of steps 800 and 1200, with
+  // updates summed since step 800: the stop is checked once per step, so a progress stream that
+  // raises it can't be used; a thread watching the step would be timing-dependent. Instead the
+  // run is given 1000 steps of checkpoint interval and stopped right after that checkpoint.
+  TrainOptions stopped = first;
+  stopped.checkpoint_every = 1000;
+  std::atomic<bool> stop{false};
+  std::thread watcher([&] {
+    while (!fs::exists(first.out_dir + "/checkpoint.safetensors")) std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    stop = true;
+  });
+  train(stopped, quiet, &stop);
+  watcher.join();
+  const auto cp = nn::load_safetensors(first.out_dir + "/checkpoint.safetensors");
+  const int64_t stopped_at = std::stoll(cp.metadata.at("step"));
+  ASSERT_LT(stopped_at, 2000);
+  ASSERT_NE(stopped_at % 400, 0) << "stopped on a log row: nothing pending to carry over";
+  ASSERT_NE(cp.metadata.at("log.sum_count"), "0");
+  TrainOptions second = stopped;
+  second.resume = true;
+  train(second, quiet);
+
+  auto without_elapsed = [](const std::string& row) {
+    std::istringstream is(row);
+    std::string field, out;
+    for (int column = 0; std::getline(is, field, ','); ++column)
+      if (column != 11) out += field + ',';  // 11: elapsed_s
+    return out;
+  };
+  const auto a = lines(ref.out_dir + "/log.csv"), b = lines(second.out_dir + "/log.csv");
+  ASSERT_EQ(a.size(), b.size());
+  ASSERT_EQ(a.size(), 6u);  // header + steps 400, 800, ..., 2000
+  for (size_t i = 0; i < a.size(); ++i) EXPECT_EQ(without_elapsed(a[i]), without_elapsed(b[i])) << "row " << i;
+}
+
+TEST(Training, StaleTemporaryAndReplayFilesAreRemovedOnStart) {
+  TrainOptions o = small_run(fresh_dir("stale"));
+  o.steps = 800;
+  std::ostringstream quiet;
+  train(o, quiet);
+  const auto cp = nn::load_safetensors(o.out_dir + "/checkpoint.safetensors");
+  const std::string replay = cp.metadata.at("replay_file");
+  // What kills at various moments leave: an interrupted replay write, an unreferenced newer
+  // replay file (killed before its checkpoint was renamed), interrupted checkpoint / log writes.
+  const std::vector<std::string> stale{"replay-1200.bin.tmp", "replay-1200.bin", "checkpoint.safetensors.tmp",
+                                       "log.csv.tmp", "model.safetensors.tmp"};
+  for (const auto& name : stale) std::ofstream(o.out_dir + "/" + name) << "partial";
+  std::ofstream(o.out_dir + "/notes.tmp") << "not ours";
+  TrainOptions more = o;
+  more.resume = true;
+  more.steps = 1200;
+  train(more, quiet);
+  for (const auto& name : stale) {
+    if (name == "replay-1200.bin") continue;  // the resumed run's own last replay file by now
+    EXPECT_FALSE(fs::exists(o.out_dir + "/" + name)) << name;
+  }
+  EXPECT_TRUE(fs::exists(o.out_dir + "/notes.tmp"));  // files that are not the trainer's stay
+  EXPECT_FALSE(fs::exists(o.out_dir + "/" + replay));  // superseded by the new checkpoint's
+  size_t replays = 0;
+  for (const auto& e : fs::directory_iterator(o.out_dir)) replays += e.path().filename().string().rfind("replay-", 0) == 0;
+  EXPECT_EQ(replays, 1u);
+  // A fresh start (no checkpoint) removes leftovers too.
+  const std::string dir2 = fresh_dir("stale_fresh");
+  fs::create_directories(dir2);
+  std::ofstream(dir2 + "/replay-400.bin.tmp") << "partial";
+  TrainOptions fresh = small_run(dir2);
+  fresh.steps = 400;
+  train(fresh, quiet);
+  EXPECT_FALSE(fs::exists(dir2 + "/replay-400.bin.tmp"));
+}
+
+TEST(Training, MalformedCheckpointFieldsAreNamed) {
+  TrainOptions o = small_run(fresh_dir("malformed"));
+  o.steps = 400;
+  std::ostringstream quiet;
+  train(o, quiet);
+  const std::string path = o.out_dir + "/checkpoint.safetensors";
+  const auto original = nn::load_safetensors(path);
+  nn::NamedTensors tensors(original.tensors.begin(), original.tensors.end());
+  auto resume_error = [&](const std::string& key, const std::string& value) {
+    auto meta = original.metadata;
+    meta[key] = value;
+    nn::save_safetensors(path, tensors, meta);
+    TrainOptions more = o;
+    more.resume = true;
+    more.steps = 800;
+    std::string message;
+    try {
+      train(more, quiet);
+    } catch (const std::runtime_error& e) {
+      message = e.what();
+    }
+    return message;
+  };
+  for (const auto& [key, value] : std::vector<std::pair<std::string, std::string>>{
+           {"step", "12abc"}, {"step", "99999999999999999999999"}, {"updates", "-3"}, {"best_validation", "0.5x"},
+           {"episode.0.actions", "3,100000000000"}, {"episode.0.actions", "1,x"}, {"episode.1.sequence", "2,2"},
+           {"episode.1.sequence", "2,2,2abc"}, {"recent_ratios", "0.5,zz"}}) {
+    const std::string m = resume_error(key, value);
+    EXPECT_NE(m.find("'" + key + "'"), std::string::npos) << key << " = " << value << ": " << m;
+    EXPECT_NE(m.find(path), std::string::npos) << m;
+    EXPECT_EQ(m.find("stoi"), std::string::npos) << m;
+    EXPECT_EQ(m.find("stoll"), std::string::npos) << m;
+  }
+  // An action the episode cannot take (out of range, or infeasible where it is replayed).
+  EXPECT_NE(resume_error("episode.0.actions", "216").find("'episode.0.actions'"), std::string::npos);
+  // A log line whose step is not a number: the file and line are named.
+  nn::save_safetensors(path, tensors, original.metadata);
+  { std::ofstream(o.out_dir + "/log.csv", std::ios::app) << "12x,1,1\n"; }
+  TrainOptions more = o;
+  more.resume = true;
+  more.steps = 800;
+  try {
+    train(more, quiet);
+    FAIL() << "a malformed log line was accepted";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("log.csv:3"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Training, TheMemoryEstimateRefusesWhatTheMachineCannotHold) {
+  TrainOptions o = small_run(fresh_dir("memory"));
+  const MemoryEstimate small = estimate_memory(o);
+  EXPECT_GT(small.replay_bytes, 0);
+  EXPECT_LT(small.total_bytes, int64_t{1} << 30);
+  // The replay buffer as the trainer allocates it: 20,000 slots of two 6x6+3 observations etc.
+  EXPECT_EQ(small.replay_bytes, 20000 * (2 * 39 * 4 + 2 * 4 * 8 + 8 + 4 + 1 + 4));
+  o.replay_capacity = 100000000;  // ~10 GB per million slots of this bin
+  o.bin = Bin{32, 32, 32};
+  ASSERT_GT(machine_memory_bytes(), 0);
+  ASSERT_GT(estimate_memory(o).total_bytes, machine_memory_bytes());
+  std::ostringstream quiet;
+  try {
+    train(o, quiet);
+    FAIL() << "a run needing more than the machine's memory was started";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("memory estimate"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("replay"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(o.out_dir));  // refused before anything was made
 }
 
 }  // namespace

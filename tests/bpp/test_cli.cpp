@@ -3,11 +3,14 @@
 #include <unistd.h>
 #include <sys/wait.h>
 
+#include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <map>
 #include <sstream>
+#include <vector>
 
 namespace fs = std::filesystem;
 
@@ -225,4 +228,155 @@ TEST(Cli, HeuristicTableOnShippedSets) {
   for (const char* s : {"| Random | CUT-1 | CUT-2 |", "| cp |", "| ep |", "| ems |", "| hm |", "| dbl |", "100/100/100"}) {
     EXPECT_NE(r.out.find(s), std::string::npos) << s << "\n" << r.out;
   }
+}
+
+// ---- Hostile inputs (issue 14): exit 1 or 2, a message naming the file, field or flag, within
+// seconds.
+
+namespace {
+
+// A safetensors file by hand (this test program does not link nn/): the 8-byte little-endian
+// header length, the JSON header, the data.
+void write_safetensors(const std::string& path, const std::string& header, const std::string& data = "") {
+  std::string out(8, '\0');
+  for (int i = 0; i < 8; ++i) out[static_cast<size_t>(i)] = static_cast<char>((header.size() >> (8 * i)) & 0xFF);
+  std::ofstream(path, std::ios::binary) << out << header << data;
+}
+
+// The metadata of a grevit model with one field replaced, and no tensors.
+std::string model_header(const std::string& field, const std::string& value) {
+  std::map<std::string, std::string> m{{"format", "grevit-critic-1"}, {"critic.features", "64"},
+                                       {"critic.heads", "4"}, {"critic.layers", "3"}, {"critic.radius", "3"},
+                                       {"critic.mlp_hidden", "128"}, {"critic.patch_side", "5"},
+                                       {"critic.max_side", "10"}, {"critic.sigmoid_output", "1"},
+                                       {"critic.height_scale", "10"}};
+  m[field] = value;
+  std::string h = "{\"__metadata__\":{";
+  for (auto it = m.begin(); it != m.end(); ++it) h += (it == m.begin() ? "\"" : ",\"") + it->first + "\":\"" + it->second + "\"";
+  return h + "}}";
+}
+
+struct Timed {
+  CmdResult result;
+  double seconds;
+};
+Timed run_timed(const std::string& cmd) {
+  const auto t0 = std::chrono::steady_clock::now();
+  CmdResult r = run(cmd);
+  return {r, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()};
+}
+
+}  // namespace
+
+TEST(Cli, HostileModelFilesAreRefusedQuicklyNamingTheField) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("hostile_seqs.csv");
+  ASSERT_EQ(run(kGrevit + " gen --data random --bin 10,10,10 --count 2 --seed 3 --out " + seqs).code, 0);
+  const std::string eval = kGrevit + " eval --policy grevit --sequences " + seqs + " --bin 10,10,10 --model ";
+  const std::string model = tmp("hostile.safetensors");
+  // Metadata asking for a huge network (it was built before its tensors were checked: 105 s and
+  // 10 GB for critic.layers = 100000), out-of-range or malformed fields.
+  for (const auto& [field, value] : std::vector<std::pair<std::string, std::string>>{
+           {"critic.layers", "100000"}, {"critic.mlp_hidden", "1000000"}, {"critic.features", "4097"},
+           {"critic.radius", "2124266926"}, {"critic.max_side", "33"}, {"critic.layers", "99999999999999999999"},
+           {"critic.heads", "3"}, {"critic.features", "1e3"}}) {
+    write_safetensors(model, model_header(field, value));
+    const Timed t = run_timed(eval + model);
+    EXPECT_EQ(t.result.code, 1) << field << " = " << value << ": " << t.result.out;
+    EXPECT_NE(t.result.out.find("'" + field + "'"), std::string::npos) << t.result.out;
+    EXPECT_NE(t.result.out.find(model), std::string::npos) << t.result.out;
+    EXPECT_LT(t.seconds, 10) << field << " = " << value;
+  }
+  // In bounds but large (64 layers of width 4096, MLP 16384: 51 GB) and no tensors to hold it.
+  std::string h = model_header("critic.features", "4096");
+  h.replace(h.find("\"critic.layers\":\"3\""), 19, "\"critic.layers\":\"64\"");
+  h.replace(h.find("\"critic.mlp_hidden\":\"128\""), 25, "\"critic.mlp_hidden\":\"16384\"");
+  write_safetensors(model, h);
+  Timed t = run_timed(eval + model);
+  EXPECT_EQ(t.result.code, 1) << t.result.out;
+  EXPECT_NE(t.result.out.find("describes a network of"), std::string::npos) << t.result.out;
+  EXPECT_LT(t.seconds, 10);
+  // An 80-byte file with a tensor of 2^62 floats over 0 bytes.
+  write_safetensors(model, R"({"x":{"dtype":"F32","shape":[4611686018427387904],"data_offsets":[0,0]}})");
+  t = run_timed(eval + model);
+  EXPECT_EQ(t.result.code, 1) << t.result.out;
+  EXPECT_NE(t.result.out.find("'x'"), std::string::npos) << t.result.out;
+  // A directory.
+  t = run_timed(eval + scratch_dir().string());
+  EXPECT_EQ(t.result.code, 1) << t.result.out;
+  EXPECT_NE(t.result.out.find("is a directory"), std::string::npos) << t.result.out;
+  // Through a pipe: the real model reads as from its file; 10 bytes are refused at once.
+  const std::string shipped = kSource + "/models/grevit-bin10.safetensors";
+  if (fs::exists(shipped)) {
+    const CmdResult direct = run(eval + shipped);
+    ASSERT_EQ(direct.code, 0) << direct.out;
+    t = run_timed("cat " + shipped + " | " + eval + "/dev/stdin");
+    EXPECT_EQ(t.result.code, 0) << t.result.out;
+    auto table_row = [](const std::string& out) { return out.substr(out.find("| grevit |")); };
+    EXPECT_EQ(table_row(t.result.out).substr(0, 30), table_row(direct.out).substr(0, 30)) << t.result.out;
+  }
+  t = run_timed("printf '\\377\\377\\377\\377\\377\\377\\377\\0ab' | " + eval + "/dev/stdin");
+  EXPECT_EQ(t.result.code, 1) << t.result.out;
+  EXPECT_NE(t.result.out.find("/dev/stdin"), std::string::npos) << t.result.out;
+  EXPECT_LT(t.seconds, 10);
+}
+
+TEST(Cli, BadCommandLinesNameTheFlagOrFile) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("cmdline_seqs.csv");
+  ASSERT_EQ(run(kGrevit + " gen --data random --bin 10,10,10 --count 2 --seed 3 --out " + seqs).code, 0);
+  std::ifstream in(seqs);
+  const std::string before((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  // A directory as the sequence file.
+  CmdResult r = run(kGrevit + " eval --policy hm --bin 10,10,10 --sequences " + scratch_dir().string());
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("is a directory"), std::string::npos) << r.out;
+  // --placements naming the sequence file itself (also through another path to it).
+  for (const std::string& same : {seqs, scratch_dir().string() + "/./cmdline_seqs.csv"}) {
+    r = run(kGrevit + " eval --policy hm --bin 10,10,10 --sequences " + seqs + " --placements " + same);
+    EXPECT_EQ(r.code, 2) << r.out;
+    EXPECT_NE(r.out.find("--placements"), std::string::npos) << r.out;
+  }
+  std::ifstream again(seqs);
+  EXPECT_EQ(std::string((std::istreambuf_iterator<char>(again)), std::istreambuf_iterator<char>()), before);
+  // train --out naming a file, or a folder that cannot be made.
+  r = run(kGrevit + " train --steps 10 --out " + seqs);
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find(seqs + ": exists and is not a folder"), std::string::npos) << r.out;
+  r = run(kGrevit + " train --steps 10 --out " + seqs + "/sub");
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("cannot create the output folder"), std::string::npos) << r.out;
+  // A training configuration larger than the machine: refused with its estimate, at once.
+  const Timed t = run_timed(kGrevit + " train --bin 32,32,32 --replay 100000000 --steps 10 --out " + tmp("huge_run"));
+  EXPECT_EQ(t.result.code, 1) << t.result.out;
+  EXPECT_NE(t.result.out.find("memory estimate"), std::string::npos) << t.result.out;
+  EXPECT_LT(t.seconds, 10);
+  EXPECT_FALSE(fs::exists(tmp("huge_run")));
+}
+
+TEST(Cli, TheCheckerRefusesHostileFilesWithoutATraceback) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("chk_seqs.csv"), pl = tmp("chk_pl.csv");
+  std::ofstream(seqs) << "sequence,x,y,z\n0,2,2,2\n";
+  std::ofstream(pl) << "sequence,step,x,y,z,dx,dy,dz\n0,0,0,0,0,2,2,2\n";
+  ASSERT_EQ(run(kChecker + " --bin 4,4,4 --sequences " + seqs + " --placements " + pl).code, 0);
+  const std::string bad = tmp("chk_bad.csv");
+  const std::vector<std::pair<std::string, std::string>> files{
+      {"sequence,x,y,z\n0,2,2,\xff\n", "not UTF-8"},                           // a byte that is not UTF-8
+      {"sequence,x,y,z\n0,2,2," + std::string(200000, '9') + "\n", "chk_bad.csv:2"},  // an over-long field
+      {"sequence,x,y,z\n0,2,2,\xc2\xb2\n", "chk_bad.csv:2"},                   // a superscript two
+      {"sequence,x,y,z\n0,2,2,\xd9\xa3\n", "chk_bad.csv:2"},                   // an Arabic-Indic three
+  };
+  for (const auto& [content, expected] : files) {
+    std::ofstream(bad, std::ios::binary) << content;
+    const CmdResult r = run(kChecker + " --bin 4,4,4 --sequences " + bad + " --placements " + pl);
+    EXPECT_EQ(r.code, 2) << r.out;
+    EXPECT_NE(r.out.find(expected), std::string::npos) << r.out;
+    EXPECT_EQ(r.out.find("Traceback"), std::string::npos) << r.out;
+  }
+  // A huge --bin is refused at once instead of building its heightmap.
+  const Timed t = run_timed(kChecker + " --bin 4,1000000000,4 --sequences " + seqs + " --placements " + pl);
+  EXPECT_EQ(t.result.code, 2) << t.result.out;
+  EXPECT_NE(t.result.out.find("--bin"), std::string::npos) << t.result.out;
+  EXPECT_LT(t.seconds, 10);
 }

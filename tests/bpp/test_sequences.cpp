@@ -198,3 +198,22 @@ TEST(SequenceFile, ErrorsNameFileLineAndExpectation) {
     EXPECT_TRUE(contains(ex.what(), "/nonexistent/dir/file.csv: cannot open"));
   }
 }
+
+TEST(SequenceFile, OnlyAUtf8ByteOrderMarkIsStripped) {
+  // EF BB BF before the header is a byte order mark; other bytes starting with EF are not.
+  EXPECT_EQ(error_of("\xEF\xBB\xBFsequence,x,y,z\n0,2,2,2\n"), "");
+  const std::string e = error_of("\xEF\x41\x42sequence,x,y,z\n0,2,2,2\n");
+  EXPECT_TRUE(contains(e, "seqs.csv:1")) << e;
+  EXPECT_TRUE(contains(e, "expected 'sequence,x,y,z'")) << e;
+  // "\xEFse" + "quence,x,y,z" would read as the header if any 3 bytes after 0xEF were dropped.
+  EXPECT_NE(error_of("\xEFseqsequence,x,y,z\n0,2,2,2\n"), "");
+}
+
+TEST(SequenceFile, ADirectoryIsRefusedAsSuch) {
+  try {
+    read_sequences_file("/tmp");
+    FAIL() << "a directory was read as a sequence file";
+  } catch (const InputError& ex) {
+    EXPECT_TRUE(contains(ex.what(), "/tmp: is a directory")) << ex.what();
+  }
+}

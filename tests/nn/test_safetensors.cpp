@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <csignal>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -12,7 +13,10 @@
 #include <iterator>
 #include <stdexcept>
 #include <string>
+#include <thread>
 #include <vector>
+
+#include <sys/stat.h>
 
 #include "nn/layers.h"
 
@@ -283,6 +287,138 @@ TEST_F(Safetensors, AtomicWriteLeavesNoTmpFileAndReplacesTheOld) {
   EXPECT_NE(m.find(bad), std::string::npos) << m;
   EXPECT_THROW(nn::save_safetensors(path("z.safetensors"), {{"__metadata__", Tensor::ones({1})}}), std::runtime_error);
   EXPECT_FALSE(fs::exists(path("z.safetensors")));
+}
+
+// ---- Hostile files (issue 14): every one refused with a message naming the file and what is wrong.
+
+TEST_F(Safetensors, AShapeWhoseByteCountOverflowsIsRefused) {
+  // 80 bytes: shape [2^62] with data_offsets [0, 0]; 2^62 * 4 bytes wraps to 0 in int64.
+  const std::string p = path("huge.safetensors");
+  const std::string header = R"({"x":{"dtype":"F32","shape":[4611686018427387904],"data_offsets":[0,0]}})";
+  write_bytes(p, make_file(header + std::string(72 - header.size(), ' '), ""));
+  ASSERT_EQ(read_bytes(p).size(), 80u);
+  const std::string m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find(p), std::string::npos) << m;
+  EXPECT_NE(m.find("'x'"), std::string::npos) << m;
+  // Two dimensions whose product wraps int64 to 0.
+  write_bytes(p, make_file(R"({"x":{"dtype":"F32","shape":[4294967296,4294967296],"data_offsets":[0,0]}})", ""));
+  const std::string m2 = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m2.find("'x'"), std::string::npos) << m2;
+}
+
+TEST_F(Safetensors, OverLongIntegersNameTheTensorNotStoll) {
+  const std::string p = path("long.safetensors");
+  write_bytes(p, make_file(R"({"x":{"dtype":"F32","shape":[123456789012345678901234567890],"data_offsets":[0,4]}})",
+                           std::string(4, '\0')));
+  std::string m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("'x'"), std::string::npos) << m;
+  EXPECT_EQ(m.find("stoll"), std::string::npos) << m;
+  write_bytes(p, make_file(R"({"x":{"dtype":"F32","shape":[1],"data_offsets":[-1,3]}})", std::string(4, '\0')));
+  m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("'x'"), std::string::npos) << m;
+}
+
+TEST_F(Safetensors, OffsetsMustTileTheDataSection) {
+  const std::string p = path("tiles.safetensors");
+  const std::string eight(8, '\0');
+  // Aliased: both tensors read the same 8 bytes.
+  write_bytes(p, make_file(R"({"a":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},)"
+                           R"("b":{"dtype":"F32","shape":[2],"data_offsets":[0,8]}})", eight));
+  std::string m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("back to back"), std::string::npos) << m;
+  // Overlapping.
+  write_bytes(p, make_file(R"({"a":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},)"
+                           R"("b":{"dtype":"F32","shape":[2],"data_offsets":[4,12]}})", eight + "1234"));
+  m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("'b'"), std::string::npos) << m;
+  // A hole before the first tensor.
+  write_bytes(p, make_file(R"({"a":{"dtype":"F32","shape":[1],"data_offsets":[4,8]}})", eight));
+  m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("'a'"), std::string::npos) << m;
+  // Trailing bytes after the last tensor.
+  write_bytes(p, make_file(R"({"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}})", eight));
+  m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("trailing"), std::string::npos) << m;
+  EXPECT_NE(m.find(p), std::string::npos) << m;
+  // Back to back in another order than the header's is fine.
+  write_bytes(p, make_file(R"({"a":{"dtype":"F32","shape":[1],"data_offsets":[4,8]},)"
+                           R"("b":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}})", eight));
+  EXPECT_EQ(nn::load_safetensors(p).tensors.size(), 2u);
+}
+
+TEST_F(Safetensors, HeaderIsStrictJson) {
+  const std::string p = path("json.safetensors");
+  auto meta_file = [&](const std::string& value) {
+    write_bytes(p, make_file(R"({"__metadata__":{"k":")" + value + R"("}})", ""));
+  };
+  // \u escapes decode to UTF-8 (two bytes for U+00E9), surrogate pairs too.
+  meta_file(R"(caf\u00e9 \ud83d\ude00)");
+  EXPECT_EQ(nn::load_safetensors(p).metadata.at("k"), "caf\xC3\xA9 \xF0\x9F\x98\x80");
+  for (const std::string bad : {R"(\u-001)", R"(\uZZZZ)", R"(\u12)", R"(\ud83d)", "\xFF\xFE", "tab\there"}) {
+    meta_file(bad);
+    const std::string m = load_error([&] { nn::load_safetensors(p); });
+    EXPECT_NE(m.find("malformed"), std::string::npos) << bad << ": " << m;
+    EXPECT_NE(m.find(p), std::string::npos) << m;
+    EXPECT_EQ(m.find("stoi"), std::string::npos) << m;
+  }
+  // Duplicate keys, anything after the JSON object but padding, non-string metadata.
+  write_bytes(p, make_file(R"({"__metadata__":{"k":"1","k":"2"}})", ""));
+  EXPECT_NE(load_error([&] { nn::load_safetensors(p); }).find("'k' appears twice"), std::string::npos);
+  write_bytes(p, make_file(R"({"__metadata__":{"k":"1"}} x)", ""));
+  EXPECT_NE(load_error([&] { nn::load_safetensors(p); }).find("malformed"), std::string::npos);
+  write_bytes(p, make_file(R"({"__metadata__":{"k":1}})", ""));
+  EXPECT_NE(load_error([&] { nn::load_safetensors(p); }).find("'k'"), std::string::npos);
+  write_bytes(p, make_file(R"({"__metadata__":{"k":"1"}}      )", ""));  // space padding is the format's
+  EXPECT_EQ(nn::load_safetensors(p).metadata.at("k"), "1");
+}
+
+TEST_F(Safetensors, AHugeHeaderLengthIsRefusedBeforeReading) {
+  const std::string p = path("hdr.safetensors");
+  std::string bytes(8, '\0');
+  bytes[3] = 0x10;  // 2^28 = 268 MB, over the format's 100 MB header limit
+  write_bytes(p, bytes + "{}");
+  const std::string m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("limit"), std::string::npos) << m;
+}
+
+TEST_F(Safetensors, ADirectoryIsRefusedAsSuch) {
+  const std::string m = load_error([&] { nn::load_safetensors(dir_.string()); });
+  EXPECT_NE(m.find("is a directory"), std::string::npos) << m;
+}
+
+TEST_F(Safetensors, APipeIsReadToTheSizesItsHeaderGives) {
+  nn::save_safetensors(path("a.safetensors"), sample_tensors(), {{"k", "v"}});
+  const std::string bytes = read_bytes(path("a.safetensors"));
+  const std::string fifo = path("fifo");
+  std::signal(SIGPIPE, SIG_IGN);
+  auto through_pipe = [&](const std::string& content) {
+    fs::remove(fifo);
+    EXPECT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+    std::thread writer([&] { write_bytes(fifo, content); });
+    std::string error;
+    nn::SafetensorsFile f;
+    try {
+      f = nn::load_safetensors(fifo);
+    } catch (const std::runtime_error& e) {
+      error = e.what();  // the writer then fails with EPIPE (SIGPIPE is ignored here) and ends
+    }
+    writer.join();
+    return std::make_pair(f, error);
+  };
+  auto [f, error] = through_pipe(bytes);
+  EXPECT_EQ(error, "");
+  EXPECT_EQ(f.tensors.size(), sample_tensors().size());
+  EXPECT_EQ(f.metadata.at("k"), "v");
+  EXPECT_EQ(f.tensors.at("scale").item(), -7.25f);
+  // A stream much shorter than its header claims: refused as truncated, at the cost of its bytes.
+  std::string claim(8, '\0');
+  claim[3] = 0x05;  // a 84 MB header
+  error = through_pipe(claim + "{\"a\"").second;
+  EXPECT_NE(error.find("truncated"), std::string::npos) << error;
+  error = through_pipe(bytes.substr(0, bytes.size() - 3)).second;
+  EXPECT_NE(error.find("truncated"), std::string::npos) << error;
+  error = through_pipe(bytes + "xyz").second;
+  EXPECT_NE(error.find("trailing"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -70,6 +70,18 @@ TEST(Tensor, ShapeStringAndNumel) {
   EXPECT_EQ(grevit::tensor::shape_numel({2, 0}), 0);
 }
 
+TEST(Tensor, ShapeNumelRefusesCountsThatOverflow) {
+  using grevit::tensor::shape_numel;
+  // 2^62 elements: the element count fits int64, its byte count (x4) does not.
+  EXPECT_THROW(shape_numel({int64_t{1} << 62}), grevit::tensor::ShapeError);
+  // A product that wraps int64 to a small number (2^32 * 2^32 = 0 mod 2^64).
+  EXPECT_THROW(shape_numel({int64_t{1} << 32, int64_t{1} << 32}), grevit::tensor::ShapeError);
+  EXPECT_THROW(Tensor::empty({int64_t{1} << 40, int64_t{1} << 40}), grevit::tensor::ShapeError);
+  // The largest allowed count, and a zero dimension after a huge one.
+  EXPECT_EQ(shape_numel({grevit::tensor::kMaxNumel}), grevit::tensor::kMaxNumel);
+  EXPECT_EQ(shape_numel({int64_t{1} << 62, 0}), 0);
+}
+
 TEST(Tensor, ShapeErrorsNameTheShapes) {
   std::string m = shape_error_message([] { Tensor::from_vector({2, 3}, {1, 2, 3}); });
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;

@@ -1,0 +1,30 @@
+# libFuzzer harnesses (clang only; GREVIT_BUILD_FUZZERS=ON, which also builds every library with
+# -fsanitize=address,undefined and libFuzzer's coverage). One program per input format:
+#   fuzz_sequences       bpp::read_sequences (the sequence file format)
+#   fuzz_safetensors     nn::read_safetensors (the safetensors loader)
+#   fuzz_flags           the grevit CLI's flag parser (examples/grevit/flags.h)
+#   fuzz_model_metadata  NetworkConfig::from_metadata and the network it describes
+# Seed inputs: fuzz/corpus/<name>/. Run them with scripts/fuzz.sh.
+# A new input format adds a harness here: fuzz_<name>.cpp, a line below, a corpus/<name>/ folder
+# (and scripts/fuzz.sh picks it up). Next in line: the items file of `grevit --items FILE`.
+function(grevit_add_fuzzer name)
+  add_executable(fuzz_${name} fuzz_${name}.cpp ${ARGN})
+  target_link_libraries(fuzz_${name} PRIVATE grevit_build_flags)
+  target_link_options(fuzz_${name} PRIVATE -fsanitize=fuzzer)
+endfunction()
+
+grevit_add_fuzzer(sequences)
+target_link_libraries(fuzz_sequences PRIVATE grevit_bpp)
+
+grevit_add_fuzzer(safetensors)
+target_link_libraries(fuzz_safetensors PRIVATE grevit_nn)
+
+grevit_add_fuzzer(flags ${PROJECT_SOURCE_DIR}/examples/grevit/flags.cpp)
+target_include_directories(fuzz_flags PRIVATE ${PROJECT_SOURCE_DIR}/examples/grevit)
+target_link_libraries(fuzz_flags PRIVATE grevit_bpp)
+
+grevit_add_fuzzer(model_metadata)
+target_link_libraries(fuzz_model_metadata PRIVATE grevit_agent)
+
+# grevit_add_fuzzer(items)  # issue 13: the items file reader
+# target_link_libraries(fuzz_items PRIVATE grevit_bpp)
