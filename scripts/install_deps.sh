@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Installs the Debian packages grevit needs, only those that are missing (root or sudo).
 set -euo pipefail
-# nlohmann-json3-dev: the safetensors header parser; clang: the fuzzers and the sanitizer build.
-packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy nlohmann-json3-dev clang)
+# nlohmann-json3-dev: the safetensors header parser; clang, libclang-rt-14-dev (libFuzzer), libomp-dev
+# (OpenMP for clang): the fuzzers and the sanitizer build (scripts/test-sanitizers.sh, scripts/fuzz.sh).
+packages=(g++ cmake make libeigen3-dev libgtest-dev libbenchmark-dev python3 python3-numpy nlohmann-json3-dev clang libclang-rt-14-dev libomp-dev)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -4,6 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include "autograd/functions.h"
 #include "autograd/gradcheck.h"
@@ -306,3 +309,58 @@ TEST(Model, SaveAndLoadRoundTripAndRejectOtherFiles) {
 }
 
 }  // namespace
+
+namespace {
+
+int64_t floats_of(const GREViTNetwork& net) {
+  int64_t n = 0;
+  for (const auto& p : net.parameters()) n += p.value().numel();
+  return n;
+}
+
+}  // namespace
+
+// load_model checks a file's tensors against parameter_count() before building the network: the
+// count must be the built network's, for every kind of configuration.
+TEST(Network, ParameterCountIsTheBuiltNetworks) {
+  tensor::Rng rng(1);
+  for (const NetworkConfig& c :
+       {NetworkConfig{}, NetworkConfig{.features = 8, .heads = 2, .layers = 0, .radius = 0, .mlp_hidden = 3,
+                                       .patch_side = 2, .max_side = 3},
+        NetworkConfig{.features = 12, .heads = 3, .layers = 2, .radius = 5, .mlp_hidden = 7, .patch_side = 4,
+                      .max_side = 7, .sigmoid_output = false, .placement_features = true, .height_scale = 0}})
+    EXPECT_EQ(c.parameter_count(), floats_of(GREViTNetwork(c, rng))) << c.features;
+}
+
+TEST(Network, ModelMetadataIsBoundedAndCheckedAgainstTheTensors) {
+  const std::string path = ::testing::TempDir() + "/grevit_bounded_model.safetensors";
+  tensor::Rng rng(2);
+  const NetworkConfig small{.features = 8, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 8, .patch_side = 3,
+                            .max_side = 6, .height_scale = 6};
+  GREViTNetwork net(small, rng);
+  auto meta = small.to_metadata("critic.");
+  meta["format"] = "grevit-critic-1";
+  auto error_with = [&](const std::string& key, const std::string& value) {
+    auto m = meta;
+    m[key] = value;
+    nn::save_safetensors(path, net.state(), m);
+    try {
+      load_model(path);
+    } catch (const std::runtime_error& e) {
+      return std::string(e.what());
+    }
+    return std::string();
+  };
+  EXPECT_EQ(error_with("critic.layers", "1"), "");  // the file as written loads
+  for (const auto& [key, value] : std::vector<std::pair<std::string, std::string>>{
+           {"critic.layers", "100000"}, {"critic.radius", "2124266926"}, {"critic.mlp_hidden", "1000000"},
+           {"critic.features", "4097"}, {"critic.features", "9"}, {"critic.max_side", "33"}, {"critic.layers", "-1"},
+           {"critic.sigmoid_output", "2"}}) {
+    const std::string m = error_with(key, value);
+    EXPECT_NE(m.find("'" + key + "'"), std::string::npos) << key << " = " << value << ": " << m;
+    EXPECT_NE(m.find(path), std::string::npos) << m;
+  }
+  // In bounds, but not what the tensors hold: refused before a network is built.
+  const std::string m = error_with("critic.layers", "64");
+  EXPECT_NE(m.find("describes a network of"), std::string::npos) << m;
+}
