@@ -43,6 +43,8 @@ if(GREVIT_BUILD_FUZZERS)
 endif()
 if(GREVIT_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  # At the sanitizer build's -O1, clang reports the `omp simd` loops it did not vectorise.
+  add_compile_options($<$<CXX_COMPILER_ID:Clang>:-Wno-pass-failed>)
   add_link_options(-fsanitize=address,undefined)
 endif()
 

@@ -726,6 +726,7 @@ int64_t machine_memory_bytes() {
 }
 
 void train(const TrainOptions& options, std::ostream& progress, const std::atomic<bool>* stop) {
+  if (options.out_dir.empty()) throw InputError("train: the output folder (--out) is empty");
   const MemoryEstimate m = estimate_memory(options);
   const int64_t machine = machine_memory_bytes();
   auto mb = [](int64_t bytes) { return std::to_string((bytes + (1 << 20) - 1) >> 20) + " MB"; };
