@@ -21,7 +21,9 @@
 // (the _mm512_undefined_ps() idiom) once inlined, from Eigen's packet code and ours; the
 // suppression covers only those headers' own lines.
 #pragma GCC diagnostic push
+#if !defined(__clang__)  // clang has no such warning (and would warn about the unknown name)
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"
 #include <Eigen/Core>
 #if defined(__AVX512F__)

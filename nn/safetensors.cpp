@@ -25,16 +25,18 @@ using nlohmann::ordered_json;
 // The bound of the reference implementation (safetensors' MAX_HEADER_SIZE): a header claiming
 // more is refused before anything is allocated for it.
 constexpr uint64_t kMaxHeaderBytes = 100'000'000;
-// Streams of unknown size (pipes) are read in pieces of at most this, so that a stream which
-// claims more than it holds costs only what it holds.
-constexpr uint64_t kReadChunk = uint64_t{64} << 20;
+// Streams of unknown size (pipes) are read in pieces growing from 64 KiB to 64 MiB, so that a
+// stream which claims more than it holds costs about what it holds.
+constexpr uint64_t kFirstReadChunk = uint64_t{64} << 10, kMaxReadChunk = uint64_t{64} << 20;
 
 [[noreturn]] void fail(const std::string& path, const std::string& what) { throw std::runtime_error(path + ": " + what); }
 
 // Appends up to n bytes from `is` to `out`; returns false when the stream ends first.
 bool read_up_to(std::istream& is, uint64_t n, std::string& out) {
+  uint64_t chunk = kFirstReadChunk;
   while (n > 0) {
-    const uint64_t piece = std::min(n, kReadChunk);
+    const uint64_t piece = std::min(n, chunk);
+    chunk = std::min(2 * chunk, kMaxReadChunk);
     const size_t at = out.size();
     out.resize(at + piece);
     is.read(out.data() + at, static_cast<std::streamsize>(piece));
