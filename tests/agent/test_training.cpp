@@ -355,17 +355,21 @@ TEST(Training, StaleTemporaryAndReplayFilesAreRemovedOnStart) {
   const auto cp = nn::load_safetensors(o.out_dir + "/checkpoint.safetensors");
   const std::string replay = cp.metadata.at("replay_file");
   // What kills at various moments leave: an interrupted replay write, an unreferenced newer
-  // replay file (killed before its checkpoint was renamed), interrupted checkpoint / log writes.
-  const std::vector<std::string> stale{"replay-1200.bin.tmp", "replay-1200.bin", "checkpoint.safetensors.tmp",
-                                       "log.csv.tmp", "model.safetensors.tmp"};
+  // replay file (killed before its checkpoint was renamed), interrupted checkpoint / model / log
+  // writes. (The run below writes checkpoint, model and log again itself, which renames their
+  // .tmp away anyway: its progress output shows they were removed on start.)
+  const std::vector<std::string> stale{"replay-1000.bin.tmp", "replay-1000.bin", "checkpoint.safetensors.tmp",
+                                       "log.csv.tmp", "model.safetensors.tmp", "best_model.safetensors.tmp"};
   for (const auto& name : stale) std::ofstream(o.out_dir + "/" + name) << "partial";
   std::ofstream(o.out_dir + "/notes.tmp") << "not ours";
   TrainOptions more = o;
   more.resume = true;
   more.steps = 1200;
-  train(more, quiet);
+  std::ostringstream progress;
+  train(more, progress);
   for (const auto& name : stale) {
-    if (name == "replay-1200.bin") continue;  // the resumed run's own last replay file by now
+    EXPECT_NE(progress.str().find("removing " + o.out_dir + "/" + name + " "), std::string::npos)
+        << name << ": " << progress.str();
     EXPECT_FALSE(fs::exists(o.out_dir + "/" + name)) << name;
   }
   EXPECT_TRUE(fs::exists(o.out_dir + "/notes.tmp"));  // files that are not the trainer's stay
@@ -376,11 +380,13 @@ TEST(Training, StaleTemporaryAndReplayFilesAreRemovedOnStart) {
   // A fresh start (no checkpoint) removes leftovers too.
   const std::string dir2 = fresh_dir("stale_fresh");
   fs::create_directories(dir2);
-  std::ofstream(dir2 + "/replay-400.bin.tmp") << "partial";
+  std::ofstream(dir2 + "/replay-600.bin.tmp") << "partial";
+  std::ofstream(dir2 + "/replay-600.bin") << "partial";
   TrainOptions fresh = small_run(dir2);
   fresh.steps = 400;
   train(fresh, quiet);
-  EXPECT_FALSE(fs::exists(dir2 + "/replay-400.bin.tmp"));
+  EXPECT_FALSE(fs::exists(dir2 + "/replay-600.bin.tmp"));
+  EXPECT_FALSE(fs::exists(dir2 + "/replay-600.bin"));
 }
 
 TEST(Training, MalformedCheckpointFieldsAreNamed) {
