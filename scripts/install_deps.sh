@@ -5,10 +5,12 @@ set -euo pipefail
 # writing and the bitmap font of grevit render; libjs-three: the three.js that grevit view inlines;
 # chromium: the viewer's headless-browser test; python3-matplotlib: scripts/plot_log.py;
 # libcpp-httplib-dev, zlib1g-dev: grevit serve; python3-dev, python3-pybind11, python3-pytest: the
-# Python module and its tests.
+# Python module and its tests; clang, libclang-rt-14-dev (libFuzzer), libomp-dev (OpenMP for
+# clang): the fuzzers and the sanitizer build (scripts/test-sanitizers.sh, scripts/fuzz.sh).
 packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy
           libstb-dev libjs-three chromium python3-matplotlib
-          libcpp-httplib-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest)
+          libcpp-httplib-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest
+          clang libclang-rt-14-dev libomp-dev)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
