@@ -4,9 +4,10 @@
 #   fuzz_safetensors     nn::read_safetensors (the safetensors loader)
 #   fuzz_flags           the grevit CLI's flag parser (examples/grevit/flags.h)
 #   fuzz_model_metadata  NetworkConfig::from_metadata and the network it describes
+#   fuzz_items           bpp::ItemDistribution (the items file of --items FILE) and what it generates
 # Seed inputs: fuzz/corpus/<name>/. Run them with scripts/fuzz.sh.
 # A new input format adds a harness here: fuzz_<name>.cpp, a line below, a corpus/<name>/ folder
-# (and scripts/fuzz.sh picks it up). Next in line: the items file of `grevit --items FILE`.
+# (and scripts/fuzz.sh picks it up).
 function(grevit_add_fuzzer name)
   add_executable(fuzz_${name} fuzz_${name}.cpp ${ARGN})
   target_link_libraries(fuzz_${name} PRIVATE grevit_build_flags)
@@ -29,5 +30,5 @@ grevit_add_fuzzer(model_metadata ${PROJECT_SOURCE_DIR}/bpp/agent/agent.cpp ${PRO
                   ${PROJECT_SOURCE_DIR}/bpp/agent/patches.cpp)
 target_link_libraries(fuzz_model_metadata PRIVATE grevit_rl grevit_bpp)
 
-# grevit_add_fuzzer(items)  # issue 13: the items file reader
-# target_link_libraries(fuzz_items PRIVATE grevit_bpp)
+grevit_add_fuzzer(items)
+target_link_libraries(fuzz_items PRIVATE grevit_bpp)

@@ -20,7 +20,7 @@ cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_COMPILER=
   -DGREVIT_BUILD_EXAMPLES=OFF >/dev/null
 programs=(test_tensor test_autograd test_nn test_rl test_bpp)
 [ "$with_agent" = 1 ] && programs+=(test_agent)
-fuzzers=(fuzz_sequences fuzz_safetensors fuzz_flags fuzz_model_metadata)
+fuzzers=(fuzz_sequences fuzz_safetensors fuzz_flags fuzz_model_metadata fuzz_items)
 cmake --build build-asan -j"$(nproc)" --target "${programs[@]}" "${fuzzers[@]}"
 export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:strict_string_checks=1"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
