@@ -266,7 +266,7 @@ ItemDistribution ItemDistribution::parse(const std::string& json_text, const std
   json j;
   try {
     j = json::parse(json_text);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // parse_error, and out_of_range for numbers like 1e99999
     throw InputError(source + ": not valid JSON (" + e.what() + ")");
   }
   return ItemDistributionParser::node(j, Reader(source), "");

@@ -161,6 +161,8 @@ TEST(Items, JsonRoundTripsToAnEqualDistribution) {
 TEST(Items, MalformedFilesAreRefusedNamingTheField) {
   const std::vector<std::pair<std::string, std::string>> cases{
       {"{", "not valid JSON"},
+      {"555e5555555555", "not valid JSON"},  // a number out of range: found by fuzz_items
+      {R"({"kind": "uniform", "length": 1e99999})", "not valid JSON"},
       {"[1, 2]", "expected an object"},
       {R"({"sides": [2, 3]})", "'kind'"},
       {R"({"kind": "gaussian"})", "'kind': 'gaussian'"},
