@@ -22,13 +22,9 @@ done
 if [ ${#names[@]} -eq 0 ]; then
   for d in fuzz/corpus/*/; do names+=("$(basename "$d")"); done
 fi
-bash scripts/install_deps.sh
-cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_COMPILER=clang++ \
-  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g" -DGREVIT_BUILD_FUZZERS=ON -DGREVIT_BUILD_BENCH=OFF \
-  -DGREVIT_BUILD_EXAMPLES=OFF >/dev/null
 targets=()
 for n in "${names[@]}"; do targets+=("fuzz_$n"); done
-cmake --build build-asan -j"$(nproc)" --target "${targets[@]}"
+bash scripts/asan-build.sh "${targets[@]}"
 export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 export OMP_NUM_THREADS=1

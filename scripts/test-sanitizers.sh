@@ -3,25 +3,21 @@
 # with clang++ into build-asan/ together with the libFuzzer harnesses (scripts/fuzz.sh runs them).
 # Any sanitizer report fails the run (-fno-sanitize-recover, halt_on_error).
 #
-# What runs (the CI budget allows this subset): every test of test_tensor, test_autograd,
-# test_nn, test_rl and test_bpp. The CLI end-to-end tests (Cli.*) skip here (the grevit program
-# is not part of this build), and test_agent runs only with --agent (about 15 more minutes of
-# building and running on two loaded cores; its training runs, Training.*, ShortRun.* and
-# Resume.*, and its slowest tests are left out even then). The model-metadata path of bpp/agent
+# What runs (the CI budget allows this subset): every test of test_tensor, test_nn, test_rl and
+# test_bpp, the programs that read files (tensors and safetensors, replay buffers, sequence
+# files). The CLI end-to-end tests (Cli.*) skip here (the grevit program is not part of this
+# build). --agent adds test_autograd and test_agent (about 15 more minutes of building and
+# running on two loaded cores; test_agent's training runs, Training.*, ShortRun.* and Resume.*,
+# and its slowest tests are left out even then). The model-metadata path of bpp/agent
 # is covered under the sanitizers by fuzz_model_metadata.
 # usage: scripts/test-sanitizers.sh [--agent]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 with_agent=0
 [ "${1:-}" = "--agent" ] && with_agent=1
-bash scripts/install_deps.sh
-cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_COMPILER=clang++ \
-  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g" -DGREVIT_BUILD_FUZZERS=ON -DGREVIT_BUILD_BENCH=OFF \
-  -DGREVIT_BUILD_EXAMPLES=OFF >/dev/null
-programs=(test_tensor test_autograd test_nn test_rl test_bpp)
-[ "$with_agent" = 1 ] && programs+=(test_agent)
-fuzzers=(fuzz_sequences fuzz_safetensors fuzz_flags fuzz_model_metadata)
-cmake --build build-asan -j"$(nproc)" --target "${programs[@]}" "${fuzzers[@]}"
+programs=(test_tensor test_nn test_rl test_bpp)
+[ "$with_agent" = 1 ] && programs+=(test_autograd test_agent)
+bash scripts/asan-build.sh "${programs[@]}" fuzz_sequences fuzz_safetensors fuzz_flags fuzz_model_metadata
 export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:strict_string_checks=1"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 export OMP_NUM_THREADS=1
