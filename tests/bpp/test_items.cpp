@@ -187,7 +187,9 @@ TEST(Items, MalformedFilesAreRefusedNamingTheField) {
       {R"({"kind": "mixture", "of": [{"kind": "uniform", "sides": [9, 1]}]})", "'of[0].sides'"},
       {R"({"kind": "mixture", "of": [{"kind": "uniform"}], "weights": [1, 2]})", "'weights'"},
   };
-  for (const auto& [text, expected] : cases) {
+  for (const auto& c : cases) {
+    const std::string& text = c.first;
+    const std::string& expected = c.second;
     const std::string msg = error_of([&] { (void)parse(text); });
     EXPECT_NE(msg.find("test.json"), std::string::npos) << text << " -> " << msg;
     EXPECT_NE(msg.find(expected), std::string::npos) << text << " -> " << msg;
