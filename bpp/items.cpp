@@ -459,6 +459,10 @@ std::vector<CutPiece> ItemDistribution::perfect_fill(const Bin& bin, Rng& rng) c
                    std::to_string(r.hi) + " ('count' or 'sides')");
 }
 
+const ItemDistribution& ItemDistribution::pick_part(Rng& rng) const {
+  return parts_[weights_.empty() ? rng.below(parts_.size()) : weighted_pick(weights_, rng)];
+}
+
 std::vector<Block> ItemDistribution::sequence(const Bin& bin, uint64_t seed) const {
   validate_bin(bin);
   Rng rng(seed);
@@ -496,8 +500,8 @@ std::vector<Block> ItemDistribution::sequence(const Bin& bin, uint64_t seed) con
       return seq;
     }
     case Kind::Mixture: {
-      const size_t part = weights_.empty() ? rng.below(parts_.size()) : weighted_pick(weights_, rng);
-      return parts_[part].sequence(bin, rng.next());
+      const ItemDistribution& part = pick_part(rng);
+      return part.sequence(bin, rng.next());
     }
   }
   return seq;
@@ -514,8 +518,8 @@ SequenceSet ItemDistribution::sequences(const Bin& bin, int count, uint64_t seed
 std::vector<Block> ItemDistribution::future(const Bin& bin, uint64_t seed, size_t seen) const {
   if (kind_ == Kind::Mixture) {
     Rng rng(seed);
-    const size_t part = weights_.empty() ? rng.below(parts_.size()) : weighted_pick(weights_, rng);
-    return parts_[part].future(bin, rng.next(), seen);
+    const ItemDistribution& part = pick_part(rng);
+    return part.future(bin, rng.next(), seen);
   }
   std::vector<Block> s = sequence(bin, seed);
   // A perfect fill's length is part of what is known: the future is what a fresh sequence still

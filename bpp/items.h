@@ -86,6 +86,7 @@ class ItemDistribution {
   SideRange range(int axis, const Bin& bin) const;  // sides_[axis], or the built-in range
   int sequence_length(const Bin& bin) const;
   std::vector<CutPiece> perfect_fill(const Bin& bin, Rng& rng) const;
+  const ItemDistribution& pick_part(Rng& rng) const;  // a mixture's part for one sequence
 
   Kind kind_ = Kind::Uniform;
   std::string name_;

@@ -12,14 +12,13 @@
 #include <vector>
 
 #include "bpp/environment.h"
-#include "bpp/error.h"
 #include "bpp/sequences.h"
 #include "flags.h"
 
 using namespace grevit;
 
 int main(int argc, char** argv) {
-  try {
+  return cli::run_reporting_errors([&] {
     cli::Flags flags("offline_ceiling", "Upper bound of any online policy's packing ratio: an exhaustive search that knows the whole sequence.",
                      {{"sequences", "FILE", "sequence file", true, ""},
                       {"bin", "X,Y,Z", "bin size", true, ""},
@@ -64,11 +63,5 @@ int main(int argc, char** argv) {
     std::printf("%zu sequences: offline ceiling %.4f, %zu packed whole\n", set.size(), sum / static_cast<double>(set.size()), whole);
     if (truncated) std::cerr << "offline_ceiling: " << truncated << " levels cut at --max-states: a lower bound\n";
     return 0;
-  } catch (const cli::UsageError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
-  } catch (const bpp::InputError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 1;
-  }
+  });
 }

@@ -63,10 +63,10 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
   const int num_futures = sequence_ends ? 1 : config_.futures;  // a known future needs one rollout
   uint64_t stream = decision_seed(config_.seed, state, block, upcoming_);
   std::vector<std::vector<Block>> futures(static_cast<size_t>(num_futures), upcoming_);
+  const size_t seen = decisions_ + 1 + upcoming_.size();  // blocks of the sequence known so far
   if (!sequence_ends)
     for (auto& f : futures) {
       const uint64_t s = splitmix64(stream);
-      const size_t seen = decisions_ + 1 + upcoming_.size();
       const std::vector<Block> tail =
           config_.futures_from ? config_.futures_from->future(bin, s, seen) : generate_random(bin, s);
       f.insert(f.end(), tail.begin(), tail.end());

@@ -120,8 +120,7 @@ int cmd_train(const std::vector<std::string>& args) {
   if (o.refill_missing_replay && !o.resume) throw UsageError("grevit train: --refill-replay applies only with --resume");
   const int orient = orientations_flag(flags);
   if (flags.has("items")) {
-    o.items = bpp::ItemDistribution::read_file(flags.get("items"));
-    o.items->validate_for(o.bin, orient);
+    o.items = bpp::ItemDistribution::read_file(flags.get("items"));  // train() checks it fits the bin
     o.data = "items";
   }
   o.envs = static_cast<int>(flags.get_int("envs", 1, 4096));

@@ -1,7 +1,9 @@
 #include "flags.h"
 
 #include <cstdlib>
+#include <exception>
 #include <iostream>
+#include <new>
 #include <sstream>
 
 namespace grevit::cli {
@@ -164,6 +166,27 @@ int orientations_flag(const Flags& flags) {
   if (v == "1" || v == "2" || v == "6") return std::stoi(v);
   throw UsageError("grevit " + flags.command() + ": --orientations '" + v +
                    "': expected 1 (blocks as they arrive), 2 (turned about the vertical axis) or 6 (all)");
+}
+
+int run_reporting_errors(const std::function<int()>& body) {
+  try {
+    return body();
+  } catch (const UsageError& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 2;
+  } catch (const bpp::InputError& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 1;
+  } catch (const std::bad_alloc&) {
+    std::cerr << "error: out of memory\n";
+    return 1;
+  } catch (const std::exception& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 1;
+  } catch (...) {
+    std::cerr << "error: unknown exception\n";
+    return 1;
+  }
 }
 
 }  // namespace grevit::cli

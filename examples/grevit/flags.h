@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <optional>
 #include <stdexcept>
@@ -55,6 +56,11 @@ class Flags {
   std::vector<FlagSpec> specs_;
   std::map<std::string, std::string> values_;
 };
+
+// Runs `body` and turns what it throws into the programs' exit codes, with the message on stderr:
+// 2 for UsageError, 1 for bad input (bpp::InputError), running out of memory or any other error.
+// Otherwise returns body's own code.
+int run_reporting_errors(const std::function<int()>& body);
 
 // --orientations: 1, 2 or 6 (default 6 when the flag has that default). Throws UsageError.
 int orientations_flag(const Flags& flags);

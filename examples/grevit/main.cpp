@@ -1,9 +1,6 @@
 // grevit: command-line front end (sequence generation, heuristic and model evaluation).
-#include <exception>
 #include <iostream>
-#include <new>
 
-#include "bpp/error.h"
 #include "commands.h"
 #include "flags.h"
 
@@ -48,27 +45,12 @@ int main(int argc, char** argv) {
     return 0;
   }
   const std::vector<std::string> args(argv + 2, argv + argc);
-  try {
+  return cli::run_reporting_errors([&] {
     for (const auto& c : cli::commands()) {
       if (name == c.name) return c.run(args);
     }
     std::string valid;
     for (const auto& c : cli::commands()) valid += (valid.empty() ? "" : ", ") + std::string(c.name);
     throw cli::UsageError("unknown command '" + name + "'; valid commands: " + valid);
-  } catch (const cli::UsageError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
-  } catch (const bpp::InputError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 1;
-  } catch (const std::bad_alloc&) {
-    std::cerr << "error: out of memory\n";
-    return 1;
-  } catch (const std::exception& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 1;
-  } catch (...) {
-    std::cerr << "error: unknown exception\n";
-    return 1;
-  }
+  });
 }
