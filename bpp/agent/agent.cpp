@@ -116,6 +116,30 @@ GREViTAgent::GREViTAgent(const AgentConfig& config, uint64_t seed) : config_(con
   actor_opt_ = std::make_unique<nn::Adam>(actor_->parameters(), nn::AdamOptions{.lr = config.actor_lr});
 }
 
+void GREViTAgent::init_critic_from(const GREViTNetwork& net, const std::string& origin) {
+  if (!(net.config() == config_.critic)) {
+    const auto want = config_.critic.to_metadata("critic.");
+    const auto have = net.config().to_metadata("critic.");
+    std::string differs;
+    for (const auto& [key, value] : want) {
+      auto it = have.find(key);
+      if (it == have.end() || it->second != value) {
+        differs = key + " is " + (it == have.end() ? "absent" : it->second) + " there, " + value + " here";
+        break;
+      }
+    }
+    throw InputError(origin + ": its critic is not the network this run trains (" +
+                     (differs.empty() ? "the configurations differ" : differs) +
+                     "); pass the network flags it was trained with");
+  }
+  critic_->copy_parameters_from(net);
+  critic_target_->copy_parameters_from(net);
+  if (critic2_) {
+    critic2_->copy_parameters_from(net);
+    critic2_target_->copy_parameters_from(net);
+  }
+}
+
 Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
                             const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks, float fill) {
   PatchBatch batch = make_patch_batch(states, blocks, net.config().patch_side, net.config().height_scale);

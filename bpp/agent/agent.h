@@ -92,6 +92,12 @@ class GREViTAgent {
   UpdateStats fit_action_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
                                 const std::vector<const float*>& values);
 
+  // Starts the critic (and its target copy, and the twin's) from a trained network of the same
+  // configuration (`grevit train --init-from`): fine-tuning, or a new recipe continuing an old
+  // one's critic. The optimisers start fresh. Throws InputError naming the first setting that
+  // differs, `origin` being where `net` came from.
+  void init_critic_from(const GREViTNetwork& net, const std::string& origin);
+
   // Scales both optimisers' learning rates to `fraction` of the configured ones (schedules).
   void set_learning_rate_fraction(float fraction);
 

@@ -31,15 +31,28 @@ class RolloutTargets final : public TrainingTargets {
     if (o.augment.extraction_probability > 0)
       throw InputError("train: extraction augmentation does not apply to rollout targets (a crop changes the "
                        "future the rollout values were measured on); use --extraction 0");
+    if (o.rollout_top_actions < 0 || o.rollout_random_actions < 0 ||
+        (o.rollout_random_actions > 0 && o.rollout_top_actions == 0))
+      throw InputError("train: --rollout-top-actions and --rollout-random-actions must be >= 0, and random "
+                       "actions are drawn only beside a top K (--rollout-top-actions K > 0)");
     values_ = std::make_unique<ActionValueBuffer>(o.replay_capacity, o.bin);
   }
 
   // The action values of every running state enter the value buffer. States are valued in
   // parallel; each value depends on its episode alone, so the buffer's contents do not depend on
   // the thread count.
-  void before_acting(const DecisionBatch& d, tensor::Rng& rng) override {
+  void before_acting(const GREViTAgent& agent, const DecisionBatch& d, tensor::Rng& rng) override {
     const int A = o_.bin.num_actions();
     const int n = static_cast<int>(d.envs.size());
+    // The actions to value: every feasible one, or the critic's top K and R random others. The
+    // critic's Q is kept for behaviour(), which acts on the same decisions.
+    cached_q_ = tensor::Tensor();
+    std::vector<std::vector<uint8_t>> chosen;
+    if (o_.rollout_top_actions > 0) {
+      cached_q_ = agent.q_values(d.states, d.blocks, d.masks);
+      for (int i = 0; i < n; ++i)
+        chosen.push_back(chosen_actions(cached_q_.data() + static_cast<size_t>(i) * A, d.masks[static_cast<size_t>(i)], rng));
+    }
     // Sampled futures: i.i.d. Random blocks, shared by the step's environments; with an item
     // distribution, its futures from the same seeds (a perfect fill's depend on each episode's step).
     std::vector<std::vector<Block>> futures;
@@ -68,7 +81,8 @@ class RolloutTargets final : public TrainingTargets {
       std::vector<float> one(static_cast<size_t>(A));
       std::fill(out, out + A, 0.0f);
       for (const auto& [blocks, count] : over) {
-        rollout_action_values(*policy, env.state(), env.current_block(), env.mask().data(), blocks, count,
+        rollout_action_values(*policy, env.state(), env.current_block(),
+                              chosen.empty() ? env.mask().data() : chosen[static_cast<size_t>(i)].data(), blocks, count,
                               o_.agent.num_orientations, one.data());
         for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
       }
@@ -81,8 +95,8 @@ class RolloutTargets final : public TrainingTargets {
   // Epsilon-greedy on the critic.
   std::vector<int64_t> behaviour(const GREViTAgent& agent, const DecisionBatch& d, tensor::Rng& rng) override {
     const int A = o_.bin.num_actions();
-    const std::vector<int64_t> greedy =
-        rl::greedy_actions(agent.q_values(d.states, d.blocks, d.masks), mask_tensor(d.masks, A));
+    const std::vector<int64_t> greedy = rl::greedy_actions(
+        cached_q_.defined() ? cached_q_ : agent.q_values(d.states, d.blocks, d.masks), mask_tensor(d.masks, A));
     std::vector<int64_t> actions;
     for (size_t i = 0; i < d.masks.size(); ++i)
       actions.push_back(rng.uniform() < o_.epsilon ? random_feasible(d.masks[i], A, rng) : greedy[i]);
@@ -144,11 +158,34 @@ class RolloutTargets final : public TrainingTargets {
     m["rollout_policy"] = o_.rollout_policy;
     m["epsilon"] = std::to_string(o_.epsilon);
     m["rollout_futures"] = std::to_string(o_.rollout_futures);
+    if (o_.rollout_top_actions > 0) {  // absent otherwise: runs from before these settings resume
+      m["rollout_top_actions"] = std::to_string(o_.rollout_top_actions);
+      m["rollout_random_actions"] = std::to_string(o_.rollout_random_actions);
+    }
   }
 
  private:
+  // A mask of the actions to value: the K highest-Q feasible actions of `q`, and R of the other
+  // feasible ones drawn uniformly without replacement (R draws from rng, in order).
+  std::vector<uint8_t> chosen_actions(const float* q, const uint8_t* mask, tensor::Rng& rng) const {
+    const int A = o_.bin.num_actions();
+    std::vector<uint8_t> out(static_cast<size_t>(A), 0);
+    for (int a : highest_q_actions(q, mask, A, o_.rollout_top_actions)) out[static_cast<size_t>(a)] = 1;
+    std::vector<int> rest;
+    for (int a = 0; a < A; ++a)
+      if (mask[a] && !out[static_cast<size_t>(a)]) rest.push_back(a);
+    for (int r = 0; r < o_.rollout_random_actions && !rest.empty(); ++r) {
+      const size_t k = rng.below(rest.size());
+      out[static_cast<size_t>(rest[k])] = 1;
+      rest[k] = rest.back();
+      rest.pop_back();
+    }
+    return out;
+  }
+
   TrainOptions o_;
   std::unique_ptr<ActionValueBuffer> values_;
+  tensor::Tensor cached_q_;  // the critic's Q of the step's decisions (top-K valuation only)
 };
 
 }  // namespace

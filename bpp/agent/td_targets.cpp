@@ -35,7 +35,7 @@ class TdTargets final : public TrainingTargets {
         returns_(static_cast<size_t>(o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
         pending_(static_cast<size_t>(o.envs)) {}
 
-  void before_acting(const DecisionBatch&, tensor::Rng&) override {}
+  void before_acting(const GREViTAgent&, const DecisionBatch&, tensor::Rng&) override {}
 
   std::vector<int64_t> behaviour(const GREViTAgent& agent, const DecisionBatch& d, tensor::Rng& rng) override {
     return rl::sample_actions(agent.policy(d.states, d.blocks, d.masks), rng);

@@ -246,6 +246,10 @@ class Trainer {
 
   void start_fresh() {
     remove_stale_files("");
+    if (!o_.init_from.empty()) {
+      agent_.init_critic_from(*load_model(o_.init_from), o_.init_from);
+      progress_ << "critic initialised from " << o_.init_from << "\n";
+    }
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
       Episode e = make_episode();
@@ -297,7 +301,7 @@ class Trainer {
       d.blocks.push_back(e.env.current_block());
       d.masks.push_back(e.env.mask().data());
     }
-    targets_->before_acting(d, rng_);
+    targets_->before_acting(agent_, d, rng_);
     const std::vector<int64_t> actions =
         step_ < o_.warmup_steps ? warmup_actions(d) : targets_->behaviour(agent_, d, rng_);
     for (size_t i = 0; i < episodes_list_.size(); ++i) {

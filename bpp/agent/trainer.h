@@ -45,6 +45,9 @@ struct TrainOptions {
   // the current policy for warmup_steps steps before the updates go on. Not bit-identical to an
   // uninterrupted run; without this flag a missing replay file is an error.
   bool refill_missing_replay = false;
+  // A fresh run starts its critic from this model file (GREViTAgent::init_critic_from); a
+  // resumed run takes its networks from the checkpoint and ignores it.
+  std::string init_from;
   int envs = 16;                  // environments stepped in lock-step (one batched actor pass)
   int batch = 32;
   double updates_per_step = 0.25; // gradient updates per environment step
@@ -73,6 +76,13 @@ struct TrainOptions {
   // against gaps of about 0.03 between the best actions; M futures divide it by sqrt(M). Rollouts
   // on Random futures rank placements well on CUT sequences too (README, "Training").
   int rollout_futures = 0;
+  // Rollout mode: 0 = value every feasible action of a visited state; K > 0 = only the critic's K
+  // highest-Q feasible actions, plus rollout_random_actions others drawn uniformly (the rest stay
+  // without a target). A greedy critic needs the order of its top actions right, and an action it
+  // overvalues enters its top K and is corrected there; a state then costs K + R rollouts of each
+  // future instead of one per feasible action (about 150 on a 10x10 bin).
+  int rollout_top_actions = 0;
+  int rollout_random_actions = 0;
   // Learning rates fall linearly from the configured ones at step 0 to this fraction of them at
   // the last step (1 = constant). With noisy targets the late, small steps average the noise.
   // Below 1 the schedule is tied to `steps`, so a resume must keep the same step count.

@@ -41,8 +41,8 @@ class TrainingTargets {
  public:
   virtual ~TrainingTargets() = default;
 
-  // At every step before the environments act, warm-up included.
-  virtual void before_acting(const DecisionBatch& decisions, tensor::Rng& rng) = 0;
+  // At every step before the environments act, warm-up included (the agent as it is now).
+  virtual void before_acting(const GREViTAgent& agent, const DecisionBatch& decisions, tensor::Rng& rng) = 0;
   // The actions once warm-up is over (warm-up acts the same way for every kind).
   virtual std::vector<int64_t> behaviour(const GREViTAgent& agent, const DecisionBatch& decisions,
                                          tensor::Rng& rng) = 0;

@@ -98,6 +98,12 @@ int cmd_train(const std::vector<std::string>& args) {
           {"rollout-futures", "M",
            "with --targets rollout: 0 = value on the episode's own future; M = mean over M sampled Random futures",
            false, "0"},
+          {"rollout-top-actions", "K",
+           "with --targets rollout: value only the critic's K highest-Q feasible actions of a state (0 = all)",
+           false, "0"},
+          {"rollout-random-actions", "R",
+           "with --rollout-top-actions: also value R other feasible actions drawn at random", false, "0"},
+          {"init-from", "MODEL", "start a new run's critic from this model file (same network flags)", false, ""},
           {"epsilon", "E", "with --targets rollout: probability of a random feasible action", false, "0.05"},
           {"twin-critics", "", "clipped double Q (two critics, the smaller target) instead of the paper's one critic",
            false, ""},
@@ -182,7 +188,16 @@ int cmd_train(const std::vector<std::string>& args) {
     o.epsilon = flags.get_double("epsilon", 0, 1);
     o.rollout_futures = static_cast<int>(flags.get_int("rollout-futures", 0, 1024));
     o.agent.state_value_weight = static_cast<float>(flags.get_double("state-value-weight", 0, 100));
+    o.rollout_top_actions = static_cast<int>(flags.get_int("rollout-top-actions", 0, 100000));
+    o.rollout_random_actions = static_cast<int>(flags.get_int("rollout-random-actions", 0, 100000));
+    if (o.rollout_random_actions > 0 && o.rollout_top_actions == 0)
+      throw UsageError("grevit train: --rollout-random-actions needs --rollout-top-actions K > 0 (without it "
+                       "every feasible action is valued)");
+  } else {
+    for (const char* name : {"rollout-top-actions", "rollout-random-actions"})
+      if (flags.has(name)) throw UsageError(std::string("grevit train: --") + name + " applies only to --targets rollout");
   }
+  if (flags.has("init-from")) o.init_from = flags.get("init-from");
   o.agent.return_weight = static_cast<float>(flags.get_double("return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
 

@@ -5,6 +5,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <csignal>
@@ -18,6 +19,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "bpp/agent/rollout.h"
 #include "bpp/agent/trainer.h"
 #include "bpp/heuristics.h"
 #include "nn/safetensors.h"
@@ -89,7 +91,7 @@ double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
 // (approximate policy iteration on heuristic-rollout values of every feasible action).
 void set_targets(TrainOptions& o, const std::string& targets) {
   o.agent.monte_carlo_targets = targets == "mc";
-  if (targets == "rollout") {
+  if (targets == "rollout" || targets == "rollout_topk") {
     // As the shipped model's run: sampled futures, placement features, a falling learning rate.
     o.rollout_policy = "hm-full";
     o.rollout_futures = 2;
@@ -97,6 +99,10 @@ void set_targets(TrainOptions& o, const std::string& targets) {
     o.agent.critic.placement_features = true;
     o.agent.twin_critics = false;
     o.updates_per_step = 0.125;
+  }
+  if (targets == "rollout_topk") {  // only the critic's 4 best actions and 2 random others valued
+    o.rollout_top_actions = 4;
+    o.rollout_random_actions = 2;
   }
 }
 
@@ -117,7 +123,7 @@ TEST_P(ShortRun, BeatsTheRandomFeasiblePolicy) {
   EXPECT_GT(learned, random + 0.05);
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout"),
+INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout", "rollout_topk"),
                          [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 class Resume : public ::testing::TestWithParam<std::string> {};
@@ -168,7 +174,7 @@ TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, Resume, ::testing::Values("td", "rollout"),
+INSTANTIATE_TEST_SUITE_P(Targets, Resume, ::testing::Values("td", "rollout", "rollout_topk"),
                          [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 TEST(Training, KilledProcessResumesToTheFullStepCount) {
@@ -255,6 +261,81 @@ TEST(Training, ACheckpointWithoutItsReplayResumesOnlyWhenAskedAndRefillsFirst) {
   EXPECT_EQ(updates_at[1200], updates_at_checkpoint + 2);
   EXPECT_EQ(updates_at[1600], updates_at[1200] + 100);
   EXPECT_EQ(nn::load_safetensors(o.out_dir + "/checkpoint.safetensors").metadata.at("step"), "1600");
+}
+
+// With a top K, a valued state holds values for K + R of its feasible actions (all of them when
+// it has fewer), and the K are the critic's highest: with a critic that has not learned yet and
+// the same seed, the valued set is a function of the run's settings alone.
+TEST(Training, RolloutTopActionsValueKPlusRFeasibleActionsPerState) {
+  TrainOptions o = small_run(fresh_dir("topk"));
+  set_targets(o, "rollout_topk");
+  o.steps = 392;  // 49 steps of the 8 environments, all in the 400 of warm-up: no update
+  o.checkpoint_every = 400;
+  std::ostringstream quiet;
+  train(o, quiet);
+  const auto meta = nn::load_safetensors(o.out_dir + "/checkpoint.safetensors").metadata;
+  ActionValueBuffer buffer(o.replay_capacity, o.bin);
+  buffer.load((fs::path(o.out_dir) / meta.at("replay_file")).string());
+  ASSERT_EQ(buffer.size(), 392);
+  const GREViTPolicy greedy(std::shared_ptr<const GREViTNetwork>(load_model(o.out_dir + "/model.safetensors")));
+  std::vector<float> values(static_cast<size_t>(o.bin.num_actions()));
+  int capped = 0;
+  for (int64_t i = 0; i < buffer.size(); ++i) {
+    State s;
+    Block b;
+    buffer.get(i, s, b, values.data());
+    const std::vector<uint8_t> mask = feasibility_mask(s, b, kNumOrientations);
+    int feasible = 0, valued = 0;
+    for (int a = 0; a < o.bin.num_actions(); ++a) {
+      feasible += mask[static_cast<size_t>(a)];
+      if (std::isfinite(values[static_cast<size_t>(a)])) {
+        ++valued;
+        EXPECT_TRUE(mask[static_cast<size_t>(a)]) << "a value for an infeasible action";
+      }
+    }
+    EXPECT_EQ(valued, std::min(feasible, 6)) << "slot " << i;
+    capped += feasible > 6;
+    // The critic's four best are among the valued ones (the model is the run's unchanged critic).
+    const std::vector<float> q = greedy.q_values(s, b, mask.data());
+    // (A batch of one may round differently from the run's batch of eight: near-ties may swap.)
+    const std::vector<int> best = highest_q_actions(q.data(), mask.data(), o.bin.num_actions(), 4);
+    for (int a : best)
+      EXPECT_TRUE(std::isfinite(values[static_cast<size_t>(a)]) ||
+                  q[static_cast<size_t>(a)] - q[static_cast<size_t>(best.back())] < 1e-5f)
+          << "slot " << i << " action " << a;
+  }
+  EXPECT_GT(capped, 100);  // most states have more feasible actions than are valued
+}
+
+// --init-from: a new run starts from the model's critic (with no update, the run's model is that
+// critic exactly); a model of another network is refused, naming the setting.
+TEST(Training, InitFromStartsTheCriticFromAModelAndRefusesAnotherNetwork) {
+  TrainOptions first = small_run(fresh_dir("init-source"));
+  first.steps = 800;
+  std::ostringstream quiet;
+  train(first, quiet);
+  TrainOptions second = small_run(fresh_dir("init-target"));
+  second.seed = 99;  // another initialisation, overwritten by the model's
+  second.steps = 200;  // within warm-up: no update
+  second.init_from = first.out_dir + "/model.safetensors";
+  std::ostringstream progress;
+  train(second, progress);
+  EXPECT_NE(progress.str().find("critic initialised from"), std::string::npos) << progress.str();
+  const auto a = nn::load_safetensors(first.out_dir + "/model.safetensors");
+  const auto b = nn::load_safetensors(second.out_dir + "/model.safetensors");
+  ASSERT_EQ(a.tensors.size(), b.tensors.size());
+  for (const auto& [name, t] : a.tensors)
+    EXPECT_EQ(std::memcmp(t.data(), b.tensors.at(name).data(), static_cast<size_t>(t.numel()) * sizeof(float)), 0)
+        << name;
+  TrainOptions other = small_run(fresh_dir("init-other"));
+  other.agent.critic.features = 8;
+  other.init_from = second.init_from;
+  try {
+    train(other, quiet);
+    FAIL() << "expected a model of another network to be refused";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("critic.features is 16 there, 8 here"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Training, RefusesAWarmupPolicyThatClosesTheBinEarly) {
