@@ -66,6 +66,18 @@ void BM_FeasibilityMask10_Batch(benchmark::State& st) {  // 16 different mid-epi
 }
 BENCHMARK(BM_FeasibilityMask10_Batch);
 
+// What an environment with its mask on demand pays per step instead (Environment::set_mask_on_demand):
+// the same 16 states, stopping at the first feasible action.
+void BM_AnyFeasibleAction10_Batch(benchmark::State& st) {
+  std::vector<MidEpisode> ms;
+  for (uint64_t s = 0; s < 16; ++s) ms.push_back(mid_episode(100 + s));
+  for (auto _ : st) {
+    for (const auto& m : ms) benchmark::DoNotOptimize(any_feasible_action(m.state, m.next, 6));
+  }
+  st.SetItemsProcessed(st.iterations() * 16);
+}
+BENCHMARK(BM_AnyFeasibleAction10_Batch);
+
 void BM_HMDecision10(benchmark::State& st) {
   const MidEpisode m = mid_episode(7);
   uint8_t mask[600];

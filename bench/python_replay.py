@@ -40,7 +40,7 @@ def read_placements(path):
 
 def replay(sequences, by_seq):
     """One PackingEnv.step per placement; returns the ratio of every episode."""
-    env = grevit.PackingEnv(bin=(10, 10, 10), orientations=6, items=sequences)
+    env = grevit.PackingEnv(bin=(10, 10, 10), orientations=6, items=sequences, action_mask=False)
     env.reset(seed=0)
     ratios = []
     for s, steps in enumerate(by_seq):

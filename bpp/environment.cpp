@@ -119,13 +119,20 @@ inline int min_support(int n, int k) {
 
 }  // namespace
 
-int feasibility_mask(const State& state, const Block& block, int num_orientations, uint8_t* mask,
-                     uint8_t* z_out) {
+namespace {
+
+// The feasibility scan behind feasibility_mask and any_feasible_action: one code path, so that an
+// environment deciding its episode's end without a mask decides exactly as its mask would.
+// kFirstOnly: return 1 at the first feasible action, writing nothing.
+template <bool kFirstOnly>
+int scan_placements(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, Z = bin.Z;
   const int XY = X * Y;
-  std::memset(mask, 0, static_cast<size_t>(kNumOrientations) * XY);
-  if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
+  if constexpr (!kFirstOnly) {
+    std::memset(mask, 0, static_cast<size_t>(kNumOrientations) * XY);
+    if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
+  }
   const uint8_t* H = state.h.data();
 
   // rowmax[x][y] = max H[x][y .. y+l-1]  (stride kMaxBinSide), cached for the last l.
@@ -153,8 +160,8 @@ int feasibility_mask(const State& state, const Block& block, int num_orientation
     const int n = w * l;
     const int zmax = Z - h;
     const int need4 = min_support(n, 4), need3 = min_support(n, 3), need_any = min_support(n, 0);
-    uint8_t* mo = mask + o * XY;
-    uint8_t* zo = z_out ? z_out + o * XY : nullptr;
+    uint8_t* mo = kFirstOnly ? nullptr : mask + o * XY;
+    uint8_t* zo = z_out && !kFirstOnly ? z_out + o * XY : nullptr;
     for (int x = 0; x < nx; ++x) {
       for (int y = 0; y < ny; ++y) winmax[y] = rowmax[x * kMaxBinSide + y];
       for (int i = 1; i < w; ++i) {
@@ -180,6 +187,7 @@ int feasibility_mask(const State& state, const Block& block, int num_orientation
           ok = budget >= 0;
         }
         if (ok) {
+          if constexpr (kFirstOnly) return 1;
           mo[x * Y + y] = 1;
           ++count;
         }
@@ -187,6 +195,17 @@ int feasibility_mask(const State& state, const Block& block, int num_orientation
     }
   }
   return count;
+}
+
+}  // namespace
+
+int feasibility_mask(const State& state, const Block& block, int num_orientations, uint8_t* mask,
+                     uint8_t* z_out) {
+  return scan_placements<false>(state, block, num_orientations, mask, z_out);
+}
+
+bool any_feasible_action(const State& state, const Block& block, int num_orientations) {
+  return scan_placements<true>(state, block, num_orientations, nullptr, nullptr) > 0;
 }
 
 std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations) {
@@ -253,19 +272,46 @@ const Block& Environment::current_block() const {
 }
 
 void Environment::refresh() {
+  mask_stale_ = false;
   if (placements_.size() >= sequence_.size()) {
     std::fill(mask_.begin(), mask_.end(), 0);
     num_feasible_ = 0;
     done_ = true;
     return;
   }
-  num_feasible_ = feasibility_mask(state_, sequence_[placements_.size()], num_orientations_, mask_.data());
+  const Block& b = sequence_[placements_.size()];
+  if (mask_on_demand_) {
+    mask_stale_ = true;
+    done_ = !any_feasible_action(state_, b, num_orientations_);
+    return;
+  }
+  num_feasible_ = feasibility_mask(state_, b, num_orientations_, mask_.data());
   done_ = num_feasible_ == 0;
+}
+
+void Environment::set_mask_on_demand(bool on) {
+  mask_on_demand_ = on;
+  if (!on) ensure_mask();
+}
+
+void Environment::ensure_mask() const {
+  if (!mask_stale_) return;
+  num_feasible_ = feasibility_mask(state_, sequence_[placements_.size()], num_orientations_, mask_.data());
+  mask_stale_ = false;
+}
+
+bool Environment::action_feasible(int action) const {
+  if (done_ || action < 0 || action >= num_actions()) return false;
+  if (!mask_stale_) return mask_[static_cast<size_t>(action)] != 0;
+  // One placement, by the rule the mask applies (duplicate orientations are not offered).
+  const Block& b = sequence_[placements_.size()];
+  const Action a = decode_action(state_.bin, action);
+  return orientation_offered(b, a.o, num_orientations_) && evaluate_placement(state_, b, a.o, a.x, a.y).feasible;
 }
 
 double Environment::step(int action) {
   if (done_) throw std::logic_error("Environment::step called on a finished episode");
-  if (action < 0 || action >= num_actions() || !mask_[static_cast<size_t>(action)]) {
+  if (!action_feasible(action)) {
     throw std::invalid_argument("Environment::step: action " + std::to_string(action) + " is not feasible");
   }
   const Block& b = sequence_[placements_.size()];

@@ -119,6 +119,8 @@ int feasibility_mask(const State& state, const Block& block, int num_orientation
                      uint8_t* z_out = nullptr);
 // Convenience wrapper returning a vector.
 std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations);
+// Whether `block` has any feasible action: the same rule as the mask, stopping at the first one.
+bool any_feasible_action(const State& state, const Block& block, int num_orientations);
 
 // A placed block: min corner (x, y, z) and placed extents (dx, dy, dz), with the action taken.
 struct Placement {
@@ -156,8 +158,23 @@ class Environment {
   // The block to place now; throws std::logic_error when the sequence is exhausted.
   const Block& current_block() const;
   // Feasibility mask of the current block (6*X*Y entries; all 0 once done).
-  const std::vector<uint8_t>& mask() const { return mask_; }
-  int num_feasible() const { return num_feasible_; }
+  const std::vector<uint8_t>& mask() const {
+    ensure_mask();
+    return mask_;
+  }
+  int num_feasible() const {
+    ensure_mask();
+    return num_feasible_;
+  }
+  // Whether `action` is feasible now (without computing the mask when it is not there yet).
+  bool action_feasible(int action) const;
+  // On demand, a step decides the episode's end by the first feasible action it finds and the
+  // mask is computed only when mask() or num_feasible() asks for it (a replay, or a policy that
+  // reads the heightmap alone, never pays for it). The mask, done() and every step are the same
+  // either way. Off by default. On demand, mask() writes the environment's cache: one environment
+  // must then not be read from two threads at once.
+  void set_mask_on_demand(bool on);
+  bool mask_on_demand() const { return mask_on_demand_; }
   // Places the current block; returns the reward (block volume / bin volume). Throws
   // std::logic_error when done and std::invalid_argument when the action is not feasible.
   double step(int action);
@@ -168,13 +185,16 @@ class Environment {
 
  private:
   void refresh();
+  void ensure_mask() const;
 
   State state_;
   int num_orientations_;
   std::vector<Block> sequence_;
   std::vector<Placement> placements_;
-  std::vector<uint8_t> mask_;
-  int num_feasible_ = 0;
+  mutable std::vector<uint8_t> mask_;  // with mask_on_demand_, filled by ensure_mask()
+  mutable int num_feasible_ = 0;
+  mutable bool mask_stale_ = false;
+  bool mask_on_demand_ = false;
   long placed_volume_ = 0;
   bool done_ = true;
 };

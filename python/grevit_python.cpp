@@ -174,8 +174,8 @@ py::array view(const std::shared_ptr<EnvCore>& core, const T* data, std::vector<
 // grevit.PackingEnv (the Gymnasium-style single environment).
 class PackingEnv {
  public:
-  PackingEnv(const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed)
-      : seed_(seed) {
+  PackingEnv(const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed, bool with_mask)
+      : seed_(seed), with_mask_(with_mask) {
     const Bin b = bin_of(bin);
     bpp::validate_orientations(orientations);
     core_ = std::make_shared<EnvCore>(b, orientations);
@@ -186,7 +186,10 @@ class PackingEnv {
     mask_ = view(core_, core_->env.mask().data(), {6 * cells}, {1});
     obs_["heightmap"] = heightmap_;
     obs_["block"] = block_;
-    info_["action_mask"] = mask_;
+    if (with_mask_) info_["action_mask"] = mask_;
+    // Without the mask in info, a step finds the episode's end by its first feasible action and
+    // the mask is computed only when action_mask (or a policy) asks for it.
+    core_->env.set_mask_on_demand(!with_mask_);
   }
 
   py::tuple reset(std::optional<uint64_t> seed, std::optional<py::dict> options) {
@@ -211,12 +214,13 @@ class PackingEnv {
     bpp::Environment& env = core_->env;
     if (core_->serial == 0) throw std::logic_error("PackingEnv.step: call reset() first");
     if (env.done()) throw std::logic_error("PackingEnv.step: the episode is over; call reset()");
-    if (action < 0 || action >= env.num_actions() || !env.mask()[static_cast<size_t>(action)])
+    if (!env.action_feasible(action))
       throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) + " is not feasible for block " +
-                            block_text(env.current_block()) + " (see info['action_mask'])");
+                            block_text(env.current_block()) + " (see action_mask)");
     const double reward = env.step(action);
     core_->refresh_block();
     update_info();
+    if (with_mask_) (void)env.mask();  // the view in info shows the new block's mask
     return py::make_tuple(obs_, reward, env.done(), false, info_);
   }
 
@@ -238,7 +242,11 @@ class PackingEnv {
 
   std::shared_ptr<EnvCore> core() const { return core_; }
   py::array heightmap() const { return heightmap_; }
-  py::array action_mask() const { return mask_; }
+  py::array action_mask() const {
+    (void)core_->env.mask();  // computed now if it is on demand
+    return mask_;
+  }
+  bool with_mask() const { return with_mask_; }
   py::dict observation() const { return obs_; }
   std::array<int, 3> bin() const { return {core_->env.bin().X, core_->env.bin().Y, core_->env.bin().Z}; }
   int orientations() const { return core_->env.num_orientations(); }
@@ -267,6 +275,7 @@ class PackingEnv {
   std::shared_ptr<EnvCore> core_;
   std::shared_ptr<ItemSource> items_;
   uint64_t seed_ = 0, episode_ = 0;
+  bool with_mask_ = true;
   py::array heightmap_, block_, mask_;
   py::dict obs_, info_;
 };
@@ -477,14 +486,16 @@ PYBIND11_MODULE(_grevit, m) {
   });
 
   py::class_<PackingEnv>(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)")
-      .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("bin") = std::array<int, 3>{10, 10, 10},
-           py::arg("orientations") = 6, py::arg("items") = "random", py::arg("seed") = 0)
+      .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t, bool>(),
+           py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
+           py::arg("seed") = 0, py::arg("action_mask") = true)
       .def("reset", &PackingEnv::reset, py::arg("seed") = py::none(), py::arg("options") = py::none())
       .def("step", &PackingEnv::step, py::arg("action"))
       .def("placement_action", &PackingEnv::placement_action, py::arg("x"), py::arg("y"), py::arg("dx"), py::arg("dy"),
            py::arg("dz"))
       .def_property_readonly("heightmap", &PackingEnv::heightmap)
       .def_property_readonly("action_mask", &PackingEnv::action_mask)
+      .def_property_readonly("mask_in_info", &PackingEnv::with_mask)
       .def_property_readonly("observation", &PackingEnv::observation)
       .def_property_readonly("bin", &PackingEnv::bin)
       .def_property_readonly("orientations", &PackingEnv::orientations)

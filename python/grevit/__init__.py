@@ -60,13 +60,17 @@ class PackingEnv(_PackingEnv):
     SEED` writes as its sequence k: reset(seed=s) restarts at k = 0), a list of blocks
     [(a, b, c), ...] played by every episode, or a list of such sequences played in turn.
     reset(options={"sequence": [...]}) plays the given blocks for that episode.
+
+    action_mask=False leaves info["action_mask"] out: a step then finds the episode's end at the
+    first feasible placement instead of computing the whole mask (a replay, or a policy that reads
+    only the heightmap, steps several times faster); env.action_mask still computes it on request.
     """
 
     metadata = {"render_modes": []}
     render_mode = None
 
-    def __init__(self, bin=(10, 10, 10), orientations=6, items="random", seed=0):
-        super().__init__(tuple(bin), orientations, items, seed)
+    def __init__(self, bin=(10, 10, 10), orientations=6, items="random", seed=0, action_mask=True):
+        super().__init__(tuple(bin), orientations, items, seed, action_mask)
         self.observation_space = _observation_space(self.bin)
         self.action_space = spaces.Discrete(self.num_actions)
 

@@ -112,6 +112,33 @@ def test_gymnasium_api_rewards_and_masks(cut2):
         env.step(0)
 
 
+def test_without_the_mask_in_info_the_episode_is_the_same(cut2):
+    # action_mask=False: no mask in info, the episode's end found by the first feasible placement;
+    # env.action_mask still gives the mask on request. Stepped beside a default env, nothing differs.
+    rng = np.random.default_rng(5)
+    for seq in cut2[:20]:
+        full = grevit.PackingEnv(items=seq)
+        lean = grevit.PackingEnv(items=seq, action_mask=False)
+        _, info_full = full.reset(seed=0)
+        _, info_lean = lean.reset(seed=0)
+        assert "action_mask" not in info_lean and not lean.mask_in_info and full.mask_in_info
+        while True:
+            mask = info_full["action_mask"]
+            if rng.random() < 0.5:  # read the lean env's mask at some steps only
+                assert (lean.action_mask == mask).all()
+            infeasible = np.flatnonzero(mask == 0)
+            with pytest.raises(ValueError, match="not feasible"):
+                lean.step(int(infeasible[0]))
+            a = int(rng.choice(np.flatnonzero(mask)))
+            o1, r1, t1, _, info_full = full.step(a)
+            o2, r2, t2, _, info_lean = lean.step(a)
+            assert (r1, t1, info_full["ratio"]) == (r2, t2, info_lean["ratio"])
+            assert (o1["heightmap"] == o2["heightmap"]).all() and (o1["block"] == o2["block"]).all()
+            if t1:
+                break
+        assert lean.placements == full.placements and lean.action_mask.sum() == 0
+
+
 def test_heightmap_is_a_live_read_only_view_that_keeps_its_storage_alive(cut2):
     env = grevit.PackingEnv(items=cut2)
     obs, info = env.reset(seed=0)

@@ -248,6 +248,62 @@ TEST(Mask, MatchesBruteForceOnRandomStates) {
   EXPECT_GT(feasible_total, 10000);
 }
 
+// A mask computed on demand changes nothing but when it is computed: two environments, one on
+// demand, stepped with the same actions on random bins (2 and 6 orientations) agree on done(),
+// the mask and every action's feasibility at every step, and refuse the same infeasible actions.
+TEST(Mask, OnDemandMaskDecidesAsTheEagerOne) {
+  std::mt19937 rng(777);
+  int states = 0, ended_by_fit = 0;
+  for (int episode = 0; episode < 300; ++episode) {
+    const Bin bin{3 + static_cast<int>(rng() % 10), 3 + static_cast<int>(rng() % 10), 3 + static_cast<int>(rng() % 10)};
+    const int n_orient = (episode % 3 == 0) ? 2 : (episode % 3 == 1 ? 1 : 6);
+    std::vector<Block> seq;
+    for (int i = 0; i < 100; ++i)
+      seq.push_back({1 + static_cast<int>(rng() % 5), 1 + static_cast<int>(rng() % 5), 1 + static_cast<int>(rng() % 5)});
+    Environment eager(bin, n_orient), lazy(bin, n_orient);
+    lazy.set_mask_on_demand(true);
+    eager.reset(seq);
+    lazy.reset(seq);
+    while (true) {
+      ASSERT_EQ(lazy.done(), eager.done()) << "step " << eager.step_index();
+      ASSERT_EQ(any_feasible_action(eager.state(), seq[std::min(eager.step_index(), seq.size() - 1)], n_orient),
+                eager.step_index() < seq.size() && eager.num_feasible() > 0);
+      if (eager.done()) {
+        ended_by_fit += eager.step_index() < seq.size();
+        break;
+      }
+      // Every action's feasibility, asked before the mask exists (one placement each).
+      Environment probe(bin, n_orient);
+      probe.set_mask_on_demand(true);
+      probe.reset(std::vector<Block>(seq.begin(), seq.end()));
+      for (const Placement& p : eager.placements()) probe.step(p.action);
+      for (int a = 0; a < eager.num_actions(); ++a)
+        ASSERT_EQ(probe.action_feasible(a), eager.mask()[static_cast<size_t>(a)] != 0) << "action " << a;
+      const int infeasible = [&] {
+        for (int a = 0; a < eager.num_actions(); ++a)
+          if (!eager.mask()[static_cast<size_t>(a)]) return a;
+        return -1;
+      }();
+      if (infeasible >= 0) {
+        EXPECT_THROW(probe.step(infeasible), std::invalid_argument);
+      }
+      std::vector<int> acts;
+      for (int a = 0; a < eager.num_actions(); ++a)
+        if (eager.mask()[static_cast<size_t>(a)]) acts.push_back(a);
+      const int a = acts[rng() % acts.size()];
+      if (episode % 2) {  // half the episodes read the mask
+        ASSERT_EQ(lazy.mask(), eager.mask());
+      }
+      ASSERT_DOUBLE_EQ(lazy.step(a), eager.step(a));
+      ++states;
+    }
+    EXPECT_EQ(lazy.placements(), eager.placements());
+    EXPECT_EQ(lazy.num_feasible(), 0);
+  }
+  EXPECT_GT(states, 1000);
+  EXPECT_GT(ended_by_fit, 100);
+}
+
 TEST(EnvironmentTest, StepRewardRatioHistoryDone) {
   Environment env(Bin{4, 4, 4});
   env.reset({{2, 2, 2}, {4, 4, 4}, {2, 2, 2}});
