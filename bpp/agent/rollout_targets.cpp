@@ -1,7 +1,9 @@
 // Rollout critic targets (training_targets.h): approximate policy iteration.
 //
-// Before the environments act, every feasible action of each running state is valued by rollouts
-// of the base heuristic (rollout.h) and the state enters the action-value buffer with its values:
+// Before the environments act, every feasible action of each running state (or, with
+// rollout_top_actions K, the critic's K highest-Q ones and rollout_random_actions others) is valued
+// by rollouts of the base heuristic (rollout.h) and the state enters the action-value buffer with
+// its values (NaN for the actions not valued):
 // nothing waits for the episode's end, so stepping records nothing. The behaviour is epsilon-greedy
 // on the critic (the actor is not used), and a learning step regresses the critic on a batch of
 // valued states (GREViTAgent::fit_action_values), each in a random symmetry of the bin. Extraction
