@@ -175,7 +175,7 @@ py::array view(const std::shared_ptr<EnvCore>& core, const T* data, std::vector<
 class PackingEnv {
  public:
   PackingEnv(const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed, bool with_mask)
-      : seed_(seed), with_mask_(with_mask) {
+      : seed_(seed) {
     const Bin b = bin_of(bin);
     bpp::validate_orientations(orientations);
     core_ = std::make_shared<EnvCore>(b, orientations);
@@ -186,10 +186,10 @@ class PackingEnv {
     mask_ = view(core_, core_->env.mask().data(), {6 * cells}, {1});
     obs_["heightmap"] = heightmap_;
     obs_["block"] = block_;
-    if (with_mask_) info_["action_mask"] = mask_;
+    if (with_mask) info_["action_mask"] = mask_;
     // Without the mask in info, a step finds the episode's end by its first feasible action and
     // the mask is computed only when action_mask (or a policy) asks for it.
-    core_->env.set_mask_on_demand(!with_mask_);
+    core_->env.set_mask_on_demand(!with_mask);
   }
 
   py::tuple reset(std::optional<uint64_t> seed, std::optional<py::dict> options) {
@@ -214,13 +214,15 @@ class PackingEnv {
     bpp::Environment& env = core_->env;
     if (core_->serial == 0) throw std::logic_error("PackingEnv.step: call reset() first");
     if (env.done()) throw std::logic_error("PackingEnv.step: the episode is over; call reset()");
-    if (!env.action_feasible(action))
+    double reward = 0;
+    try {
+      reward = env.step(action);  // checks the action once, changing nothing when it is infeasible
+    } catch (const std::invalid_argument&) {
       throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) + " is not feasible for block " +
                             block_text(env.current_block()) + " (see action_mask)");
-    const double reward = env.step(action);
+    }
     core_->refresh_block();
     update_info();
-    if (with_mask_) (void)env.mask();  // the view in info shows the new block's mask
     return py::make_tuple(obs_, reward, env.done(), false, info_);
   }
 
@@ -246,7 +248,7 @@ class PackingEnv {
     (void)core_->env.mask();  // computed now if it is on demand
     return mask_;
   }
-  bool with_mask() const { return with_mask_; }
+  bool with_mask() const { return !core_->env.mask_on_demand(); }
   py::dict observation() const { return obs_; }
   std::array<int, 3> bin() const { return {core_->env.bin().X, core_->env.bin().Y, core_->env.bin().Z}; }
   int orientations() const { return core_->env.num_orientations(); }
@@ -275,7 +277,6 @@ class PackingEnv {
   std::shared_ptr<EnvCore> core_;
   std::shared_ptr<ItemSource> items_;
   uint64_t seed_ = 0, episode_ = 0;
-  bool with_mask_ = true;
   py::array heightmap_, block_, mask_;
   py::dict obs_, info_;
 };
