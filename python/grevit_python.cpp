@@ -8,6 +8,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <array>
 #include <memory>
 #include <string>
 #include <vector>
@@ -210,25 +211,37 @@ class PackingEnv {
     return py::make_tuple(obs_, info_);
   }
 
-  py::tuple step(int action) {
+  // step(action) -> (obs, reward, terminated, truncated, info), as a new tuple reference. Called by
+  // fast_step (below) with the Python arguments already read.
+  PyObject* step(long long action) {
     bpp::Environment& env = core_->env;
     if (core_->serial == 0) throw std::logic_error("PackingEnv.step: call reset() first");
     if (env.done()) throw std::logic_error("PackingEnv.step: the episode is over; call reset()");
     double reward = 0;
+    const bool in_range = action >= 0 && action < env.num_actions();
     try {
-      reward = env.step(action);  // checks the action once, changing nothing when it is infeasible
+      if (!in_range) throw std::invalid_argument("out of range");
+      reward = env.step(static_cast<int>(action));  // checks the action once, changing nothing when it is infeasible
     } catch (const std::invalid_argument&) {
-      throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) + " is not feasible for block " +
-                            block_text(env.current_block()) + " (see action_mask)");
+      throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) +
+                            (in_range ? " is not feasible for block " + block_text(env.current_block()) + " (see action_mask)"
+                                      : " is outside 0.." + std::to_string(env.num_actions() - 1)));
     }
     core_->refresh_block();
     update_info();
-    return py::make_tuple(obs_, reward, env.done(), false, info_);
+    PyObject* out = PyTuple_New(5);
+    if (!out) throw py::error_already_set();
+    PyTuple_SET_ITEM(out, 0, obs_.inc_ref().ptr());
+    PyTuple_SET_ITEM(out, 1, PyFloat_FromDouble(reward));
+    PyTuple_SET_ITEM(out, 2, PyBool_FromLong(env.done() ? 1 : 0));
+    PyTuple_SET_ITEM(out, 3, PyBool_FromLong(0));
+    PyTuple_SET_ITEM(out, 4, info_.inc_ref().ptr());
+    return out;
   }
 
   // The action that places the current block with extents (dx, dy, dz) at (x, y), or -1 when
   // those extents are no offered orientation of it or the place is outside the bin.
-  int placement_action(int x, int y, int dx, int dy, int dz) const {
+  int placement_action(long long x, long long y, long long dx, long long dy, long long dz) const {
     const bpp::Environment& env = core_->env;
     if (env.done()) return -1;
     const Block& b = env.current_block();
@@ -236,7 +249,7 @@ class PackingEnv {
       const bpp::Dims d = bpp::oriented(b, o);
       if (d.w == dx && d.l == dy && d.h == dz && bpp::orientation_offered(b, o, env.num_orientations())) {
         if (x < 0 || y < 0 || x >= env.bin().X || y >= env.bin().Y) return -1;
-        return bpp::encode_action(env.bin(), o, x, y);
+        return bpp::encode_action(env.bin(), o, static_cast<int>(x), static_cast<int>(y));
       }
     }
     return -1;
@@ -270,8 +283,14 @@ class PackingEnv {
 
  private:
   void update_info() {
-    info_["ratio"] = core_->env.ratio();
-    info_["step"] = core_->env.step_index();
+    // Interned keys and direct dict writes: this runs at every step.
+    static const py::str ratio_key("ratio"), step_key("step");
+    const py::object ratio = py::reinterpret_steal<py::object>(PyFloat_FromDouble(core_->env.ratio()));
+    const py::object step =
+        py::reinterpret_steal<py::object>(PyLong_FromSize_t(static_cast<size_t>(core_->env.step_index())));
+    if (!ratio || !step || PyDict_SetItem(info_.ptr(), ratio_key.ptr(), ratio.ptr()) != 0 ||
+        PyDict_SetItem(info_.ptr(), step_key.ptr(), step.ptr()) != 0)
+      throw py::error_already_set();
   }
 
   std::shared_ptr<EnvCore> core_;
@@ -468,6 +487,132 @@ Policy make_policy(const std::string& name, py::object model, const py::kwargs& 
 
 }  // namespace
 
+namespace {
+
+// The two calls a Python replay loop makes per block, env.step(action) and
+// env.placement_action(x, y, dx, dy, dz), as CPython vectorcall methods: pybind11's generic
+// dispatch and conversions take ~0.4 us a call, more than the environment's own step. Arguments
+// are Python ints (or anything with __index__, as numpy integers), positional or by name; errors
+// are the exceptions the rest of the module raises (ValueError for bad input, RuntimeError for a
+// call out of order, TypeError for a wrong argument).
+
+// The i-th argument named names[i], positional or keyword; false with TypeError set when it is
+// missing, given twice, unknown, or not an integer (ValueError when beyond 64 bits).
+template <size_t N>
+bool int_arguments(const char* function, PyObject* const* args, Py_ssize_t nargs, PyObject* kwnames,
+                   const std::array<const char*, N>& names, std::array<long long, N>& out) {
+  std::array<PyObject*, N> given{};
+  if (nargs > static_cast<Py_ssize_t>(N)) {
+    PyErr_Format(PyExc_TypeError, "%s() takes %zu arguments, %zd given", function, N, nargs);
+    return false;
+  }
+  for (Py_ssize_t i = 0; i < nargs; ++i) given[static_cast<size_t>(i)] = args[i];
+  const Py_ssize_t nkw = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+  for (Py_ssize_t k = 0; k < nkw; ++k) {
+    PyObject* key = PyTuple_GET_ITEM(kwnames, k);
+    size_t i = 0;
+    while (i < N && PyUnicode_CompareWithASCIIString(key, names[i]) != 0) ++i;
+    if (i == N) {
+      PyErr_Format(PyExc_TypeError, "%s() got an unexpected keyword argument '%U'", function, key);
+      return false;
+    }
+    if (given[i]) {
+      PyErr_Format(PyExc_TypeError, "%s() got multiple values for argument '%s'", function, names[i]);
+      return false;
+    }
+    given[i] = args[nargs + k];
+  }
+  for (size_t i = 0; i < N; ++i) {
+    if (!given[i]) {
+      PyErr_Format(PyExc_TypeError, "%s() missing argument '%s'", function, names[i]);
+      return false;
+    }
+    int overflow = 0;
+    if (PyLong_CheckExact(given[i])) {
+      out[i] = PyLong_AsLongLongAndOverflow(given[i], &overflow);
+    } else {
+      if (!PyIndex_Check(given[i]) || PyBool_Check(given[i])) {
+        PyErr_Format(PyExc_TypeError, "%s(): '%s' must be an integer, not %s", function, names[i],
+                     Py_TYPE(given[i])->tp_name);
+        return false;
+      }
+      const py::object index = py::reinterpret_steal<py::object>(PyNumber_Index(given[i]));
+      if (!index) return false;
+      out[i] = PyLong_AsLongLongAndOverflow(index.ptr(), &overflow);
+    }
+    if (overflow) {
+      PyErr_Format(PyExc_ValueError, "%s(): '%s' is out of range", function, names[i]);
+      return false;
+    }
+  }
+  return true;
+}
+
+// Runs `body` (returning a new reference), turning C++ exceptions into the module's Python ones.
+template <typename Body>
+PyObject* guarded(Body&& body) {
+  try {
+    return body();
+  } catch (py::error_already_set& e) {
+    e.restore();
+  } catch (const bpp::InputError& e) {
+    PyErr_SetString(PyExc_ValueError, e.what());
+  } catch (const std::logic_error& e) {
+    PyErr_SetString(PyExc_RuntimeError, e.what());
+  } catch (const std::exception& e) {
+    PyErr_SetString(PyExc_RuntimeError, e.what());
+  }
+  return nullptr;
+}
+
+// The PackingEnv of `self`, which the method descriptor has checked to be an instance of the
+// bound class or of a Python subclass: pybind11 keeps a single-base instance's C++ object in its
+// first value slot (a generic cast would look its type up on every call).
+PackingEnv& env_of(PyObject* self) {
+  auto* inst = reinterpret_cast<py::detail::instance*>(self);
+  void* value = inst->get_value_and_holder().value_ptr();
+  if (!value) throw std::logic_error("PackingEnv: the object was not initialised (a subclass __init__ must call super().__init__)");
+  return *static_cast<PackingEnv*>(value);
+}
+
+constexpr std::array<const char*, 1> kStepArguments{"action"};
+constexpr std::array<const char*, 5> kPlacementArguments{"x", "y", "dx", "dy", "dz"};
+
+PyObject* fast_step(PyObject* self, PyObject* const* args, Py_ssize_t nargs, PyObject* kwnames) {
+  return guarded([&]() -> PyObject* {
+    std::array<long long, 1> a;
+    if (!int_arguments("step", args, nargs, kwnames, kStepArguments, a)) return nullptr;
+    return env_of(self).step(a[0]);
+  });
+}
+
+PyObject* fast_placement_action(PyObject* self, PyObject* const* args, Py_ssize_t nargs, PyObject* kwnames) {
+  return guarded([&]() -> PyObject* {
+    std::array<long long, 5> a;
+    if (!int_arguments("placement_action", args, nargs, kwnames, kPlacementArguments, a)) return nullptr;
+    return PyLong_FromLong(env_of(self).placement_action(a[0], a[1], a[2], a[3], a[4]));
+  });
+}
+
+// Adds `function` to `cls` as the method `def.ml_name` (a method descriptor, as a C type's own).
+void add_fast_method(py::handle cls, PyMethodDef& def) {
+  const py::object descriptor =
+      py::reinterpret_steal<py::object>(PyDescr_NewMethod(reinterpret_cast<PyTypeObject*>(cls.ptr()), &def));
+  if (!descriptor || PyObject_SetAttrString(cls.ptr(), def.ml_name, descriptor.ptr()) != 0) throw py::error_already_set();
+}
+
+PyMethodDef step_method{"step", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)()>(fast_step)),
+                        METH_FASTCALL | METH_KEYWORDS,
+                        "step(action) -> (obs, reward, terminated, truncated, info): places the current block by "
+                        "action (an index below num_actions; ValueError when it is not feasible)"};
+PyMethodDef placement_action_method{
+    "placement_action", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)()>(fast_placement_action)),
+    METH_FASTCALL | METH_KEYWORDS,
+    "placement_action(x, y, dx, dy, dz) -> the action placing the current block with extents (dx, dy, dz) at "
+    "(x, y), or -1 when those extents are no offered orientation of it or (x, y) is outside the bin"};
+
+}  // namespace
+
 }  // namespace grevit::python
 
 PYBIND11_MODULE(_grevit, m) {
@@ -486,14 +631,12 @@ PYBIND11_MODULE(_grevit, m) {
     }
   });
 
-  py::class_<PackingEnv>(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)")
+  py::class_<PackingEnv> packing_env(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)");
+  packing_env
       .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t, bool>(),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
            py::arg("seed") = 0, py::arg("action_mask") = true)
       .def("reset", &PackingEnv::reset, py::arg("seed") = py::none(), py::arg("options") = py::none())
-      .def("step", &PackingEnv::step, py::arg("action"))
-      .def("placement_action", &PackingEnv::placement_action, py::arg("x"), py::arg("y"), py::arg("dx"), py::arg("dy"),
-           py::arg("dz"))
       .def_property_readonly("heightmap", &PackingEnv::heightmap)
       .def_property_readonly("action_mask", &PackingEnv::action_mask)
       .def_property_readonly("mask_in_info", &PackingEnv::with_mask)
@@ -506,6 +649,8 @@ PYBIND11_MODULE(_grevit, m) {
       .def_property_readonly("items", &PackingEnv::items)
       .def_property_readonly("sequence", &PackingEnv::sequence)
       .def_property_readonly("placements", &PackingEnv::placements);
+  add_fast_method(packing_env, step_method);
+  add_fast_method(packing_env, placement_action_method);
 
   py::class_<VectorPackingEnv>(m, "VectorPackingEnv", "n environments stepped together in C++")
       .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("num_envs"),

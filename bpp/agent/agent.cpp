@@ -297,51 +297,74 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
   if (states.empty() || states.size() != blocks.size() || states.size() != values.size())
     throw std::invalid_argument("GREViTAgent::fit_action_values: states, blocks and values must be non-empty and "
                                 "of one length");
-  const Bin bin = states[0]->bin;
-  const int B = static_cast<int>(states.size()), A = bin.num_actions();
-  // per_sample: 1/count on a sample's valued actions (its mean); weights: that / samples (the batch mean).
-  Tensor targets = Tensor::zeros({B, A}), per_sample = Tensor::zeros({B, A});
-  std::vector<std::vector<uint8_t>> valued(static_cast<size_t>(B), std::vector<uint8_t>(static_cast<size_t>(A), 0));
-  std::vector<const uint8_t*> valued_ptrs;
+  // Samples by bin (a multi-bin run), in order of first appearance. Each group is one forward and
+  // backward pass; the losses are normalised by the whole batch's sample count, so that the sum
+  // of the groups' losses is the batch loss and one optimiser step follows all of them.
+  std::vector<std::vector<size_t>> groups;
+  std::vector<Bin> group_bins;
   int samples_with_values = 0;
-  for (int b = 0; b < B; ++b) {
-    if (!(states[static_cast<size_t>(b)]->bin == bin))
-      throw std::invalid_argument("GREViTAgent::fit_action_values: states of different bins");
-    int count = 0;
-    for (int a = 0; a < A; ++a) count += std::isfinite(values[static_cast<size_t>(b)][a]) ? 1 : 0;
-    samples_with_values += count > 0 ? 1 : 0;
-    for (int a = 0; a < A; ++a) {
-      const float v = values[static_cast<size_t>(b)][a];
-      if (!std::isfinite(v)) continue;
-      valued[static_cast<size_t>(b)][static_cast<size_t>(a)] = 1;
-      targets.data()[static_cast<size_t>(b) * A + a] = v;
-      per_sample.data()[static_cast<size_t>(b) * A + a] = 1.0f / static_cast<float>(count);
+  for (size_t b = 0; b < states.size(); ++b) {
+    const Bin& bin = states[b]->bin;
+    size_t g = 0;
+    while (g < group_bins.size() && !(group_bins[g] == bin)) ++g;
+    if (g == group_bins.size()) {
+      group_bins.push_back(bin);
+      groups.emplace_back();
     }
-    valued_ptrs.push_back(valued[static_cast<size_t>(b)].data());
+    groups[g].push_back(b);
+    for (int a = 0; a < bin.num_actions(); ++a)
+      if (std::isfinite(values[b][a])) {
+        ++samples_with_values;
+        break;
+      }
   }
   UpdateStats stats;
   if (samples_with_values == 0) return stats;
-  Tensor weights = per_sample.clone();
-  for (int64_t i = 0; i < weights.numel(); ++i) weights.data()[i] /= static_cast<float>(samples_with_values);
-  PatchBatch patches = make_patch_batch(states, blocks, config_.critic.patch_side, config_.critic.height_scale);
-  add_feasible_orientations(patches, valued_ptrs);
   critic_->zero_grad();
-  Variable q = pairs_to_actions(critic_->forward(patches), patches.pairs, B, 0.0f);
-  // sum_a w_a d_a^2 = sum_a w_a (d_a - dbar)^2 + dbar^2 per sample (w summing to 1 over its
-  // valued actions), so the two parts are weighted separately (state_value_weight).
-  Variable diff = q - Variable(targets);
-  Variable mean_diff = ag::sum(ag::mul(diff, Variable(per_sample)), 1, true);  // [B, 1]
-  Variable centred = diff - mean_diff;
-  Variable loss = ag::sum_all(ag::mul(ag::mul(centred, centred), Variable(weights)));
-  if (config_.state_value_weight > 0.0f)
-    loss = loss + ag::mul_scalar(ag::sum_all(ag::mul(mean_diff, mean_diff)),
-                                 config_.state_value_weight / static_cast<float>(samples_with_values));
-  loss.backward();
+  for (size_t g = 0; g < groups.size(); ++g) {
+    const std::vector<size_t>& members = groups[g];
+    const int B = static_cast<int>(members.size()), A = group_bins[g].num_actions();
+    // per_sample: 1/count on a sample's valued actions (its mean); weights: that / samples (the batch mean).
+    Tensor targets = Tensor::zeros({B, A}), per_sample = Tensor::zeros({B, A});
+    std::vector<std::vector<uint8_t>> valued(static_cast<size_t>(B), std::vector<uint8_t>(static_cast<size_t>(A), 0));
+    std::vector<const uint8_t*> valued_ptrs;
+    std::vector<const State*> group_states;
+    std::vector<Block> group_blocks;
+    for (int b = 0; b < B; ++b) {
+      const float* v = values[members[static_cast<size_t>(b)]];
+      group_states.push_back(states[members[static_cast<size_t>(b)]]);
+      group_blocks.push_back(blocks[members[static_cast<size_t>(b)]]);
+      int count = 0;
+      for (int a = 0; a < A; ++a) count += std::isfinite(v[a]) ? 1 : 0;
+      for (int a = 0; a < A; ++a) {
+        if (!std::isfinite(v[a])) continue;
+        valued[static_cast<size_t>(b)][static_cast<size_t>(a)] = 1;
+        targets.data()[static_cast<size_t>(b) * A + a] = v[a];
+        per_sample.data()[static_cast<size_t>(b) * A + a] = 1.0f / static_cast<float>(count);
+      }
+      valued_ptrs.push_back(valued[static_cast<size_t>(b)].data());
+    }
+    Tensor weights = per_sample.clone();
+    for (int64_t i = 0; i < weights.numel(); ++i) weights.data()[i] /= static_cast<float>(samples_with_values);
+    PatchBatch patches = make_patch_batch(group_states, group_blocks, config_.critic.patch_side, config_.critic.height_scale);
+    add_feasible_orientations(patches, valued_ptrs);
+    Variable q = pairs_to_actions(critic_->forward(patches), patches.pairs, B, 0.0f);
+    // sum_a w_a d_a^2 = sum_a w_a (d_a - dbar)^2 + dbar^2 per sample (w summing to 1 over its
+    // valued actions), so the two parts are weighted separately (state_value_weight).
+    Variable diff = q - Variable(targets);
+    Variable mean_diff = ag::sum(ag::mul(diff, Variable(per_sample)), 1, true);  // [B, 1]
+    Variable centred = diff - mean_diff;
+    Variable loss = ag::sum_all(ag::mul(ag::mul(centred, centred), Variable(weights)));
+    if (config_.state_value_weight > 0.0f)
+      loss = loss + ag::mul_scalar(ag::sum_all(ag::mul(mean_diff, mean_diff)),
+                                   config_.state_value_weight / static_cast<float>(samples_with_values));
+    loss.backward();
+    stats.critic_loss += loss.value().item();
+    stats.mean_q += tensor::sum_all(tensor::mul(q.value(), weights)).item();
+    stats.mean_target += tensor::sum_all(tensor::mul(targets, weights)).item();
+  }
   nn::clip_grad_norm(critic_->parameters(), config_.grad_clip);
   critic_opt_->step();
-  stats.critic_loss = loss.value().item();
-  stats.mean_q = tensor::sum_all(tensor::mul(q.value(), weights)).item();
-  stats.mean_target = tensor::sum_all(tensor::mul(targets, weights)).item();
   return stats;
 }
 

@@ -88,7 +88,8 @@ class GREViTAgent {
 
   // One gradient step of the critic alone towards given action values (the rollout trainer):
   // values[b] has 6*X*Y entries, NaN where there is no target; the loss is the mean over samples
-  // of the mean squared error over each sample's valued actions. All states share one bin.
+  // of the mean squared error over each sample's valued actions. States may come from bins of
+  // different sizes (a multi-bin run): each bin is its own pass, one optimiser step follows them.
   UpdateStats fit_action_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,
                                 const std::vector<const float*>& values);
 

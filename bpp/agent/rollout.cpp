@@ -109,30 +109,20 @@ void ActionValueBuffer::get(int64_t slot, State& state, Block& block, float* val
     values[a] = v[a] == kNoValue ? std::numeric_limits<float>::quiet_NaN() : static_cast<float>(v[a]) / kScale;
 }
 
-void ActionValueBuffer::save(const std::string& path) const {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw std::runtime_error("ActionValueBuffer::save: cannot open " + tmp + " for writing");
-    const int64_t header[7] = {capacity_, bin_.X, bin_.Y, bin_.Z, size_, head_, total_added_};
-    f.write(kMagic, sizeof kMagic);
-    f.write(reinterpret_cast<const char*>(header), sizeof header);
-    f.write(reinterpret_cast<const char*>(states_.data()), static_cast<std::streamsize>(size_ * row_bytes_));
-    f.write(reinterpret_cast<const char*>(values_.data()),
-            static_cast<std::streamsize>(size_ * values_per_row_ * static_cast<int64_t>(sizeof(uint16_t))));
-    f.write(kMagic, sizeof kMagic);
-    f.flush();
-    if (!f) throw std::runtime_error("ActionValueBuffer::save: writing " + tmp + " failed (disk full?)");
-  }
-  nn::commit_file(tmp, path);  // fsync, rename, fsync the folder
+void ActionValueBuffer::write(std::ostream& f) const {
+  const int64_t header[7] = {capacity_, bin_.X, bin_.Y, bin_.Z, size_, head_, total_added_};
+  f.write(kMagic, sizeof kMagic);
+  f.write(reinterpret_cast<const char*>(header), sizeof header);
+  f.write(reinterpret_cast<const char*>(states_.data()), static_cast<std::streamsize>(size_ * row_bytes_));
+  f.write(reinterpret_cast<const char*>(values_.data()),
+          static_cast<std::streamsize>(size_ * values_per_row_ * static_cast<int64_t>(sizeof(uint16_t))));
+  f.write(kMagic, sizeof kMagic);
 }
 
-void ActionValueBuffer::load(const std::string& path) {
+void ActionValueBuffer::read(std::istream& f, const std::string& origin) {
   auto fail = [&](const std::string& what) {
-    throw std::runtime_error("ActionValueBuffer::load: " + path + ": " + what);
+    throw std::runtime_error("ActionValueBuffer::load: " + origin + ": " + what);
   };
-  std::ifstream f(path, std::ios::binary);
-  if (!f) fail("cannot open");
   char magic[8];
   int64_t header[7];
   if (!f.read(magic, sizeof magic) || std::memcmp(magic, kMagic, sizeof magic) != 0) fail("not an action-value buffer");
@@ -154,5 +144,30 @@ void ActionValueBuffer::load(const std::string& path) {
   head_ = head;
   total_added_ = header[6];
 }
+
+void save_action_value_buffers(const std::string& path, const std::vector<const ActionValueBuffer*>& buffers) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+    if (!f) throw std::runtime_error("ActionValueBuffer::save: cannot open " + tmp + " for writing");
+    for (const ActionValueBuffer* b : buffers) b->write(f);
+    f.flush();
+    if (!f) throw std::runtime_error("ActionValueBuffer::save: writing " + tmp + " failed (disk full?)");
+  }
+  nn::commit_file(tmp, path);  // fsync, rename, fsync the folder
+}
+
+void load_action_value_buffers(const std::string& path, const std::vector<ActionValueBuffer*>& buffers) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw std::runtime_error("ActionValueBuffer::load: " + path + ": cannot open");
+  for (ActionValueBuffer* b : buffers) b->read(f, path);
+  if (f.peek() != std::char_traits<char>::eof())
+    throw std::runtime_error("ActionValueBuffer::load: " + path + ": holds more buffers than the " +
+                             std::to_string(buffers.size()) + " expected (made with other --episode-bins?)");
+}
+
+void ActionValueBuffer::save(const std::string& path) const { save_action_value_buffers(path, {this}); }
+
+void ActionValueBuffer::load(const std::string& path) { load_action_value_buffers(path, {this}); }
 
 }  // namespace grevit::bpp::agent

@@ -13,6 +13,7 @@
 #pragma once
 
 #include <cstdint>
+#include <iosfwd>
 #include <limits>
 #include <memory>
 #include <string>
@@ -57,6 +58,10 @@ class ActionValueBuffer {
   // and throws std::runtime_error naming the file otherwise, or when it is truncated or corrupt.
   void save(const std::string& path) const;
   void load(const std::string& path);
+  // The same record on a stream (several buffers follow each other in one file); `origin` names
+  // the stream in errors.
+  void write(std::ostream& out) const;
+  void read(std::istream& in, const std::string& origin);
 
  private:
   int64_t capacity_;
@@ -66,5 +71,11 @@ class ActionValueBuffer {
   std::vector<uint8_t> states_;    // [capacity, X*Y + 3]
   std::vector<uint16_t> values_;   // [capacity, 6*X*Y]
 };
+
+// Several buffers (one per bin of a multi-bin run) in one file, in order, written atomically; a
+// single buffer's file is the same as ActionValueBuffer::save's. load throws std::runtime_error
+// naming the file when it does not hold exactly these buffers' bins and capacities.
+void save_action_value_buffers(const std::string& path, const std::vector<const ActionValueBuffer*>& buffers);
+void load_action_value_buffers(const std::string& path, const std::vector<ActionValueBuffer*>& buffers);
 
 }  // namespace grevit::bpp::agent

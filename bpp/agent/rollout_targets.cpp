@@ -7,7 +7,9 @@
 // nothing waits for the episode's end, so stepping records nothing. The behaviour is epsilon-greedy
 // on the critic (the actor is not used), and a learning step regresses the critic on a batch of
 // valued states (GREViTAgent::fit_action_values), each in a random symmetry of the bin. Extraction
-// is refused: a crop changes the future the values were measured on.
+// is refused: a crop changes the future the values were measured on. Smaller bins are learnt from
+// whole episodes on them instead (TrainOptions::episode_bins): each played bin has its own value
+// buffer, a batch draws uniformly over all of them, and the critic's passes go one bin at a time.
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -37,51 +39,62 @@ class RolloutTargets final : public TrainingTargets {
         (o.rollout_random_actions > 0 && o.rollout_top_actions == 0))
       throw InputError("train: --rollout-top-actions and --rollout-random-actions must be >= 0, and random "
                        "actions are drawn only beside a top K (--rollout-top-actions K > 0)");
-    values_ = std::make_unique<ActionValueBuffer>(o.replay_capacity, o.bin);
+    // One buffer per played bin, its share of the capacity that of its environments, so that
+    // the samples of every bin stay about as old as each other.
+    bins_ = played_bins(o);
+    for (const Bin& bin : bins_) {
+      int64_t slots = 0;
+      for (int i = 0; i < o.envs; ++i) slots += slot_bin(o, static_cast<size_t>(i)) == bin ? 1 : 0;
+      const int64_t capacity = (o.replay_capacity * slots + o.envs - 1) / o.envs;
+      values_.push_back(std::make_unique<ActionValueBuffer>(std::max<int64_t>(capacity, 1), bin));
+    }
   }
 
   // The action values of every running state enter the value buffer. States are valued in
   // parallel; each value depends on its episode alone, so the buffer's contents do not depend on
   // the thread count.
   void before_acting(const GREViTAgent& agent, const DecisionBatch& d, tensor::Rng& rng) override {
-    const int A = o_.bin.num_actions();
     const int n = static_cast<int>(d.envs.size());
     // The actions to value: every feasible one, or the critic's top K and R random others. The
     // critic's Q is kept for behaviour(), which acts on the same decisions.
-    cached_q_ = tensor::Tensor();
+    cached_q_.clear();
     std::vector<std::vector<uint8_t>> chosen;
     if (o_.rollout_top_actions > 0) {
-      cached_q_ = agent.q_values(d.states, d.blocks, d.masks);
+      cached_q_ = q_rows(agent, d);
       for (int i = 0; i < n; ++i)
-        chosen.push_back(chosen_actions(cached_q_.data() + static_cast<size_t>(i) * A, d.masks[static_cast<size_t>(i)], rng));
+        chosen.push_back(chosen_actions(cached_q_[static_cast<size_t>(i)].data(), d.masks[static_cast<size_t>(i)],
+                                        d.envs[static_cast<size_t>(i)]->num_actions(), rng));
     }
-    // Sampled futures: i.i.d. Random blocks, shared by the step's environments; with an item
-    // distribution, its futures from the same seeds (a perfect fill's depend on each episode's step).
-    std::vector<std::vector<Block>> futures;
+    // Sampled futures: i.i.d. Random blocks of each played bin from the same seeds, shared by the
+    // step's environments of that bin; with an item distribution, its futures from the same seeds
+    // (a perfect fill's depend on each episode's step).
+    std::vector<std::vector<std::vector<Block>>> futures(bins_.size());  // [bin][future]
     std::vector<uint64_t> future_seeds;
     for (int m = 0; m < o_.rollout_futures; ++m) {
       future_seeds.push_back(rng.next_u64());
-      if (!o_.items) futures.push_back(generate_random(o_.bin, future_seeds.back()));
+      if (!o_.items)
+        for (size_t k = 0; k < bins_.size(); ++k) futures[k].push_back(generate_random(bins_[k], future_seeds.back()));
     }
-    std::vector<float> values(static_cast<size_t>(n) * static_cast<size_t>(A));
+    std::vector<std::vector<float>> values(static_cast<size_t>(n));
 #pragma omp parallel for schedule(dynamic, 1)
     for (int i = 0; i < n; ++i) {
       const Environment& env = *d.envs[static_cast<size_t>(i)];
+      const int A = env.num_actions();
       auto policy = make_rollout_policy(o_.rollout_policy);
       // The futures to average over: the sampled ones, or the episode's own remaining blocks.
       std::vector<std::pair<const Block*, size_t>> over;
       std::vector<std::vector<Block>> own_futures;
       if (o_.items)
-        for (uint64_t s : future_seeds) own_futures.push_back(o_.items->future(o_.bin, s, env.step_index() + 1));
-      for (const auto& f : o_.items ? own_futures : futures) over.emplace_back(f.data(), f.size());
+        for (uint64_t s : future_seeds) own_futures.push_back(o_.items->future(env.bin(), s, env.step_index() + 1));
+      for (const auto& f : o_.items ? own_futures : futures[bin_index(env.bin())]) over.emplace_back(f.data(), f.size());
       if (o_.rollout_futures == 0) {
         const auto& seq = env.sequence();
         const size_t next = env.step_index() + 1;
         over.emplace_back(seq.data() + next, seq.size() - next);
       }
-      float* out = values.data() + static_cast<size_t>(i) * A;
+      values[static_cast<size_t>(i)].assign(static_cast<size_t>(A), 0.0f);
+      float* out = values[static_cast<size_t>(i)].data();
       std::vector<float> one(static_cast<size_t>(A));
-      std::fill(out, out + A, 0.0f);
       for (const auto& [blocks, count] : over) {
         rollout_action_values(*policy, env.state(), env.current_block(),
                               chosen.empty() ? env.mask().data() : chosen[static_cast<size_t>(i)].data(), blocks, count,
@@ -90,18 +103,21 @@ class RolloutTargets final : public TrainingTargets {
       }
     }
     for (int i = 0; i < n; ++i)
-      values_->add(*d.states[static_cast<size_t>(i)], d.blocks[static_cast<size_t>(i)],
-                   values.data() + static_cast<size_t>(i) * A);
+      values_[bin_index(d.envs[static_cast<size_t>(i)]->bin())]->add(
+          *d.states[static_cast<size_t>(i)], d.blocks[static_cast<size_t>(i)], values[static_cast<size_t>(i)].data());
   }
 
   // Epsilon-greedy on the critic.
   std::vector<int64_t> behaviour(const GREViTAgent& agent, const DecisionBatch& d, tensor::Rng& rng) override {
-    const int A = o_.bin.num_actions();
-    const std::vector<int64_t> greedy = rl::greedy_actions(
-        cached_q_.defined() ? cached_q_ : agent.q_values(d.states, d.blocks, d.masks), mask_tensor(d.masks, A));
+    const std::vector<std::vector<float>> q = cached_q_.empty() ? q_rows(agent, d) : std::move(cached_q_);
+    cached_q_.clear();
     std::vector<int64_t> actions;
-    for (size_t i = 0; i < d.masks.size(); ++i)
-      actions.push_back(rng.uniform() < o_.epsilon ? random_feasible(d.masks[i], A, rng) : greedy[i]);
+    for (size_t i = 0; i < d.masks.size(); ++i) {
+      const int A = d.envs[i]->num_actions();
+      // The first feasible action of highest Q (rl::greedy_actions' choice).
+      const int greedy = highest_q_actions(q[i].data(), d.masks[i], A, 1).front();
+      actions.push_back(rng.uniform() < o_.epsilon ? random_feasible(d.masks[i], A, rng) : greedy);
+    }
     return actions;
   }
 
@@ -110,20 +126,31 @@ class RolloutTargets final : public TrainingTargets {
   void after_step(size_t, const Environment&, float) override {}
   void episode_ended(size_t) override {}
 
-  int64_t stored() const override { return values_->size(); }
+  int64_t stored() const override {
+    int64_t n = 0;
+    for (const auto& v : values_) n += v->size();
+    return n;
+  }
 
   // One critic regression step on a batch of valued states (a random symmetry each).
   UpdateStats learn(GREViTAgent& agent, tensor::Rng& rng) override {
-    const int A = o_.bin.num_actions();
-    const auto syms = symmetries_for(o_.bin);
     std::vector<State> states(static_cast<size_t>(o_.batch));
     std::vector<Block> blocks(static_cast<size_t>(o_.batch));
-    std::vector<std::vector<float>> values(static_cast<size_t>(o_.batch), std::vector<float>(static_cast<size_t>(A)));
-    std::vector<float> raw(static_cast<size_t>(A));
+    std::vector<std::vector<float>> values(static_cast<size_t>(o_.batch));
+    std::vector<float> raw;
     for (int b = 0; b < o_.batch; ++b) {
       State s;
       Block blk;
-      values_->get(static_cast<int64_t>(rng.below(static_cast<uint64_t>(values_->size()))), s, blk, raw.data());
+      // Uniform over all stored samples, whichever bin's buffer holds them.
+      int64_t slot = static_cast<int64_t>(rng.below(static_cast<uint64_t>(stored())));
+      size_t k = 0;
+      while (slot >= values_[k]->size()) slot -= values_[k++]->size();
+      const Bin& bin = bins_[k];
+      const int A = bin.num_actions();
+      raw.resize(static_cast<size_t>(A));
+      values[static_cast<size_t>(b)].resize(static_cast<size_t>(A));
+      values_[k]->get(slot, s, blk, raw.data());
+      const auto syms = symmetries_for(bin);
       const Symmetry sym = o_.augment.symmetries ? syms[rng.below(syms.size())] : Symmetry::identity;
       states[static_cast<size_t>(b)] = transform_state(s, sym);
       blocks[static_cast<size_t>(b)] = blk;
@@ -131,7 +158,7 @@ class RolloutTargets final : public TrainingTargets {
       std::fill(v.begin(), v.end(), std::numeric_limits<float>::quiet_NaN());
       for (int a = 0; a < A; ++a)
         if (std::isfinite(raw[static_cast<size_t>(a)]))
-          v[static_cast<size_t>(transform_action(o_.bin, blk, a, sym, o_.agent.num_orientations))] =
+          v[static_cast<size_t>(transform_action(bin, blk, a, sym, o_.agent.num_orientations))] =
               raw[static_cast<size_t>(a)];
     }
     std::vector<const State*> sp;
@@ -143,8 +170,16 @@ class RolloutTargets final : public TrainingTargets {
     return agent.fit_action_values(sp, blocks, vp);
   }
 
-  void save_buffer(const std::string& path) const override { values_->save(path); }
-  void load_buffer(const std::string& path) override { values_->load(path); }
+  void save_buffer(const std::string& path) const override {
+    std::vector<const ActionValueBuffer*> all;
+    for (const auto& v : values_) all.push_back(v.get());
+    save_action_value_buffers(path, all);
+  }
+  void load_buffer(const std::string& path) override {
+    std::vector<ActionValueBuffer*> all;
+    for (const auto& v : values_) all.push_back(v.get());
+    load_action_value_buffers(path, all);
+  }
 
   // Rollout checkpoints have always held the TD kind's "trainer.returns" as one NaN (the trainer
   // once kept a one-slot transition replay in this mode too): written so that their layout stays
@@ -169,8 +204,7 @@ class RolloutTargets final : public TrainingTargets {
  private:
   // A mask of the actions to value: the K highest-Q feasible actions of `q`, and R of the other
   // feasible ones drawn uniformly without replacement (R draws from rng, in order).
-  std::vector<uint8_t> chosen_actions(const float* q, const uint8_t* mask, tensor::Rng& rng) const {
-    const int A = o_.bin.num_actions();
+  std::vector<uint8_t> chosen_actions(const float* q, const uint8_t* mask, int A, tensor::Rng& rng) const {
     std::vector<uint8_t> out(static_cast<size_t>(A), 0);
     for (int a : highest_q_actions(q, mask, A, o_.rollout_top_actions)) out[static_cast<size_t>(a)] = 1;
     std::vector<int> rest;
@@ -185,9 +219,36 @@ class RolloutTargets final : public TrainingTargets {
     return out;
   }
 
+  size_t bin_index(const Bin& bin) const {
+    return static_cast<size_t>(std::find(bins_.begin(), bins_.end(), bin) - bins_.begin());
+  }
+
+  // The critic's Q of every decision, one row of 6*X*Y per environment: one batched pass per
+  // played bin (the network batches states of one bin).
+  std::vector<std::vector<float>> q_rows(const GREViTAgent& agent, const DecisionBatch& d) const {
+    std::vector<std::vector<float>> rows(d.envs.size());
+    for (const Bin& bin : bins_) {
+      std::vector<size_t> members;
+      DecisionBatch g;
+      for (size_t i = 0; i < d.envs.size(); ++i)
+        if (d.envs[i]->bin() == bin) {
+          members.push_back(i);
+          g.states.push_back(d.states[i]);
+          g.blocks.push_back(d.blocks[i]);
+          g.masks.push_back(d.masks[i]);
+        }
+      if (members.empty()) continue;
+      const Tensor q = agent.q_values(g.states, g.blocks, g.masks);
+      const size_t A = static_cast<size_t>(bin.num_actions());
+      for (size_t m = 0; m < members.size(); ++m) rows[members[m]].assign(q.data() + m * A, q.data() + (m + 1) * A);
+    }
+    return rows;
+  }
+
   TrainOptions o_;
-  std::unique_ptr<ActionValueBuffer> values_;
-  tensor::Tensor cached_q_;  // the critic's Q of the step's decisions (top-K valuation only)
+  std::vector<Bin> bins_;                                  // the played bins, in order
+  std::vector<std::unique_ptr<ActionValueBuffer>> values_;  // one per played bin
+  std::vector<std::vector<float>> cached_q_;  // the critic's Q of the step's decisions (top-K valuation only)
 };
 
 }  // namespace

@@ -33,7 +33,11 @@ class TdTargets final : public TrainingTargets {
       : o_(o),
         replay_(o.replay_capacity, o.bin.cells() + 3, o.bin.num_actions()),
         returns_(static_cast<size_t>(o.replay_capacity), std::numeric_limits<float>::quiet_NaN()),
-        pending_(static_cast<size_t>(o.envs)) {}
+        pending_(static_cast<size_t>(o.envs)) {
+    if (!o.episode_bins.empty())
+      throw InputError("train: --episode-bins applies to rollout targets; TD and Monte Carlo targets learn the "
+                       "smaller bins by extraction augmentation (--extraction P)");
+  }
 
   void before_acting(const GREViTAgent&, const DecisionBatch&, tensor::Rng&) override {}
 

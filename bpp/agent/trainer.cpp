@@ -130,6 +130,11 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o, const Trai
   m["augment.symmetries"] = std::to_string(o.augment.symmetries ? 1 : 0);
   m["augment.extraction_probability"] = std::to_string(o.augment.extraction_probability);
   m["augment.min_crop_side"] = std::to_string(o.augment.min_crop_side);
+  if (!o.episode_bins.empty()) {  // absent otherwise: single-bin runs from before resume
+    std::string bins;
+    for (const Bin& b : o.episode_bins) bins += (bins.empty() ? "" : ",") + to_string(b);
+    m["episode_bins"] = bins;
+  }
   if (o.lr_final_fraction != 1.0) {  // the schedule runs over --steps: a resume must keep both
     m["lr_final_fraction"] = std::to_string(o.lr_final_fraction);
     m["steps"] = std::to_string(o.steps);
@@ -158,16 +163,24 @@ class Trainer {
       throw InputError("train: warm-up policy '" + o.warmup_policy +
                        "': expected one of random, hm, dbl, hm-full, dbl-full (a policy that places every "
                        "block that fits; cp, ep and ems close the bin when their candidates fail)");
+    for (const Bin& b : o.episode_bins) {
+      validate_bin(b);
+      if (b.X > o.bin.X || b.Y > o.bin.Y || b.Z > o.bin.Z)
+        throw InputError("train: episode bin " + to_string(b) + " does not fit inside the training bin " +
+                         to_string(o.bin) + " (--episode-bins lists the training bin and smaller ones)");
+    }
     targets_ = make_training_targets(o);  // checks the options its kind cannot train with
-    if (o.data == "items") {
-      if (!o.items) throw std::invalid_argument("train: data 'items' needs an item distribution");
-      o.items->validate_for(o.bin, o.agent.num_orientations);
-      validation_ = o.items->sequences(o.bin, o.validation_sequences, kValidationSeed);
-    } else {
-      if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
-        throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
-      validation_ = generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data), o.bin,
-                                       o.validation_sequences, kValidationSeed);
+    if (o.data != "items" && o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
+      throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
+    if (o.data == "items" && !o.items) throw std::invalid_argument("train: data 'items' needs an item distribution");
+    for (const Bin& bin : played_bins(o)) {
+      if (o.items) {
+        o.items->validate_for(bin, o.agent.num_orientations);
+        validation_.push_back({bin, o.items->sequences(bin, o.validation_sequences, kValidationSeed)});
+      } else {
+        validation_.push_back({bin, generate_sequences(o.data == "mixed" ? Dataset::Random : parse_dataset(o.data),
+                                                       bin, o.validation_sequences, kValidationSeed)});
+      }
     }
     std::error_code ec;
     if (fs::exists(o.out_dir, ec) && !fs::is_directory(o.out_dir, ec))
@@ -221,7 +234,7 @@ class Trainer {
     }
     elapsed_s_ = elapsed();
     if (last_logged_step_ != step_) write_log_row();
-    validate();  // the final model
+    if (last_validated_step_ != step_) validate();  // the final model (unless the loop just validated it)
     save_checkpoint();
     print_progress(elapsed(), elapsed_before);
     progress_ << "done: " << step_ << " steps, " << episodes_ << " episodes, " << updates_ << " updates, best validation "
@@ -234,14 +247,14 @@ class Trainer {
   std::string checkpoint_path() const { return (fs::path(o_.out_dir) / "checkpoint.safetensors").string(); }
   std::string log_path() const { return (fs::path(o_.out_dir) / "log.csv").string(); }
 
-  std::vector<Block> new_sequence() {
-    if (o_.items) return o_.items->sequence(o_.bin, rng_.next_u64() % 1000000000ull);
+  std::vector<Block> new_sequence(const Bin& bin) {
+    if (o_.items) return o_.items->sequence(bin, rng_.next_u64() % 1000000000ull);
     Dataset d;
     if (o_.data == "mixed")
       d = static_cast<Dataset>(rng_.below(3));
     else
       d = parse_dataset(o_.data);
-    return generate_sequence(d, o_.bin, rng_.next_u64() % 1000000000ull);
+    return generate_sequence(d, bin, rng_.next_u64() % 1000000000ull);
   }
 
   void start_fresh() {
@@ -252,7 +265,7 @@ class Trainer {
     }
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
-      Episode e = make_episode();
+      Episode e = make_episode(slot_bin(o_, static_cast<size_t>(i)));
       start_episode(e);
       episodes_list_.push_back(std::move(e));
     }
@@ -266,8 +279,8 @@ class Trainer {
     next_checkpoint_ = o_.checkpoint_every;
   }
 
-  Episode make_episode() const {
-    Episode e{Environment(o_.bin, o_.agent.num_orientations), {}, nullptr};
+  Episode make_episode(const Bin& bin) const {
+    Episode e{Environment(bin, o_.agent.num_orientations), {}, nullptr};
     if (o_.warmup_policy != "random") e.warmup = make_heuristic(o_.warmup_policy);
     return e;
   }
@@ -275,10 +288,10 @@ class Trainer {
   void start_episode(Episode& e) {
     // A sequence whose first block cannot be placed at all gives no transition: draw again.
     do {
-      e.env.reset(new_sequence());
+      e.env.reset(new_sequence(e.env.bin()));
     } while (e.env.done());
     e.actions.clear();
-    if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
+    if (e.warmup) e.warmup->reset(e.env.bin(), o_.agent.num_orientations);
   }
 
   // Steps episode i, telling the targets and the warm-up heuristic (stateful heuristics track
@@ -324,7 +337,7 @@ class Trainer {
     for (size_t i = 0; i < episodes_list_.size(); ++i) {
       const Episode& e = episodes_list_[i];
       actions.push_back(e.warmup ? e.warmup->choose(*d.states[i], d.blocks[i], d.masks[i])
-                                 : random_feasible(d.masks[i], o_.bin.num_actions(), rng_));
+                                 : random_feasible(d.masks[i], e.env.num_actions(), rng_));
     }
     return actions;
   }
@@ -371,7 +384,19 @@ class Trainer {
   }
 
   void validate() {
-    last_validation_ = evaluate_greedy(agent_.critic(), o_.bin, validation_, o_.agent.num_orientations);
+    last_validated_step_ = step_;
+    // The mean over the played bins (one bin: its ratio).
+    double sum = 0;
+    std::string per_bin;
+    for (const auto& [bin, sequences] : validation_) {
+      const double r = evaluate_greedy(agent_.critic(), bin, sequences, o_.agent.num_orientations);
+      sum += r;
+      char buf[64];
+      std::snprintf(buf, sizeof buf, "%s%s %.4f", per_bin.empty() ? "" : ", ", to_string(bin).c_str(), r);
+      per_bin += buf;
+    }
+    last_validation_ = sum / static_cast<double>(validation_.size());
+    if (validation_.size() > 1) progress_ << "validation at step " << step_ << ": " << per_bin << "\n";
     last_validation_q0_ = mean_first_state_value();
     std::map<std::string, std::string> meta{{"step", std::to_string(step_)},
                                             {"validation_ratio", std::to_string(last_validation_)},
@@ -395,9 +420,11 @@ class Trainer {
     std::vector<State> states;
     std::vector<Block> blocks;
     std::vector<std::vector<uint8_t>> masks;
-    for (const auto& seq : validation_) {
+    // On the first played bin's sequences (the training bin's when it is played).
+    const Bin& bin = validation_.front().first;
+    for (const auto& seq : validation_.front().second) {
       if (seq.empty()) continue;
-      states.emplace_back(o_.bin);
+      states.emplace_back(bin);
       blocks.push_back(seq.front());
       masks.push_back(feasibility_mask(states.back(), seq.front(), o_.agent.num_orientations));
     }
@@ -409,7 +436,7 @@ class Trainer {
     }
     if (sp.empty()) return std::numeric_limits<double>::quiet_NaN();
     const Tensor q = evaluate_all_actions(agent_.critic(), sp, blocks, mp, -std::numeric_limits<float>::infinity());
-    const int A = o_.bin.num_actions();
+    const int A = bin.num_actions();
     double sum = 0;
     for (size_t i = 0; i < sp.size(); ++i) {
       const float* row = q.data() + i * static_cast<size_t>(A);
@@ -559,13 +586,13 @@ class Trainer {
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
       const std::string key = "episode." + std::to_string(i);
-      Episode e = make_episode();
+      Episode e = make_episode(slot_bin(o_, static_cast<size_t>(i)));
       e.env.reset(split_blocks(get(key + ".sequence"), path + ": checkpoint metadata '" + key + ".sequence'"));
-      if (e.warmup) e.warmup->reset(o_.bin, o_.agent.num_orientations);
+      if (e.warmup) e.warmup->reset(e.env.bin(), o_.agent.num_orientations);
       episodes_list_.push_back(std::move(e));
       // Replaying the actions rebuilds what the targets record of the running episode too.
       const std::string what = path + ": checkpoint metadata '" + key + ".actions'";
-      for (int a : split_actions(get(key + ".actions"), o_.bin.num_actions(), what)) {
+      for (int a : split_actions(get(key + ".actions"), episodes_list_.back().env.num_actions(), what)) {
         Environment& env = episodes_list_.back().env;
         if (env.done() || !env.mask()[static_cast<size_t>(a)])
           throw std::runtime_error(what + ": action " + std::to_string(a) + " is not feasible at step " +
@@ -632,7 +659,7 @@ class Trainer {
   std::unique_ptr<TrainingTargets> targets_;
   tensor::Rng rng_;
   std::vector<Episode> episodes_list_;
-  std::vector<std::vector<Block>> validation_;
+  std::vector<std::pair<Bin, std::vector<std::vector<Block>>>> validation_;  // per played bin
   std::deque<double> recent_ratios_;
   int64_t step_ = 0, start_step_ = 0, episodes_ = 0, updates_ = 0;
   int64_t learn_after_step_ = 0;  // no updates before this step (a refilled replay, refill_missing_replay)
@@ -640,6 +667,7 @@ class Trainer {
   double best_validation_ = -1.0, last_validation_ = std::numeric_limits<double>::quiet_NaN();
   double last_validation_q0_ = std::numeric_limits<double>::quiet_NaN();
   int64_t next_log_ = 0, next_validation_ = 0, next_checkpoint_ = 0, last_logged_step_ = -1;
+  int64_t last_validated_step_ = -1;  // this process's last validation (not kept in checkpoints)
   UpdateStats sum_;
   int64_t sum_count_ = 0;
 };

@@ -22,6 +22,7 @@
 #include <iosfwd>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/augmentation.h"
@@ -83,6 +84,12 @@ struct TrainOptions {
   // future instead of one per feasible action (about 150 on a 10x10 bin).
   int rollout_top_actions = 0;
   int rollout_random_actions = 0;
+  // Rollout mode: the environments' bins, environment i playing episode_bins[i % n] (empty: all
+  // play `bin`). Each fits inside `bin`, which stays the training bin (inputs are scaled to it,
+  // models record it); validation plays every one of them and its ratio is their mean. Whole
+  // episodes on smaller bins teach one critic those bins, which extraction cannot do for rollout
+  // values (a crop changes the future they were measured on).
+  std::vector<Bin> episode_bins;
   // Learning rates fall linearly from the configured ones at step 0 to this fraction of them at
   // the last step (1 = constant). With noisy targets the late, small steps average the noise.
   // Below 1 the schedule is tied to `steps`, so a resume must keep the same step count.

@@ -75,6 +75,11 @@ std::unique_ptr<TrainingTargets> make_training_targets(const TrainOptions& optio
 std::unique_ptr<TrainingTargets> make_td_targets(const TrainOptions& options);
 std::unique_ptr<TrainingTargets> make_rollout_targets(const TrainOptions& options);
 
+// The distinct bins a run's environments play, in the order of TrainOptions::episode_bins (the
+// training bin alone when it is empty), and the bin environment i plays.
+std::vector<Bin> played_bins(const TrainOptions& options);
+Bin slot_bin(const TrainOptions& options, size_t env_index);
+
 // A uniformly random feasible action (mask[a] != 0; one draw from rng). The warm-up's and the
 // rollout kind's exploration.
 int random_feasible(const uint8_t* mask, int num_actions, tensor::Rng& rng);

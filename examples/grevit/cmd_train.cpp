@@ -1,11 +1,14 @@
 // grevit train: discrete Tsallis actor-critic training of a GREViT agent (bpp/agent/trainer.h).
 #include <omp.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cstdio>
 #include <csignal>
 #include <cstdlib>
 #include <iostream>
+#include <string>
+#include <vector>
 
 #include "bpp/agent/rollout.h"
 #include "bpp/agent/trainer.h"
@@ -24,6 +27,28 @@ std::string float_text(float v) {
   char buf[32];
   std::snprintf(buf, sizeof buf, "%g", static_cast<double>(v));
   return buf;
+}
+
+// "10x10x10,9x9x9": bins as `grevit` writes them (to_string), comma-separated.
+std::vector<bpp::Bin> parse_bin_list(const std::string& text) {
+  std::vector<bpp::Bin> out;
+  size_t pos = 0;
+  while (pos <= text.size()) {
+    const size_t end = std::min(text.find(',', pos), text.size());
+    std::string item = text.substr(pos, end - pos);
+    const std::string original = item;
+    if (std::count(item.begin(), item.end(), 'x') != 2)
+      throw UsageError("grevit train: --episode-bins item '" + original + "': expected XxYxZ, e.g. 10x10x10,8x8x8");
+    std::replace(item.begin(), item.end(), 'x', ',');
+    try {
+      out.push_back(bpp::parse_bin(item));
+    } catch (const std::exception& e) {
+      throw UsageError("grevit train: --episode-bins item '" + original + "': expected XxYxZ with sides 1.." +
+                       std::to_string(bpp::kMaxBinSide) + ", e.g. 10x10x10,8x8x8");
+    }
+    pos = end + 1;
+  }
+  return out;
 }
 
 }  // namespace
@@ -103,6 +128,9 @@ int cmd_train(const std::vector<std::string>& args) {
            false, "0"},
           {"rollout-random-actions", "R",
            "with --rollout-top-actions: also value R other feasible actions drawn at random", false, "0"},
+          {"episode-bins", "BINS",
+           "with --targets rollout: the environments' bins in turn, e.g. 10x10x10,9x9x9,8x8x8 (each inside\n"
+           "--bin; validation plays each, its ratio the mean)", false, ""},
           {"init-from", "MODEL", "start a new run's critic from this model file (same network flags)", false, ""},
           {"epsilon", "E", "with --targets rollout: probability of a random feasible action", false, "0.05"},
           {"twin-critics", "", "clipped double Q (two critics, the smaller target) instead of the paper's one critic",
@@ -193,8 +221,9 @@ int cmd_train(const std::vector<std::string>& args) {
     if (o.rollout_random_actions > 0 && o.rollout_top_actions == 0)
       throw UsageError("grevit train: --rollout-random-actions needs --rollout-top-actions K > 0 (without it "
                        "every feasible action is valued)");
+    if (flags.has("episode-bins")) o.episode_bins = parse_bin_list(flags.get("episode-bins"));
   } else {
-    for (const char* name : {"rollout-top-actions", "rollout-random-actions"})
+    for (const char* name : {"rollout-top-actions", "rollout-random-actions", "episode-bins"})
       if (flags.has(name)) throw UsageError(std::string("grevit train: --") + name + " applies only to --targets rollout");
   }
   if (flags.has("init-from")) o.init_from = flags.get("init-from");

@@ -250,6 +250,48 @@ def test_bad_input_is_refused_with_a_message():
         grevit.read_sequences("/no/such.csv")
 
 
+def test_step_and_placement_action_take_integers_by_position_or_name(cut2):
+    env = grevit.PackingEnv(items=cut2, action_mask=False)
+    env.reset(seed=0)
+    first = env.sequence[0]
+    assert env.placement_action(0, 0, *first) == env.placement_action(x=0, y=0, dx=first[0], dy=first[1], dz=first[2])
+    assert env.placement_action(0, 0, np.int64(first[0]), first[1], first[2]) == env.placement_action(0, 0, *first)
+    assert env.placement_action(-1, 0, *first) == -1 and env.placement_action(0, 0, 99, 1, 1) == -1
+    action = env.placement_action(0, 0, *first)
+    obs, reward, terminated, truncated, info = env.step(action=np.int32(action))
+    assert reward > 0 and not terminated and truncated is False and info["step"] == 1
+    assert obs["heightmap"][0, 0] == first[2]
+    with pytest.raises(TypeError, match="must be an integer, not float"):
+        env.step(1.0)
+    with pytest.raises(TypeError, match="must be an integer, not bool"):
+        env.step(True)
+    with pytest.raises(TypeError, match="missing argument 'action'"):
+        env.step()
+    with pytest.raises(TypeError, match="takes 1 arguments, 2 given"):
+        env.step(1, 2)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'act'"):
+        env.step(act=1)
+    with pytest.raises(TypeError, match="multiple values for argument 'action'"):
+        env.step(1, action=1)
+    with pytest.raises(ValueError, match="outside 0..599"):
+        env.step(600)
+    with pytest.raises(ValueError, match="outside 0..599"):
+        env.step(-1)
+    with pytest.raises(ValueError, match="'action' is out of range"):
+        env.step(1 << 70)
+    with pytest.raises(TypeError, match="missing argument 'dz'"):
+        env.placement_action(0, 0, 1, 1)
+    # A refused step changes nothing: the episode goes on from where it was.
+    assert env.observation["heightmap"][0, 0] == first[2] and env.placements[0][7] == action
+
+    class Sub(grevit.PackingEnv):
+        def __init__(self):
+            pass  # never calls super().__init__
+
+    with pytest.raises(RuntimeError, match="not initialised"):
+        Sub().step(0)
+
+
 def test_the_example_prints_grevit_evals_ratios():
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     out = subprocess.run([sys.executable, os.path.join(SOURCE, "examples", "python", "pack_cut2.py"), "--count", "40"],

@@ -220,4 +220,32 @@ TEST(FitActionValues, StateValueWeightZeroIgnoresAShiftOfAStatesValues) {
   EXPECT_GT(l0, 0.0f);
 }
 
+// A batch of states of two bins (a multi-bin run) is one loss: each bin's samples are their own
+// pass, normalised by the whole batch, so the batch loss is the mean of the samples' losses.
+TEST(FitActionValues, ABatchOfTwoBinsIsTheMeanOfItsSamplesLosses) {
+  const AgentConfig config = rollout_agent_config(8, 5, 0.0f);  // lr 0: every loss at the same weights
+  auto sample = [](const Bin& bin, int k, State& s, Block& b, std::vector<float>& v) {
+    s = State(bin);
+    for (int i = 0; i < bin.cells(); ++i) s.h[static_cast<size_t>(i)] = static_cast<uint8_t>((i * (k + 2)) % 3);
+    b = Block{2, 1 + k % 2, 1};
+    const auto mask = feasibility_mask(s, b, kNumOrientations);
+    v.assign(static_cast<size_t>(bin.num_actions()), std::nanf(""));
+    for (int a = 0; a < bin.num_actions(); ++a)
+      if (mask[static_cast<size_t>(a)]) v[static_cast<size_t>(a)] = 0.2f + 0.05f * static_cast<float>((a * 3 + k) % 7);
+  };
+  State s5, s4, t5;
+  Block b5, b4, c5;
+  std::vector<float> v5, v4, w5;
+  sample(Bin{5, 5, 5}, 0, s5, b5, v5);
+  sample(Bin{4, 4, 4}, 1, s4, b4, v4);
+  sample(Bin{5, 5, 5}, 2, t5, c5, w5);
+  GREViTAgent agent(config, 3);
+  const float mixed = agent.fit_action_values({&s5, &s4, &t5}, {b5, b4, c5}, {v5.data(), v4.data(), w5.data()}).critic_loss;
+  const float l5 = agent.fit_action_values({&s5}, {b5}, {v5.data()}).critic_loss;
+  const float l4 = agent.fit_action_values({&s4}, {b4}, {v4.data()}).critic_loss;
+  const float m5 = agent.fit_action_values({&t5}, {c5}, {w5.data()}).critic_loss;
+  EXPECT_GT(l4, 0.0f);
+  EXPECT_NEAR(mixed, (l5 + l4 + m5) / 3.0f, 1e-5f);
+}
+
 }  // namespace

@@ -91,7 +91,7 @@ double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
 // (approximate policy iteration on heuristic-rollout values of every feasible action).
 void set_targets(TrainOptions& o, const std::string& targets) {
   o.agent.monte_carlo_targets = targets == "mc";
-  if (targets == "rollout" || targets == "rollout_topk") {
+  if (targets == "rollout" || targets == "rollout_topk" || targets == "rollout_bins") {
     // As the shipped model's run: sampled futures, placement features, a falling learning rate.
     o.rollout_policy = "hm-full";
     o.rollout_futures = 2;
@@ -100,10 +100,11 @@ void set_targets(TrainOptions& o, const std::string& targets) {
     o.agent.twin_critics = false;
     o.updates_per_step = 0.125;
   }
-  if (targets == "rollout_topk") {  // only the critic's 4 best actions and 2 random others valued
+  if (targets == "rollout_topk" || targets == "rollout_bins") {  // the critic's 4 best actions, 2 random others
     o.rollout_top_actions = 4;
     o.rollout_random_actions = 2;
   }
+  if (targets == "rollout_bins") o.episode_bins = {Bin{6, 6, 6}, Bin{5, 5, 5}, Bin{4, 4, 4}};
 }
 
 class ShortRun : public ::testing::TestWithParam<std::string> {};
@@ -123,7 +124,7 @@ TEST_P(ShortRun, BeatsTheRandomFeasiblePolicy) {
   EXPECT_GT(learned, random + 0.05);
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout", "rollout_topk"),
+INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout", "rollout_topk", "rollout_bins"),
                          [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 class Resume : public ::testing::TestWithParam<std::string> {};
@@ -174,7 +175,7 @@ TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, Resume, ::testing::Values("td", "rollout", "rollout_topk"),
+INSTANTIATE_TEST_SUITE_P(Targets, Resume, ::testing::Values("td", "rollout", "rollout_topk", "rollout_bins"),
                          [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 TEST(Training, KilledProcessResumesToTheFullStepCount) {
@@ -305,6 +306,79 @@ TEST(Training, RolloutTopActionsValueKPlusRFeasibleActionsPerState) {
           << "slot " << i << " action " << a;
   }
   EXPECT_GT(capped, 100);  // most states have more feasible actions than are valued
+}
+
+// --episode-bins: environment i plays bin i mod 3; each bin's states fill their own buffer (in one
+// replay file, capacities by share of environments), valued only on actions feasible there; the
+// validation plays each bin and logs their mean.
+TEST(Training, EpisodeBinsFillOneBufferPerBinAndValidateOnEach) {
+  TrainOptions o = small_run(fresh_dir("episode-bins"));
+  set_targets(o, "rollout_bins");
+  o.steps = 392;  // 49 steps of the 8 environments (bins 6, 5, 4, 6, 5, 4, 6, 5), all warm-up
+  o.checkpoint_every = 400;
+  std::ostringstream progress;
+  train(o, progress);
+  EXPECT_NE(progress.str().find("6x6x6 "), std::string::npos) << progress.str();
+  EXPECT_NE(progress.str().find("4x4x4 "), std::string::npos) << progress.str();
+  const auto meta = nn::load_safetensors(o.out_dir + "/checkpoint.safetensors").metadata;
+  EXPECT_EQ(meta.at("episode_bins"), "6x6x6,5x5x5,4x4x4");
+  const std::vector<Bin> bins{{6, 6, 6}, {5, 5, 5}, {4, 4, 4}};
+  const std::vector<int64_t> slots{3, 3, 2};
+  std::vector<std::unique_ptr<ActionValueBuffer>> buffers;
+  std::vector<ActionValueBuffer*> ptrs;
+  for (size_t k = 0; k < bins.size(); ++k) {
+    buffers.push_back(std::make_unique<ActionValueBuffer>((o.replay_capacity * slots[k] + 7) / 8, bins[k]));
+    ptrs.push_back(buffers.back().get());
+  }
+  load_action_value_buffers((fs::path(o.out_dir) / meta.at("replay_file")).string(), ptrs);
+  for (size_t k = 0; k < bins.size(); ++k) {
+    EXPECT_EQ(buffers[k]->size(), 49 * slots[k]) << to_string(bins[k]);
+    std::vector<float> values(static_cast<size_t>(bins[k].num_actions()));
+    for (int64_t i = 0; i < buffers[k]->size(); ++i) {
+      State s;
+      Block b;
+      buffers[k]->get(i, s, b, values.data());
+      ASSERT_EQ(s.bin, bins[k]);
+      const std::vector<uint8_t> mask = feasibility_mask(s, b, kNumOrientations);
+      int valued = 0;
+      for (int a = 0; a < bins[k].num_actions(); ++a)
+        if (std::isfinite(values[static_cast<size_t>(a)])) {
+          ++valued;
+          EXPECT_TRUE(mask[static_cast<size_t>(a)]) << "a value for an infeasible action";
+        }
+      EXPECT_GT(valued, 0);
+    }
+  }
+  // The validation ratio (the model records it) is the mean of the three bins' greedy ratios.
+  std::map<std::string, std::string> model_meta;
+  const auto model = load_model(o.out_dir + "/model.safetensors", &model_meta);
+  double sum = 0;
+  for (const Bin& bin : bins)
+    sum += evaluate_greedy(*model, bin, generate_sequences(Dataset::Random, bin, o.validation_sequences, 900),
+                           kNumOrientations);
+  EXPECT_NEAR(std::stod(model_meta.at("validation_ratio")), sum / 3.0, 1e-5);
+}
+
+TEST(Training, RefusesEpisodeBinsOutsideTheTrainingBinOrWithTdTargets) {
+  std::ostringstream quiet;
+  TrainOptions o = small_run(fresh_dir("episode-bins-refused"));
+  set_targets(o, "rollout");
+  o.episode_bins = {Bin{6, 6, 6}, Bin{7, 5, 5}};
+  try {
+    train(o, quiet);
+    FAIL() << "expected a bin larger than the training bin to be refused";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("7x5x5 does not fit inside the training bin 6x6x6"), std::string::npos)
+        << e.what();
+  }
+  TrainOptions td = small_run(fresh_dir("episode-bins-td"));
+  td.episode_bins = {Bin{5, 5, 5}};
+  try {
+    train(td, quiet);
+    FAIL() << "expected episode bins to be refused for TD targets";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("--episode-bins applies to rollout targets"), std::string::npos) << e.what();
+  }
 }
 
 // --init-from: a new run starts from the model's critic (with no update, the run's model is that
