@@ -29,7 +29,11 @@ std::string Flags::help() const {
     std::string left = "  --" + s.name + (s.value_name.empty() ? "" : " " + s.value_name);
     if (left.size() < 28) left.resize(28, ' ');
     else left += "  ";
-    o << left << s.help;
+    // A description's later lines start under its first.
+    std::string text = s.help;
+    for (size_t at = text.find('\n'); at != std::string::npos; at = text.find('\n', at + 1))
+      text.insert(at + 1, std::string(28, ' '));
+    o << left << text;
     if (s.required) o << " (required)";
     else if (!s.default_value.empty()) o << " (default " << s.default_value << ")";
     o << "\n";
