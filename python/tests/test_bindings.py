@@ -286,9 +286,9 @@ def test_step_and_placement_action_take_integers_by_position_or_name(cut2):
 
     class Sub(grevit.PackingEnv):
         def __init__(self):
-            pass  # never calls super().__init__
+            pass  # never calls super().__init__: pybind11 refuses the object, so step never sees it
 
-    with pytest.raises(RuntimeError, match="not initialised"):
+    with pytest.raises(TypeError, match="must be called when overriding __init__"):
         Sub().step(0)
 
 
