@@ -47,6 +47,7 @@ class RolloutTargets final : public TrainingTargets {
       for (int i = 0; i < o.envs; ++i) slots += slot_bin(o, static_cast<size_t>(i)) == bin ? 1 : 0;
       const int64_t capacity = (o.replay_capacity * slots + o.envs - 1) / o.envs;
       values_.push_back(std::make_unique<ActionValueBuffer>(std::max<int64_t>(capacity, 1), bin));
+      symmetries_.push_back(symmetries_for(bin));
     }
   }
 
@@ -150,7 +151,7 @@ class RolloutTargets final : public TrainingTargets {
       raw.resize(static_cast<size_t>(A));
       values[static_cast<size_t>(b)].resize(static_cast<size_t>(A));
       values_[k]->get(slot, s, blk, raw.data());
-      const auto syms = symmetries_for(bin);
+      const std::vector<Symmetry>& syms = symmetries_[k];
       const Symmetry sym = o_.augment.symmetries ? syms[rng.below(syms.size())] : Symmetry::identity;
       states[static_cast<size_t>(b)] = transform_state(s, sym);
       blocks[static_cast<size_t>(b)] = blk;
@@ -248,6 +249,7 @@ class RolloutTargets final : public TrainingTargets {
   TrainOptions o_;
   std::vector<Bin> bins_;                                  // the played bins, in order
   std::vector<std::unique_ptr<ActionValueBuffer>> values_;  // one per played bin
+  std::vector<std::vector<Symmetry>> symmetries_;           // each played bin's (augmentation)
   std::vector<std::vector<float>> cached_q_;  // the critic's Q of the step's decisions (top-K valuation only)
 };
 
