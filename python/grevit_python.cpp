@@ -217,15 +217,15 @@ class PackingEnv {
     bpp::Environment& env = core_->env;
     if (core_->serial == 0) throw std::logic_error("PackingEnv.step: call reset() first");
     if (env.done()) throw std::logic_error("PackingEnv.step: the episode is over; call reset()");
+    if (action < 0 || action >= env.num_actions())
+      throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) + " is outside 0.." +
+                            std::to_string(env.num_actions() - 1));
     double reward = 0;
-    const bool in_range = action >= 0 && action < env.num_actions();
     try {
-      if (!in_range) throw std::invalid_argument("out of range");
       reward = env.step(static_cast<int>(action));  // checks the action once, changing nothing when it is infeasible
     } catch (const std::invalid_argument&) {
-      throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) +
-                            (in_range ? " is not feasible for block " + block_text(env.current_block()) + " (see action_mask)"
-                                      : " is outside 0.." + std::to_string(env.num_actions() - 1)));
+      throw bpp::InputError("PackingEnv.step: action " + std::to_string(action) + " is not feasible for block " +
+                            block_text(env.current_block()) + " (see action_mask)");
     }
     core_->refresh_block();
     update_info();
@@ -283,13 +283,15 @@ class PackingEnv {
 
  private:
   void update_info() {
-    // Interned keys and direct dict writes: this runs at every step.
-    static const py::str ratio_key("ratio"), step_key("step");
+    // Interned keys and direct dict writes: this runs at every step. The keys live as long as the
+    // process (a static py::str would be released after the interpreter is gone).
+    static PyObject* const ratio_key = PyUnicode_InternFromString("ratio");
+    static PyObject* const step_key = PyUnicode_InternFromString("step");
     const py::object ratio = py::reinterpret_steal<py::object>(PyFloat_FromDouble(core_->env.ratio()));
     const py::object step =
         py::reinterpret_steal<py::object>(PyLong_FromSize_t(static_cast<size_t>(core_->env.step_index())));
-    if (!ratio || !step || PyDict_SetItem(info_.ptr(), ratio_key.ptr(), ratio.ptr()) != 0 ||
-        PyDict_SetItem(info_.ptr(), step_key.ptr(), step.ptr()) != 0)
+    if (!ratio_key || !step_key || !ratio || !step || PyDict_SetItem(info_.ptr(), ratio_key, ratio.ptr()) != 0 ||
+        PyDict_SetItem(info_.ptr(), step_key, step.ptr()) != 0)
       throw py::error_already_set();
   }
 
@@ -489,6 +491,21 @@ Policy make_policy(const std::string& name, py::object model, const py::kwargs& 
 
 namespace {
 
+// The module's C++ -> Python exception mapping, for pybind11's translator and the vectorcall
+// methods alike: rethrows `p` and sets the Python error for the kinds it knows (bad input:
+// ValueError; a call out of order: RuntimeError); any other exception propagates.
+void set_python_error(std::exception_ptr p) {
+  try {
+    std::rethrow_exception(p);
+  } catch (const bpp::InputError& e) {
+    PyErr_SetString(PyExc_ValueError, e.what());
+  } catch (const cli::UsageError& e) {
+    PyErr_SetString(PyExc_ValueError, e.what());
+  } catch (const std::logic_error& e) {
+    PyErr_SetString(PyExc_RuntimeError, e.what());
+  }
+}
+
 // The two calls a Python replay loop makes per block, env.step(action) and
 // env.placement_action(x, y, dx, dy, dz), as CPython vectorcall methods: pybind11's generic
 // dispatch and conversions take ~0.4 us a call, more than the environment's own step. Arguments
@@ -548,19 +565,22 @@ bool int_arguments(const char* function, PyObject* const* args, Py_ssize_t nargs
   return true;
 }
 
-// Runs `body` (returning a new reference), turning C++ exceptions into the module's Python ones.
+// Runs `body` (returning a new reference), turning C++ exceptions into the module's Python ones
+// (set_python_error; any other exception is a RuntimeError, as pybind11 makes it).
 template <typename Body>
 PyObject* guarded(Body&& body) {
   try {
     return body();
   } catch (py::error_already_set& e) {
     e.restore();
-  } catch (const bpp::InputError& e) {
-    PyErr_SetString(PyExc_ValueError, e.what());
-  } catch (const std::logic_error& e) {
-    PyErr_SetString(PyExc_RuntimeError, e.what());
-  } catch (const std::exception& e) {
-    PyErr_SetString(PyExc_RuntimeError, e.what());
+  } catch (...) {
+    try {
+      set_python_error(std::current_exception());
+    } catch (const std::exception& e) {
+      PyErr_SetString(PyExc_RuntimeError, e.what());
+    } catch (...) {
+      PyErr_SetString(PyExc_RuntimeError, "unknown C++ exception");
+    }
   }
   return nullptr;
 }
@@ -620,15 +640,7 @@ PYBIND11_MODULE(_grevit, m) {
   using namespace grevit::python;
   m.doc() = "grevit: online 3D bin packing (the C++ environment, heuristics and GREViT planners)";
   py::register_exception_translator([](std::exception_ptr p) {
-    try {
-      if (p) std::rethrow_exception(p);
-    } catch (const bpp::InputError& e) {
-      PyErr_SetString(PyExc_ValueError, e.what());
-    } catch (const cli::UsageError& e) {
-      PyErr_SetString(PyExc_ValueError, e.what());
-    } catch (const std::logic_error& e) {
-      PyErr_SetString(PyExc_RuntimeError, e.what());
-    }
+    if (p) set_python_error(p);
   });
 
   py::class_<PackingEnv> packing_env(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)");

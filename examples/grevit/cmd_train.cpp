@@ -42,7 +42,7 @@ std::vector<bpp::Bin> parse_bin_list(const std::string& text) {
     std::replace(item.begin(), item.end(), 'x', ',');
     try {
       out.push_back(bpp::parse_bin(item));
-    } catch (const std::exception& e) {
+    } catch (const std::exception&) {
       throw UsageError("grevit train: --episode-bins item '" + original + "': expected XxYxZ with sides 1.." +
                        std::to_string(bpp::kMaxBinSide) + ", e.g. 10x10x10,8x8x8");
     }
