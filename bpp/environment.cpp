@@ -40,16 +40,8 @@ std::string to_string(const Bin& bin) {
   return std::to_string(bin.X) + "x" + std::to_string(bin.Y) + "x" + std::to_string(bin.Z);
 }
 
-Dims oriented(const Block& b, int o) {
-  switch (o) {
-    case 0: return {b.x, b.y, b.z};
-    case 1: return {b.y, b.x, b.z};
-    case 2: return {b.x, b.z, b.y};
-    case 3: return {b.z, b.x, b.y};
-    case 4: return {b.y, b.z, b.x};
-    case 5: return {b.z, b.y, b.x};
-    default: throw std::invalid_argument("orientation " + std::to_string(o) + ": expected 0..5");
-  }
+void throw_bad_orientation(int o) {
+  throw std::invalid_argument("orientation " + std::to_string(o) + ": expected 0..5");
 }
 
 bool orientation_offered(const Block& block, int o, int num_orientations) {
@@ -123,7 +115,10 @@ namespace {
 
 // The feasibility scan behind feasibility_mask and any_feasible_action: one code path, so that an
 // environment deciding its episode's end without a mask decides exactly as its mask would.
-// kFirstOnly: return 1 at the first feasible action, writing nothing.
+// kFirstOnly: return the first feasible action found (-1 when there is none), writing nothing.
+// That scan runs from the far corner (x and y descending): policies fill from the origin corner
+// (HM and DBL break ties by smaller x + y), so a placement found there stays feasible longer as
+// the end-of-episode test's witness (Environment::has_feasible_action).
 template <bool kFirstOnly>
 int scan_placements(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
   const Bin& bin = state.bin;
@@ -135,10 +130,14 @@ int scan_placements(const State& state, const Block& block, int num_orientations
   }
   const uint8_t* H = state.h.data();
 
-  // rowmax[x][y] = max H[x][y .. y+l-1]  (stride kMaxBinSide), cached for the last l.
+  // rowmax[x][y] = max H[x][y .. y+l-1]  (stride kMaxBinSide), cached for the last l. Its rows
+  // are computed as the scan reaches them (bit x of rows_ready): the same work for a whole mask,
+  // and a first-only scan that stops early never computes the rest.
+  static_assert(kMaxBinSide <= 64, "rows_ready holds one bit per row");
   alignas(64) uint8_t rowmax[kMaxCells];
   alignas(64) uint8_t winmax[kMaxBinSide];
   int cached_l = -1;
+  uint64_t rows_ready = 0;
   int count = 0;
 
   for (int o = 0; o < kNumOrientations && o < num_orientations; ++o) {
@@ -148,21 +147,28 @@ int scan_placements(const State& state, const Block& block, int num_orientations
     if (w < 1 || l < 1 || h < 1 || w > X || l > Y || h > Z) continue;
     const int nx = X - w + 1, ny = Y - l + 1;
     if (l != cached_l) {
-      for (int x = 0; x < X; ++x) {
-        const uint8_t* row = H + x * Y;
-        uint8_t* out = rowmax + x * kMaxBinSide;
+      cached_l = l;
+      rows_ready = 0;
+    }
+    auto compute_rows = [&](int x) {  // rows x .. x + w - 1 of rowmax
+      for (int r = x; r < x + w; ++r) {
+        if (rows_ready >> r & 1) continue;
+        const uint8_t* row = H + r * Y;
+        uint8_t* out = rowmax + r * kMaxBinSide;
         for (int y = 0; y < ny; ++y) out[y] = row[y];
         for (int j = 1; j < l; ++j)
           for (int y = 0; y < ny; ++y) out[y] = std::max(out[y], row[y + j]);
+        rows_ready |= uint64_t{1} << r;
       }
-      cached_l = l;
-    }
+    };
     const int n = w * l;
     const int zmax = Z - h;
     const int need4 = min_support(n, 4), need3 = min_support(n, 3), need_any = min_support(n, 0);
     uint8_t* mo = kFirstOnly ? nullptr : mask + o * XY;
     uint8_t* zo = z_out && !kFirstOnly ? z_out + o * XY : nullptr;
-    for (int x = 0; x < nx; ++x) {
+    for (int xi = 0; xi < nx; ++xi) {
+      const int x = kFirstOnly ? nx - 1 - xi : xi;
+      compute_rows(x);
       for (int y = 0; y < ny; ++y) winmax[y] = rowmax[x * kMaxBinSide + y];
       for (int i = 1; i < w; ++i) {
         const uint8_t* r = rowmax + (x + i) * kMaxBinSide;
@@ -171,7 +177,8 @@ int scan_placements(const State& state, const Block& block, int num_orientations
       if (zo) std::memcpy(zo + x * Y, winmax, static_cast<size_t>(ny));
       const uint8_t* top = H + x * Y;
       const uint8_t* bottom = H + (x + w - 1) * Y;
-      for (int y = 0; y < ny; ++y) {
+      for (int yi = 0; yi < ny; ++yi) {
+        const int y = kFirstOnly ? ny - 1 - yi : yi;
         const int z = winmax[y];
         if (z > zmax) continue;
         const int k = (top[y] == z) + (bottom[y] == z) + (top[y + l - 1] == z) + (bottom[y + l - 1] == z);
@@ -187,13 +194,14 @@ int scan_placements(const State& state, const Block& block, int num_orientations
           ok = budget >= 0;
         }
         if (ok) {
-          if constexpr (kFirstOnly) return 1;
+          if constexpr (kFirstOnly) return encode_action(bin, o, x, y);
           mo[x * Y + y] = 1;
           ++count;
         }
       }
     }
   }
+  if constexpr (kFirstOnly) return -1;
   return count;
 }
 
@@ -204,8 +212,12 @@ int feasibility_mask(const State& state, const Block& block, int num_orientation
   return scan_placements<false>(state, block, num_orientations, mask, z_out);
 }
 
+int first_feasible_action(const State& state, const Block& block, int num_orientations) {
+  return scan_placements<true>(state, block, num_orientations, nullptr, nullptr);
+}
+
 bool any_feasible_action(const State& state, const Block& block, int num_orientations) {
-  return scan_placements<true>(state, block, num_orientations, nullptr, nullptr) > 0;
+  return first_feasible_action(state, block, num_orientations) >= 0;
 }
 
 std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations) {
@@ -282,15 +294,31 @@ void Environment::refresh() {
   const Block& b = sequence_[placements_.size()];
   if (mask_on_demand_) {
     mask_stale_ = true;
-    done_ = !any_feasible_action(state_, b, num_orientations_);
+    done_ = !has_feasible_action(b);
     return;
   }
   num_feasible_ = feasibility_mask(state_, b, num_orientations_, mask_.data());
   done_ = num_feasible_ == 0;
 }
 
+bool Environment::has_feasible_action(const Block& b) {
+  // A witness is only a guess: it is checked by the rule itself, so the answer is the scan's.
+  Witness& w = witnesses_[(static_cast<unsigned>(b.x) * 31u + static_cast<unsigned>(b.y) * 7u +
+                           static_cast<unsigned>(b.z)) % witnesses_.size()];
+  if (w.action >= 0 && w.block == b) {
+    const Action a = decode_action(state_.bin, w.action);
+    if (evaluate_placement(state_, b, a.o, a.x, a.y).feasible) return true;
+  }
+  const int found = first_feasible_action(state_, b, num_orientations_);
+  if (found < 0) return false;
+  w.block = b;
+  w.action = found;
+  return true;
+}
+
 void Environment::set_mask_on_demand(bool on) {
   mask_on_demand_ = on;
+  witnesses_.assign(on ? kWitnesses : 0, Witness{});
   if (!on) ensure_mask();
 }
 

@@ -55,8 +55,20 @@ struct Dims {
   bool operator==(const Dims&) const = default;
 };
 
-// The extents of `block` in orientation o (0..5), paired convention.
-Dims oriented(const Block& block, int o);
+[[noreturn]] void throw_bad_orientation(int o);
+// The extents of `block` in orientation o (0..5), paired convention. Inline: the feasibility
+// scans and the Python step call it for every orientation.
+inline Dims oriented(const Block& b, int o) {
+  switch (o) {
+    case 0: return {b.x, b.y, b.z};
+    case 1: return {b.y, b.x, b.z};
+    case 2: return {b.x, b.z, b.y};
+    case 3: return {b.z, b.x, b.y};
+    case 4: return {b.y, b.z, b.x};
+    case 5: return {b.z, b.y, b.x};
+    default: throw_bad_orientation(o);
+  }
+}
 
 // True iff orientation o is offered for `block` with `num_orientations` (1, 2 or 6) allowed: o is below
 // the count and no lower orientation gives the same (w, l, h) triple.
@@ -119,7 +131,10 @@ int feasibility_mask(const State& state, const Block& block, int num_orientation
                      uint8_t* z_out = nullptr);
 // Convenience wrapper returning a vector.
 std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations);
-// Whether `block` has any feasible action: the same rule as the mask, stopping at the first one.
+// A feasible action of `block` (-1 when there is none): the same rule as the mask, stopping at
+// the first one it finds, scanning from the bin's far corner. any_feasible_action: whether
+// there is one.
+int first_feasible_action(const State& state, const Block& block, int num_orientations);
 bool any_feasible_action(const State& state, const Block& block, int num_orientations);
 
 // A placed block: min corner (x, y, z) and placed extents (dx, dy, dz), with the action taken.
@@ -186,6 +201,18 @@ class Environment {
  private:
   void refresh();
   void ensure_mask() const;
+  bool has_feasible_action(const Block& b);
+
+  // On demand, the end-of-episode test first tries the feasible action it last found for a block
+  // of the same sides: heights only grow between resets, and most such placements stay feasible
+  // for many steps, so one footprint check usually replaces a scan. Keyed by the block's sides,
+  // direct-mapped; empty (and never consulted) with the mask computed eagerly.
+  struct Witness {
+    Block block{};
+    int action = -1;
+  };
+  static constexpr size_t kWitnesses = 64;
+  std::vector<Witness> witnesses_;
 
   State state_;
   int num_orientations_;

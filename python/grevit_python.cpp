@@ -9,6 +9,7 @@
 #include <pybind11/stl.h>
 
 #include <array>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -43,27 +44,50 @@ std::string block_text(const Block& b) {
   return "(" + std::to_string(b.x) + ", " + std::to_string(b.y) + ", " + std::to_string(b.z) + ")";
 }
 
+// The three sides of a tuple or list of three Python ints, read directly (the common case: a
+// replay converts every block of its sequences); false for anything else.
+bool read_int_triple(py::handle h, std::array<int, 3>& t) {
+  PyObject* o = h.ptr();
+  if (!(PyTuple_CheckExact(o) || PyList_CheckExact(o)) || PySequence_Fast_GET_SIZE(o) != 3) return false;
+  PyObject** items = PySequence_Fast_ITEMS(o);
+  for (int k = 0; k < 3; ++k) {
+    if (!PyLong_CheckExact(items[k])) return false;
+    int overflow = 0;
+    const long v = PyLong_AsLongAndOverflow(items[k], &overflow);
+    if (overflow || v < std::numeric_limits<int>::min() || v > std::numeric_limits<int>::max()) return false;
+    t[static_cast<size_t>(k)] = static_cast<int>(v);
+  }
+  return true;
+}
+
 // A block of an explicit sequence: sides 1..32 that fit the bin in an allowed orientation.
-Block checked_block(py::handle h, const Bin& bin, int orientations, const std::string& where) {
+// `where` names it in an error message: built only then, since this runs for every block.
+template <typename Where>
+Block checked_block(py::handle h, const Bin& bin, int orientations, const Where& where) {
   std::array<int, 3> t{};
-  try {
-    t = h.cast<std::array<int, 3>>();
-  } catch (const py::cast_error&) {
-    throw bpp::InputError(where + ": expected a block (a, b, c) of three integers, got " + std::string(py::repr(h)));
+  if (!read_int_triple(h, t)) {
+    try {
+      t = h.cast<std::array<int, 3>>();
+    } catch (const py::cast_error&) {
+      throw bpp::InputError(where() + ": expected a block (a, b, c) of three integers, got " + std::string(py::repr(h)));
+    }
   }
   const Block b{t[0], t[1], t[2]};
   for (int o = 0; o < orientations; ++o) {
     const bpp::Dims d = bpp::oriented(b, o);
     if (b.x >= 1 && b.y >= 1 && b.z >= 1 && d.w <= bin.X && d.l <= bin.Y && d.h <= bin.Z) return b;
   }
-  throw bpp::InputError(where + ": block " + block_text(b) + " fits the " + bpp::to_string(bin) + " bin in none of its " +
+  throw bpp::InputError(where() + ": block " + block_text(b) + " fits the " + bpp::to_string(bin) + " bin in none of its " +
                         std::to_string(orientations) + " orientations");
 }
 
 std::vector<Block> checked_sequence(py::handle seq, const Bin& bin, int orientations, const std::string& where) {
   std::vector<Block> out;
   size_t i = 0;
-  for (py::handle b : seq) out.push_back(checked_block(b, bin, orientations, where + "[" + std::to_string(i++) + "]"));
+  for (py::handle b : seq) {
+    out.push_back(checked_block(b, bin, orientations, [&] { return where + "[" + std::to_string(i) + "]"; }));
+    ++i;
+  }
   if (out.empty()) throw bpp::InputError(where + ": an empty sequence");
   return out;
 }

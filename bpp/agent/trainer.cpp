@@ -259,10 +259,7 @@ class Trainer {
 
   void start_fresh() {
     remove_stale_files("");
-    if (!o_.init_from.empty()) {
-      agent_.init_critic_from(*load_model(o_.init_from), o_.init_from);
-      progress_ << "critic initialised from " << o_.init_from << "\n";
-    }
+    if (!o_.init_from.empty()) init_from_file(o_.init_from);
     episodes_list_.clear();
     for (int i = 0; i < o_.envs; ++i) {
       Episode e = make_episode(slot_bin(o_, static_cast<size_t>(i)));
@@ -277,6 +274,33 @@ class Trainer {
     next_log_ = o_.log_every;
     next_validation_ = o_.validate_every;
     next_checkpoint_ = o_.checkpoint_every;
+  }
+
+  // A model file starts the critic (and its target); another run's training checkpoint starts
+  // every network and optimiser moment, so a run can go on with changed settings (another item
+  // distribution, learning rate, ...) where --resume would refuse them. Its replay, step count
+  // and running episodes stay behind: this is a new run.
+  void init_from_file(const std::string& path) {
+    nn::SafetensorsFile f = nn::load_safetensors(path);
+    auto fmt = f.metadata.find("format");
+    if (fmt == f.metadata.end() || fmt->second != "grevit-checkpoint-1") {
+      agent_.init_critic_from(*load_model(path), path);
+      progress_ << "critic initialised from " << path << "\n";
+      return;
+    }
+    auto networks = o_.agent.critic.to_metadata("critic.");
+    for (auto& kv : o_.agent.actor.to_metadata("actor.")) networks.insert(kv);
+    networks["twin_critics"] = std::to_string(o_.agent.twin_critics ? 1 : 0);
+    for (const auto& [key, value] : networks) {
+      auto it = f.metadata.find(key);
+      if (it == f.metadata.end() || it->second != value)
+        throw InputError(path + ": its networks are not the ones this run trains (" + key + " is " +
+                         (it == f.metadata.end() ? std::string("absent") : it->second) + " there, " + value +
+                         " here); pass the network flags it was trained with");
+    }
+    agent_.load_state(f.tensors, path);
+    progress_ << "networks and optimiser moments initialised from the checkpoint " << path << " (its step "
+              << f.metadata["step"] << ")\n";
   }
 
   Episode make_episode(const Bin& bin) const {

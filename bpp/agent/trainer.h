@@ -46,8 +46,9 @@ struct TrainOptions {
   // the current policy for warmup_steps steps before the updates go on. Not bit-identical to an
   // uninterrupted run; without this flag a missing replay file is an error.
   bool refill_missing_replay = false;
-  // A fresh run starts its critic from this model file (GREViTAgent::init_critic_from); a
-  // resumed run takes its networks from the checkpoint and ignores it.
+  // A fresh run starts its critic from this model file (GREViTAgent::init_critic_from), or all
+  // its networks and optimiser moments from this training checkpoint of another run; a resumed
+  // run takes its networks from its own checkpoint and ignores it.
   std::string init_from;
   int envs = 16;                  // environments stepped in lock-step (one batched actor pass)
   int batch = 32;

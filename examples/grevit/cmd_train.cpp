@@ -131,7 +131,9 @@ int cmd_train(const std::vector<std::string>& args) {
           {"episode-bins", "BINS",
            "with --targets rollout: the environments' bins in turn, e.g. 10x10x10,9x9x9,8x8x8 (each inside\n"
            "--bin; validation plays each, its ratio the mean)", false, ""},
-          {"init-from", "MODEL", "start a new run's critic from this model file (same network flags)", false, ""},
+          {"init-from", "FILE",
+           "start a new run's critic from this model file, or all its networks and optimiser moments from\n"
+           "another run's checkpoint.safetensors (same network flags; the step count starts at 0)", false, ""},
           {"epsilon", "E", "with --targets rollout: probability of a random feasible action", false, "0.05"},
           {"twin-critics", "", "clipped double Q (two critics, the smaller target) instead of the paper's one critic",
            false, ""},

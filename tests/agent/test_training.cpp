@@ -412,6 +412,48 @@ TEST(Training, InitFromStartsTheCriticFromAModelAndRefusesAnotherNetwork) {
   }
 }
 
+// --init-from with another run's checkpoint: every network starts from it (the critic, its
+// target and the actor: with no update, the new run's checkpoint holds them exactly), the step
+// count starts at 0, and a checkpoint of another network is refused, naming the setting.
+TEST(Training, InitFromACheckpointStartsEveryNetworkAndRefusesAnotherNetwork) {
+  TrainOptions first = small_run(fresh_dir("init-ckpt-source"));
+  first.steps = 800;
+  std::ostringstream quiet;
+  train(first, quiet);
+  const std::string source = first.out_dir + "/checkpoint.safetensors";
+  TrainOptions second = small_run(fresh_dir("init-ckpt-target"));
+  second.seed = 99;
+  second.steps = 200;  // within warm-up: no update
+  second.data = "cut2";  // a changed setting that --resume would refuse
+  second.init_from = source;
+  std::ostringstream progress;
+  train(second, progress);
+  EXPECT_NE(progress.str().find("initialised from the checkpoint"), std::string::npos) << progress.str();
+  const auto a = nn::load_safetensors(source);
+  const auto b = nn::load_safetensors(second.out_dir + "/checkpoint.safetensors");
+  EXPECT_EQ(b.metadata.at("step"), "200");
+  int compared = 0;
+  for (const std::string prefix : {"critic.", "critic_target.", "actor."}) {
+    for (const auto& [name, t] : a.tensors) {
+      if (name.rfind(prefix, 0) != 0) continue;
+      const auto& u = b.tensors.at(name);
+      ASSERT_EQ(u.numel(), t.numel()) << name;
+      EXPECT_EQ(std::memcmp(t.data(), u.data(), static_cast<size_t>(t.numel()) * sizeof(float)), 0) << name;
+      ++compared;
+    }
+  }
+  EXPECT_GT(compared, 10);
+  TrainOptions other = small_run(fresh_dir("init-ckpt-other"));
+  other.agent.actor.features = 12;
+  other.init_from = source;
+  try {
+    train(other, quiet);
+    FAIL() << "expected a checkpoint of another network to be refused";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("actor.features is 8 there, 12 here"), std::string::npos) << e.what();
+  }
+}
+
 TEST(Training, RefusesAWarmupPolicyThatClosesTheBinEarly) {
   TrainOptions o = small_run(fresh_dir("warmup-cp"));
   o.warmup_policy = "cp";

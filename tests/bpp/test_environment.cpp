@@ -248,6 +248,49 @@ TEST(Mask, MatchesBruteForceOnRandomStates) {
   EXPECT_GT(feasible_total, 10000);
 }
 
+// first_feasible_action returns an action the mask allows, or -1 exactly when the mask is
+// empty; an on-demand environment reused over many episodes (its witnesses of earlier
+// placements carried across resets, blocks of few sizes so that they are consulted) ends every
+// episode where the eager mask does.
+TEST(Mask, FirstFeasibleActionAndReusedWitnessesAgreeWithTheMask) {
+  std::mt19937 rng(4242);
+  for (const int n_orient : {1, 2, 6}) {
+    const Bin bin{6 + static_cast<int>(rng() % 6), 6 + static_cast<int>(rng() % 6), 5 + static_cast<int>(rng() % 6)};
+    Environment eager(bin, n_orient), lazy(bin, n_orient);
+    lazy.set_mask_on_demand(true);
+    int checked = 0, ends = 0;
+    for (int episode = 0; episode < 200; ++episode) {
+      std::vector<Block> seq;
+      for (int i = 0; i < 80; ++i)
+        seq.push_back({2 + static_cast<int>(rng() % 3), 2 + static_cast<int>(rng() % 3), 1 + static_cast<int>(rng() % 4)});
+      eager.reset(seq);
+      lazy.reset(seq);
+      while (true) {
+        ASSERT_EQ(lazy.done(), eager.done()) << "episode " << episode << " step " << eager.step_index();
+        if (eager.done()) break;
+        const Block& b = eager.current_block();
+        const int first = first_feasible_action(eager.state(), b, n_orient);
+        if (eager.num_feasible() == 0) {
+          EXPECT_EQ(first, -1);
+        } else {
+          ASSERT_GE(first, 0);
+          EXPECT_EQ(eager.mask()[static_cast<size_t>(first)], 1) << "action " << first;
+        }
+        ++checked;
+        std::vector<int> acts;
+        for (int a = 0; a < eager.num_actions(); ++a)
+          if (eager.mask()[static_cast<size_t>(a)]) acts.push_back(a);
+        const int a = acts[rng() % acts.size()];
+        eager.step(a);
+        lazy.step(a);
+      }
+      ends += eager.step_index() < seq.size();
+    }
+    EXPECT_GT(checked, 500);
+    EXPECT_GT(ends, 100);  // most episodes end by a block that fits nowhere, the case the witnesses decide
+  }
+}
+
 // A mask computed on demand changes nothing but when it is computed: two environments, one on
 // demand, stepped with the same actions on random bins (2 and 6 orientations) agree on done(),
 // the mask and every action's feasibility at every step, and refuse the same infeasible actions.
