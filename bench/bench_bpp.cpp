@@ -1,5 +1,6 @@
 // Benchmarks of the bpp layer (one thread): the feasibility mask of a mid-episode 10x10x10 state
-// (600 actions), one HM decision, one HM episode, and HM over the 500 shipped Random bin-10 sequences.
+// (600 actions), the first feasible action, a replay with the mask on demand, one HM decision, one
+// HM episode, and HM over the 500 shipped Random bin-10 sequences.
 #include <benchmark/benchmark.h>
 
 #include <cstdlib>
@@ -77,6 +78,48 @@ void BM_AnyFeasibleAction10_Batch(benchmark::State& st) {
   st.SetItemsProcessed(st.iterations() * 16);
 }
 BENCHMARK(BM_AnyFeasibleAction10_Batch);
+
+// Replaying recorded placements through environments with the mask on demand (what
+// grevit.PackingEnv.step does with action_mask=False, without Python): the shipped CUT-2 set's
+// hm-full actions, one Environment reused over the 500 sequences, so the end-of-episode test's
+// remembered placements (Environment::has_feasible_action) carry across episodes as they do there.
+void BM_OnDemandReplayShippedCut2_10(benchmark::State& st) {
+  const Bin bin{10, 10, 10};
+  const SequenceSet set = read_sequences_file(shipped("cut2_10x10x10.csv"), bin);
+  std::vector<std::vector<int>> actions;
+  size_t steps = 0;
+  for (const auto& seq : set) {
+    Environment env(bin);
+    env.reset(seq);
+    auto hm = make_heuristic("hm-full");
+    hm->reset(bin, 6);
+    std::vector<int> a;
+    while (!env.done()) {
+      const int action = hm->choose(env.state(), env.current_block(), env.mask().data());
+      if (action < 0) break;
+      env.step(action);
+      hm->observe(env.state(), env.placements().back());
+      a.push_back(action);
+    }
+    steps += a.size();
+    actions.push_back(std::move(a));
+  }
+  Environment env(bin);
+  env.set_mask_on_demand(true);
+  double volume = 0;
+  for (auto _ : st) {
+    volume = 0;
+    for (size_t i = 0; i < set.size(); ++i) {
+      env.reset(set[i]);
+      for (int a : actions[i]) env.step(a);
+      volume += env.ratio();
+    }
+    benchmark::DoNotOptimize(volume);
+  }
+  st.SetItemsProcessed(static_cast<int64_t>(st.iterations() * steps));
+  st.counters["mean_ratio"] = volume / static_cast<double>(set.size());
+}
+BENCHMARK(BM_OnDemandReplayShippedCut2_10)->Unit(benchmark::kMillisecond);
 
 void BM_HMDecision10(benchmark::State& st) {
   const MidEpisode m = mid_episode(7);
