@@ -88,19 +88,10 @@ void BM_OnDemandReplayShippedCut2_10(benchmark::State& st) {
   const SequenceSet set = read_sequences_file(shipped("cut2_10x10x10.csv"), bin);
   std::vector<std::vector<int>> actions;
   size_t steps = 0;
+  const auto hm = make_heuristic("hm-full");
   for (const auto& seq : set) {
-    Environment env(bin);
-    env.reset(seq);
-    auto hm = make_heuristic("hm-full");
-    hm->reset(bin, 6);
     std::vector<int> a;
-    while (!env.done()) {
-      const int action = hm->choose(env.state(), env.current_block(), env.mask().data());
-      if (action < 0) break;
-      env.step(action);
-      hm->observe(env.state(), env.placements().back());
-      a.push_back(action);
-    }
+    for (const Placement& p : run_episode(*hm, bin, seq).placements) a.push_back(p.action);
     steps += a.size();
     actions.push_back(std::move(a));
   }

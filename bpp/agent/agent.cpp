@@ -116,18 +116,26 @@ GREViTAgent::GREViTAgent(const AgentConfig& config, uint64_t seed) : config_(con
   actor_opt_ = std::make_unique<nn::Adam>(actor_->parameters(), nn::AdamOptions{.lr = config.actor_lr});
 }
 
+namespace {
+
+// "KEY is THEIRS there, OURS here" for the first setting of `want` that `have` lacks or holds
+// otherwise; empty when there is none.
+std::string first_difference(const std::map<std::string, std::string>& want,
+                             const std::map<std::string, std::string>& have) {
+  for (const auto& [key, value] : want) {
+    auto it = have.find(key);
+    if (it == have.end() || it->second != value)
+      return key + " is " + (it == have.end() ? "absent" : it->second) + " there, " + value + " here";
+  }
+  return "";
+}
+
+}  // namespace
+
 void GREViTAgent::init_critic_from(const GREViTNetwork& net, const std::string& origin) {
   if (!(net.config() == config_.critic)) {
-    const auto want = config_.critic.to_metadata("critic.");
-    const auto have = net.config().to_metadata("critic.");
-    std::string differs;
-    for (const auto& [key, value] : want) {
-      auto it = have.find(key);
-      if (it == have.end() || it->second != value) {
-        differs = key + " is " + (it == have.end() ? "absent" : it->second) + " there, " + value + " here";
-        break;
-      }
-    }
+    const std::string differs =
+        first_difference(config_.critic.to_metadata("critic."), net.config().to_metadata("critic."));
     throw InputError(origin + ": its critic is not the network this run trains (" +
                      (differs.empty() ? "the configurations differ" : differs) +
                      "); pass the network flags it was trained with");
@@ -138,6 +146,18 @@ void GREViTAgent::init_critic_from(const GREViTNetwork& net, const std::string& 
     critic2_->copy_parameters_from(net);
     critic2_target_->copy_parameters_from(net);
   }
+}
+
+void GREViTAgent::init_from_checkpoint(const std::map<std::string, std::string>& metadata,
+                                       const std::map<std::string, Tensor>& tensors, const std::string& origin) {
+  auto networks = config_.critic.to_metadata("critic.");
+  for (auto& kv : config_.actor.to_metadata("actor.")) networks.insert(kv);
+  networks["twin_critics"] = std::to_string(config_.twin_critics ? 1 : 0);
+  const std::string differs = first_difference(networks, metadata);
+  if (!differs.empty())
+    throw InputError(origin + ": its networks are not the ones this run trains (" + differs +
+                     "); pass the network flags it was trained with");
+  load_state(tensors, origin);
 }
 
 Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
@@ -420,16 +440,23 @@ void save_model(const std::string& path, const GREViTAgent& agent, const std::ma
 
 std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std::string, std::string>* metadata) {
   nn::SafetensorsFile f = nn::load_safetensors(path);
-  auto fmt = f.metadata.find("format");
-  if (fmt == f.metadata.end() || fmt->second != "grevit-critic-1")
-    throw std::runtime_error(path + ": not a grevit model file (metadata 'format' should be 'grevit-critic-1')");
-  const NetworkConfig config = NetworkConfig::from_metadata(f.metadata, "critic.", path);
+  auto net = load_model(f.tensors, f.metadata, path);
+  if (metadata) *metadata = std::move(f.metadata);
+  return net;
+}
+
+std::unique_ptr<GREViTNetwork> load_model(const std::map<std::string, Tensor>& tensors,
+                                          const std::map<std::string, std::string>& metadata, const std::string& origin) {
+  auto fmt = metadata.find("format");
+  if (fmt == metadata.end() || fmt->second != "grevit-critic-1")
+    throw std::runtime_error(origin + ": not a grevit model file (metadata 'format' should be 'grevit-critic-1')");
+  const NetworkConfig config = NetworkConfig::from_metadata(metadata, "critic.", origin);
   // The tensors are in memory already: check that they can be the described network before
   // building it, so a small file cannot make the loader build (and time) a huge one.
   int64_t floats = 0;
-  for (const auto& [name, t] : f.tensors) floats += t.numel();
+  for (const auto& [name, t] : tensors) floats += t.numel();
   if (floats != config.parameter_count())
-    throw std::runtime_error(path + ": the file's tensors hold " + std::to_string(floats) +
+    throw std::runtime_error(origin + ": the file's tensors hold " + std::to_string(floats) +
                              " floats, but its metadata (critic.features " + std::to_string(config.features) +
                              ", critic.layers " + std::to_string(config.layers) + ", critic.mlp_hidden " +
                              std::to_string(config.mlp_hidden) + ", critic.max_side " +
@@ -437,8 +464,7 @@ std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std:
                              std::to_string(config.parameter_count()));
   tensor::Rng rng(0);
   auto net = std::make_unique<GREViTNetwork>(config, rng);
-  net->load_state(f.tensors, path);
-  if (metadata) *metadata = f.metadata;
+  net->load_state(tensors, origin);
   return net;
 }
 

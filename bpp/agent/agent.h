@@ -98,6 +98,11 @@ class GREViTAgent {
   // one's critic. The optimisers start fresh. Throws InputError naming the first setting that
   // differs, `origin` being where `net` came from.
   void init_critic_from(const GREViTNetwork& net, const std::string& origin);
+  // Starts every network and optimiser moment from another run's training checkpoint (its
+  // metadata and tensors; `grevit train --init-from CHECKPOINT`), so a run can go on with changed
+  // settings. Throws InputError naming the first network setting that differs.
+  void init_from_checkpoint(const std::map<std::string, std::string>& metadata,
+                            const std::map<std::string, tensor::Tensor>& tensors, const std::string& origin);
 
   // Scales both optimisers' learning rates to `fraction` of the configured ones (schedules).
   void set_learning_rate_fraction(float fraction);
@@ -123,6 +128,9 @@ class GREViTAgent {
 void save_model(const std::string& path, const GREViTAgent& agent, const std::map<std::string, std::string>& extra);
 // Loads a model file into a critic network; throws std::runtime_error naming the file.
 std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std::string, std::string>* metadata = nullptr);
+// The same from a model file's tensors and metadata already read (`origin` names it).
+std::unique_ptr<GREViTNetwork> load_model(const std::map<std::string, tensor::Tensor>& tensors,
+                                          const std::map<std::string, std::string>& metadata, const std::string& origin);
 
 // The paper's greedy policy: the feasible action with the highest Q (section V-C, k = 1).
 class GREViTPolicy : public PlacementPolicy {

@@ -281,26 +281,17 @@ class Trainer {
   // distribution, learning rate, ...) where --resume would refuse them. Its replay, step count
   // and running episodes stay behind: this is a new run.
   void init_from_file(const std::string& path) {
-    nn::SafetensorsFile f = nn::load_safetensors(path);
+    const nn::SafetensorsFile f = nn::load_safetensors(path);
     auto fmt = f.metadata.find("format");
     if (fmt == f.metadata.end() || fmt->second != "grevit-checkpoint-1") {
-      agent_.init_critic_from(*load_model(path), path);
+      agent_.init_critic_from(*load_model(f.tensors, f.metadata, path), path);
       progress_ << "critic initialised from " << path << "\n";
       return;
     }
-    auto networks = o_.agent.critic.to_metadata("critic.");
-    for (auto& kv : o_.agent.actor.to_metadata("actor.")) networks.insert(kv);
-    networks["twin_critics"] = std::to_string(o_.agent.twin_critics ? 1 : 0);
-    for (const auto& [key, value] : networks) {
-      auto it = f.metadata.find(key);
-      if (it == f.metadata.end() || it->second != value)
-        throw InputError(path + ": its networks are not the ones this run trains (" + key + " is " +
-                         (it == f.metadata.end() ? std::string("absent") : it->second) + " there, " + value +
-                         " here); pass the network flags it was trained with");
-    }
-    agent_.load_state(f.tensors, path);
+    agent_.init_from_checkpoint(f.metadata, f.tensors, path);
+    auto step = f.metadata.find("step");
     progress_ << "networks and optimiser moments initialised from the checkpoint " << path << " (its step "
-              << f.metadata["step"] << ")\n";
+              << (step == f.metadata.end() ? std::string("unknown") : step->second) << ")\n";
   }
 
   Episode make_episode(const Bin& bin) const {
