@@ -1,10 +1,62 @@
 #include "bpp/environment.h"
 
 #include <algorithm>
+#include <bit>
 #include <cstring>
 #include <stdexcept>
 
 namespace grevit::bpp {
+
+namespace {
+
+// Minimum number of supported cells for a footprint of n cells given k supported corners.
+inline int min_support(int n, int k) {
+  if (k == 4) return n / 2 + 1;
+  if (k == 3) return (17 * n) / 20 + 1;
+  return (19 * n) / 20 + 1;
+}
+
+// Sixteen byte lanes, one per y of a row, with GCC's generic vectors: SSE2 (x86-64's baseline) or
+// NEON code, so no run-time dispatch is needed. Comparisons give -1 (true) or 0 per lane.
+using U8x16 = uint8_t __attribute__((vector_size(16)));
+using I8x16 = int8_t __attribute__((vector_size(16)));
+
+// The lane-wise scan covers bins with Y <= 16 and footprints of at most 120 cells (support counts
+// fit a signed byte); lane words are read as little-endian uint64 pairs.
+constexpr int kLanes = 16;
+constexpr int kMaxLaneFootprint = 120;
+constexpr bool kLaneScan = std::endian::native == std::endian::little;
+
+inline U8x16 load_lanes(const uint8_t* p) {
+  U8x16 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline U8x16 max_lanes(U8x16 a, U8x16 b) { return a > b ? a : b; }
+
+// Lane y of `v` (-1 or 0 per byte) as the bytes of two words.
+struct LaneBits {
+  uint64_t lo, hi;
+  explicit LaneBits(I8x16 v) {
+    std::memcpy(&lo, &v, 8);
+    std::memcpy(&hi, reinterpret_cast<const char*>(&v) + 8, 8);
+  }
+  bool any() const { return (lo | hi) != 0; }
+  int highest() const { return hi ? 8 + (63 - std::countl_zero(hi)) / 8 : (63 - std::countl_zero(lo)) / 8; }
+  int count() const {
+    constexpr uint64_t kOnes = 0x0101010101010101ull;
+    return std::popcount(lo & kOnes) + std::popcount(hi & kOnes);
+  }
+};
+
+// Lanes 0 .. n-1 set (n <= 16).
+inline U8x16 first_lanes(int n) {
+  U8x16 index;
+  for (int y = 0; y < kLanes; ++y) index[y] = static_cast<uint8_t>(y);
+  return index < static_cast<uint8_t>(n);
+}
+
+}  // namespace
 
 void validate_bin(const Bin& bin) {
   const int sides[3] = {bin.X, bin.Y, bin.Z};
@@ -66,6 +118,7 @@ long State::height_sum() const {
   return s;
 }
 
+
 bool support_rule(int supported, int cells, int corners) {
   // s > 0.95  <=>  20*sup > 19*n ;  s > 0.85  <=>  20*sup > 17*n ;  s > 0.5  <=>  2*sup > n.
   if (20 * supported > 19 * cells) return true;
@@ -96,29 +149,57 @@ PlacementCheck evaluate_placement(const State& state, const Dims& d, int x, int 
   return c;
 }
 
+int feasible_resting_height(const State& state, const Dims& d, int x, int y) {
+  const Bin& bin = state.bin;
+  if (d.w < 1 || d.l < 1 || d.h < 1 || x < 0 || y < 0 || x + d.w > bin.X || y + d.l > bin.Y) return -1;
+  const int Y = bin.Y;
+  const uint8_t* H = state.h.data() + x * Y + y;
+  const int n = d.w * d.l;
+  int z = 0, supported = 0;
+  if (kLaneScan && Y <= kLanes) {
+    // One footprint row per 16-byte read (lanes past l masked off); the rotations leave the
+    // footprint's max in every lane.
+    const U8x16 footprint = first_lanes(d.l);
+    U8x16 m = load_lanes(H) & footprint;
+    for (int i = 1; i < d.w; ++i) m = max_lanes(m, load_lanes(H + i * Y) & footprint);
+    m = max_lanes(m, __builtin_shuffle(m, U8x16{8, 9, 10, 11, 12, 13, 14, 15, 0, 1, 2, 3, 4, 5, 6, 7}));
+    m = max_lanes(m, __builtin_shuffle(m, U8x16{4, 5, 6, 7, 0, 1, 2, 3, 12, 13, 14, 15, 8, 9, 10, 11}));
+    m = max_lanes(m, __builtin_shuffle(m, U8x16{2, 3, 0, 1, 6, 7, 4, 5, 10, 11, 8, 9, 14, 15, 12, 13}));
+    m = max_lanes(m, __builtin_shuffle(m, U8x16{1, 0, 3, 2, 5, 4, 7, 6, 9, 8, 11, 10, 13, 12, 15, 14}));
+    z = m[0];
+    if (z + d.h > bin.Z) return -1;
+    for (int i = 0; i < d.w; ++i)
+      supported += LaneBits(reinterpret_cast<I8x16>((load_lanes(H + i * Y) == m) & footprint)).count();
+  } else {
+    for (int i = 0; i < d.w; ++i)
+      for (int j = 0; j < d.l; ++j) z = std::max(z, static_cast<int>(H[i * Y + j]));
+    if (z + d.h > bin.Z) return -1;
+    for (int i = 0; i < d.w; ++i)
+      for (int j = 0; j < d.l; ++j) supported += (H[i * Y + j] == z);
+  }
+  const uint8_t* bottom = H + (d.w - 1) * Y;
+  const int k = (H[0] == z) + (bottom[0] == z) + (H[d.l - 1] == z) + (bottom[d.l - 1] == z);
+  const int need = k == 4 ? min_support(n, 4) : (k == 3 ? min_support(n, 3) : min_support(n, 0));
+  return supported >= need ? z : -1;
+}
+
 PlacementCheck evaluate_placement(const State& state, const Block& block, int o, int x, int y) {
   return evaluate_placement(state, oriented(block, o), x, y);
 }
 
-namespace {
-
-// Minimum number of supported cells for a footprint of n cells given k supported corners.
-inline int min_support(int n, int k) {
-  if (k == 4) return n / 2 + 1;
-  if (k == 3) return (17 * n) / 20 + 1;
-  return (19 * n) / 20 + 1;
-}
-
-}  // namespace
 
 namespace {
 
 // The feasibility scan behind feasibility_mask and any_feasible_action: one code path, so that an
 // environment deciding its episode's end without a mask decides exactly as its mask would.
 // kFirstOnly: return the first feasible action found (-1 when there is none), writing nothing.
-// That scan runs from the far corner (x and y descending): policies fill from the origin corner
-// (HM and DBL break ties by smaller x + y), so a placement found there stays feasible longer as
-// the end-of-episode test's witness (Environment::has_feasible_action).
+// That scan runs from the bin's far corner (x and y descending): policies fill from the origin
+// corner (HM and DBL break ties by smaller x + y), so a placement found there stays feasible longer
+// as the end-of-episode test's witness (Environment::has_feasible_action).
+//
+// Bins with Y <= 16 are scanned a row of positions at a time (all y of one x in byte lanes); the
+// others, and footprints over 120 cells, one position at a time. Both give the same answer
+// (tests/bpp: Mask.MatchesBruteForceOnRandomStates covers both).
 template <bool kFirstOnly>
 int scan_placements(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
   const Bin& bin = state.bin;
@@ -129,15 +210,21 @@ int scan_placements(const State& state, const Block& block, int num_orientations
     if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
   }
   const uint8_t* H = state.h.data();
+  // A 16-byte read at H + x*Y + j (x < X <= 32, j < Y <= 16) stays inside the 1 KiB heightmap;
+  // its lanes past the row are never used.
+  static_assert(kMaxBinSide * kLanes + kLanes <= kMaxCells);
+  const bool lane_bin = kLaneScan && Y <= kLanes;
 
   // rowmax[x][y] = max H[x][y .. y+l-1]  (stride kMaxBinSide), cached for the last l. Its rows
   // are computed as the scan reaches them (bit x of rows_ready): the same work for a whole mask,
-  // and a first-only scan that stops early never computes the rest.
+  // and a first-only scan that stops early never computes the rest. The lane scan keeps the same
+  // rows as vectors (rowmax_lanes, its own cache).
   static_assert(kMaxBinSide <= 64, "rows_ready holds one bit per row");
   alignas(64) uint8_t rowmax[kMaxCells];
   alignas(64) uint8_t winmax[kMaxBinSide];
-  int cached_l = -1;
-  uint64_t rows_ready = 0;
+  U8x16 rowmax_lanes[kMaxBinSide];
+  int cached_l = -1, cached_lanes_l = -1;
+  uint64_t rows_ready = 0, lane_rows_ready = 0;
   int count = 0;
 
   for (int o = 0; o < kNumOrientations && o < num_orientations; ++o) {
@@ -146,6 +233,60 @@ int scan_placements(const State& state, const Block& block, int num_orientations
     const int w = d.w, l = d.l, h = d.h;
     if (w < 1 || l < 1 || h < 1 || w > X || l > Y || h > Z) continue;
     const int nx = X - w + 1, ny = Y - l + 1;
+    const int n = w * l;
+    const int zmax = Z - h;
+    const int need4 = min_support(n, 4), need3 = min_support(n, 3), need_any = min_support(n, 0);
+    uint8_t* mo = kFirstOnly ? nullptr : mask + o * XY;
+    uint8_t* zo = z_out && !kFirstOnly ? z_out + o * XY : nullptr;
+
+    if (lane_bin && n <= kMaxLaneFootprint) {
+      if (l != cached_lanes_l) {
+        cached_lanes_l = l;
+        lane_rows_ready = 0;
+      }
+      const U8x16 valid = first_lanes(ny);  // positions y < ny
+      const U8x16 zmax_lanes = U8x16{} + static_cast<uint8_t>(zmax);
+      const I8x16 minus_need4 = I8x16{} - static_cast<int8_t>(need4);
+      const I8x16 minus_need3 = I8x16{} - static_cast<int8_t>(need3);
+      const I8x16 minus_need_any = I8x16{} - static_cast<int8_t>(need_any);
+      for (int xi = 0; xi < nx; ++xi) {
+        const int x = kFirstOnly ? nx - 1 - xi : xi;
+        for (int r = x; r < x + w; ++r) {
+          if (lane_rows_ready >> r & 1) continue;
+          U8x16 m = load_lanes(H + r * Y);
+          for (int j = 1; j < l; ++j) m = max_lanes(m, load_lanes(H + r * Y + j));
+          rowmax_lanes[r] = m;
+          lane_rows_ready |= uint64_t{1} << r;
+        }
+        U8x16 z = rowmax_lanes[x];
+        for (int i = 1; i < w; ++i) z = max_lanes(z, rowmax_lanes[x + i]);
+        if (zo) std::memcpy(zo + x * Y, &z, static_cast<size_t>(ny));
+        const I8x16 low_enough = reinterpret_cast<I8x16>((z <= zmax_lanes) & valid);
+        if (!LaneBits(low_enough).any()) continue;
+        const uint8_t* top = H + x * Y;
+        const uint8_t* bottom = H + (x + w - 1) * Y;
+        // Minus the corner count and minus the supported count, per lane.
+        const I8x16 minus_k = (load_lanes(top) == z) + (load_lanes(bottom) == z) + (load_lanes(top + l - 1) == z) +
+                              (load_lanes(bottom + l - 1) == z);
+        I8x16 minus_supported{};
+        for (int i = 0; i < w; ++i) {
+          const uint8_t* row = H + (x + i) * Y;
+          for (int j = 0; j < l; ++j) minus_supported += (load_lanes(row + j) == z);
+        }
+        const I8x16 minus_need = minus_k == -4 ? minus_need4 : (minus_k == -3 ? minus_need3 : minus_need_any);
+        const LaneBits feasible(low_enough & (minus_supported <= minus_need));
+        if (!feasible.any()) continue;
+        if constexpr (kFirstOnly) {
+          return encode_action(bin, o, x, feasible.highest());
+        } else {
+          const U8x16 ones = reinterpret_cast<U8x16>(low_enough & (minus_supported <= minus_need)) & 1;
+          std::memcpy(mo + x * Y, &ones, static_cast<size_t>(ny));
+          count += feasible.count();
+        }
+      }
+      continue;
+    }
+
     if (l != cached_l) {
       cached_l = l;
       rows_ready = 0;
@@ -161,11 +302,6 @@ int scan_placements(const State& state, const Block& block, int num_orientations
         rows_ready |= uint64_t{1} << r;
       }
     };
-    const int n = w * l;
-    const int zmax = Z - h;
-    const int need4 = min_support(n, 4), need3 = min_support(n, 3), need_any = min_support(n, 0);
-    uint8_t* mo = kFirstOnly ? nullptr : mask + o * XY;
-    uint8_t* zo = z_out && !kFirstOnly ? z_out + o * XY : nullptr;
     for (int xi = 0; xi < nx; ++xi) {
       const int x = kFirstOnly ? nx - 1 - xi : xi;
       compute_rows(x);
@@ -226,14 +362,12 @@ std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, in
   return m;
 }
 
-Placement apply_placement(State& state, const Dims& d, int x, int y) {
+namespace {
+
+// Raises the footprint of d at (x, y) to z + d.h, z its resting height.
+Placement place_at(State& state, const Dims& d, int x, int y, int z) {
   const int Y = state.bin.Y;
-  int z = 0;
-  for (int i = x; i < x + d.w; ++i)
-    for (int j = y; j < y + d.l; ++j) z = std::max(z, static_cast<int>(state.h[i * Y + j]));
-  const auto top = static_cast<uint8_t>(z + d.h);
-  for (int i = x; i < x + d.w; ++i)
-    for (int j = y; j < y + d.l; ++j) state.h[i * Y + j] = top;
+  for (int i = x; i < x + d.w; ++i) std::memset(state.h.data() + i * Y + y, z + d.h, static_cast<size_t>(d.l));
   Placement p;
   p.x = x;
   p.y = y;
@@ -242,6 +376,16 @@ Placement apply_placement(State& state, const Dims& d, int x, int y) {
   p.dy = d.l;
   p.dz = d.h;
   return p;
+}
+
+}  // namespace
+
+Placement apply_placement(State& state, const Dims& d, int x, int y) {
+  const int Y = state.bin.Y;
+  int z = 0;
+  for (int i = x; i < x + d.w; ++i)
+    for (int j = y; j < y + d.l; ++j) z = std::max(z, static_cast<int>(state.h[i * Y + j]));
+  return place_at(state, d, x, y, z);
 }
 
 Placement apply_action(State& state, const Block& block, int action, int num_orientations) {
@@ -255,10 +399,9 @@ Placement apply_action(State& state, const Block& block, int action, int num_ori
                                 " is not offered for this block");
   }
   const Dims d = oriented(block, a.o);
-  if (!evaluate_placement(state, d, a.x, a.y).feasible) {
-    throw std::invalid_argument("action " + std::to_string(action) + " is not feasible");
-  }
-  Placement p = apply_placement(state, d, a.x, a.y);
+  const int z = feasible_resting_height(state, d, a.x, a.y);
+  if (z < 0) throw std::invalid_argument("action " + std::to_string(action) + " is not feasible");
+  Placement p = place_at(state, d, a.x, a.y, z);
   p.orientation = a.o;
   p.action = action;
   return p;
@@ -307,7 +450,7 @@ bool Environment::has_feasible_action(const Block& b) {
                            static_cast<unsigned>(b.z)) % witnesses_.size()];
   if (w.action >= 0 && w.block == b) {
     const Action a = decode_action(state_.bin, w.action);
-    if (evaluate_placement(state_, b, a.o, a.x, a.y).feasible) return true;
+    if (feasible_resting_height(state_, oriented(b, a.o), a.x, a.y) >= 0) return true;
   }
   const int found = first_feasible_action(state_, b, num_orientations_);
   if (found < 0) return false;
@@ -334,17 +477,28 @@ bool Environment::action_feasible(int action) const {
   // One placement, by the rule the mask applies (duplicate orientations are not offered).
   const Block& b = sequence_[placements_.size()];
   const Action a = decode_action(state_.bin, action);
-  return orientation_offered(b, a.o, num_orientations_) && evaluate_placement(state_, b, a.o, a.x, a.y).feasible;
+  return orientation_offered(b, a.o, num_orientations_) && feasible_resting_height(state_, oriented(b, a.o), a.x, a.y) >= 0;
 }
 
 double Environment::step(int action) {
   if (done_) throw std::logic_error("Environment::step called on a finished episode");
-  if (!action_feasible(action)) {
-    throw std::invalid_argument("Environment::step: action " + std::to_string(action) + " is not feasible");
-  }
+  const auto infeasible = [action] {
+    return std::invalid_argument("Environment::step: action " + std::to_string(action) + " is not feasible");
+  };
+  if (action < 0 || action >= num_actions()) throw infeasible();
   const Block& b = sequence_[placements_.size()];
   const Action a = decode_action(state_.bin, action);
-  Placement p = apply_placement(state_, oriented(b, a.o), a.x, a.y);
+  const Dims d = oriented(b, a.o);
+  // With a mask, it decides; on demand, the rule decides for this one placement (duplicate
+  // orientations are not offered, as in the mask).
+  int z = -1;
+  if (mask_stale_) {
+    if (orientation_offered(b, a.o, num_orientations_)) z = feasible_resting_height(state_, d, a.x, a.y);
+  } else if (mask_[static_cast<size_t>(action)]) {
+    z = feasible_resting_height(state_, d, a.x, a.y);  // the mask allows it, so it is feasible
+  }
+  if (z < 0) throw infeasible();
+  Placement p = place_at(state_, d, a.x, a.y, z);
   p.orientation = a.o;
   p.action = action;
   placements_.push_back(p);

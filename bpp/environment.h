@@ -120,6 +120,11 @@ PlacementCheck evaluate_placement(const State& state, const Dims& d, int x, int 
 // Same for block in orientation o (0..5).
 PlacementCheck evaluate_placement(const State& state, const Block& block, int o, int x, int y);
 
+// The resting height z of the placement when it is feasible (inside the bin, z + h <= Z and
+// stable), else -1: evaluate_placement's `feasible` alone, without the rest of its report (one
+// pass over the footprint for z, then the support count, stopped once it cannot pass).
+int feasible_resting_height(const State& state, const Dims& d, int x, int y);
+
 // The stability rule alone, exact: `supported` of `cells` footprint cells at z, `corners` of 4.
 bool support_rule(int supported, int cells, int corners);
 

@@ -73,6 +73,8 @@ Block checked_block(py::handle h, const Bin& bin, int orientations, const Where&
     }
   }
   const Block b{t[0], t[1], t[2]};
+  const int min_side = std::min({bin.X, bin.Y, bin.Z});
+  if (b.x >= 1 && b.y >= 1 && b.z >= 1 && std::max({b.x, b.y, b.z}) <= min_side) return b;  // fits every way
   for (int o = 0; o < orientations; ++o) {
     const bpp::Dims d = bpp::oriented(b, o);
     if (b.x >= 1 && b.y >= 1 && b.z >= 1 && d.w <= bin.X && d.l <= bin.Y && d.h <= bin.Z) return b;
@@ -81,15 +83,27 @@ Block checked_block(py::handle h, const Bin& bin, int orientations, const Where&
                         std::to_string(orientations) + " orientations");
 }
 
-std::vector<Block> checked_sequence(py::handle seq, const Bin& bin, int orientations, const std::string& where) {
+// An explicit sequence of blocks; `where` (a callable giving its name) is called only for an error.
+template <typename Where>
+std::vector<Block> checked_blocks(py::handle seq, const Bin& bin, int orientations, const Where& where) {
   std::vector<Block> out;
-  size_t i = 0;
-  for (py::handle b : seq) {
-    out.push_back(checked_block(b, bin, orientations, [&] { return where + "[" + std::to_string(i) + "]"; }));
-    ++i;
+  const auto block_where = [&](size_t i) { return [&where, i] { return where() + "[" + std::to_string(i) + "]"; }; };
+  PyObject* o = seq.ptr();
+  if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {  // read in place (a replay converts thousands of blocks)
+    const Py_ssize_t n = PySequence_Fast_GET_SIZE(o);
+    out.reserve(static_cast<size_t>(n));
+    for (Py_ssize_t i = 0; i < n; ++i)
+      out.push_back(checked_block(PySequence_Fast_GET_ITEM(o, i), bin, orientations, block_where(static_cast<size_t>(i))));
+  } else {
+    size_t i = 0;
+    for (py::handle b : seq) out.push_back(checked_block(b, bin, orientations, block_where(i++)));
   }
-  if (out.empty()) throw bpp::InputError(where + ": an empty sequence");
+  if (out.empty()) throw bpp::InputError(where() + ": an empty sequence");
   return out;
+}
+
+std::vector<Block> checked_sequence(py::handle seq, const Bin& bin, int orientations, const std::string& where) {
+  return checked_blocks(seq, bin, orientations, [&where] { return where; });
 }
 
 bool looks_like_block(py::handle h) {
@@ -162,8 +176,9 @@ std::shared_ptr<ItemSource> make_item_source(py::handle items, const Bin& bin, i
     set.push_back(checked_sequence(items, bin, orientations, "items"));
   } else {
     size_t i = 0;
+    set.reserve(py::len(items));
     for (py::handle seq : items) {
-      set.push_back(checked_sequence(seq, bin, orientations, "items[" + std::to_string(i) + "]"));
+      set.push_back(checked_blocks(seq, bin, orientations, [i] { return "items[" + std::to_string(i) + "]"; }));
       ++i;
     }
   }
@@ -177,10 +192,25 @@ struct EnvCore {
   bpp::Environment env;
   std::array<int32_t, 3> block{};  // the current block as arrived (0, 0, 0 once the episode is over)
   uint64_t serial = 0;              // bumped at every reset (policies notice a new episode)
+  // The current block's offered orientations and their extents (none once the episode is over),
+  // for placement_action, which a replay calls at every step.
+  std::array<int, bpp::kNumOrientations> offered{};
+  std::array<bpp::Dims, bpp::kNumOrientations> offered_dims{};
+  int num_offered = 0;
 
   void refresh_block() {
-    if (env.done()) block = {0, 0, 0};
-    else block = {env.current_block().x, env.current_block().y, env.current_block().z};
+    num_offered = 0;
+    if (env.done()) {
+      block = {0, 0, 0};
+      return;
+    }
+    const Block& b = env.current_block();
+    block = {b.x, b.y, b.z};
+    for (int o = 0; o < env.num_orientations(); ++o) {
+      if (!bpp::orientation_offered(b, o, env.num_orientations())) continue;
+      offered[static_cast<size_t>(num_offered)] = o;
+      offered_dims[static_cast<size_t>(num_offered++)] = bpp::oriented(b, o);
+    }
   }
 };
 
@@ -266,15 +296,12 @@ class PackingEnv {
   // The action that places the current block with extents (dx, dy, dz) at (x, y), or -1 when
   // those extents are no offered orientation of it or the place is outside the bin.
   int placement_action(long long x, long long y, long long dx, long long dy, long long dz) const {
-    const bpp::Environment& env = core_->env;
-    if (env.done()) return -1;
-    const Block& b = env.current_block();
-    for (int o = 0; o < env.num_orientations(); ++o) {
-      const bpp::Dims d = bpp::oriented(b, o);
-      if (d.w == dx && d.l == dy && d.h == dz && bpp::orientation_offered(b, o, env.num_orientations())) {
-        if (x < 0 || y < 0 || x >= env.bin().X || y >= env.bin().Y) return -1;
-        return bpp::encode_action(env.bin(), o, static_cast<int>(x), static_cast<int>(y));
-      }
+    const Bin& bin = core_->env.bin();
+    if (x < 0 || y < 0 || x >= bin.X || y >= bin.Y) return -1;
+    for (int i = 0; i < core_->num_offered; ++i) {
+      const bpp::Dims& d = core_->offered_dims[static_cast<size_t>(i)];
+      if (d.w == dx && d.l == dy && d.h == dz)
+        return bpp::encode_action(bin, core_->offered[static_cast<size_t>(i)], static_cast<int>(x), static_cast<int>(y));
     }
     return -1;
   }

@@ -202,10 +202,16 @@ std::vector<uint8_t> brute_mask(const State& s, const Block& b, int n_orient, st
 TEST(Mask, MatchesBruteForceOnRandomStates) {
   std::mt19937 rng(12345);
   int states = 0, feasible_total = 0;
-  for (int episode = 0; episode < 300; ++episode) {
-    const Bin bin{4 + static_cast<int>(rng() % 12), 4 + static_cast<int>(rng() % 12), 4 + static_cast<int>(rng() % 12)};
+  int wide_states = 0;
+  for (int episode = 0; episode < 360; ++episode) {
+    // The last 60 episodes: bins up to 32 wide and blocks up to 14 (footprints over 120 cells),
+    // where the scan goes one position at a time instead of a row of lanes.
+    const bool wide = episode >= 300;
+    const int side = wide ? 21 : 12, base = wide ? 12 : 4;
+    const Bin bin{base + static_cast<int>(rng() % side), base + static_cast<int>(rng() % side),
+                  4 + static_cast<int>(rng() % 12)};
     const int n_orient = (episode % 3 == 0) ? 2 : 6;
-    const int smax = 1 + static_cast<int>(rng() % 6);
+    const int smax = 1 + static_cast<int>(rng() % (wide ? 14 : 6));
     Environment env(bin, n_orient);
     std::vector<Block> seq;
     for (int i = 0; i < 200; ++i) {
@@ -226,15 +232,32 @@ TEST(Mask, MatchesBruteForceOnRandomStates) {
       int cnt = 0;
       for (size_t a = 0; a < ref.size(); ++a) {
         cnt += ref[a];
+        const Action act = decode_action(bin, static_cast<int>(a));
         if (ref[a]) {
           ASSERT_EQ(z_out[a], zs[a]);
-          const Action act = decode_action(bin, static_cast<int>(a));
           ASSERT_TRUE(evaluate_placement(env.state(), b, act.o, act.x, act.y).feasible);
+        }
+        // The one-placement check decides as the scan, and gives the resting height.
+        if (orientation_offered(b, act.o, n_orient)) {
+          const int z = feasible_resting_height(env.state(), oriented(b, act.o), act.x, act.y);
+          ASSERT_EQ(z >= 0, ref[a] == 1) << "action " << a << " bin " << to_string(bin);
+          if (z >= 0) {
+            ASSERT_EQ(z, zs[a]);
+          }
         }
       }
       ASSERT_EQ(n, cnt);
       ASSERT_EQ(env.mask(), ref);
+      // The first-only scan returns the first allowed action in its order: o ascending, then x and
+      // y descending (from the bin's far corner).
+      int first = -1;
+      for (int o = 0; o < 6 && first < 0; ++o)
+        for (int x = bin.X - 1; x >= 0 && first < 0; --x)
+          for (int y = bin.Y - 1; y >= 0 && first < 0; --y)
+            if (ref[static_cast<size_t>(encode_action(bin, o, x, y))]) first = encode_action(bin, o, x, y);
+      ASSERT_EQ(first_feasible_action(env.state(), b, n_orient), first);
       ++states;
+      wide_states += bin.Y > 16;
       feasible_total += cnt;
       if (env.done()) break;
       // random feasible action
@@ -245,6 +268,7 @@ TEST(Mask, MatchesBruteForceOnRandomStates) {
     }
   }
   EXPECT_GT(states, 1000);
+  EXPECT_GT(wide_states, 200);
   EXPECT_GT(feasible_total, 10000);
 }
 
