@@ -43,9 +43,11 @@ struct LaneBits {
   }
   bool any() const { return (lo | hi) != 0; }
   int highest() const { return hi ? 8 + (63 - std::countl_zero(hi)) / 8 : (63 - std::countl_zero(lo)) / 8; }
+  // The number of set lanes: the byte sum of the 0/1 lanes, gathered in the top byte by one
+  // multiply (no popcount instruction in baseline x86-64).
   int count() const {
     constexpr uint64_t kOnes = 0x0101010101010101ull;
-    return std::popcount(lo & kOnes) + std::popcount(hi & kOnes);
+    return static_cast<int>((((lo & kOnes) * kOnes) >> 56) + (((hi & kOnes) * kOnes) >> 56));
   }
 };
 
@@ -96,7 +98,7 @@ void throw_bad_orientation(int o) {
   throw std::invalid_argument("orientation " + std::to_string(o) + ": expected 0..5");
 }
 
-bool orientation_offered(const Block& block, int o, int num_orientations) {
+bool orientation_offered_general(const Block& block, int o, int num_orientations) {
   if (o < 0 || o >= num_orientations || o >= kNumOrientations) return false;
   const Dims d = oriented(block, o);
   for (int p = 0; p < o; ++p) {
@@ -157,19 +159,14 @@ int feasible_resting_height(const State& state, const Dims& d, int x, int y) {
   const int n = d.w * d.l;
   int z = 0, supported = 0;
   if (kLaneScan && Y <= kLanes) {
-    // One footprint row per 16-byte read (lanes past l masked off); the rotations leave the
-    // footprint's max in every lane.
-    const U8x16 footprint = first_lanes(d.l);
-    U8x16 m = load_lanes(H) & footprint;
-    for (int i = 1; i < d.w; ++i) m = max_lanes(m, load_lanes(H + i * Y) & footprint);
-    m = max_lanes(m, __builtin_shuffle(m, U8x16{8, 9, 10, 11, 12, 13, 14, 15, 0, 1, 2, 3, 4, 5, 6, 7}));
-    m = max_lanes(m, __builtin_shuffle(m, U8x16{4, 5, 6, 7, 0, 1, 2, 3, 12, 13, 14, 15, 8, 9, 10, 11}));
-    m = max_lanes(m, __builtin_shuffle(m, U8x16{2, 3, 0, 1, 6, 7, 4, 5, 10, 11, 8, 9, 14, 15, 12, 13}));
-    m = max_lanes(m, __builtin_shuffle(m, U8x16{1, 0, 3, 2, 5, 4, 7, 6, 9, 8, 11, 10, 13, 12, 15, 14}));
-    z = m[0];
+    // One footprint row per 16-byte read: the column maxima in lanes, then the first l of them.
+    U8x16 m = load_lanes(H);
+    for (int i = 1; i < d.w; ++i) m = max_lanes(m, load_lanes(H + i * Y));
+    for (int j = 0; j < d.l; ++j) z = std::max(z, static_cast<int>(m[j]));
     if (z + d.h > bin.Z) return -1;
+    const U8x16 footprint = first_lanes(d.l), z_lanes = U8x16{} + static_cast<uint8_t>(z);
     for (int i = 0; i < d.w; ++i)
-      supported += LaneBits(reinterpret_cast<I8x16>((load_lanes(H + i * Y) == m) & footprint)).count();
+      supported += LaneBits(reinterpret_cast<I8x16>((load_lanes(H + i * Y) == z_lanes) & footprint)).count();
   } else {
     for (int i = 0; i < d.w; ++i)
       for (int j = 0; j < d.l; ++j) z = std::max(z, static_cast<int>(H[i * Y + j]));
@@ -194,8 +191,7 @@ namespace {
 // environment deciding its episode's end without a mask decides exactly as its mask would.
 // kFirstOnly: return the first feasible action found (-1 when there is none), writing nothing.
 // That scan runs from the bin's far corner (x and y descending): policies fill from the origin
-// corner (HM and DBL break ties by smaller x + y), so a placement found there stays feasible longer
-// as the end-of-episode test's witness (Environment::has_feasible_action).
+// corner (HM and DBL break ties by smaller x + y), so it finds a placement sooner there.
 //
 // Bins with Y <= 16 are scanned a row of positions at a time (all y of one x in byte lanes); the
 // others, and footprints over 120 cells, one position at a time. Both give the same answer
@@ -416,15 +412,12 @@ Environment::Environment(const Bin& bin, int num_orientations)
 void Environment::reset(std::vector<Block> sequence) {
   sequence_ = std::move(sequence);
   placements_.clear();
-  state_.h.fill(0);
+  std::fill_n(state_.h.begin(), state_.bin.cells(), uint8_t{0});  // the cells past X*Y are never written
   placed_volume_ = 0;
   refresh();
 }
 
-const Block& Environment::current_block() const {
-  if (placements_.size() >= sequence_.size()) throw std::logic_error("Environment: sequence exhausted");
-  return sequence_[placements_.size()];
-}
+void Environment::throw_sequence_exhausted() { throw std::logic_error("Environment: sequence exhausted"); }
 
 void Environment::refresh() {
   mask_stale_ = false;
@@ -437,31 +430,15 @@ void Environment::refresh() {
   const Block& b = sequence_[placements_.size()];
   if (mask_on_demand_) {
     mask_stale_ = true;
-    done_ = !has_feasible_action(b);
+    done_ = !any_feasible_action(state_, b, num_orientations_);
     return;
   }
   num_feasible_ = feasibility_mask(state_, b, num_orientations_, mask_.data());
   done_ = num_feasible_ == 0;
 }
 
-bool Environment::has_feasible_action(const Block& b) {
-  // A witness is only a guess: it is checked by the rule itself, so the answer is the scan's.
-  Witness& w = witnesses_[(static_cast<unsigned>(b.x) * 31u + static_cast<unsigned>(b.y) * 7u +
-                           static_cast<unsigned>(b.z)) % witnesses_.size()];
-  if (w.action >= 0 && w.block == b) {
-    const Action a = decode_action(state_.bin, w.action);
-    if (feasible_resting_height(state_, oriented(b, a.o), a.x, a.y) >= 0) return true;
-  }
-  const int found = first_feasible_action(state_, b, num_orientations_);
-  if (found < 0) return false;
-  w.block = b;
-  w.action = found;
-  return true;
-}
-
 void Environment::set_mask_on_demand(bool on) {
   mask_on_demand_ = on;
-  witnesses_.assign(on ? kWitnesses : 0, Witness{});
   if (!on) ensure_mask();
 }
 

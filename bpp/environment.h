@@ -70,9 +70,16 @@ inline Dims oriented(const Block& b, int o) {
   }
 }
 
+// orientation_offered for any block (it compares o with every lower orientation).
+bool orientation_offered_general(const Block& block, int o, int num_orientations);
 // True iff orientation o is offered for `block` with `num_orientations` (1, 2 or 6) allowed: o is below
-// the count and no lower orientation gives the same (w, l, h) triple.
-bool orientation_offered(const Block& block, int o, int num_orientations);
+// the count and no lower orientation gives the same (w, l, h) triple. Inline, with the common case
+// first: a block of three different sides has no duplicate orientation.
+inline bool orientation_offered(const Block& block, int o, int num_orientations) {
+  if (o < 0 || o >= num_orientations || o >= kNumOrientations) return false;
+  if (block.x != block.y && block.y != block.z && block.x != block.z) return true;
+  return orientation_offered_general(block, o, num_orientations);
+}
 
 // Throws InputError unless num_orientations is 1 (the block as it arrives: o0), 2 (o0, o1: turned
 // about the vertical axis) or 6.
@@ -176,7 +183,10 @@ class Environment {
   // True when the sequence is exhausted or the current block has no feasible action.
   bool done() const { return done_; }
   // The block to place now; throws std::logic_error when the sequence is exhausted.
-  const Block& current_block() const;
+  const Block& current_block() const {
+    if (placements_.size() >= sequence_.size()) throw_sequence_exhausted();
+    return sequence_[placements_.size()];
+  }
   // Feasibility mask of the current block (6*X*Y entries; all 0 once done).
   const std::vector<uint8_t>& mask() const {
     ensure_mask();
@@ -206,18 +216,7 @@ class Environment {
  private:
   void refresh();
   void ensure_mask() const;
-  bool has_feasible_action(const Block& b);
-
-  // On demand, the end-of-episode test first tries the feasible action it last found for a block
-  // of the same sides: heights only grow between resets, and most such placements stay feasible
-  // for many steps, so one footprint check usually replaces a scan. Keyed by the block's sides,
-  // direct-mapped; empty (and never consulted) with the mask computed eagerly.
-  struct Witness {
-    Block block{};
-    int action = -1;
-  };
-  static constexpr size_t kWitnesses = 64;
-  std::vector<Witness> witnesses_;
+  [[noreturn]] static void throw_sequence_exhausted();
 
   State state_;
   int num_orientations_;

@@ -12,6 +12,7 @@
 #include <limits>
 #include <memory>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "bpp/agent/agent.h"
@@ -43,6 +44,34 @@ Bin bin_of(const std::array<int, 3>& b) {
 std::string block_text(const Block& b) {
   return "(" + std::to_string(b.x) + ", " + std::to_string(b.y) + ", " + std::to_string(b.z) + ")";
 }
+
+// Sequences go to Python as lists of (a, b, c) tuples. A set has few distinct blocks (64 in the
+// paper's), so one conversion shares a tuple per distinct block: smaller, faster to build, and a
+// replay that converts the set back into an environment reads the same few objects.
+class BlockTuples {
+ public:
+  py::list sequence(const std::vector<Block>& seq) {
+    py::list out(seq.size());
+    for (size_t i = 0; i < seq.size(); ++i) {
+      py::object& t = tuples_[(seq[i].x * 64 + seq[i].y) * 64 + seq[i].z];
+      if (!t) t = py::make_tuple(seq[i].x, seq[i].y, seq[i].z);
+      PyList_SET_ITEM(out.ptr(), static_cast<Py_ssize_t>(i), t.inc_ref().ptr());
+    }
+    return out;
+  }
+  py::list set(const bpp::SequenceSet& set) {
+    py::list out(set.size());
+    for (size_t i = 0; i < set.size(); ++i)
+      PyList_SET_ITEM(out.ptr(), static_cast<Py_ssize_t>(i), sequence(set[i]).release().ptr());
+    return out;
+  }
+
+ private:
+  std::unordered_map<int, py::object> tuples_;
+};
+
+py::list to_py(const std::vector<Block>& seq) { return BlockTuples().sequence(seq); }
+py::list to_py(const bpp::SequenceSet& set) { return BlockTuples().set(set); }
 
 // The three sides of a tuple or list of three Python ints, read directly (the common case: a
 // replay converts every block of its sequences); false for anything else.
@@ -192,25 +221,9 @@ struct EnvCore {
   bpp::Environment env;
   std::array<int32_t, 3> block{};  // the current block as arrived (0, 0, 0 once the episode is over)
   uint64_t serial = 0;              // bumped at every reset (policies notice a new episode)
-  // The current block's offered orientations and their extents (none once the episode is over),
-  // for placement_action, which a replay calls at every step.
-  std::array<int, bpp::kNumOrientations> offered{};
-  std::array<bpp::Dims, bpp::kNumOrientations> offered_dims{};
-  int num_offered = 0;
-
   void refresh_block() {
-    num_offered = 0;
-    if (env.done()) {
-      block = {0, 0, 0};
-      return;
-    }
-    const Block& b = env.current_block();
-    block = {b.x, b.y, b.z};
-    for (int o = 0; o < env.num_orientations(); ++o) {
-      if (!bpp::orientation_offered(b, o, env.num_orientations())) continue;
-      offered[static_cast<size_t>(num_offered)] = o;
-      offered_dims[static_cast<size_t>(num_offered++)] = bpp::oriented(b, o);
-    }
+    if (env.done()) block = {0, 0, 0};
+    else block = {env.current_block().x, env.current_block().y, env.current_block().z};
   }
 };
 
@@ -296,12 +309,14 @@ class PackingEnv {
   // The action that places the current block with extents (dx, dy, dz) at (x, y), or -1 when
   // those extents are no offered orientation of it or the place is outside the bin.
   int placement_action(long long x, long long y, long long dx, long long dy, long long dz) const {
-    const Bin& bin = core_->env.bin();
-    if (x < 0 || y < 0 || x >= bin.X || y >= bin.Y) return -1;
-    for (int i = 0; i < core_->num_offered; ++i) {
-      const bpp::Dims& d = core_->offered_dims[static_cast<size_t>(i)];
-      if (d.w == dx && d.l == dy && d.h == dz)
-        return bpp::encode_action(bin, core_->offered[static_cast<size_t>(i)], static_cast<int>(x), static_cast<int>(y));
+    const bpp::Environment& env = core_->env;
+    const Bin& bin = env.bin();
+    if (env.done() || x < 0 || y < 0 || x >= bin.X || y >= bin.Y) return -1;
+    const Block& b = env.current_block();
+    for (int o = 0; o < env.num_orientations(); ++o) {
+      const bpp::Dims d = bpp::oriented(b, o);
+      if (d.w == dx && d.l == dy && d.h == dz && bpp::orientation_offered(b, o, env.num_orientations()))
+        return bpp::encode_action(bin, o, static_cast<int>(x), static_cast<int>(y));
     }
     return -1;
   }
@@ -320,11 +335,7 @@ class PackingEnv {
   bool done() const { return core_->env.done(); }
   double ratio() const { return core_->env.ratio(); }
   std::string items() const { return items_->describe(); }
-  std::vector<std::array<int, 3>> sequence() const {
-    std::vector<std::array<int, 3>> out;
-    for (const auto& b : core_->env.sequence()) out.push_back({b.x, b.y, b.z});
-    return out;
-  }
+  py::list sequence() const { return to_py(core_->env.sequence()); }
   // (x, y, z, dx, dy, dz, orientation, action) per placed block.
   std::vector<std::array<int, 8>> placements() const {
     std::vector<std::array<int, 8>> out;
@@ -513,18 +524,6 @@ class Policy {
 };
 
 namespace {
-
-std::vector<std::array<int, 3>> to_py(const std::vector<Block>& seq) {
-  std::vector<std::array<int, 3>> out;
-  for (const auto& b : seq) out.push_back({b.x, b.y, b.z});
-  return out;
-}
-
-std::vector<std::vector<std::array<int, 3>>> to_py(const bpp::SequenceSet& set) {
-  std::vector<std::vector<std::array<int, 3>>> out;
-  for (const auto& s : set) out.push_back(to_py(s));
-  return out;
-}
 
 Policy make_policy(const std::string& name, py::object model, const py::kwargs& settings) {
   std::vector<std::pair<std::string, std::string>> options;

@@ -20,12 +20,14 @@ except ImportError:
             self.dtype = np.dtype(dtype)
             self.low = np.full(self.shape, low, dtype=self.dtype)
             self.high = np.full(self.shape, high, dtype=self.dtype)
-            self._rng = np.random.default_rng()
+            self._rng = None  # made at the first sample() unless seeded, as Gymnasium's np_random
 
         def seed(self, seed=None):
             self._rng = np.random.default_rng(seed)
 
         def sample(self):
+            if self._rng is None:
+                self.seed()
             return self._rng.integers(self.low, self.high, endpoint=True, dtype=self.dtype)
 
         def contains(self, x):
@@ -42,13 +44,15 @@ except ImportError:
             self.n = int(n)
             self.shape = ()
             self.dtype = np.dtype(np.int64)
-            self._rng = np.random.default_rng()
+            self._rng = None  # made at the first sample() unless seeded, as Gymnasium's np_random
 
         def seed(self, seed=None):
             self._rng = np.random.default_rng(seed)
 
         def sample(self, mask=None):
             """A uniform action; with a 0/1 mask (info["action_mask"]) a uniform feasible one."""
+            if self._rng is None:
+                self.seed()
             if mask is None:
                 return int(self._rng.integers(self.n))
             allowed = np.flatnonzero(mask)

@@ -273,10 +273,9 @@ TEST(Mask, MatchesBruteForceOnRandomStates) {
 }
 
 // first_feasible_action returns an action the mask allows, or -1 exactly when the mask is
-// empty; an on-demand environment reused over many episodes (its witnesses of earlier
-// placements carried across resets, blocks of few sizes so that they are consulted) ends every
-// episode where the eager mask does.
-TEST(Mask, FirstFeasibleActionAndReusedWitnessesAgreeWithTheMask) {
+// empty; an on-demand environment reused over many episodes ends every episode where the eager
+// mask ends it (blocks of few sizes, most episodes ended by a block that fits nowhere).
+TEST(Mask, FirstFeasibleActionAndOnDemandEndsAgreeWithTheMask) {
   std::mt19937 rng(4242);
   for (const int n_orient : {1, 2, 6}) {
     const Bin bin{6 + static_cast<int>(rng() % 6), 6 + static_cast<int>(rng() % 6), 5 + static_cast<int>(rng() % 6)};
@@ -311,7 +310,7 @@ TEST(Mask, FirstFeasibleActionAndReusedWitnessesAgreeWithTheMask) {
       ends += eager.step_index() < seq.size();
     }
     EXPECT_GT(checked, 500);
-    EXPECT_GT(ends, 100);  // most episodes end by a block that fits nowhere, the case the witnesses decide
+    EXPECT_GT(ends, 100);  // most episodes end by a block that fits nowhere
   }
 }
 
