@@ -113,16 +113,50 @@ Block checked_block(py::handle h, const Bin& bin, int orientations, const Where&
 }
 
 // An explicit sequence of blocks; `where` (a callable giving its name) is called only for an error.
+// Blocks already checked, by tuple object: sequences from read_sequences share one tuple per
+// distinct block (BlockTuples), so most of a set's blocks are found here. Only exact tuples (of
+// exact ints, immutable) are kept, each with a reference, so an entry's address is never reused.
+class CheckedTuples {
+ public:
+  const Block* find(PyObject* t) const {
+    const Entry& e = entries_[slot(t)];
+    return e.tuple.ptr() == t ? &e.block : nullptr;
+  }
+  void add(PyObject* t, const Block& b) {
+    if (!PyTuple_CheckExact(t)) return;
+    Entry& e = entries_[slot(t)];
+    e.tuple = py::reinterpret_borrow<py::object>(t);
+    e.block = b;
+  }
+
+ private:
+  struct Entry {
+    py::object tuple;
+    Block block;
+  };
+  static size_t slot(PyObject* t) { return (reinterpret_cast<uintptr_t>(t) >> 4) % kEntries; }
+  static constexpr size_t kEntries = 127;
+  std::array<Entry, kEntries> entries_{};
+};
+
 template <typename Where>
-std::vector<Block> checked_blocks(py::handle seq, const Bin& bin, int orientations, const Where& where) {
+std::vector<Block> checked_blocks(py::handle seq, const Bin& bin, int orientations, const Where& where,
+                                  CheckedTuples* checked = nullptr) {
   std::vector<Block> out;
   const auto block_where = [&](size_t i) { return [&where, i] { return where() + "[" + std::to_string(i) + "]"; }; };
   PyObject* o = seq.ptr();
   if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {  // read in place (a replay converts thousands of blocks)
     const Py_ssize_t n = PySequence_Fast_GET_SIZE(o);
     out.reserve(static_cast<size_t>(n));
-    for (Py_ssize_t i = 0; i < n; ++i)
-      out.push_back(checked_block(PySequence_Fast_GET_ITEM(o, i), bin, orientations, block_where(static_cast<size_t>(i))));
+    for (Py_ssize_t i = 0; i < n; ++i) {
+      PyObject* item = PySequence_Fast_GET_ITEM(o, i);
+      if (const Block* known = checked ? checked->find(item) : nullptr) {
+        out.push_back(*known);
+        continue;
+      }
+      out.push_back(checked_block(item, bin, orientations, block_where(static_cast<size_t>(i))));
+      if (checked) checked->add(item, out.back());
+    }
   } else {
     size_t i = 0;
     for (py::handle b : seq) out.push_back(checked_block(b, bin, orientations, block_where(i++)));
@@ -206,8 +240,9 @@ std::shared_ptr<ItemSource> make_item_source(py::handle items, const Bin& bin, i
   } else {
     size_t i = 0;
     set.reserve(py::len(items));
+    CheckedTuples checked;
     for (py::handle seq : items) {
-      set.push_back(checked_blocks(seq, bin, orientations, [i] { return "items[" + std::to_string(i) + "]"; }));
+      set.push_back(checked_blocks(seq, bin, orientations, [i] { return "items[" + std::to_string(i) + "]"; }, &checked));
       ++i;
     }
   }
