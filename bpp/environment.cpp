@@ -98,15 +98,6 @@ void throw_bad_orientation(int o) {
   throw std::invalid_argument("orientation " + std::to_string(o) + ": expected 0..5");
 }
 
-bool orientation_offered_general(const Block& block, int o, int num_orientations) {
-  if (o < 0 || o >= num_orientations || o >= kNumOrientations) return false;
-  const Dims d = oriented(block, o);
-  for (int p = 0; p < o; ++p) {
-    if (oriented(block, p) == d) return false;
-  }
-  return true;
-}
-
 void validate_orientations(int num_orientations) {
   if (num_orientations != 1 && num_orientations != 2 && num_orientations != 6) {
     throw InputError("orientations = " + std::to_string(num_orientations) +

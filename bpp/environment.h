@@ -70,15 +70,19 @@ inline Dims oriented(const Block& b, int o) {
   }
 }
 
-// orientation_offered for any block (it compares o with every lower orientation).
-bool orientation_offered_general(const Block& block, int o, int num_orientations);
 // True iff orientation o is offered for `block` with `num_orientations` (1, 2 or 6) allowed: o is below
-// the count and no lower orientation gives the same (w, l, h) triple. Inline, with the common case
-// first: a block of three different sides has no duplicate orientation.
+// the count and no lower orientation gives the same (w, l, h) triple. Which orientations repeat a
+// lower one depends only on which sides are equal (the paired convention above), so it is a
+// bit set per pattern of equal sides; tests/bpp checks it against comparing the triples.
 inline bool orientation_offered(const Block& block, int o, int num_orientations) {
   if (o < 0 || o >= num_orientations || o >= kNumOrientations) return false;
-  if (block.x != block.y && block.y != block.z && block.x != block.z) return true;
-  return orientation_offered_general(block, o, num_orientations);
+  const bool xy = block.x == block.y, yz = block.y == block.z, xz = block.x == block.z;
+  const unsigned offered = xy && yz ? 0b000001u   // a cube: o0 only
+                           : xy     ? 0b001101u   // x = y: o0, o2, o3
+                           : yz     ? 0b010011u   // y = z: o0, o1, o4
+                           : xz     ? 0b000111u   // x = z: o0, o1, o2
+                                    : 0b111111u;  // three different sides: all six
+  return (offered >> o & 1u) != 0;
 }
 
 // Throws InputError unless num_orientations is 1 (the block as it arrives: o0), 2 (o0, o1: turned

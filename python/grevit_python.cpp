@@ -356,6 +356,16 @@ class PackingEnv {
     return -1;
   }
 
+  // Action a as a Python int (a new reference). Those past CPython's small-int cache would be
+  // made and freed at every replay step, so this environment keeps one of each.
+  PyObject* action_object(int a) {
+    if (a <= 256 || a >= core_->env.num_actions()) return PyLong_FromLong(a);  // -1 and small ints: CPython's own
+    if (action_ints_.empty()) action_ints_.resize(static_cast<size_t>(core_->env.num_actions()));
+    py::object& o = action_ints_[static_cast<size_t>(a)];
+    if (!o) o = py::reinterpret_steal<py::object>(PyLong_FromLong(a));
+    return o.inc_ref().ptr();
+  }
+
   std::shared_ptr<EnvCore> core() const { return core_; }
   py::array heightmap() const { return heightmap_; }
   py::array action_mask() const {
@@ -397,6 +407,7 @@ class PackingEnv {
   uint64_t seed_ = 0, episode_ = 0;
   py::array heightmap_, block_, mask_;
   py::dict obs_, info_;
+  std::vector<py::object> action_ints_;  // action_object's ints, made as first needed
 };
 
 // grevit.VectorPackingEnv: n environments stepped together in C++. Observations and masks are
@@ -695,7 +706,7 @@ PyObject* fast_placement_action(PyObject* self, PyObject* const* args, Py_ssize_
   return guarded([&]() -> PyObject* {
     std::array<long long, 5> a;
     if (!int_arguments("placement_action", args, nargs, kwnames, kPlacementArguments, a)) return nullptr;
-    return PyLong_FromLong(env_of(self).placement_action(a[0], a[1], a[2], a[3], a[4]));
+    return env_of(self).action_object(env_of(self).placement_action(a[0], a[1], a[2], a[3], a[4]));
   });
 }
 

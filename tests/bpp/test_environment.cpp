@@ -149,6 +149,17 @@ TEST(Mask, DuplicateOrientationsOfEqualSidedBlocks) {
   EXPECT_TRUE(orientation_offered({2, 3, 3}, 4, 6));
   EXPECT_FALSE(orientation_offered({2, 3, 3}, 5, 6));
   EXPECT_FALSE(orientation_offered({2, 3, 4}, 2, 2));
+  // The bit sets per pattern of equal sides agree with comparing every lower orientation's triple.
+  for (int a = 1; a <= 3; ++a)
+    for (int b = 1; b <= 3; ++b)
+      for (int c = 1; c <= 3; ++c)
+        for (const int n : {1, 2, 6})
+          for (int o = -1; o <= 6; ++o) {
+            const Block blk{a, b, c};
+            bool expected = o >= 0 && o < n && o < 6;
+            for (int p = 0; expected && p < o; ++p) expected = !(oriented(blk, p) == oriented(blk, o));
+            EXPECT_EQ(orientation_offered(blk, o, n), expected) << a << b << c << " o" << o << " of " << n;
+          }
   // One orientation: the block as it arrives, o0 only.
   EXPECT_EQ(count_orient({2, 3, 4}, 1), (std::vector<int>{20, 0, 0, 0, 0, 0}));
   EXPECT_FALSE(orientation_offered({2, 3, 4}, 1, 1));
