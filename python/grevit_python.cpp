@@ -759,6 +759,15 @@ PYBIND11_MODULE(_grevit, m) {
       .def_property_readonly("placements", &PackingEnv::placements);
   add_fast_method(packing_env, step_method);
   add_fast_method(packing_env, placement_action_method);
+  // CPython specialises a call of a method descriptor only for instances of exactly the
+  // descriptor's class, so grevit.PackingEnv (the Python subclass) gets its own descriptors too.
+  m.def("_add_fast_methods", [packing_env](py::handle cls) {
+    if (!PyType_Check(cls.ptr()) || !PyType_IsSubtype(reinterpret_cast<PyTypeObject*>(cls.ptr()),
+                                                      reinterpret_cast<PyTypeObject*>(packing_env.ptr())))
+      throw bpp::InputError("_add_fast_methods: expected a subclass of PackingEnv");
+    add_fast_method(cls, step_method);
+    add_fast_method(cls, placement_action_method);
+  }, py::arg("cls"));
 
   py::class_<VectorPackingEnv>(m, "VectorPackingEnv", "n environments stepped together in C++")
       .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("num_envs"),

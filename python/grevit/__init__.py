@@ -20,7 +20,7 @@ fits nowhere; truncated: never.
 The arrays in obs and info are read-only views onto the environment's own storage (no copy):
 they always show the current state, so copy them (np.array(x)) to keep one.
 """
-from . import spaces
+from . import _grevit, spaces
 from ._grevit import (  # noqa: F401
     Model,
     Policy,
@@ -76,6 +76,9 @@ class PackingEnv(_PackingEnv):
 
     def close(self):
         pass
+
+
+_grevit._add_fast_methods(PackingEnv)
 
 
 class VectorPackingEnv(_VectorPackingEnv):
