@@ -291,6 +291,35 @@ def test_step_and_placement_action_take_integers_by_position_or_name(cut2):
     with pytest.raises(TypeError, match="must be called when overriding __init__"):
         Sub().step(0)
 
+    # grevit.PackingEnv has descriptors of its own (CPython specialises a method-descriptor call
+    # only for exactly the descriptor's class); a subclass of it steps through them as well.
+    assert "step" in vars(grevit.PackingEnv) and "placement_action" in vars(grevit.PackingEnv)
+    with pytest.raises(ValueError, match="expected a subclass of PackingEnv"):
+        grevit._grevit._add_fast_methods(dict)
+
+    class Counted(grevit.PackingEnv):
+        pass
+
+    sub, plain = Counted(items=cut2, action_mask=False), grevit.PackingEnv(items=cut2, action_mask=False)
+    sub.reset(seed=0)
+    plain.reset(seed=0)
+    hm = grevit.policy("hm-full")
+    while not plain.done:
+        a = hm.act(plain)
+        sub.step(a)
+        plain.step(a)
+    assert sub.placements == plain.placements and sub.ratio == plain.ratio
+    # Actions past CPython's small ints (kept by the environment) are plain ints of the right value.
+    sub.reset(seed=0)
+    a, b, c = sub.sequence[0]
+    orientations = [(a, b, c), (b, a, c), (a, c, b), (c, a, b), (b, c, a), (c, b, a)]  # o0 .. o5
+    for _ in range(2):  # made, then kept
+        actions = [sub.placement_action(9, 9, *d) for d in orientations]
+        assert max(actions) > 256 and all(type(x) is int for x in actions)
+        for d, action in zip(orientations, actions):
+            o, cell = divmod(action, 100)
+            assert cell == 99 and orientations[o] == d  # the first orientation with these extents
+
 
 def test_the_example_prints_grevit_evals_ratios():
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
