@@ -261,12 +261,13 @@ int scan_placements(const State& state, const Block& block, int num_orientations
           for (int j = 0; j < l; ++j) minus_supported += (load_lanes(row + j) == z);
         }
         const I8x16 minus_need = minus_k == -4 ? minus_need4 : (minus_k == -3 ? minus_need3 : minus_need_any);
-        const LaneBits feasible(low_enough & (minus_supported <= minus_need));
+        const I8x16 feasible_lanes = low_enough & (minus_supported <= minus_need);
+        const LaneBits feasible(feasible_lanes);
         if (!feasible.any()) continue;
         if constexpr (kFirstOnly) {
           return encode_action(bin, o, x, feasible.highest());
         } else {
-          const U8x16 ones = reinterpret_cast<U8x16>(low_enough & (minus_supported <= minus_need)) & 1;
+          const U8x16 ones = reinterpret_cast<U8x16>(feasible_lanes) & 1;
           std::memcpy(mo + x * Y, &ones, static_cast<size_t>(ny));
           count += feasible.count();
         }

@@ -755,7 +755,7 @@ PYBIND11_MODULE(_grevit, m) {
       .def_property_readonly("done", &PackingEnv::done)
       .def_property_readonly("ratio", &PackingEnv::ratio)
       .def_property_readonly("items", &PackingEnv::items)
-      .def_property_readonly("sequence", &PackingEnv::sequence)
+      .def_property_readonly("sequence", &PackingEnv::sequence, "the episode's blocks, a list of (a, b, c) tuples")
       .def_property_readonly("placements", &PackingEnv::placements);
   add_fast_method(packing_env, step_method);
   add_fast_method(packing_env, placement_action_method);
@@ -816,13 +816,13 @@ PYBIND11_MODULE(_grevit, m) {
   }, py::arg("dataset"), py::arg("bin"), py::arg("seed"));
   m.def("generate_sequences", [](const std::string& dataset, const std::array<int, 3>& bin, int count, uint64_t seed) {
     return to_py(bpp::generate_sequences(bpp::parse_dataset(dataset), bin_of(bin), count, seed));
-  }, py::arg("dataset"), py::arg("bin"), py::arg("count"), py::arg("seed"), "as grevit gen: sequence i from sequence_seed(seed, i)");
+  }, py::arg("dataset"), py::arg("bin"), py::arg("count"), py::arg("seed"), "as grevit gen: sequence i from sequence_seed(seed, i); a list of lists of (a, b, c) tuples");
   m.def("sequence_seed", &bpp::sequence_seed, py::arg("seed"), py::arg("index"));
   m.def("read_sequences", [](const std::string& path, std::optional<std::array<int, 3>> bin) {
     std::optional<Bin> b;
     if (bin) b = bin_of(*bin);
     return to_py(bpp::read_sequences_file(path, b));
-  }, py::arg("path"), py::arg("bin") = py::none(), "reads a sequence file (CSV sequence,x,y,z)");
+  }, py::arg("path"), py::arg("bin") = py::none(), "reads a sequence file (CSV sequence,x,y,z) as a list of lists of (a, b, c) tuples");
   m.def("write_sequences", [](const std::string& path, const std::vector<std::vector<std::array<int, 3>>>& set) {
     bpp::SequenceSet s;
     for (const auto& seq : set) {
