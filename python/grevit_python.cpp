@@ -112,10 +112,10 @@ Block checked_block(py::handle h, const Bin& bin, int orientations, const Where&
                         std::to_string(orientations) + " orientations");
 }
 
-// An explicit sequence of blocks; `where` (a callable giving its name) is called only for an error.
 // Blocks already checked, by tuple object: sequences from read_sequences share one tuple per
-// distinct block (BlockTuples), so most of a set's blocks are found here. Only exact tuples (of
-// exact ints, immutable) are kept, each with a reference, so an entry's address is never reused.
+// distinct block (BlockTuples), so most of a set's blocks are found here. Only exact tuples of
+// three exact ints are kept (nothing in them can change), each with a reference, so an entry's
+// address is never reused by another object.
 class CheckedTuples {
  public:
   const Block* find(PyObject* t) const {
@@ -123,7 +123,9 @@ class CheckedTuples {
     return e.tuple.ptr() == t ? &e.block : nullptr;
   }
   void add(PyObject* t, const Block& b) {
-    if (!PyTuple_CheckExact(t)) return;
+    if (!PyTuple_CheckExact(t) || PyTuple_GET_SIZE(t) != 3) return;
+    for (Py_ssize_t k = 0; k < 3; ++k)
+      if (!PyLong_CheckExact(PyTuple_GET_ITEM(t, k))) return;
     Entry& e = entries_[slot(t)];
     e.tuple = py::reinterpret_borrow<py::object>(t);
     e.block = b;
@@ -139,6 +141,8 @@ class CheckedTuples {
   std::array<Entry, kEntries> entries_{};
 };
 
+// An explicit sequence of blocks; `where` (a callable giving its name) is called only for an
+// error. With `checked`, blocks are looked up there first and added to it.
 template <typename Where>
 std::vector<Block> checked_blocks(py::handle seq, const Bin& bin, int orientations, const Where& where,
                                   CheckedTuples* checked = nullptr) {
@@ -256,6 +260,7 @@ struct EnvCore {
   bpp::Environment env;
   std::array<int32_t, 3> block{};  // the current block as arrived (0, 0, 0 once the episode is over)
   uint64_t serial = 0;              // bumped at every reset (policies notice a new episode)
+
   void refresh_block() {
     if (env.done()) block = {0, 0, 0};
     else block = {env.current_block().x, env.current_block().y, env.current_block().z};
