@@ -11,8 +11,8 @@ PackingEnv.step per placement, each action found by env.placement_action). The r
 as timeit times code: after gc.collect() and with the cyclic garbage collector off (else a full
 collection, set off by the files just read, lands in some runs and doubles them). Reports the
 medians, both with and without reading the files, and their ratio, and the ratio of the fastest
-runs. The replay checks itself: every step
-must be feasible and every episode's ratio must equal the checker's.
+runs. The replay checks itself: every step must be feasible and every episode's ratio must
+equal the checker's.
 """
 import argparse
 import csv

@@ -111,7 +111,6 @@ long State::height_sum() const {
   return s;
 }
 
-
 bool support_rule(int supported, int cells, int corners) {
   // s > 0.95  <=>  20*sup > 19*n ;  s > 0.85  <=>  20*sup > 17*n ;  s > 0.5  <=>  2*sup > n.
   if (20 * supported > 19 * cells) return true;
@@ -142,26 +141,44 @@ PlacementCheck evaluate_placement(const State& state, const Dims& d, int x, int 
   return c;
 }
 
-int feasible_resting_height(const State& state, const Dims& d, int x, int y) {
-  const Bin& bin = state.bin;
-  if (d.w < 1 || d.l < 1 || d.h < 1 || x < 0 || y < 0 || x + d.w > bin.X || y + d.l > bin.Y) return -1;
-  const int Y = bin.Y;
+namespace {
+
+// Whether the bin's rows are read 16 lanes at a time (Y <= 16, little-endian lane words).
+bool reads_rows_in_lanes(const Bin& bin) { return kLaneScan && bin.Y <= kLanes; }
+
+// The resting height of d at (x, y) (inside the bin): the max of its footprint. With lanes, one
+// 16-byte read per footprint row gives the column maxima, then the first l of them.
+inline int resting_height(const State& state, const Dims& d, int x, int y) {
+  const int Y = state.bin.Y;
   const uint8_t* H = state.h.data() + x * Y + y;
-  const int n = d.w * d.l;
-  int z = 0, supported = 0;
-  if (kLaneScan && Y <= kLanes) {
-    // One footprint row per 16-byte read: the column maxima in lanes, then the first l of them.
+  int z = 0;
+  if (reads_rows_in_lanes(state.bin)) {
     U8x16 m = load_lanes(H);
     for (int i = 1; i < d.w; ++i) m = max_lanes(m, load_lanes(H + i * Y));
     for (int j = 0; j < d.l; ++j) z = std::max(z, static_cast<int>(m[j]));
-    if (z + d.h > bin.Z) return -1;
+  } else {
+    for (int i = 0; i < d.w; ++i)
+      for (int j = 0; j < d.l; ++j) z = std::max(z, static_cast<int>(H[i * Y + j]));
+  }
+  return z;
+}
+
+}  // namespace
+
+int feasible_resting_height(const State& state, const Dims& d, int x, int y) {
+  const Bin& bin = state.bin;
+  if (d.w < 1 || d.l < 1 || d.h < 1 || x < 0 || y < 0 || x + d.w > bin.X || y + d.l > bin.Y) return -1;
+  const int z = resting_height(state, d, x, y);
+  if (z + d.h > bin.Z) return -1;
+  const int Y = bin.Y;
+  const uint8_t* H = state.h.data() + x * Y + y;
+  const int n = d.w * d.l;
+  int supported = 0;
+  if (reads_rows_in_lanes(state.bin)) {
     const U8x16 footprint = first_lanes(d.l), z_lanes = U8x16{} + static_cast<uint8_t>(z);
     for (int i = 0; i < d.w; ++i)
       supported += LaneBits(reinterpret_cast<I8x16>((load_lanes(H + i * Y) == z_lanes) & footprint)).count();
   } else {
-    for (int i = 0; i < d.w; ++i)
-      for (int j = 0; j < d.l; ++j) z = std::max(z, static_cast<int>(H[i * Y + j]));
-    if (z + d.h > bin.Z) return -1;
     for (int i = 0; i < d.w; ++i)
       for (int j = 0; j < d.l; ++j) supported += (H[i * Y + j] == z);
   }
@@ -174,7 +191,6 @@ int feasible_resting_height(const State& state, const Dims& d, int x, int y) {
 PlacementCheck evaluate_placement(const State& state, const Block& block, int o, int x, int y) {
   return evaluate_placement(state, oriented(block, o), x, y);
 }
-
 
 namespace {
 
@@ -200,7 +216,7 @@ int scan_placements(const State& state, const Block& block, int num_orientations
   // A 16-byte read at H + x*Y + j (x < X <= 32, j < Y <= 16) stays inside the 1 KiB heightmap;
   // its lanes past the row are never used.
   static_assert(kMaxBinSide * kLanes + kLanes <= kMaxCells);
-  const bool lane_bin = kLaneScan && Y <= kLanes;
+  const bool lane_bin = reads_rows_in_lanes(bin);
 
   // rowmax[x][y] = max H[x][y .. y+l-1]  (stride kMaxBinSide), cached for the last l. Its rows
   // are computed as the scan reaches them (bit x of rows_ready): the same work for a whole mask,
@@ -369,11 +385,7 @@ Placement place_at(State& state, const Dims& d, int x, int y, int z) {
 }  // namespace
 
 Placement apply_placement(State& state, const Dims& d, int x, int y) {
-  const int Y = state.bin.Y;
-  int z = 0;
-  for (int i = x; i < x + d.w; ++i)
-    for (int j = y; j < y + d.l; ++j) z = std::max(z, static_cast<int>(state.h[i * Y + j]));
-  return place_at(state, d, x, y, z);
+  return place_at(state, d, x, y, resting_height(state, d, x, y));
 }
 
 Placement apply_action(State& state, const Block& block, int action, int num_orientations) {
@@ -440,13 +452,15 @@ void Environment::ensure_mask() const {
   mask_stale_ = false;
 }
 
+int Environment::offered_resting_height(const Block& b, const Action& a) const {
+  // One placement, by the rule the mask applies (duplicate orientations are not offered).
+  return orientation_offered(b, a.o, num_orientations_) ? feasible_resting_height(state_, oriented(b, a.o), a.x, a.y) : -1;
+}
+
 bool Environment::action_feasible(int action) const {
   if (done_ || action < 0 || action >= num_actions()) return false;
   if (!mask_stale_) return mask_[static_cast<size_t>(action)] != 0;
-  // One placement, by the rule the mask applies (duplicate orientations are not offered).
-  const Block& b = sequence_[placements_.size()];
-  const Action a = decode_action(state_.bin, action);
-  return orientation_offered(b, a.o, num_orientations_) && feasible_resting_height(state_, oriented(b, a.o), a.x, a.y) >= 0;
+  return offered_resting_height(sequence_[placements_.size()], decode_action(state_.bin, action)) >= 0;
 }
 
 double Environment::step(int action) {
@@ -458,14 +472,11 @@ double Environment::step(int action) {
   const Block& b = sequence_[placements_.size()];
   const Action a = decode_action(state_.bin, action);
   const Dims d = oriented(b, a.o);
-  // With a mask, it decides; on demand, the rule decides for this one placement (duplicate
-  // orientations are not offered, as in the mask).
-  int z = -1;
-  if (mask_stale_) {
-    if (orientation_offered(b, a.o, num_orientations_)) z = feasible_resting_height(state_, d, a.x, a.y);
-  } else if (mask_[static_cast<size_t>(action)]) {
-    z = feasible_resting_height(state_, d, a.x, a.y);  // the mask allows it, so it is feasible
-  }
+  // As action_feasible decides, with the resting height found once: with a mask, the mask
+  // decides (and the placement it allows is feasible); on demand, the rule.
+  const int z = mask_stale_                                  ? offered_resting_height(b, a)
+                : mask_[static_cast<size_t>(action)] != 0 ? feasible_resting_height(state_, d, a.x, a.y)
+                                                           : -1;
   if (z < 0) throw infeasible();
   Placement p = place_at(state_, d, a.x, a.y, z);
   p.orientation = a.o;

@@ -133,7 +133,7 @@ PlacementCheck evaluate_placement(const State& state, const Block& block, int o,
 
 // The resting height z of the placement when it is feasible (inside the bin, z + h <= Z and
 // stable), else -1: evaluate_placement's `feasible` alone, without the rest of its report (one
-// pass over the footprint for z, then the support count, stopped once it cannot pass).
+// pass over the footprint for z, a second for the support count once z + h fits).
 int feasible_resting_height(const State& state, const Dims& d, int x, int y);
 
 // The stability rule alone, exact: `supported` of `cells` footprint cells at z, `corners` of 4.
@@ -221,6 +221,9 @@ class Environment {
   void refresh();
   void ensure_mask() const;
   [[noreturn]] static void throw_sequence_exhausted();
+  // On demand: the resting height of the current block b placed by a, or -1 when a's orientation
+  // is not offered or the placement is infeasible.
+  int offered_resting_height(const Block& b, const Action& a) const;
 
   State state_;
   int num_orientations_;

@@ -226,8 +226,7 @@ std::optional<Transition> extract(const Transition& t, int ox, int oy, int Xc, i
   if (a.x < ox || a.y < oy || a.x + d.w > ox + Xc || a.y + d.l > oy + Yc) return std::nullopt;
   const Bin& small = out.state.bin;
   const int x = a.x - ox, y = a.y - oy;
-  if (!orientation_offered(t.block, a.o, num_orientations) ||
-      !evaluate_placement(out.state, d, x, y).feasible)
+  if (!orientation_offered(t.block, a.o, num_orientations) || feasible_resting_height(out.state, d, x, y) < 0)
     return std::nullopt;
   out.action = encode_action(small, a.o, x, y);
   out.next_state = crop_state(t.next_state, ox, oy, Xc, Yc);
