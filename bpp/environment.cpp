@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <bitset>
 #include <cstring>
 #include <stdexcept>
 
@@ -62,13 +63,25 @@ inline U8x16 first_lanes(int n) {
 
 void validate_bin(const Bin& bin) {
   const int sides[3] = {bin.X, bin.Y, bin.Z};
+  const int limits[3] = {kMaxBinSide, kMaxBinSide, kMaxBinHeight};
   const char* names[3] = {"X", "Y", "Z"};
   for (int i = 0; i < 3; ++i) {
-    if (sides[i] < 1 || sides[i] > kMaxBinSide) {
+    if (sides[i] < 1 || sides[i] > limits[i]) {
       throw InputError("bin side " + std::string(names[i]) + " = " + std::to_string(sides[i]) +
-                       ": expected an integer in 1.." + std::to_string(kMaxBinSide));
+                       ": expected an integer in 1.." + std::to_string(limits[i]));
     }
   }
+}
+
+State::State(const Bin& b) : bin(b) {
+  validate_bin(b);
+  h = Heightmap(b.cells());
+  if (b.stability == Stability::Pct) stack = StackingTree(b.cells());
+}
+
+void State::clear() {
+  std::fill(h.begin(), h.end(), uint8_t{0});
+  stack.clear();
 }
 
 Bin parse_bin(const std::string& text) {
@@ -107,7 +120,7 @@ void validate_orientations(int num_orientations) {
 
 long State::height_sum() const {
   long s = 0;
-  for (int i = 0; i < bin.cells(); ++i) s += h[i];
+  for (int i = 0; i < bin.cells(); ++i) s += h[static_cast<size_t>(i)];
   return s;
 }
 
@@ -136,7 +149,13 @@ PlacementCheck evaluate_placement(const State& state, const Dims& d, int x, int 
   for (int k = 0; k < 4; ++k) c.corners += (state.height(xs[k], ys[k]) == z);
   c.support = static_cast<double>(c.supported) / c.cells;
   c.fits_height = z + d.h <= bin.Z;
-  c.stable = support_rule(c.supported, c.cells, c.corners);
+  switch (bin.stability) {
+    case Stability::Zhao: c.stable = support_rule(c.supported, c.cells, c.corners); break;
+    case Stability::None: c.stable = true; break;
+    case Stability::Pct:
+      c.stable = state.stack.stable(state.h.data(), bin.Y, d.w, d.l, d.h, z, x, y, d.density);
+      break;
+  }
   c.feasible = c.fits_height && c.stable;
   return c;
 }
@@ -170,6 +189,9 @@ int feasible_resting_height(const State& state, const Dims& d, int x, int y) {
   if (d.w < 1 || d.l < 1 || d.h < 1 || x < 0 || y < 0 || x + d.w > bin.X || y + d.l > bin.Y) return -1;
   const int z = resting_height(state, d, x, y);
   if (z + d.h > bin.Z) return -1;
+  if (bin.stability == Stability::None) return z;
+  if (bin.stability == Stability::Pct)
+    return state.stack.stable(state.h.data(), bin.Y, d.w, d.l, d.h, z, x, y, d.density) ? z : -1;
   const int Y = bin.Y;
   const uint8_t* H = state.h.data() + x * Y + y;
   const int n = d.w * d.l;
@@ -203,8 +225,15 @@ namespace {
 // Bins with Y <= 16 are scanned a row of positions at a time (all y of one x in byte lanes); the
 // others, and footprints over 120 cells, one position at a time. Both give the same answer
 // (tests/bpp: Mask.MatchesBruteForceOnRandomStates covers both).
+// The scan of the rules other than zhao: resting heights from the same window maxima, then the
+// rule's own test of each placement that fits under the bin's height.
+template <bool kFirstOnly>
+int scan_other_rules(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out);
+
 template <bool kFirstOnly>
 int scan_placements(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
+  if (state.bin.stability != Stability::Zhao)
+    return scan_other_rules<kFirstOnly>(state, block, num_orientations, mask, z_out);
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, Z = bin.Z;
   const int XY = X * Y;
@@ -213,21 +242,20 @@ int scan_placements(const State& state, const Block& block, int num_orientations
     if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
   }
   const uint8_t* H = state.h.data();
-  // A 16-byte read at H + x*Y + j (x < X <= 32, j < Y <= 16) stays inside the 1 KiB heightmap;
-  // its lanes past the row are never used.
-  static_assert(kMaxBinSide * kLanes + kLanes <= kMaxCells);
+  // A 16-byte read at H + x*Y + j (x < X, j < Y <= 16) ends at most 15 bytes past the last cell,
+  // inside the heightmap's padding; its lanes past the row are never used.
+  static_assert(Heightmap::kPadding >= kLanes);
   const bool lane_bin = reads_rows_in_lanes(bin);
 
   // rowmax[x][y] = max H[x][y .. y+l-1]  (stride kMaxBinSide), cached for the last l. Its rows
   // are computed as the scan reaches them (bit x of rows_ready): the same work for a whole mask,
   // and a first-only scan that stops early never computes the rest. The lane scan keeps the same
   // rows as vectors (rowmax_lanes, its own cache).
-  static_assert(kMaxBinSide <= 64, "rows_ready holds one bit per row");
   alignas(64) uint8_t rowmax[kMaxCells];
   alignas(64) uint8_t winmax[kMaxBinSide];
   U8x16 rowmax_lanes[kMaxBinSide];
   int cached_l = -1, cached_lanes_l = -1;
-  uint64_t rows_ready = 0, lane_rows_ready = 0;
+  std::bitset<kMaxBinSide> rows_ready, lane_rows_ready;
   int count = 0;
 
   for (int o = 0; o < kNumOrientations && o < num_orientations; ++o) {
@@ -245,7 +273,7 @@ int scan_placements(const State& state, const Block& block, int num_orientations
     if (lane_bin && n <= kMaxLaneFootprint) {
       if (l != cached_lanes_l) {
         cached_lanes_l = l;
-        lane_rows_ready = 0;
+        lane_rows_ready.reset();
       }
       const U8x16 valid = first_lanes(ny);  // positions y < ny
       const U8x16 zmax_lanes = U8x16{} + static_cast<uint8_t>(zmax);
@@ -255,11 +283,11 @@ int scan_placements(const State& state, const Block& block, int num_orientations
       for (int xi = 0; xi < nx; ++xi) {
         const int x = kFirstOnly ? nx - 1 - xi : xi;
         for (int r = x; r < x + w; ++r) {
-          if (lane_rows_ready >> r & 1) continue;
+          if (lane_rows_ready[static_cast<size_t>(r)]) continue;
           U8x16 m = load_lanes(H + r * Y);
           for (int j = 1; j < l; ++j) m = max_lanes(m, load_lanes(H + r * Y + j));
           rowmax_lanes[r] = m;
-          lane_rows_ready |= uint64_t{1} << r;
+          lane_rows_ready[static_cast<size_t>(r)] = true;
         }
         U8x16 z = rowmax_lanes[x];
         for (int i = 1; i < w; ++i) z = max_lanes(z, rowmax_lanes[x + i]);
@@ -293,17 +321,17 @@ int scan_placements(const State& state, const Block& block, int num_orientations
 
     if (l != cached_l) {
       cached_l = l;
-      rows_ready = 0;
+      rows_ready.reset();
     }
     auto compute_rows = [&](int x) {  // rows x .. x + w - 1 of rowmax
       for (int r = x; r < x + w; ++r) {
-        if (rows_ready >> r & 1) continue;
+        if (rows_ready[static_cast<size_t>(r)]) continue;
         const uint8_t* row = H + r * Y;
         uint8_t* out = rowmax + r * kMaxBinSide;
         for (int y = 0; y < ny; ++y) out[y] = row[y];
         for (int j = 1; j < l; ++j)
           for (int y = 0; y < ny; ++y) out[y] = std::max(out[y], row[y + j]);
-        rows_ready |= uint64_t{1} << r;
+        rows_ready[static_cast<size_t>(r)] = true;
       }
     };
     for (int xi = 0; xi < nx; ++xi) {
@@ -345,6 +373,56 @@ int scan_placements(const State& state, const Block& block, int num_orientations
   return count;
 }
 
+template <bool kFirstOnly>
+int scan_other_rules(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
+  const Bin& bin = state.bin;
+  const int X = bin.X, Y = bin.Y, Z = bin.Z;
+  const int XY = X * Y;
+  if constexpr (!kFirstOnly) {
+    std::memset(mask, 0, static_cast<size_t>(kNumOrientations) * XY);
+    if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
+  }
+  const uint8_t* H = state.h.data();
+  std::vector<uint8_t> rowmax(static_cast<size_t>(XY)), winmax(static_cast<size_t>(XY));
+  int count = 0;
+  for (int o = 0; o < kNumOrientations && o < num_orientations; ++o) {
+    if (!orientation_offered(block, o, num_orientations)) continue;
+    const Dims d = oriented(block, o);
+    if (d.w < 1 || d.l < 1 || d.h < 1 || d.w > X || d.l > Y || d.h > Z) continue;
+    const int nx = X - d.w + 1, ny = Y - d.l + 1, zmax = Z - d.h;
+    // Window maxima: along y over l, then along x over w (every row, then every window).
+    for (int r = 0; r < X; ++r)
+      for (int y = 0; y < ny; ++y) {
+        uint8_t m = H[r * Y + y];
+        for (int j = 1; j < d.l; ++j) m = std::max(m, H[r * Y + y + j]);
+        rowmax[static_cast<size_t>(r * Y + y)] = m;
+      }
+    for (int xi = 0; xi < nx; ++xi) {
+      const int x = kFirstOnly ? nx - 1 - xi : xi;
+      for (int y = 0; y < ny; ++y) {
+        uint8_t m = rowmax[static_cast<size_t>(x * Y + y)];
+        for (int i = 1; i < d.w; ++i) m = std::max(m, rowmax[static_cast<size_t>((x + i) * Y + y)]);
+        winmax[static_cast<size_t>(x * Y + y)] = m;
+      }
+      if (z_out && !kFirstOnly) std::memcpy(z_out + o * XY + x * Y, winmax.data() + x * Y, static_cast<size_t>(ny));
+      for (int yi = 0; yi < ny; ++yi) {
+        const int y = kFirstOnly ? ny - 1 - yi : yi;
+        const int z = winmax[static_cast<size_t>(x * Y + y)];
+        if (z > zmax) continue;
+        if (bin.stability == Stability::Pct && !state.stack.stable(H, Y, d.w, d.l, d.h, z, x, y, d.density)) continue;
+        if constexpr (kFirstOnly) {
+          return encode_action(bin, o, x, y);
+        } else {
+          mask[o * XY + x * Y + y] = 1;
+          ++count;
+        }
+      }
+    }
+  }
+  if constexpr (kFirstOnly) return -1;
+  return count;
+}
+
 }  // namespace
 
 int feasibility_mask(const State& state, const Block& block, int num_orientations, uint8_t* mask,
@@ -368,9 +446,11 @@ std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, in
 
 namespace {
 
-// Raises the footprint of d at (x, y) to z + d.h, z its resting height.
+// Raises the footprint of d at (x, y) to z + d.h, z its resting height (and, under the pct rule,
+// records the box and hands its load down).
 Placement place_at(State& state, const Dims& d, int x, int y, int z) {
   const int Y = state.bin.Y;
+  if (state.bin.stability == Stability::Pct) state.stack.place(state.h.data(), Y, d.w, d.l, d.h, z, x, y, d.density);
   for (int i = x; i < x + d.w; ++i) std::memset(state.h.data() + i * Y + y, z + d.h, static_cast<size_t>(d.l));
   Placement p;
   p.x = x;
@@ -416,7 +496,7 @@ Environment::Environment(const Bin& bin, int num_orientations)
 void Environment::reset(std::vector<Block> sequence) {
   sequence_ = std::move(sequence);
   placements_.clear();
-  std::fill_n(state_.h.begin(), state_.bin.cells(), uint8_t{0});  // the cells past X*Y are never written
+  state_.clear();
   placed_volume_ = 0;
   refresh();
 }

@@ -1,34 +1,39 @@
-// The online 3D bin packing environment of the paper (section III) with the stability rule of
-// Zhao et al. (REFERENCE section 1).
+// The online 3D bin packing environment of the paper (section III), with the stability rule of
+// Zhao et al. (REFERENCE section 1) by default and PCT's rule or none as a choice (stability.h).
 //
-// * Bin (X, Y, Z), every side 1..32 cells. State = heightmap h[x*Y + y], values 0..Z.
+// * Bin (X, Y, Z): X and Y 1..100 cells, Z 1..255, and its stability rule. State = heightmap
+//   h[x*Y + y], values 0..Z (and, under the pct rule, the placed boxes with their loads).
 // * Block (a, b, c). Orientation convention "paired": o0=(a,b,c) o1=(b,a,c) o2=(a,c,b) o3=(c,a,b)
 //   o4=(b,c,a) o5=(c,b,a), each triple = (w along x, l along y, h along z). Two-orientation mode
 //   uses o0, o1 only, one-orientation mode o0 only. A 90-degree turn of the bin maps o -> o ^ 1.
 // * Action index = o*X*Y + x*Y + y, (x, y) the min-corner cell of the footprint.
 // * A placement rests at z = max height over its footprint. It is feasible iff x+w <= X, y+l <= Y,
-//   z+h <= Z and, with s = (footprint cells at height z)/(w*l) and k = number of the 4 corner
+//   z+h <= Z and it is stable under the bin's rule; under the zhao rule, with s = (footprint cells at height z)/(w*l) and k = number of the 4 corner
 //   cells at height z (the four corner look-ups (x,y), (x+w-1,y), (x,y+l-1), (x+w-1,y+l-1),
 //   counted as four even when w or l is 1):  s > 0.95, or (k >= 3 and s > 0.85), or
 //   (k == 4 and s > 0.50). All thresholds strict; evaluated in exact integer arithmetic.
 // * After placing, every footprint cell becomes z + h.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <string>
 #include <vector>
 
 #include "bpp/error.h"
+#include "bpp/stability.h"
 
 namespace grevit::bpp {
 
-constexpr int kMaxBinSide = 32;
+constexpr int kMaxBinSide = 100;    // X and Y
+constexpr int kMaxBinHeight = 255;  // Z (heights are bytes)
 constexpr int kMaxCells = kMaxBinSide * kMaxBinSide;
 constexpr int kNumOrientations = 6;
 
 struct Bin {
   int X = 10, Y = 10, Z = 10;
+  Stability stability = Stability::Zhao;
   int cells() const { return X * Y; }
   int volume() const { return X * Y * Z; }
   // Size of the action space (and of every mask): all six orientations, always.
@@ -36,22 +41,26 @@ struct Bin {
   bool operator==(const Bin&) const = default;
 };
 
-// Throws InputError unless every side is in 1..32.
+// Throws InputError unless X and Y are in 1..100 and Z in 1..255.
 void validate_bin(const Bin& bin);
-// "X,Y,Z" -> Bin (validated). Throws InputError naming the text and what was expected.
+// "X,Y,Z" -> Bin (validated; the zhao rule). Throws InputError naming the text and what was expected.
 Bin parse_bin(const std::string& text);
+// "10x10x10" (the sides only: the rule is said apart).
 std::string to_string(const Bin& bin);
 
-// A block as it arrives: its three sides (x, y, z as written in a sequence file).
+// A block as it arrives: its three sides (x, y, z as written in a sequence file) and its density
+// (mass per cell, > 0; only the pct rule weighs blocks).
 struct Block {
   int x = 1, y = 1, z = 1;
+  double density = 1.0;
   int volume() const { return x * y * z; }
   bool operator==(const Block&) const = default;
 };
 
-// An oriented block: footprint w (along x) by l (along y), height h.
+// An oriented block: footprint w (along x) by l (along y), height h, and the block's density.
 struct Dims {
   int w = 1, l = 1, h = 1;
+  double density = 1.0;
   bool operator==(const Dims&) const = default;
 };
 
@@ -60,12 +69,12 @@ struct Dims {
 // scans and the Python step call it for every orientation.
 inline Dims oriented(const Block& b, int o) {
   switch (o) {
-    case 0: return {b.x, b.y, b.z};
-    case 1: return {b.y, b.x, b.z};
-    case 2: return {b.x, b.z, b.y};
-    case 3: return {b.z, b.x, b.y};
-    case 4: return {b.y, b.z, b.x};
-    case 5: return {b.z, b.y, b.x};
+    case 0: return {b.x, b.y, b.z, b.density};
+    case 1: return {b.y, b.x, b.z, b.density};
+    case 2: return {b.x, b.z, b.y, b.density};
+    case 3: return {b.z, b.x, b.y, b.density};
+    case 4: return {b.y, b.z, b.x, b.density};
+    case 5: return {b.z, b.y, b.x, b.density};
     default: throw_bad_orientation(o);
   }
 }
@@ -98,19 +107,54 @@ inline Action decode_action(const Bin& bin, int action) {
   return {action / xy, (action % xy) / bin.Y, action % bin.Y};
 }
 
-// The heightmap state. A trivially copyable value type (about 1 KiB): copy it freely for search.
+// The heights of a bin's cells, h[x*Y + y], followed by 16 zero bytes (the lane scans read a
+// row's 16 bytes from any cell). Bins of up to 32 x 32 cells keep them inline, so copying a state
+// for search allocates nothing; larger bins on the heap.
+class Heightmap {
+ public:
+  static constexpr int kPadding = 16;
+  Heightmap() = default;
+  explicit Heightmap(int cells) : cells_(cells) {
+    if (cells + kPadding > kInline) heap_.assign(static_cast<size_t>(cells + kPadding), 0);
+  }
+  uint8_t* data() { return heap_.empty() ? inline_.data() : heap_.data(); }
+  const uint8_t* data() const { return heap_.empty() ? inline_.data() : heap_.data(); }
+  uint8_t& operator[](size_t i) { return data()[i]; }
+  uint8_t operator[](size_t i) const { return data()[i]; }
+  int size() const { return cells_; }
+  uint8_t* begin() { return data(); }
+  uint8_t* end() { return data() + cells_; }
+  const uint8_t* begin() const { return data(); }
+  const uint8_t* end() const { return data() + cells_; }
+  bool operator==(const Heightmap& o) const { return cells_ == o.cells_ && std::equal(begin(), end(), o.begin()); }
+
+ private:
+  static constexpr int kInline = 32 * 32 + kPadding;
+  int cells_ = 0;
+  std::array<uint8_t, kInline> inline_{};
+  std::vector<uint8_t> heap_;
+};
+
+// The state of a bin: its heightmap and, under the pct rule, its stacking tree. A value type:
+// copy it freely for search (a bin of up to 32 x 32 cells under the zhao or none rule allocates
+// nothing to copy).
 struct State {
   Bin bin;
-  std::array<uint8_t, kMaxCells> h{};  // h[x*Y + y]; entries past X*Y stay 0
+  Heightmap h{10 * 10};  // the default bin's
+  StackingTree stack;  // empty unless bin.stability == Stability::Pct
 
   State() = default;
-  explicit State(const Bin& b) : bin(b) { validate_bin(b); }
+  explicit State(const Bin& b);
 
-  int height(int x, int y) const { return h[x * bin.Y + y]; }
-  void set_height(int x, int y, int v) { h[x * bin.Y + y] = static_cast<uint8_t>(v); }
+  int height(int x, int y) const { return h[static_cast<size_t>(x * bin.Y + y)]; }
+  // Sets one cell's height (tests and hand-built states; not under the pct rule, whose boxes
+  // would no longer match the heightmap).
+  void set_height(int x, int y, int v) { h[static_cast<size_t>(x * bin.Y + y)] = static_cast<uint8_t>(v); }
   // Sum of all heights (= occupied volume including lost voids).
   long height_sum() const;
-  bool operator==(const State& o) const { return bin == o.bin && h == o.h; }
+  // Empties the bin.
+  void clear();
+  bool operator==(const State& o) const { return bin == o.bin && h == o.h && stack == o.stack; }
 };
 
 // Geometry of one placement of oriented extents d with min corner (x, y).
@@ -122,7 +166,7 @@ struct PlacementCheck {
   int corners = 0;       // of the four corner look-ups, how many have height z
   double support = 0.0;  // supported / cells
   bool fits_height = false;  // z + h <= Z
-  bool stable = false;       // the support rule above
+  bool stable = false;       // the bin's stability rule
   bool feasible = false;     // inside && fits_height && stable
 };
 
@@ -136,7 +180,7 @@ PlacementCheck evaluate_placement(const State& state, const Block& block, int o,
 // pass over the footprint for z, a second for the support count once z + h fits).
 int feasible_resting_height(const State& state, const Dims& d, int x, int y);
 
-// The stability rule alone, exact: `supported` of `cells` footprint cells at z, `corners` of 4.
+// The zhao rule alone, exact: `supported` of `cells` footprint cells at z, `corners` of 4.
 bool support_rule(int supported, int cells, int corners);
 
 // Writes the feasibility of all 6*X*Y actions of `block` into mask[0 .. 6*X*Y) (1 feasible, 0 not);

@@ -91,8 +91,8 @@ class Reader {
 
   SideRange range(const json& v, const std::string& path) const {
     if (!v.is_array() || v.size() != 2)
-      fail(path, "expected [lo, hi] with 1 <= lo <= hi <= " + std::to_string(kMaxBinSide) + ", got " + v.dump());
-    SideRange r{integer(v[0], path + "[0]", 1, kMaxBinSide), integer(v[1], path + "[1]", 1, kMaxBinSide)};
+      fail(path, "expected [lo, hi] with 1 <= lo <= hi <= " + std::to_string(kMaxBlockSide) + ", got " + v.dump());
+    SideRange r{integer(v[0], path + "[0]", 1, kMaxBlockSide), integer(v[1], path + "[1]", 1, kMaxBlockSide)};
     if (r.lo > r.hi) fail(path, "lo " + std::to_string(r.lo) + " is above hi " + std::to_string(r.hi));
     return r;
   }
@@ -166,11 +166,11 @@ struct ItemDistributionParser {
         if (!b.is_object()) r.fail(p, "expected {\"size\": [a, b, c], \"weight\": w}, got " + b.dump());
         r.only_keys(b, p, {"size", "weight"});
         if (!b.contains("size") || !b["size"].is_array() || b["size"].size() != 3)
-          r.fail(p + ".size", "expected [a, b, c], three sides in 1.." + std::to_string(kMaxBinSide));
+          r.fail(p + ".size", "expected [a, b, c], three sides in 1.." + std::to_string(kMaxBlockSide));
         ItemDistribution::Box box;
-        box.size = Block{r.integer(b["size"][0], p + ".size[0]", 1, kMaxBinSide),
-                         r.integer(b["size"][1], p + ".size[1]", 1, kMaxBinSide),
-                         r.integer(b["size"][2], p + ".size[2]", 1, kMaxBinSide)};
+        box.size = Block{r.integer(b["size"][0], p + ".size[0]", 1, kMaxBlockSide),
+                         r.integer(b["size"][1], p + ".size[1]", 1, kMaxBlockSide),
+                         r.integer(b["size"][2], p + ".size[2]", 1, kMaxBlockSide)};
         if (b.contains("weight")) box.weight = r.weight(b["weight"], p + ".weight");
         total += box.weight;
         d.boxes_.push_back(box);

@@ -102,14 +102,15 @@ State replay_placements(const Bin& bin, const std::vector<Block>& blocks, const 
     if (!std::equal(placed, placed + 3, arrived))
       throw InputError(at + ": not an orientation of its block " + std::to_string(b.x) + "x" + std::to_string(b.y) +
                        "x" + std::to_string(b.z) + " (wrong sequence file?)");
-    const Dims d{p.dx, p.dy, p.dz};
+    const Dims d{p.dx, p.dy, p.dz, b.density};
     const PlacementCheck check = evaluate_placement(state, d, p.x, p.y);
     if (!check.inside) throw InputError(at + ": outside the bin " + to_string(bin));
     if (check.z != p.z)
       throw InputError(at + ": the highest cell under it is at z = " + std::to_string(check.z) +
                        ", so it would rest there, not at z = " + std::to_string(p.z));
     if (!check.fits_height) throw InputError(at + ": above the bin's height " + std::to_string(bin.Z));
-    if (!check.stable) throw InputError(at + ": unstable (fails the support rule)");
+    if (!check.stable)
+      throw InputError(at + ": unstable (fails the " + stability_name(bin.stability) + " stability rule)");
     apply_placement(state, d, p.x, p.y);
   }
   return steps < 0 || steps >= static_cast<long>(placements.size()) ? state : snapshot;

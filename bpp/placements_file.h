@@ -28,7 +28,7 @@ PlacementSet read_placements_file(const std::string& path);
 // Replays `placements` of `blocks` (one sequence) in `bin` and returns the heightmap after the
 // first `steps` of them (all when steps < 0). Every placement must be one orientation of its block,
 // inside the bin, resting where it says (z = the highest cell under its footprint) and feasible
-// under the stability rule; otherwise throws InputError naming `source`, the sequence, the step and
+// under the bin's stability rule (blocks weighed by their densities); otherwise throws InputError naming `source`, the sequence, the step and
 // what is wrong. There must be no more placements than blocks.
 State replay_placements(const Bin& bin, const std::vector<Block>& blocks, const std::vector<Placement>& placements,
                         const std::string& source, long sequence, long steps = -1);

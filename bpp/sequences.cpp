@@ -1,5 +1,8 @@
 #include "bpp/sequences.h"
 
+#include <charconv>
+#include <cmath>
+
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
@@ -93,7 +96,7 @@ std::vector<CutPiece> cut_bin(const Bin& bin, int lo, int hi, Rng& rng) {
     }
     const int axis = axes[rng.below(static_cast<uint64_t>(na))];
     const int len = *ext[axis];
-    int cuts[kMaxBinSide], nc = 0;
+    int cuts[kMaxBinHeight], nc = 0;  // len <= the longest bin side
     for (int c = lo; c <= len - lo; ++c)
       if (decomposable(c, lo, hi) && decomposable(len - c, lo, hi)) cuts[nc++] = c;
     const int c = cuts[rng.below(static_cast<uint64_t>(nc))];
@@ -182,10 +185,46 @@ std::vector<std::vector<Block>> generate_sequences(Dataset dataset, const Bin& b
   return set;
 }
 
+std::string format_density(double density) {
+  char buf[32];
+  const auto r = std::to_chars(buf, buf + sizeof buf, density);  // shortest text that reads back exactly
+  return std::string(buf, r.ptr);
+}
+
+bool has_densities(const SequenceSet& set) {
+  for (const auto& seq : set)
+    for (const Block& b : seq)
+      if (b.density != 1.0) return true;
+  return false;
+}
+
+void validate_block(const Block& b, const std::string& where) {
+  const int sides[3] = {b.x, b.y, b.z};
+  const char* names[3] = {"x", "y", "z"};
+  for (int i = 0; i < 3; ++i)
+    if (sides[i] < 1 || sides[i] > kMaxBlockSide)
+      throw InputError(where + ": " + names[i] + " = " + std::to_string(sides[i]) + ": expected a block side in 1.." +
+                       std::to_string(kMaxBlockSide));
+  if (!(std::isfinite(b.density) && b.density > 0))
+    throw InputError(where + ": density = " + format_density(b.density) + ": expected a positive finite number");
+}
+
 void write_sequences(std::ostream& out, const SequenceSet& set) {
-  out << "sequence,x,y,z\n";
+  // Checked first, so that nothing is written that read_sequences would refuse.
+  for (size_t s = 0; s < set.size(); ++s) {
+    if (set[s].empty())
+      throw InputError("sequence " + std::to_string(s) + " is empty: a sequence file has at least one block per sequence");
+    for (size_t k = 0; k < set[s].size(); ++k)
+      validate_block(set[s][k], "sequence " + std::to_string(s) + ", block " + std::to_string(k));
+  }
+  const bool densities = has_densities(set);
+  out << (densities ? "sequence,x,y,z,density\n" : "sequence,x,y,z\n");
   for (size_t s = 0; s < set.size(); ++s)
-    for (const Block& b : set[s]) out << s << ',' << b.x << ',' << b.y << ',' << b.z << '\n';
+    for (const Block& b : set[s]) {
+      out << s << ',' << b.x << ',' << b.y << ',' << b.z;
+      if (densities) out << ',' << format_density(b.density);
+      out << '\n';
+    }
 }
 
 void write_sequences_file(const std::string& path, const SequenceSet& set) {
@@ -220,12 +259,17 @@ SequenceSet read_sequences(std::istream& in, const std::string& source, const st
   };
   if (!std::getline(in, line)) {
     line_no = 1;
-    throw fail("empty file: expected the header 'sequence,x,y,z'");
+    throw fail("empty file: expected the header 'sequence,x,y,z' (or 'sequence,x,y,z,density')");
   }
   line_no = 1;
   if (!line.empty() && line.back() == '\r') line.pop_back();
   if (line.rfind("\xEF\xBB\xBF", 0) == 0) line.erase(0, 3);  // a UTF-8 byte order mark, and only that
-  if (line != "sequence,x,y,z") throw fail("header '" + line + "': expected 'sequence,x,y,z'");
+  const bool with_density = line == "sequence,x,y,z,density";
+  if (line != "sequence,x,y,z" && !with_density) {
+    const std::string shown = line.size() > 80 ? line.substr(0, 80) + "..." : line;
+    throw fail("header '" + shown + "': expected 'sequence,x,y,z' or 'sequence,x,y,z,density'");
+  }
+  const size_t num_fields = with_density ? 5 : 4;
   std::vector<int> bin_sorted;
   if (bin) bin_sorted = {bin->X, bin->Y, bin->Z};
   std::sort(bin_sorted.begin(), bin_sorted.end());
@@ -241,8 +285,10 @@ SequenceSet read_sequences(std::istream& in, const std::string& source, const st
       if (c == std::string::npos) break;
       pos = c + 1;
     }
-    if (fields.size() != 4) {
-      throw fail("'" + line + "' has " + std::to_string(fields.size()) + " fields: expected 4 (sequence,x,y,z)");
+    if (fields.size() != num_fields) {
+      const std::string shown = line.size() > 80 ? line.substr(0, 80) + "..." : line;
+      throw fail("'" + shown + "' has " + std::to_string(fields.size()) + " fields: expected " +
+                 (with_density ? "5 (sequence,x,y,z,density)" : "4 (sequence,x,y,z)"));
     }
     long v[4];
     const char* names[4] = {"sequence", "x", "y", "z"};
@@ -253,9 +299,18 @@ SequenceSet read_sequences(std::istream& in, const std::string& source, const st
       }
     }
     for (int i = 1; i < 4; ++i) {
-      if (v[i] < 1 || v[i] > kMaxBinSide) {
+      if (v[i] < 1 || v[i] > kMaxBlockSide) {
         throw fail(std::string(names[i]) + " = " + std::to_string(v[i]) + ": expected a block side in 1.." +
-                   std::to_string(kMaxBinSide));
+                   std::to_string(kMaxBlockSide));
+      }
+    }
+    double density = 1.0;
+    if (with_density) {
+      const std::string& f = fields[4];
+      const auto r = std::from_chars(f.data(), f.data() + f.size(), density);
+      if (f.empty() || r.ec != std::errc() || r.ptr != f.data() + f.size() || !std::isfinite(density) || !(density > 0)) {
+        const std::string shown = f.size() > 40 ? f.substr(0, 40) + "..." : f;
+        throw fail("density = '" + shown + "': expected a positive number (mass per cell), e.g. 0.5");
       }
     }
     const long expected_new = static_cast<long>(set.size());
@@ -267,7 +322,7 @@ SequenceSet read_sequences(std::istream& in, const std::string& source, const st
                               : std::to_string(expected_new - 1) + " or " + std::to_string(expected_new) +
                                     " (ids are contiguous and non-decreasing)"));
     }
-    Block b{static_cast<int>(v[1]), static_cast<int>(v[2]), static_cast<int>(v[3])};
+    Block b{static_cast<int>(v[1]), static_cast<int>(v[2]), static_cast<int>(v[3]), density};
     if (bin) {
       int s[3] = {b.x, b.y, b.z};
       std::sort(s, s + 3);

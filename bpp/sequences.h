@@ -16,7 +16,9 @@
 // Every sequence i of a set generated from seed S uses its own stream, sequence_seed(S, i).
 //
 // Sequence file: CSV, header "sequence,x,y,z", one row per block in arrival order; sequence ids are
-// 0-based, contiguous and non-decreasing.
+// 0-based, contiguous and non-decreasing. Sides are 1..255. With the header
+// "sequence,x,y,z,density" every row has a fifth field, the block's density (a positive number:
+// mass per cell, weighed by the pct stability rule); without it every density is 1.
 #pragma once
 
 #include <cstdint>
@@ -77,8 +79,16 @@ std::vector<std::vector<Block>> generate_sequences(Dataset dataset, const Bin& b
 
 using SequenceSet = std::vector<std::vector<Block>>;
 
+// The largest block side a sequence file holds (the tallest bin's height).
+constexpr int kMaxBlockSide = kMaxBinHeight;
+
+// Writes the density column only when some block's density is not 1. Throws InputError (naming
+// the sequence and block) for what read_sequences would refuse: an empty sequence, a side outside
+// 1..255, a density that is not a positive finite number.
 void write_sequences(std::ostream& out, const SequenceSet& set);
 void write_sequences_file(const std::string& path, const SequenceSet& set);
+// Shortest decimal text of a density that reads back to the same double.
+std::string format_density(double density);
 // Parses a sequence file; `source` names it in error messages. With a bin, every block must fit the
 // bin in some orientation (every side <= the largest bin side, and sorted sides <= sorted bin sides).
 SequenceSet read_sequences(std::istream& in, const std::string& source, const std::optional<Bin>& bin = {});

@@ -209,7 +209,7 @@ State crop_state(const State& state, int ox, int oy, int Xc, int Yc) {
     throw std::invalid_argument("crop_state: " + crop_text(ox, oy, Xc, Yc) + " invalid for bin " + to_string(bin) +
                                 ": " + why);
   }
-  State out(Bin{Xc, Yc, bin.Z});
+  State out(Bin{Xc, Yc, bin.Z, bin.stability});
   for (int x = 0; x < Xc; ++x)
     for (int y = 0; y < Yc; ++y) out.set_height(x, y, state.height(ox + x, oy + y));
   return out;

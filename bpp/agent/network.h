@@ -56,7 +56,7 @@ struct NetworkConfig {
 // The largest settings a model file (and `grevit train`) may ask for.
 struct NetworkLimits {
   int features = 4096, heads = 64, layers = 64, radius = 32, mlp_hidden = 16384;
-  int side = 32;  // patch_side, max_side, height_scale: at most a bin side (bpp::kMaxBinSide)
+  int side = 100;  // patch_side, max_side, height_scale: at most a bin side (bpp::kMaxBinSide)
 };
 inline constexpr NetworkLimits kLimits{};
 

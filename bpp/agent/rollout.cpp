@@ -128,7 +128,7 @@ void ActionValueBuffer::read(std::istream& f, const std::string& origin) {
   if (!f.read(magic, sizeof magic) || std::memcmp(magic, kMagic, sizeof magic) != 0) fail("not an action-value buffer");
   if (!f.read(reinterpret_cast<char*>(header), sizeof header)) fail("truncated header");
   if (header[0] != capacity_) fail("capacity " + std::to_string(header[0]) + ", expected " + std::to_string(capacity_));
-  if (!(Bin{static_cast<int>(header[1]), static_cast<int>(header[2]), static_cast<int>(header[3])} == bin_))
+  if (header[1] != bin_.X || header[2] != bin_.Y || header[3] != bin_.Z)
     fail("made for another bin than " + to_string(bin_));
   const int64_t size = header[4], head = header[5];
   if (size < 0 || size > capacity_ || head < 0 || head >= capacity_ || header[6] < size) fail("corrupt header");

@@ -118,6 +118,7 @@ std::string hex(uint64_t v) {
 std::map<std::string, std::string> fingerprint(const TrainOptions& o, const TrainingTargets& targets) {
   auto m = o.agent.to_metadata();
   m["bin"] = to_string(o.bin);
+  if (o.bin.stability != Stability::Zhao) m["stability"] = stability_name(o.bin.stability);  // absent: zhao (older runs)
   m["data"] = o.data;
   if (o.items) m["items"] = o.items->to_json();
   m["seed"] = std::to_string(o.seed);
@@ -163,8 +164,15 @@ class Trainer {
       throw InputError("train: warm-up policy '" + o.warmup_policy +
                        "': expected one of random, hm, dbl, hm-full, dbl-full (a policy that places every "
                        "block that fits; cp, ep and ems close the bin when their candidates fail)");
+    if (o.bin.stability == Stability::Pct)
+      throw InputError("train: --stability pct: training under PCT's rule is not supported yet (the replay buffer, the "
+                       "augmentation and the rollout targets keep heightmaps without the placed boxes and their loads "
+                       "that the rule weighs); train under --stability none or zhao");
     for (const Bin& b : o.episode_bins) {
       validate_bin(b);
+      if (b.stability != o.bin.stability)
+        throw InputError("train: episode bin " + to_string(b) + " is under the " + stability_name(b.stability) +
+                         " rule, the training bin under " + stability_name(o.bin.stability));
       if (b.X > o.bin.X || b.Y > o.bin.Y || b.Z > o.bin.Z)
         throw InputError("train: episode bin " + to_string(b) + " does not fit inside the training bin " +
                          to_string(o.bin) + " (--episode-bins lists the training bin and smaller ones)");
@@ -416,6 +424,7 @@ class Trainer {
     std::map<std::string, std::string> meta{{"step", std::to_string(step_)},
                                             {"validation_ratio", std::to_string(last_validation_)},
                                             {"train_bin", to_string(o_.bin)},
+                                            {"stability", stability_name(o_.bin.stability)},
                                             {"train_data", o_.data},
                                             {"num_orientations", std::to_string(o_.agent.num_orientations)}};
     // The planners draw a model's futures from its distribution (policies.cpp). A model trained on

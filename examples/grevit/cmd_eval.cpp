@@ -156,6 +156,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       {"data", "NAMES", "shipped set(s): random, cut1, cut2, a comma list, or all (data/NAME_XxYxZ.csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
       {"orientations", "1|2|6", "allowed orientations", false, "6"},
+      stability_flag_spec(),
       {"count", "N", "evaluate only the first N sequences of each set", false, ""},
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
@@ -169,7 +170,7 @@ int cmd_eval(const std::vector<std::string>& args) {
               "<exe dir>/../data, <exe dir>/../../data, <exe dir>/../share/grevit/data.",
               specs);
   if (!flags.parse(args)) return 0;
-  const bpp::Bin bin = flags.get_bin("bin");
+  const bpp::Bin bin = bin_flag(flags);
   const int orient = orientations_flag(flags);
   const int threads = static_cast<int>(flags.get_int("threads", 1, 256));
   omp_set_num_threads(threads);  // the learned policy's kernels; heuristics use worker threads
@@ -184,6 +185,7 @@ int cmd_eval(const std::vector<std::string>& args) {
     if (!flags.has("model")) std::erase(policy_list, std::string("grevit"));
   }
   for (const auto& p : policy_list) (void)make_policy(p, flags);  // validates every name up front
+  if (std::find(policy_list.begin(), policy_list.end(), "grevit") != policy_list.end()) check_model_stability(flags, bin);
   const bool plans_by_rollouts =
       std::find(policy_list.begin(), policy_list.end(), "grevit") != policy_list.end() && uses_rollout_planner(flags);
   if (flags.has("items") && !plans_by_rollouts)
@@ -248,7 +250,8 @@ int cmd_eval(const std::vector<std::string>& args) {
   table << " sequences | time (s) |\n|---|";
   for (size_t i = 0; i < sets.size(); ++i) table << "---|";
   table << "---|---|\n";
-  std::cout << "bin " << bpp::to_string(bin) << ", " << orient << " orientations, " << threads
+  std::cout << "bin " << bpp::to_string(bin) << ", " << orient << " orientations, "
+            << (bin.stability == bpp::Stability::Zhao ? "" : bpp::stability_name(bin.stability) + " stability, ") << threads
             << " thread(s); packing ratio mean ± std over sequences\n";
   for (const auto& p : policy_list) {
     table << "| " << p << " |";

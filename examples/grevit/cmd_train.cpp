@@ -64,6 +64,7 @@ int cmd_train(const std::vector<std::string>& args) {
       "checkpoint and stops; --resume continues from the checkpoint in DIR.",
       {
           {"bin", "X,Y,Z", "training bin", false, "10,10,10"},
+          stability_flag_spec(),
           {"data", "NAME", "random, cut1, cut2 or mixed", false, "random"},
           {"items", "FILE",
            "train on sequences of this item distribution (a JSON file, README \"Item distributions\") instead\n"
@@ -143,7 +144,7 @@ int cmd_train(const std::vector<std::string>& args) {
       });
   if (!flags.parse(args)) return 0;
   bpp::agent::TrainOptions o;
-  o.bin = flags.get_bin("bin");
+  o.bin = bin_flag(flags);
   o.data = flags.get("data");
   if (o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
     throw UsageError("grevit train: --data '" + o.data + "': expected random, cut1, cut2 or mixed");
@@ -223,7 +224,10 @@ int cmd_train(const std::vector<std::string>& args) {
     if (o.rollout_random_actions > 0 && o.rollout_top_actions == 0)
       throw UsageError("grevit train: --rollout-random-actions needs --rollout-top-actions K > 0 (without it "
                        "every feasible action is valued)");
-    if (flags.has("episode-bins")) o.episode_bins = parse_bin_list(flags.get("episode-bins"));
+    if (flags.has("episode-bins")) {
+      o.episode_bins = parse_bin_list(flags.get("episode-bins"));
+      for (bpp::Bin& b : o.episode_bins) b.stability = o.bin.stability;  // one rule for every bin played
+    }
   } else {
     for (const char* name : {"rollout-top-actions", "rollout-random-actions", "episode-bins"})
       if (flags.has(name)) throw UsageError(std::string("grevit train: --") + name + " applies only to --targets rollout");

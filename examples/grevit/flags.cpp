@@ -172,6 +172,23 @@ int orientations_flag(const Flags& flags) {
                    "': expected 1 (blocks as they arrive), 2 (turned about the vertical axis) or 6 (all)");
 }
 
+FlagSpec stability_flag_spec() {
+  return {"stability", "zhao|pct|none",
+          "stability rule: zhao (Zhao et al.'s support fractions, the paper's), pct (PCT's stacking tree, "
+          "weighing blocks by their density) or none (PCT's setting 2)",
+          false, "zhao"};
+}
+
+bpp::Bin bin_flag(const Flags& flags) {
+  bpp::Bin bin = flags.get_bin("bin");
+  try {
+    bin.stability = bpp::parse_stability(flags.get("stability"));
+  } catch (const bpp::InputError& e) {
+    throw UsageError("grevit " + flags.command() + ": --stability: " + e.what());
+  }
+  return bin;
+}
+
 int run_reporting_errors(const std::function<int()>& body) {
   try {
     return body();

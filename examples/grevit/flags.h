@@ -65,4 +65,8 @@ int run_reporting_errors(const std::function<int()>& body);
 // --orientations: 1, 2 or 6 (default 6 when the flag has that default). Throws UsageError.
 int orientations_flag(const Flags& flags);
 
+// The --stability flag (zhao, the default; pct; none), and --bin with the rule it names.
+FlagSpec stability_flag_spec();
+bpp::Bin bin_flag(const Flags& flags);
+
 }  // namespace grevit::cli

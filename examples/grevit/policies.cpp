@@ -51,6 +51,27 @@ std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags
   return load_model_once(flags.get("model")).network;
 }
 
+bpp::Stability model_stability(const std::map<std::string, std::string>& metadata, const std::string& origin) {
+  const auto it = metadata.find("stability");
+  if (it == metadata.end()) return bpp::Stability::Zhao;
+  try {
+    return bpp::parse_stability(it->second);
+  } catch (const bpp::InputError& e) {
+    throw bpp::InputError(origin + ": metadata 'stability': " + e.what());
+  }
+}
+
+void check_model_stability(const Flags& flags, const bpp::Bin& bin) {
+  if (!flags.has("model") || flags.has("any-stability")) return;
+  const std::string path = flags.get("model");
+  const bpp::Stability trained = model_stability(load_model_once(path).metadata, path);
+  if (trained != bin.stability)
+    throw UsageError("grevit " + flags.command() + ": the model " + path + " was trained under the " +
+                     bpp::stability_name(trained) + " stability rule, not " + bpp::stability_name(bin.stability) +
+                     " (--stability); pass --any-stability to play it under " + bpp::stability_name(bin.stability) +
+                     " anyway");
+}
+
 std::shared_ptr<const bpp::ItemDistribution> planner_items(const Flags& flags) {
   if (flags.has("items")) return read_items_once(flags.get("items"));
   if (!flags.has("model")) return nullptr;
@@ -66,6 +87,7 @@ std::vector<FlagSpec> policy_flag_specs() {
   const bpp::agent::RolloutPlannerConfig r;
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""},
+          {"any-stability", "", "play --model under --stability even when it was trained under another rule", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,

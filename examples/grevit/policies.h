@@ -3,6 +3,7 @@
 // policy_flag_specs(), its name to policy_names() and a branch to make_policy().
 #pragma once
 
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -44,6 +45,13 @@ bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags);
 // The critic named by --model (loaded once per file and shared). Throws UsageError without
 // --model and bpp::InputError for a bad file.
 std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags);
+
+// The stability rule a model was trained under: its metadata "stability" (models written before
+// the rule was recorded were all trained under zhao). Throws InputError for an unknown name.
+bpp::Stability model_stability(const std::map<std::string, std::string>& metadata, const std::string& origin);
+// With --model: throws UsageError when the model was trained under another rule than `bin`'s,
+// naming both, unless --any-stability asks to play it anyway.
+void check_model_stability(const Flags& flags, const bpp::Bin& bin);
 
 // The item distribution of --items FILE, else the one in --model's metadata ("items", written by
 // `grevit train --items`), else null (the built-in Random futures). Throws InputError for a bad file.

@@ -359,7 +359,7 @@ TEST(Augmentation, CropState) {
   EXPECT_TRUE(c.bin == (Bin{5, 4, 7}));
   for (int x = 0; x < 5; ++x)
     for (int y = 0; y < 4; ++y) EXPECT_EQ(c.height(x, y), s.height(2 + x, 3 + y));
-  for (int i = 5 * 4; i < kMaxCells; ++i) EXPECT_EQ(c.h[i], 0);
+  for (int i = 5 * 4; i < 5 * 4 + Heightmap::kPadding; ++i) EXPECT_EQ(c.h[static_cast<size_t>(i)], 0);  // the padding
   EXPECT_TRUE(crop_state(s, 0, 0, 10, 8) == s);
 
   auto expect_error = [&](int ox, int oy, int Xc, int Yc, const std::string& needle) {

@@ -372,7 +372,7 @@ TEST(Network, ModelMetadataIsBoundedAndCheckedAgainstTheTensors) {
   EXPECT_EQ(error_with("critic.layers", "1"), "");  // the file as written loads
   for (const auto& [key, value] : std::vector<std::pair<std::string, std::string>>{
            {"critic.layers", "100000"}, {"critic.radius", "2124266926"}, {"critic.mlp_hidden", "1000000"},
-           {"critic.features", "4097"}, {"critic.features", "9"}, {"critic.max_side", "33"}, {"critic.layers", "-1"},
+           {"critic.features", "4097"}, {"critic.features", "9"}, {"critic.max_side", "101"}, {"critic.layers", "-1"},
            {"critic.sigmoid_output", "2"}}) {
     const std::string m = error_with(key, value);
     EXPECT_NE(m.find("'" + key + "'"), std::string::npos) << key << " = " << value << ": " << m;

@@ -406,7 +406,7 @@ TEST(Cli, HostileModelFilesAreRefusedQuicklyNamingTheField) {
   // 10 GB for critic.layers = 100000), out-of-range or malformed fields.
   for (const auto& [field, value] : std::vector<std::pair<std::string, std::string>>{
            {"critic.layers", "100000"}, {"critic.mlp_hidden", "1000000"}, {"critic.features", "4097"},
-           {"critic.radius", "2124266926"}, {"critic.max_side", "33"}, {"critic.layers", "99999999999999999999"},
+           {"critic.radius", "2124266926"}, {"critic.max_side", "101"}, {"critic.layers", "99999999999999999999"},
            {"critic.heads", "3"}, {"critic.features", "1e3"}}) {
     write_safetensors(model, model_header(field, value));
     const Timed t = run_timed(eval + model);

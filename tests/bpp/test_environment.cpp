@@ -417,27 +417,45 @@ TEST(EnvironmentTest, ActionEncoding) {
 }
 
 TEST(EnvironmentTest, StateIsSmallValueType) {
-  static_assert(std::is_trivially_copyable_v<State>);
-  EXPECT_LE(sizeof(State), 1100u);
+  EXPECT_LE(sizeof(State), 1300u);  // a 32 x 32 heightmap inline, the pct rule's (empty) vectors
   State a(Bin{3, 3, 3});
   State b = a;
   b.set_height(1, 1, 2);
   EXPECT_EQ(a.height(1, 1), 0);
   EXPECT_EQ(b.height_sum(), 2);
+  // A large bin's heightmap lives on the heap; copies are still independent values.
+  State c(Bin{100, 100, 255});
+  c.set_height(99, 99, 7);
+  State d = c;
+  d.set_height(99, 99, 9);
+  EXPECT_EQ(c.height(99, 99), 7);
+  EXPECT_EQ(d.height(99, 99), 9);
+  EXPECT_EQ(d.height_sum(), 9);
+  EXPECT_FALSE(c == d);
+  d = c;
+  EXPECT_TRUE(c == d);
 }
 
 TEST(EnvironmentTest, BadBinsAreRejected) {
   EXPECT_THROW(State(Bin{0, 10, 10}), InputError);
-  EXPECT_THROW(State(Bin{10, 33, 10}), InputError);
+  EXPECT_THROW(State(Bin{10, 101, 10}), InputError);
+  EXPECT_NO_THROW(State(Bin{100, 100, 255}));
   try {
-    validate_bin(Bin{10, 10, 40});
+    validate_bin(Bin{10, 10, 256});
     FAIL();
   } catch (const InputError& e) {
-    EXPECT_NE(std::string(e.what()).find("Z = 40"), std::string::npos);
-    EXPECT_NE(std::string(e.what()).find("1..32"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("Z = 256"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("1..255"), std::string::npos);
+  }
+  try {
+    validate_bin(Bin{101, 10, 10});
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("X = 101"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("1..100"), std::string::npos);
   }
   EXPECT_EQ(parse_bin("10,9,8"), (Bin{10, 9, 8}));
-  for (const char* bad : {"10,10", "10,10,10,10", "a,b,c", "10,,10", "-1,10,10", "0,10,10", "10,10,33", ""}) {
+  for (const char* bad : {"10,10", "10,10,10,10", "a,b,c", "10,,10", "-1,10,10", "0,10,10", "10,101,10", "10,10,256", ""}) {
     EXPECT_THROW(parse_bin(bad), InputError) << bad;
   }
   try {

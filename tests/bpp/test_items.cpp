@@ -169,7 +169,7 @@ TEST(Items, MalformedFilesAreRefusedNamingTheField) {
       {R"({"kind": "uniform", "sidez": [2, 3]})", "'sidez': unknown field"},
       {R"({"kind": "uniform", "sides": [4, 2]})", "'sides': lo 4 is above hi 2"},
       {R"({"kind": "uniform", "sides": [0, 2]})", "'sides[0]'"},
-      {R"({"kind": "uniform", "sides": [2, 40]})", "'sides[1]'"},
+      {R"({"kind": "uniform", "sides": [2, 256]})", "'sides[1]'"},
       {R"({"kind": "uniform", "sides": [2, "3"]})", "'sides[1]'"},
       {R"({"kind": "uniform", "sides": {"x": [1, 2], "y": [1, 2]}})", "missing the range of z"},
       {R"({"kind": "uniform", "length": 0})", "'length'"},

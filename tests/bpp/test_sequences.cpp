@@ -165,7 +165,7 @@ TEST(SequenceFile, ErrorsNameFileLineAndExpectation) {
 
   e = error_of("sequence,x,y,z\n0,2,0,2\n");
   EXPECT_TRUE(contains(e, "seqs.csv:2")) << e;
-  EXPECT_TRUE(contains(e, "y = 0: expected a block side in 1..32")) << e;
+  EXPECT_TRUE(contains(e, "y = 0: expected a block side in 1..255")) << e;
 
   e = error_of("sequence,x,y,z\n0,2,2,2.5\n");
   EXPECT_TRUE(contains(e, "z = '2.5'")) << e;

@@ -342,7 +342,7 @@ TEST(Serve, EveryBadRequestGetsA4xxJsonErrorAndTheServiceKeepsServing) {
       {"POST", "/bins", R"({"bin":"10,10,10"})", 400, "array of three integers"},
       {"POST", "/bins", R"({"bin":[10,10]})", 400, "array of three integers"},
       {"POST", "/bins", R"({"bin":[0,10,10]})", 400, "out of range"},
-      {"POST", "/bins", R"({"bin":[10,10,33]})", 400, "out of range"},
+      {"POST", "/bins", R"({"bin":[10,101,10]})", 400, "out of range"},
       {"POST", "/bins", R"({"bin":[10,1.5,10]})", 400, "must be an integer"},
       {"POST", "/bins", R"({"bin":[10,10,10],"orientations":3})", 400, "expected 6 or 2"},
       {"POST", "/bins", R"({"bin":[10,10,10],"orientations":"6"})", 400, "must be an integer"},
