@@ -9,6 +9,7 @@
 #include <pybind11/stl.h>
 
 #include <array>
+#include <atomic>
 #include <limits>
 #include <memory>
 #include <string>
@@ -148,19 +149,31 @@ std::vector<Block> checked_blocks(py::handle seq, const Bin& bin, int orientatio
                                   CheckedTuples* checked = nullptr) {
   std::vector<Block> out;
   const auto block_where = [&](size_t i) { return [&where, i] { return where() + "[" + std::to_string(i) + "]"; }; };
+  const py::object held = py::reinterpret_borrow<py::object>(seq);
   PyObject* o = seq.ptr();
   if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {  // read in place (a replay converts thousands of blocks)
+    // A block that is not three exact ints is converted by Python code (its sides' __index__),
+    // which may change the list being read: each such block is held while it is converted and the
+    // list's size is checked before every read and at the end.
     const Py_ssize_t n = PySequence_Fast_GET_SIZE(o);
+    const auto check_size = [&] {
+      if (PySequence_Fast_GET_SIZE(o) != n)
+        throw bpp::InputError(where() + ": changed while it was read (" + std::to_string(n) + " blocks, then " +
+                              std::to_string(PySequence_Fast_GET_SIZE(o)) + ")");
+    };
     out.reserve(static_cast<size_t>(n));
     for (Py_ssize_t i = 0; i < n; ++i) {
+      check_size();
       PyObject* item = PySequence_Fast_GET_ITEM(o, i);
       if (const Block* known = checked ? checked->find(item) : nullptr) {
         out.push_back(*known);
         continue;
       }
+      const py::object held_item = py::reinterpret_borrow<py::object>(item);
       out.push_back(checked_block(item, bin, orientations, block_where(static_cast<size_t>(i))));
       if (checked) checked->add(item, out.back());
     }
+    check_size();
   } else {
     size_t i = 0;
     for (py::handle b : seq) out.push_back(checked_block(b, bin, orientations, block_where(i++)));
@@ -234,23 +247,57 @@ std::shared_ptr<ItemSource> make_item_source(py::handle items, const Bin& bin, i
     }
     return std::make_shared<DistributionItems>(bpp::ItemDistribution::builtin(d), bin, orientations);
   }
-  if (!py::isinstance<py::sequence>(items) || py::len(items) == 0)
+  // Read from a tuple copy: the conversion may run Python code (a block's __index__) that changes
+  // the list passed; the copy holds every sequence of it.
+  py::tuple all;
+  if (py::isinstance<py::sequence>(items)) {
+    all = py::reinterpret_steal<py::tuple>(PySequence_Tuple(items.ptr()));
+    if (!all) throw py::error_already_set();
+  }
+  if (all.size() == 0)
     throw bpp::InputError("items: expected a generator name (random, cut1, cut2), an items file (*.json), a list of "
                           "blocks [(a, b, c), ...] "
                           "or a list of such sequences, got " + std::string(py::repr(items)));
   bpp::SequenceSet set;
-  if (looks_like_block(items[py::int_(0)])) {
-    set.push_back(checked_sequence(items, bin, orientations, "items"));
+  if (looks_like_block(all[0])) {
+    set.push_back(checked_sequence(all, bin, orientations, "items"));
   } else {
-    size_t i = 0;
-    set.reserve(py::len(items));
+    set.reserve(all.size());
     CheckedTuples checked;
-    for (py::handle seq : items) {
-      set.push_back(checked_blocks(seq, bin, orientations, [i] { return "items[" + std::to_string(i) + "]"; }, &checked));
-      ++i;
-    }
+    for (size_t i = 0; i < all.size(); ++i)
+      set.push_back(checked_blocks(PyTuple_GET_ITEM(all.ptr(), static_cast<Py_ssize_t>(i)), bin, orientations,
+                                   [i] { return "items[" + std::to_string(i) + "]"; }, &checked));
   }
   return std::make_shared<FixedItems>(std::move(set));
+}
+
+// Marks an object as worked on by a call that runs with the GIL released (Policy.act,
+// Model.q_values, VectorPackingEnv.step), for the span of that call. The count is read and changed
+// only with the GIL held, so a call holding the GIL sees exactly whether another thread is inside
+// the object. A call that would conflict is refused (RuntimeError "used from two threads at once")
+// rather than made to wait: these objects are meant for one thread each, and waiting for a lock
+// that is held while the GIL is released invites deadlocks. Construct and destroy with the GIL held.
+class InUse {
+ public:
+  explicit InUse(int& count) : count_(count) { ++count_; }
+  ~InUse() { --count_; }
+  InUse(const InUse&) = delete;
+  InUse& operator=(const InUse&) = delete;
+
+ private:
+  int& count_;
+};
+
+[[noreturn]] void throw_two_threads(const std::string& what, const std::string& other) {
+  throw std::logic_error(what + ": used from two threads at once (" + other +
+                         " in another thread); use each object from one thread at a time");
+}
+
+// A number no other environment of this process has had or will have (an address is reused
+// once its environment is freed).
+uint64_t new_environment_id() {
+  static std::atomic<uint64_t> last{0};
+  return ++last;
 }
 
 // The C++ side of one environment. Its storage never moves: numpy views of the heightmap, the
@@ -259,7 +306,16 @@ struct EnvCore {
   EnvCore(const Bin& bin, int orientations) : env(bin, orientations) {}
   bpp::Environment env;
   std::array<int32_t, 3> block{};  // the current block as arrived (0, 0, 0 once the episode is over)
-  uint64_t serial = 0;              // bumped at every reset (policies notice a new episode)
+  const uint64_t id = new_environment_id();  // policies know their environment by it
+  uint64_t serial = 0;                       // bumped at every reset (policies notice a new episode)
+  // Calls reading env with the GIL released (Policy.act, Model.q_values): while there are any,
+  // nothing changes it (reset and step refuse), and its mask is already computed (so reading it
+  // writes nothing), so several such readers may run at once.
+  int readers = 0;
+
+  void refuse_while_read(const char* what) const {
+    if (readers) throw_two_threads(what, "Policy.act or Model.q_values is reading this environment");
+  }
 
   void refresh_block() {
     if (env.done()) block = {0, 0, 0};
@@ -301,6 +357,7 @@ class PackingEnv {
   }
 
   py::tuple reset(std::optional<uint64_t> seed, std::optional<py::dict> options) {
+    core_->refuse_while_read("PackingEnv.reset");
     if (seed) {
       seed_ = *seed;
       episode_ = 0;
@@ -308,6 +365,7 @@ class PackingEnv {
     std::vector<Block> seq;
     if (options && options->contains("sequence")) {
       seq = checked_sequence((*options)["sequence"], core_->env.bin(), core_->env.num_orientations(), "options['sequence']");
+      core_->refuse_while_read("PackingEnv.reset");  // again: the conversion ran Python code
     } else {
       seq = items_->episode(seed_, episode_++);
     }
@@ -322,6 +380,7 @@ class PackingEnv {
   // fast_step (below) with the Python arguments already read.
   PyObject* step(long long action) {
     bpp::Environment& env = core_->env;
+    core_->refuse_while_read("PackingEnv.step");
     if (core_->serial == 0) throw std::logic_error("PackingEnv.step: call reset() first");
     if (env.done()) throw std::logic_error("PackingEnv.step: the episode is over; call reset()");
     if (action < 0 || action >= env.num_actions())
@@ -415,9 +474,60 @@ class PackingEnv {
   std::vector<py::object> action_ints_;  // action_object's ints, made as first needed
 };
 
+namespace {
+
+// The actions of VectorPackingEnv.step: n integers, as an array of an integer dtype or a sequence
+// of ints (or of objects with __index__, as numpy's). Floats (NaN too) and bools are refused by
+// index, as PackingEnv.step refuses them. A sequence is read from a tuple copy: an element's
+// __index__ may change the original.
+std::vector<int64_t> integer_actions(py::handle actions, size_t n) {
+  const std::string what = "VectorPackingEnv.step";
+  const auto wrong_count = [&](const std::string& got) {
+    return bpp::InputError(what + ": expected " + std::to_string(n) + " actions, got " + got);
+  };
+  if (py::isinstance<py::array>(actions)) {
+    const auto a = py::reinterpret_borrow<py::array>(actions);
+    if (a.ndim() != 1 || static_cast<size_t>(a.shape(0)) != n)
+      throw wrong_count("shape " + std::string(py::repr(py::cast(std::vector<py::ssize_t>(a.shape(), a.shape() + a.ndim())))));
+    const char kind = a.dtype().kind();
+    if (kind == 'i' || kind == 'u') {
+      const auto ints = py::array_t<int64_t, py::array::c_style | py::array::forcecast>::ensure(a);
+      if (!ints) throw py::error_already_set();
+      return {ints.data(), ints.data() + n};
+    }
+    if (kind != 'O')
+      throw py::type_error(what + ": actions[0] must be an integer, not " + std::string(py::str(a.dtype())) +
+                           " (an array of dtype " + std::string(py::str(a.dtype())) + ")");
+  } else if (py::isinstance<py::str>(actions) || py::isinstance<py::bytes>(actions) ||
+             !PySequence_Check(actions.ptr())) {
+    throw py::type_error(what + ": expected an array or a sequence of " + std::to_string(n) + " integer actions, got " +
+                         Py_TYPE(actions.ptr())->tp_name);
+  }
+  const auto items = py::reinterpret_steal<py::tuple>(PySequence_Tuple(actions.ptr()));
+  if (!items) throw py::error_already_set();
+  if (items.size() != n) throw wrong_count(std::to_string(items.size()));
+  std::vector<int64_t> out(n);
+  for (size_t i = 0; i < n; ++i) {
+    PyObject* o = PyTuple_GET_ITEM(items.ptr(), static_cast<Py_ssize_t>(i));
+    const std::string name = "actions[" + std::to_string(i) + "]";
+    if (!PyIndex_Check(o) || PyBool_Check(o))
+      throw py::type_error(what + ": " + name + " must be an integer, not " + Py_TYPE(o)->tp_name);
+    const auto index = py::reinterpret_steal<py::object>(PyNumber_Index(o));
+    if (!index) throw py::error_already_set();
+    int overflow = 0;
+    out[i] = PyLong_AsLongLongAndOverflow(index.ptr(), &overflow);
+    if (overflow) throw bpp::InputError(what + ": " + name + " is out of range");
+  }
+  return out;
+}
+
+}  // namespace
+
 // grevit.VectorPackingEnv: n environments stepped together in C++. Observations and masks are
 // batched arrays (views onto buffers this object fills); an episode that ends is reset at once
-// (its final ratio is in info["final_ratio"], NaN for the others).
+// (its final ratio is in info["final_ratio"], NaN for the others). step fills those buffers with
+// the GIL released: while it runs, the object's other calls from other threads are refused, and
+// the arrays must not be read from them.
 class VectorPackingEnv {
  public:
   VectorPackingEnv(int num_envs, const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed)
@@ -425,6 +535,7 @@ class VectorPackingEnv {
     if (num_envs < 1 || num_envs > 65536) throw bpp::InputError("num_envs " + std::to_string(num_envs) + ": expected 1..65536");
     bin_ = bin_of(bin);
     bpp::validate_orientations(orientations);
+    orientations_ = orientations;
     items_ = make_item_source(items, bin_, orientations);
     for (int i = 0; i < num_envs; ++i) envs_.emplace_back(bin_, orientations);
     const auto n = static_cast<py::ssize_t>(num_envs);
@@ -448,6 +559,7 @@ class VectorPackingEnv {
 
   // Env i plays episodes (seed_i, 0), (seed_i, 1), ... with seed_i = sequence_seed(seed, i).
   py::tuple reset(std::optional<uint64_t> seed) {
+    refuse_while_stepping("VectorPackingEnv.reset");
     if (seed) seed_ = *seed;
     episodes_.assign(envs_.size(), 0);
     for (size_t i = 0; i < envs_.size(); ++i) start_episode(i);
@@ -455,12 +567,10 @@ class VectorPackingEnv {
     return py::make_tuple(obs_, info_);
   }
 
-  py::tuple step(py::array_t<int64_t, py::array::c_style | py::array::forcecast> actions) {
+  py::tuple step(py::handle actions) {
+    const std::vector<int64_t> a = integer_actions(actions, envs_.size());  // may run Python code (__index__)
+    refuse_while_stepping("VectorPackingEnv.step");
     if (episodes_.empty()) throw std::logic_error("VectorPackingEnv.step: call reset() first");
-    if (actions.ndim() != 1 || static_cast<size_t>(actions.shape(0)) != envs_.size())
-      throw bpp::InputError("VectorPackingEnv.step: expected " + std::to_string(envs_.size()) + " actions, got shape " +
-                            std::string(py::repr(py::cast(std::vector<py::ssize_t>(actions.shape(), actions.shape() + actions.ndim())))));
-    const int64_t* a = actions.data();
     for (size_t i = 0; i < envs_.size(); ++i) {
       const auto& mask = envs_[i].mask();
       if (a[i] < 0 || a[i] >= envs_[i].num_actions() || !mask[static_cast<size_t>(a[i])])
@@ -471,6 +581,7 @@ class VectorPackingEnv {
     bool* terminated = terminated_.mutable_data();
     double* final_ratio = final_ratio_.mutable_data();
     {
+      const InUse stepping(stepping_);
       py::gil_scoped_release release;
       for (size_t i = 0; i < envs_.size(); ++i) {
         rewards[i] = envs_[i].step(static_cast<int>(a[i]));
@@ -486,15 +597,19 @@ class VectorPackingEnv {
 
   int num_envs() const { return static_cast<int>(envs_.size()); }
   std::array<int, 3> bin() const { return {bin_.X, bin_.Y, bin_.Z}; }
-  int orientations() const { return envs_.front().num_orientations(); }
+  int orientations() const { return orientations_; }
   int num_actions() const { return bin_.num_actions(); }
   std::vector<double> ratios() const {
+    refuse_while_stepping("VectorPackingEnv.ratios");
     std::vector<double> r;
     for (const auto& e : envs_) r.push_back(e.ratio());
     return r;
   }
 
  private:
+  void refuse_while_stepping(const char* what) const {
+    if (stepping_) throw_two_threads(what, "VectorPackingEnv.step is running");
+  }
   void start_episode(size_t i) {
     envs_[i].reset(items_->episode(bpp::sequence_seed(seed_, i), episodes_[i]++));
     copy_out(i);
@@ -515,8 +630,10 @@ class VectorPackingEnv {
   }
 
   Bin bin_;
+  int orientations_ = 0;
   std::shared_ptr<ItemSource> items_;
   uint64_t seed_;
+  int stepping_ = 0;  // InUse: step is working with the GIL released
   std::vector<bpp::Environment> envs_;
   std::vector<uint64_t> episodes_;
   py::array_t<uint8_t> heightmaps_, masks_;
@@ -530,6 +647,66 @@ class VectorPackingEnv {
 };
 
 using Model = std::shared_ptr<const bpp::agent::GREViTNetwork>;
+class Policy;
+
+namespace {
+
+// The Python name of each bound class, for messages.
+template <typename T>
+constexpr const char* kClassName = nullptr;
+template <>
+constexpr const char* kClassName<PackingEnv> = "PackingEnv";
+template <>
+constexpr const char* kClassName<VectorPackingEnv> = "VectorPackingEnv";
+template <>
+constexpr const char* kClassName<bpp::agent::GREViTNetwork> = "Model";
+template <>
+constexpr const char* kClassName<Policy> = "Policy";
+
+// The C++ object of `self`, an instance of T's class or of a Python subclass of it (the caller
+// has checked that). pybind11 keeps a single-base instance's object in its first value slot; with
+// several bound bases (class E(VectorPackingEnv, PackingEnv)) T's own slot is looked up. An
+// instance made by __new__ alone has none (pybind11's dispatch would hand a method a block of
+// raw memory in its place): a TypeError.
+template <typename T>
+T& cpp_object(PyObject* self) {
+  auto* inst = reinterpret_cast<py::detail::instance*>(self);
+  if (inst->simple_layout) {
+    if (inst->simple_holder_constructed) return *static_cast<T*>(inst->simple_value_holder[0]);
+  } else {
+    static const py::detail::type_info* const type = py::detail::get_type_info(typeid(T));
+    const py::detail::value_and_holder vh = inst->get_value_and_holder(type, /*throw_if_missing=*/false);
+    if (vh.inst && vh.holder_constructed()) return *vh.value_ptr<T>();
+  }
+  throw py::type_error(std::string(kClassName<T>) + ": the object was not initialised (made by __new__ without " +
+                       "__init__, or a subclass __init__ that does not call super().__init__)");
+}
+
+// cpp_object of `h`, checked to be an instance of T's class; `what` names it in the message.
+template <typename T>
+T& checked_object(py::handle h, const std::string& what) {
+  static PyTypeObject* const type = py::detail::get_type_info(typeid(T))->type;
+  if (!PyObject_TypeCheck(h.ptr(), type))
+    throw py::type_error(what + ": expected a " + kClassName<T> + ", got " + Py_TYPE(h.ptr())->tp_name);
+  return cpp_object<T>(h.ptr());
+}
+
+// A member function M of a bound class as a function of `self`, which it finds with
+// checked_object: what every method and property of the module's classes is bound as.
+template <auto M>
+struct Method;
+template <typename T, typename R, typename... A, R (T::*M)(A...)>
+struct Method<M> {
+  static R call(py::handle self, A... a) { return (checked_object<T>(self, kClassName<T>).*M)(std::forward<A>(a)...); }
+};
+template <typename T, typename R, typename... A, R (T::*M)(A...) const>
+struct Method<M> {
+  static R call(py::handle self, A... a) { return (checked_object<T>(self, kClassName<T>).*M)(std::forward<A>(a)...); }
+};
+template <auto M>
+constexpr auto method = &Method<M>::call;
+
+}  // namespace
 
 // A placement policy playing a PackingEnv: told of every placement of the environment's episode
 // (whoever chose it) before it decides, and shown the blocks after the current one when it looks
@@ -538,13 +715,14 @@ class Policy {
  public:
   Policy(std::unique_ptr<bpp::PlacementPolicy> p) : policy_(std::move(p)) {}
 
-  int act(const PackingEnv& env) {
-    const auto core = env.core();
+  int act(py::handle env) {
+    if (deciding_) throw_two_threads("Policy.act", "this policy is deciding");
+    const auto core = checked_object<PackingEnv>(env, "Policy.act: env").core();
     const bpp::Environment& e = core->env;
     if (core->serial == 0 || e.done()) throw std::logic_error("Policy.act: the environment's episode is over or not started");
-    if (core.get() != last_env_ || core->serial != last_serial_) {
+    if (core->id != last_env_ || core->serial != last_serial_) {
       policy_->reset(e.bin(), e.num_orientations());
-      last_env_ = core.get();
+      last_env_ = core->id;
       last_serial_ = core->serial;
       observed_ = 0;
     }
@@ -560,8 +738,10 @@ class Policy {
     }
     observed_ = placed.size();
     bpp::show_preview(*policy_, e.sequence(), e.step_index());
+    const uint8_t* mask = e.mask().data();  // computed now if on demand: readers of the env then write nothing
+    const InUse deciding(deciding_), reading(core->readers);
     py::gil_scoped_release release;
-    return policy_->choose(e.state(), e.current_block(), e.mask().data());
+    return policy_->choose(e.state(), e.current_block(), mask);
   }
 
   std::string name() const { return policy_->name(); }
@@ -569,19 +749,26 @@ class Policy {
 
  private:
   std::unique_ptr<bpp::PlacementPolicy> policy_;
-  const EnvCore* last_env_ = nullptr;
+  int deciding_ = 0;        // InUse: act is choosing with the GIL released
+  uint64_t last_env_ = 0;   // the EnvCore::id and serial of the episode it was last told of
   uint64_t last_serial_ = 0;
   size_t observed_ = 0;
 };
 
 namespace {
 
+// The network of a Model object (checked to be an initialised one).
+std::shared_ptr<bpp::agent::GREViTNetwork> model_of(py::handle h, const std::string& what) {
+  (void)checked_object<bpp::agent::GREViTNetwork>(h, what);
+  return h.cast<std::shared_ptr<bpp::agent::GREViTNetwork>>();
+}
+
 Policy make_policy(const std::string& name, py::object model, const py::kwargs& settings) {
   std::vector<std::pair<std::string, std::string>> options;
   Model critic;
   if (!model.is_none()) {
     if (py::isinstance<py::str>(model)) options.emplace_back("model", model.cast<std::string>());
-    else critic = model.cast<std::shared_ptr<bpp::agent::GREViTNetwork>>();
+    else critic = model_of(model, "policy: model");
   }
   for (auto [k, v] : settings) options.emplace_back(k.cast<std::string>(), py::str(v).cast<std::string>());
   const cli::Flags flags = cli::policy_options(options, "policy");
@@ -674,6 +861,8 @@ PyObject* guarded(Body&& body) {
     return body();
   } catch (py::error_already_set& e) {
     e.restore();
+  } catch (const py::builtin_exception& e) {
+    e.set_error();
   } catch (...) {
     try {
       set_python_error(std::current_exception());
@@ -687,14 +876,8 @@ PyObject* guarded(Body&& body) {
 }
 
 // The PackingEnv of `self`, which the method descriptor has checked to be an instance of the
-// bound class or of a Python subclass: pybind11 keeps a single-base instance's C++ object in its
-// first value slot (a generic cast would look its type up on every call).
-PackingEnv& env_of(PyObject* self) {
-  auto* inst = reinterpret_cast<py::detail::instance*>(self);
-  void* value = inst->get_value_and_holder().value_ptr();
-  if (!value) throw std::logic_error("PackingEnv: the object was not initialised (a subclass __init__ must call super().__init__)");
-  return *static_cast<PackingEnv*>(value);
-}
+// bound class or of a Python subclass (a generic cast would look its type up on every call).
+PackingEnv& env_of(PyObject* self) { return cpp_object<PackingEnv>(self); }
 
 constexpr std::array<const char*, 1> kStepArguments{"action"};
 constexpr std::array<const char*, 5> kPlacementArguments{"x", "y", "dx", "dy", "dz"};
@@ -749,19 +932,19 @@ PYBIND11_MODULE(_grevit, m) {
       .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t, bool>(),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
            py::arg("seed") = 0, py::arg("action_mask") = true)
-      .def("reset", &PackingEnv::reset, py::arg("seed") = py::none(), py::arg("options") = py::none())
-      .def_property_readonly("heightmap", &PackingEnv::heightmap)
-      .def_property_readonly("action_mask", &PackingEnv::action_mask)
-      .def_property_readonly("mask_in_info", &PackingEnv::with_mask)
-      .def_property_readonly("observation", &PackingEnv::observation)
-      .def_property_readonly("bin", &PackingEnv::bin)
-      .def_property_readonly("orientations", &PackingEnv::orientations)
-      .def_property_readonly("num_actions", &PackingEnv::num_actions)
-      .def_property_readonly("done", &PackingEnv::done)
-      .def_property_readonly("ratio", &PackingEnv::ratio)
-      .def_property_readonly("items", &PackingEnv::items)
-      .def_property_readonly("sequence", &PackingEnv::sequence, "the episode's blocks, a list of (a, b, c) tuples")
-      .def_property_readonly("placements", &PackingEnv::placements);
+      .def("reset", method<&PackingEnv::reset>, py::arg("seed") = py::none(), py::arg("options") = py::none())
+      .def_property_readonly("heightmap", method<&PackingEnv::heightmap>)
+      .def_property_readonly("action_mask", method<&PackingEnv::action_mask>)
+      .def_property_readonly("mask_in_info", method<&PackingEnv::with_mask>)
+      .def_property_readonly("observation", method<&PackingEnv::observation>)
+      .def_property_readonly("bin", method<&PackingEnv::bin>)
+      .def_property_readonly("orientations", method<&PackingEnv::orientations>)
+      .def_property_readonly("num_actions", method<&PackingEnv::num_actions>)
+      .def_property_readonly("done", method<&PackingEnv::done>)
+      .def_property_readonly("ratio", method<&PackingEnv::ratio>)
+      .def_property_readonly("items", method<&PackingEnv::items>)
+      .def_property_readonly("sequence", method<&PackingEnv::sequence>, "the episode's blocks, a list of (a, b, c) tuples")
+      .def_property_readonly("placements", method<&PackingEnv::placements>);
   add_fast_method(packing_env, step_method);
   add_fast_method(packing_env, placement_action_method);
   // CPython specialises a call of a method descriptor only for instances of exactly the
@@ -778,24 +961,29 @@ PYBIND11_MODULE(_grevit, m) {
       .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("num_envs"),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
            py::arg("seed") = 0)
-      .def("reset", &VectorPackingEnv::reset, py::arg("seed") = py::none())
-      .def("step", &VectorPackingEnv::step, py::arg("actions"))
-      .def_property_readonly("num_envs", &VectorPackingEnv::num_envs)
-      .def_property_readonly("bin", &VectorPackingEnv::bin)
-      .def_property_readonly("orientations", &VectorPackingEnv::orientations)
-      .def_property_readonly("num_actions", &VectorPackingEnv::num_actions)
-      .def_property_readonly("ratios", &VectorPackingEnv::ratios);
+      .def("reset", method<&VectorPackingEnv::reset>, py::arg("seed") = py::none())
+      .def("step", method<&VectorPackingEnv::step>, py::arg("actions"))
+      .def_property_readonly("num_envs", method<&VectorPackingEnv::num_envs>)
+      .def_property_readonly("bin", method<&VectorPackingEnv::bin>)
+      .def_property_readonly("orientations", method<&VectorPackingEnv::orientations>)
+      .def_property_readonly("num_actions", method<&VectorPackingEnv::num_actions>)
+      .def_property_readonly("ratios", method<&VectorPackingEnv::ratios>);
 
   py::class_<bpp::agent::GREViTNetwork, std::shared_ptr<bpp::agent::GREViTNetwork>>(m, "Model", "a GREViT critic")
-      .def_property_readonly("max_side", [](const bpp::agent::GREViTNetwork& n) { return n.config().max_side; })
-      .def("q_values", [](std::shared_ptr<bpp::agent::GREViTNetwork> n, const PackingEnv& env) {
-        const auto& e = env.core()->env;
-        if (e.done()) throw std::logic_error("Model.q_values: the episode is over");
-        bpp::agent::GREViTPolicy greedy(n);
+      .def_property_readonly("max_side", [](py::handle self) {
+        return checked_object<bpp::agent::GREViTNetwork>(self, "Model").config().max_side;
+      })
+      .def("q_values", [](py::handle self, py::handle env) {
+        bpp::agent::GREViTPolicy greedy(model_of(self, "Model"));
+        const auto core = checked_object<PackingEnv>(env, "Model.q_values: env").core();
+        const auto& e = core->env;
+        if (core->serial == 0 || e.done()) throw std::logic_error("Model.q_values: the episode is over or not started");
+        const uint8_t* mask = e.mask().data();  // computed now if on demand (see Policy.act)
         std::vector<float> q;
         {
+          const InUse reading(core->readers);
           py::gil_scoped_release release;
-          q = greedy.q_values(e.state(), e.current_block(), e.mask().data());
+          q = greedy.q_values(e.state(), e.current_block(), mask);
         }
         return py::array_t<float>(static_cast<py::ssize_t>(q.size()), q.data());
       }, py::arg("env"), "Q of every action of the environment's current block (-inf where not evaluated)");
@@ -808,9 +996,9 @@ PYBIND11_MODULE(_grevit, m) {
   }, py::arg("path"), "loads a model written by grevit train (e.g. models/grevit-bin10.safetensors)");
 
   py::class_<Policy>(m, "Policy", "a placement policy: act(env) -> action index, or -1 when it closes the bin")
-      .def("act", &Policy::act, py::arg("env"))
-      .def_property_readonly("name", &Policy::name)
-      .def_property_readonly("lookahead", &Policy::lookahead);
+      .def("act", method<&Policy::act>, py::arg("env"))
+      .def_property_readonly("name", method<&Policy::name>)
+      .def_property_readonly("lookahead", method<&Policy::lookahead>);
   m.def("policy", &make_policy, py::arg("name"), py::arg("model") = py::none(),
         "a policy by its grevit eval name; settings as keyword arguments named as eval's flags (top_actions=8)");
   m.def("heuristic_names", [] { return bpp::heuristic_names(); });

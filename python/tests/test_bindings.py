@@ -348,3 +348,269 @@ def test_replaying_placements_through_step_reproduces_them(tmp_path, cut2):
         while not env.done:
             env.step(hm.act(env))
         assert env.ratio == ratios[s]
+
+
+class Clears:
+    """An integer whose __index__ empties a list: a conversion that runs it changes what it reads."""
+
+    def __init__(self, victim, value=1):
+        self.victim, self.value = victim, value
+
+    def __index__(self):
+        self.victim.clear()
+        return self.value
+
+
+def test_a_list_changed_while_it_is_read_is_refused_or_read_as_passed():
+    # A sequence whose second block clears it (tuples made here, freed with the list's storage):
+    # `items` itself is read from a copy, a sequence inside it or options['sequence'] is refused.
+    seq = [(2, 2, 2)] + [(1, 1, k % 3 + 1) for k in range(300)]
+    seq.insert(1, [1, Clears(seq), 1])
+    expected = [(2, 2, 2), (1, 1, 1)] + [(1, 1, k % 3 + 1) for k in range(300)]
+    env = grevit.PackingEnv(items=seq)
+    env.reset()
+    assert seq == [] and env.sequence == expected
+    inner = [(1, 1, 1)] + [(1, 1, k % 3 + 1) for k in range(300)]
+    inner.insert(1, [1, Clears(inner), 1])
+    with pytest.raises(ValueError, match=r"^items\[1\]: changed while it was read \(302 blocks, then 0\)"):
+        grevit.PackingEnv(items=[[(2, 2, 2)], inner])
+    env = grevit.PackingEnv()
+    seq = [(2, 2, 2), [1, Clears(None), 1]] + [(1, 1, k % 3 + 1) for k in range(300)]
+    seq[1][1].victim = seq
+    with pytest.raises(ValueError, match=r"^options\['sequence'\]: changed while it was read"):
+        env.reset(options={"sequence": seq})
+    # The list of sequences is read as it was passed, whatever a block does to it.
+    outer = [[(2, 2, 2)], [(3, 3, 3), [1, Clears(None), 1]], [(4, 4, 4)]]
+    outer[1][1][1].victim = outer
+    env = grevit.PackingEnv(items=outer)
+    played = []
+    for k in range(3):
+        env.reset(seed=0) if k == 0 else env.reset()
+        played.append(env.sequence)
+    assert outer == [] and played == [[(2, 2, 2)], [(3, 3, 3), (1, 1, 1)], [(4, 4, 4)]]
+    # VectorPackingEnv.step reads a copy of its actions; write_sequences refuses a changed list.
+    venv = grevit.VectorPackingEnv(2)
+    _, info = venv.reset()
+    actions = [int(np.flatnonzero(m)[0]) for m in info["action_mask"]]
+    actions[1] = Clears(actions, actions[1])
+    venv.step(actions)
+    assert actions == []
+    rows = [[(1, 1, 1)] * 50]
+    rows[0].insert(1, (1, Clears(rows[0]), 1))
+    with pytest.raises((ValueError, TypeError, IndexError, RuntimeError)):
+        grevit.write_sequences("/dev/null", rows)
+
+
+def test_a_class_with_both_environments_as_bases_steps_the_right_one():
+    class Both(grevit._grevit.VectorPackingEnv, grevit._grevit.PackingEnv):
+        def __init__(self):
+            grevit._grevit.VectorPackingEnv.__init__(self, 2, (10, 10, 10), 6, "random", 0)
+            grevit._grevit.PackingEnv.__init__(self, (10, 10, 10), 6, [(2, 2, 2), (3, 3, 3)], 0, True)
+
+    both = Both()
+    grevit._grevit.PackingEnv.reset(both)
+    first = grevit._grevit.PackingEnv.placement_action(both, 0, 0, 2, 2, 2)
+    _, reward, terminated, _, _ = grevit._grevit.PackingEnv.step(both, first)
+    assert reward == pytest.approx(0.008) and not terminated
+    assert grevit._grevit.PackingEnv.placements.fget(both)[0][:6] == [0, 0, 0, 2, 2, 2]
+    obs, _ = grevit._grevit.VectorPackingEnv.reset(both)
+    assert obs["heightmap"].shape == (2, 10, 10) and both.num_envs == 2
+
+
+def test_an_instance_made_by_new_alone_is_refused_by_every_method():
+    message = "the object was not initialised"
+    env = grevit._grevit.PackingEnv.__new__(grevit._grevit.PackingEnv)
+    for name in ("heightmap", "action_mask", "mask_in_info", "observation", "bin", "orientations", "num_actions",
+                 "done", "ratio", "items", "sequence", "placements"):
+        with pytest.raises(TypeError, match="PackingEnv: " + message):
+            getattr(env, name)
+    for call in (env.reset, lambda: env.step(0), lambda: env.placement_action(0, 0, 1, 1, 1),
+                 lambda: grevit.heuristic("hm").act(env), lambda: grevit.load_model(MODEL).q_values(env)):
+        with pytest.raises(TypeError, match="PackingEnv: " + message):
+            call()
+    venv = grevit._grevit.VectorPackingEnv.__new__(grevit._grevit.VectorPackingEnv)
+    for call in (venv.reset, lambda: venv.step([0]), lambda: venv.num_envs, lambda: venv.bin, lambda: venv.orientations,
+                 lambda: venv.num_actions, lambda: venv.ratios):
+        with pytest.raises(TypeError, match="VectorPackingEnv: " + message):
+            call()
+    policy = grevit.Policy.__new__(grevit.Policy)
+    real = grevit.PackingEnv()
+    real.reset()
+    for call in (lambda: policy.act(real), lambda: policy.name, lambda: policy.lookahead):
+        with pytest.raises(TypeError, match="Policy: " + message):
+            call()
+    model = grevit.Model.__new__(grevit.Model)
+    for call in (lambda: model.max_side, lambda: model.q_values(real), lambda: grevit.greedy(model)):
+        with pytest.raises(TypeError, match="Model: " + message):
+            call()
+    with pytest.raises(TypeError, match="Policy.act: env: expected a PackingEnv, got VectorPackingEnv"):
+        grevit.heuristic("hm").act(grevit.VectorPackingEnv(1))
+    with pytest.raises(TypeError, match="expected a PackingEnv, got int"):
+        grevit._grevit.PackingEnv.reset(5)
+
+
+def test_a_policy_knows_a_new_environment_where_a_freed_one_was(cut2):
+    # EP keeps its extreme points from one placement to the next: after acting in one environment,
+    # acting in a new one must start afresh, even where the new environment's C++ core has the
+    # address of the freed one (same episode count, same size: the allocator reuses it).
+    for k in range(40):
+        ep = grevit.heuristic("ep")
+        old = grevit.PackingEnv(items=cut2[k], action_mask=False)
+        old.reset()
+        for _ in range(4):
+            old.step(ep.act(old))
+        del old
+        gc.collect()
+        new = grevit.PackingEnv(items=cut2[100 + k], action_mask=False)
+        new.reset()
+        assert ep.act(new) == grevit.heuristic("ep").act(new), k
+
+
+def test_vector_env_step_refuses_actions_that_are_not_integers():
+    venv = grevit.VectorPackingEnv(4, seed=1)
+    _, info = venv.reset()
+    good = np.array([int(np.flatnonzero(m)[0]) for m in info["action_mask"]])
+    with pytest.raises(TypeError, match=r"actions\[0\] must be an integer, not float64"):
+        venv.step(good.astype(np.float64))
+    with pytest.raises(TypeError, match=r"actions\[0\] must be an integer, not bool"):
+        venv.step(np.ones(4, dtype=bool))
+    for i, bad, kind in ((2, float("nan"), "float"), (1, float(good[1]), "float"), (3, True, "bool"), (0, "1", "str"),
+                         (2, np.float32(good[2]), "numpy.float32")):
+        actions = [int(a) for a in good]
+        actions[i] = bad
+        with pytest.raises(TypeError, match=r"actions\[%d\] must be an integer, not %s$" % (i, kind)):
+            venv.step(actions)
+    with pytest.raises(ValueError, match=r"actions\[1\] is out of range"):
+        venv.step([0, 1 << 70, 0, 0])
+    with pytest.raises(ValueError, match="expected 4 actions, got 3"):
+        venv.step([0, 0, 0])
+    with pytest.raises(ValueError, match=r"expected 4 actions, got shape \[2, 2\]"):
+        venv.step(good.reshape(2, 2))
+    with pytest.raises(TypeError, match="expected an array or a sequence of 4 integer actions, got int"):
+        venv.step(3)
+    # Nothing refused changed anything; integers of any width, numpy's or Python's, step.
+    assert venv.ratios == [0.0] * 4
+    venv.step(good.astype(np.uint16))
+    _, _, _, _, info = venv.step([np.int64(np.flatnonzero(m)[0]) for m in info["action_mask"]])
+    assert all(r > 0 for r in venv.ratios)
+
+
+def run_in_threads(*loops, seconds=20):
+    """Runs each loop(stop) in a thread of its own until all return or `seconds` pass; re-raises
+    the first exception a thread raised."""
+    import threading
+
+    stop = threading.Event()
+    errors = []
+
+    def run(loop):
+        try:
+            loop(stop)
+        except BaseException as e:  # noqa: B902 - any failure of a thread fails the test
+            errors.append(e)
+            stop.set()
+
+    threads = [threading.Thread(target=run, args=(loop,)) for loop in loops]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(seconds)
+    stop.set()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+
+
+TWO_THREADS = "used from two threads at once"
+
+
+def test_two_threads_stepping_one_vector_env_are_refused_not_corrupting_it():
+    venv = grevit.VectorPackingEnv(256, seed=3)
+    _, info = venv.reset()
+    refused = [0, 0]
+
+    def stepper(k):
+        def loop(stop):
+            for _ in range(2000):
+                if stop.is_set() or min(refused) > 0:
+                    return
+                actions = np.argmax(info["action_mask"], axis=1)  # may be read mid-step: then refused as infeasible
+                try:
+                    venv.step(actions)
+                except RuntimeError as e:
+                    assert TWO_THREADS in str(e) and "VectorPackingEnv.step is running" in str(e)
+                    refused[k] += 1
+                except ValueError as e:
+                    assert "not feasible" in str(e)
+        return loop
+
+    run_in_threads(stepper(0), stepper(1))
+    assert min(refused) > 0
+    _, info = venv.reset(seed=3)
+    single = grevit.PackingEnv(items="random", seed=grevit.sequence_seed(3, 0))
+    single.reset()
+    assert (info["action_mask"][0] == single.action_mask).all()
+
+
+def test_one_planner_shared_by_two_threads_is_refused_to_the_second():
+    planner = grevit.rollout_planner(MODEL, futures=4, lookahead=2, top_actions=8)
+    refused = [0, 0]
+
+    def actor(k):
+        def loop(stop):
+            env = grevit.PackingEnv(items="cut2", seed=k, action_mask=False)
+            env.reset()
+            while not stop.is_set() and sum(refused) == 0:
+                try:
+                    a = planner.act(env)
+                except RuntimeError as e:
+                    assert TWO_THREADS in str(e) and "this policy is deciding" in str(e)
+                    refused[k] += 1
+                    continue
+                if a < 0:
+                    env.reset()
+                else:
+                    env.step(a)
+                    if env.done:
+                        env.reset()
+        return loop
+
+    run_in_threads(actor(0), actor(1))
+    assert sum(refused) > 0
+
+
+def test_stepping_an_env_a_policy_reads_in_another_thread_is_refused(cut2):
+    planner = grevit.rollout_planner(MODEL, futures=4, lookahead=2, top_actions=8)
+    env = grevit.PackingEnv(items=cut2, action_mask=False)
+    env.reset(seed=0)
+    hm = grevit.heuristic("hm-full")
+    refused = [0]
+
+    def reader(stop):
+        while not stop.is_set() and refused[0] == 0:
+            try:
+                planner.act(env)
+            except RuntimeError as e:  # the stepper ended the episode (or has not started the next)
+                assert "episode is over" in str(e) or TWO_THREADS in str(e)
+
+    def stepper(stop):
+        for _ in range(100000):
+            if stop.is_set() or refused[0]:
+                return
+            try:
+                if env.done:
+                    env.reset()
+                else:
+                    env.step(hm.act(env))  # hm reads the env too: readers may share it
+            except RuntimeError as e:
+                assert TWO_THREADS in str(e) and "reading this environment" in str(e)
+                refused[0] += 1
+
+    run_in_threads(reader, stepper)
+    assert refused[0] > 0
+    h = np.zeros((10, 10), dtype=np.uint8)  # the env is whole: its heightmap agrees with its placements
+    for x, y, z, dx, dy, dz, _, _ in env.placements:
+        assert h[x:x + dx, y:y + dy].max() == z
+        h[x:x + dx, y:y + dy] = z + dz
+    assert (env.heightmap == h).all()
