@@ -19,6 +19,13 @@ fits nowhere; truncated: never.
 
 The arrays in obs and info are read-only views onto the environment's own storage (no copy):
 they always show the current state, so copy them (np.array(x)) to keep one.
+
+Threads: Policy.act, Model.q_values and VectorPackingEnv.step run without the GIL, so other
+threads go on meanwhile. Each object is meant for one thread at a time: a call that would
+conflict with one of those running in another thread (a second act of the same policy, a step or
+reset of the environment a policy is reading, any call on a VectorPackingEnv while it steps)
+raises RuntimeError ("used from two threads at once") instead of waiting. Several policies may
+read one environment at once.
 """
 from . import _grevit, spaces
 from ._grevit import (  # noqa: F401
