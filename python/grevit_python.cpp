@@ -962,7 +962,8 @@ PYBIND11_MODULE(_grevit, m) {
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
            py::arg("seed") = 0)
       .def("reset", method<&VectorPackingEnv::reset>, py::arg("seed") = py::none())
-      .def("step", method<&VectorPackingEnv::step>, py::arg("actions"))
+      .def("step", method<&VectorPackingEnv::step>, py::arg("actions"),
+           "actions: one integer action per environment (an integer array or a sequence of ints)")
       .def_property_readonly("num_envs", method<&VectorPackingEnv::num_envs>)
       .def_property_readonly("bin", method<&VectorPackingEnv::bin>)
       .def_property_readonly("orientations", method<&VectorPackingEnv::orientations>)
@@ -996,7 +997,7 @@ PYBIND11_MODULE(_grevit, m) {
   }, py::arg("path"), "loads a model written by grevit train (e.g. models/grevit-bin10.safetensors)");
 
   py::class_<Policy>(m, "Policy", "a placement policy: act(env) -> action index, or -1 when it closes the bin")
-      .def("act", method<&Policy::act>, py::arg("env"))
+      .def("act", method<&Policy::act>, py::arg("env"), "env: a PackingEnv; the action it chooses for its current block")
       .def_property_readonly("name", method<&Policy::name>)
       .def_property_readonly("lookahead", method<&Policy::lookahead>);
   m.def("policy", &make_policy, py::arg("name"), py::arg("model") = py::none(),
