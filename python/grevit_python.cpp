@@ -36,8 +36,8 @@ using bpp::Block;
 
 namespace {
 
-Bin bin_of(const std::array<int, 3>& b) {
-  const Bin bin{b[0], b[1], b[2]};
+Bin bin_of(const std::array<int, 3>& b, const std::string& stability = "zhao") {
+  const Bin bin{b[0], b[1], b[2], bpp::parse_stability(stability)};
   bpp::validate_bin(bin);
   return bin;
 }
@@ -46,16 +46,22 @@ std::string block_text(const Block& b) {
   return "(" + std::to_string(b.x) + ", " + std::to_string(b.y) + ", " + std::to_string(b.z) + ")";
 }
 
-// Sequences go to Python as lists of (a, b, c) tuples. A set has few distinct blocks (64 in the
-// paper's), so one conversion shares a tuple per distinct block: smaller, faster to build, and a
-// replay that converts the set back into an environment reads the same few objects.
+// Sequences go to Python as lists of (a, b, c) tuples, (a, b, c, density) for a block whose
+// density is not 1. A set has few distinct blocks (64 in the paper's), so one conversion shares a
+// tuple per distinct block of density 1: smaller, faster to build, and a replay that converts the
+// set back into an environment reads the same few objects.
 class BlockTuples {
  public:
   py::list sequence(const std::vector<Block>& seq) {
     py::list out(seq.size());
     for (size_t i = 0; i < seq.size(); ++i) {
-      py::object& t = tuples_[(seq[i].x * 64 + seq[i].y) * 64 + seq[i].z];
-      if (!t) t = py::make_tuple(seq[i].x, seq[i].y, seq[i].z);
+      const Block& b = seq[i];
+      if (b.density != 1.0) {
+        PyList_SET_ITEM(out.ptr(), static_cast<Py_ssize_t>(i), py::make_tuple(b.x, b.y, b.z, b.density).release().ptr());
+        continue;
+      }
+      py::object& t = tuples_[b.x | b.y << 8 | b.z << 16];  // sides are 1..255
+      if (!t) t = py::make_tuple(b.x, b.y, b.z);
       PyList_SET_ITEM(out.ptr(), static_cast<Py_ssize_t>(i), t.inc_ref().ptr());
     }
     return out;
@@ -90,19 +96,35 @@ bool read_int_triple(py::handle h, std::array<int, 3>& t) {
   return true;
 }
 
-// A block of an explicit sequence: sides 1..32 that fit the bin in an allowed orientation.
-// `where` names it in an error message: built only then, since this runs for every block.
+// A block of an explicit sequence: (a, b, c) sides that fit the bin in an allowed orientation, or
+// (a, b, c, density) with a positive density. `where` names it in an error message: built only
+// then, since this runs for every block.
 template <typename Where>
 Block checked_block(py::handle h, const Bin& bin, int orientations, const Where& where) {
   std::array<int, 3> t{};
+  double density = 1.0;
   if (!read_int_triple(h, t)) {
+    const auto bad = [&] {
+      return bpp::InputError(where() + ": expected a block (a, b, c) of three integers or (a, b, c, density), got " +
+                             std::string(py::repr(h)).substr(0, 200));
+    };
     try {
-      t = h.cast<std::array<int, 3>>();
+      if (py::isinstance<py::sequence>(h) && !py::isinstance<py::str>(h) && py::len(h) == 4) {
+        const py::tuple four = py::tuple(py::reinterpret_borrow<py::object>(h));  // a copy: nothing can change it
+        t = {four[0].cast<int>(), four[1].cast<int>(), four[2].cast<int>()};
+        if (!py::isinstance<py::float_>(four[3]) && !py::isinstance<py::int_>(four[3])) throw bad();
+        density = four[3].cast<double>();
+        if (!(std::isfinite(density) && density > 0))
+          throw bpp::InputError(where() + ": density " + std::string(py::repr(four[3])).substr(0, 40) +
+                                ": expected a positive number");
+      } else {
+        t = h.cast<std::array<int, 3>>();
+      }
     } catch (const py::cast_error&) {
-      throw bpp::InputError(where() + ": expected a block (a, b, c) of three integers, got " + std::string(py::repr(h)));
+      throw bad();
     }
   }
-  const Block b{t[0], t[1], t[2]};
+  const Block b{t[0], t[1], t[2], density};
   const int min_side = std::min({bin.X, bin.Y, bin.Z});
   if (b.x >= 1 && b.y >= 1 && b.z >= 1 && std::max({b.x, b.y, b.z}) <= min_side) return b;  // fits every way
   for (int o = 0; o < orientations; ++o) {
@@ -338,9 +360,10 @@ py::array view(const std::shared_ptr<EnvCore>& core, const T* data, std::vector<
 // grevit.PackingEnv (the Gymnasium-style single environment).
 class PackingEnv {
  public:
-  PackingEnv(const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed, bool with_mask)
+  PackingEnv(const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed, bool with_mask,
+             const std::string& stability)
       : seed_(seed) {
-    const Bin b = bin_of(bin);
+    const Bin b = bin_of(bin, stability);
     bpp::validate_orientations(orientations);
     core_ = std::make_shared<EnvCore>(b, orientations);
     items_ = make_item_source(items, b, orientations);
@@ -440,6 +463,7 @@ class PackingEnv {
   py::dict observation() const { return obs_; }
   std::array<int, 3> bin() const { return {core_->env.bin().X, core_->env.bin().Y, core_->env.bin().Z}; }
   int orientations() const { return core_->env.num_orientations(); }
+  std::string stability() const { return bpp::stability_name(core_->env.bin().stability); }
   int num_actions() const { return core_->env.num_actions(); }
   bool done() const { return core_->env.done(); }
   double ratio() const { return core_->env.ratio(); }
@@ -530,10 +554,11 @@ std::vector<int64_t> integer_actions(py::handle actions, size_t n) {
 // the arrays must not be read from them.
 class VectorPackingEnv {
  public:
-  VectorPackingEnv(int num_envs, const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed)
+  VectorPackingEnv(int num_envs, const std::array<int, 3>& bin, int orientations, py::handle items, uint64_t seed,
+                   const std::string& stability)
       : seed_(seed) {
     if (num_envs < 1 || num_envs > 65536) throw bpp::InputError("num_envs " + std::to_string(num_envs) + ": expected 1..65536");
-    bin_ = bin_of(bin);
+    bin_ = bin_of(bin, stability);
     bpp::validate_orientations(orientations);
     orientations_ = orientations;
     items_ = make_item_source(items, bin_, orientations);
@@ -598,6 +623,7 @@ class VectorPackingEnv {
   int num_envs() const { return static_cast<int>(envs_.size()); }
   std::array<int, 3> bin() const { return {bin_.X, bin_.Y, bin_.Z}; }
   int orientations() const { return orientations_; }
+  std::string stability() const { return bpp::stability_name(bin_.stability); }
   int num_actions() const { return bin_.num_actions(); }
   std::vector<double> ratios() const {
     refuse_while_stepping("VectorPackingEnv.ratios");
@@ -929,9 +955,9 @@ PYBIND11_MODULE(_grevit, m) {
 
   py::class_<PackingEnv> packing_env(m, "PackingEnv", "One bin, one episode at a time, with the Gymnasium API (see grevit.PackingEnv)");
   packing_env
-      .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t, bool>(),
+      .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t, bool, const std::string&>(),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
-           py::arg("seed") = 0, py::arg("action_mask") = true)
+           py::arg("seed") = 0, py::arg("action_mask") = true, py::arg("stability") = "zhao")
       .def("reset", method<&PackingEnv::reset>, py::arg("seed") = py::none(), py::arg("options") = py::none())
       .def_property_readonly("heightmap", method<&PackingEnv::heightmap>)
       .def_property_readonly("action_mask", method<&PackingEnv::action_mask>)
@@ -939,6 +965,7 @@ PYBIND11_MODULE(_grevit, m) {
       .def_property_readonly("observation", method<&PackingEnv::observation>)
       .def_property_readonly("bin", method<&PackingEnv::bin>)
       .def_property_readonly("orientations", method<&PackingEnv::orientations>)
+      .def_property_readonly("stability", method<&PackingEnv::stability>, "the stability rule: zhao, pct or none")
       .def_property_readonly("num_actions", method<&PackingEnv::num_actions>)
       .def_property_readonly("done", method<&PackingEnv::done>)
       .def_property_readonly("ratio", method<&PackingEnv::ratio>)
@@ -958,15 +985,16 @@ PYBIND11_MODULE(_grevit, m) {
   }, py::arg("cls"));
 
   py::class_<VectorPackingEnv>(m, "VectorPackingEnv", "n environments stepped together in C++")
-      .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t>(), py::arg("num_envs"),
+      .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t, const std::string&>(), py::arg("num_envs"),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
-           py::arg("seed") = 0)
+           py::arg("seed") = 0, py::arg("stability") = "zhao")
       .def("reset", method<&VectorPackingEnv::reset>, py::arg("seed") = py::none())
       .def("step", method<&VectorPackingEnv::step>, py::arg("actions"),
            "actions: one integer action per environment (an integer array or a sequence of ints)")
       .def_property_readonly("num_envs", method<&VectorPackingEnv::num_envs>)
       .def_property_readonly("bin", method<&VectorPackingEnv::bin>)
       .def_property_readonly("orientations", method<&VectorPackingEnv::orientations>)
+      .def_property_readonly("stability", method<&VectorPackingEnv::stability>, "the stability rule: zhao, pct or none")
       .def_property_readonly("num_actions", method<&VectorPackingEnv::num_actions>)
       .def_property_readonly("ratios", method<&VectorPackingEnv::ratios>);
 
@@ -1016,12 +1044,27 @@ PYBIND11_MODULE(_grevit, m) {
     std::optional<Bin> b;
     if (bin) b = bin_of(*bin);
     return to_py(bpp::read_sequences_file(path, b));
-  }, py::arg("path"), py::arg("bin") = py::none(), "reads a sequence file (CSV sequence,x,y,z) as a list of lists of (a, b, c) tuples");
-  m.def("write_sequences", [](const std::string& path, const std::vector<std::vector<std::array<int, 3>>>& set) {
+  }, py::arg("path"), py::arg("bin") = py::none(),
+     "reads a sequence file (CSV sequence,x,y,z[,density]) as a list of lists of (a, b, c) tuples "
+     "((a, b, c, density) for a block whose density is not 1)");
+  m.def("write_sequences", [](const std::string& path, const std::vector<std::vector<std::vector<double>>>& set) {
     bpp::SequenceSet s;
-    for (const auto& seq : set) {
+    for (size_t i = 0; i < set.size(); ++i) {
       s.emplace_back();
-      for (const auto& b : seq) s.back().push_back({b[0], b[1], b[2]});
+      for (size_t k = 0; k < set[i].size(); ++k) {
+        const auto& b = set[i][k];
+        const std::string where = "write_sequences: sequences[" + std::to_string(i) + "][" + std::to_string(k) + "]";
+        if (b.size() != 3 && b.size() != 4) throw bpp::InputError(where + ": expected (a, b, c) or (a, b, c, density)");
+        int sides[3];
+        for (int j = 0; j < 3; ++j) {
+          if (!(b[static_cast<size_t>(j)] >= 1 && b[static_cast<size_t>(j)] <= bpp::kMaxBlockSide) ||
+              b[static_cast<size_t>(j)] != std::floor(b[static_cast<size_t>(j)]))
+            throw bpp::InputError(where + ": side " + std::to_string(j) + " must be an integer in 1.." +
+                                  std::to_string(bpp::kMaxBlockSide));
+          sides[j] = static_cast<int>(b[static_cast<size_t>(j)]);
+        }
+        s.back().push_back({sides[0], sides[1], sides[2], b.size() == 4 ? b[3] : 1.0});
+      }
     }
     bpp::write_sequences_file(path, s);
   }, py::arg("path"), py::arg("sequences"));

@@ -66,7 +66,11 @@ class PackingEnv(_PackingEnv):
     items: "random", "cut1" or "cut2" (episode k is the sequence `grevit gen --data NAME --seed
     SEED` writes as its sequence k: reset(seed=s) restarts at k = 0), a list of blocks
     [(a, b, c), ...] played by every episode, or a list of such sequences played in turn.
-    reset(options={"sequence": [...]}) plays the given blocks for that episode.
+    reset(options={"sequence": [...]}) plays the given blocks for that episode. A block may carry
+    its density, (a, b, c, density), which the pct stability rule weighs.
+
+    stability: "zhao" (Zhao et al.'s support rule, the paper's), "pct" (PCT's stacking tree, blocks
+    weighed by their densities) or "none" (PCT's setting 2: anything that fits).
 
     action_mask=False leaves info["action_mask"] out: a step then finds the episode's end at the
     first feasible placement instead of computing the whole mask (a replay, or a policy that reads
@@ -76,8 +80,8 @@ class PackingEnv(_PackingEnv):
     metadata = {"render_modes": []}
     render_mode = None
 
-    def __init__(self, bin=(10, 10, 10), orientations=6, items="random", seed=0, action_mask=True):
-        super().__init__(tuple(bin), orientations, items, seed, action_mask)
+    def __init__(self, bin=(10, 10, 10), orientations=6, items="random", seed=0, action_mask=True, stability="zhao"):
+        super().__init__(tuple(bin), orientations, items, seed, action_mask, stability)
         self.observation_space = _observation_space(self.bin)
         self.action_space = spaces.Discrete(self.num_actions)
 
@@ -94,11 +98,11 @@ class VectorPackingEnv(_VectorPackingEnv):
     (obs["heightmap"] (n, X, Y), obs["block"] (n, 3), info["action_mask"] (n, 6*X*Y)). An
     episode that ends is reset in the same step: obs shows the new episode and
     info["final_ratio"][i] the ratio of the one that ended (NaN where none ended). Environment i
-    plays the episodes of seed sequence_seed(seed, i).
+    plays the episodes of seed sequence_seed(seed, i). stability: as PackingEnv's.
     """
 
-    def __init__(self, num_envs, bin=(10, 10, 10), orientations=6, items="random", seed=0):
-        super().__init__(num_envs, tuple(bin), orientations, items, seed)
+    def __init__(self, num_envs, bin=(10, 10, 10), orientations=6, items="random", seed=0, stability="zhao"):
+        super().__init__(num_envs, tuple(bin), orientations, items, seed, stability)
         self.single_observation_space = _observation_space(self.bin)
         self.single_action_space = spaces.Discrete(self.num_actions)
 

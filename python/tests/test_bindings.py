@@ -614,3 +614,43 @@ def test_stepping_an_env_a_policy_reads_in_another_thread_is_refused(cut2):
         assert h[x:x + dx, y:y + dy].max() == z
         h[x:x + dx, y:y + dy] = z + dz
     assert (env.heightmap == h).all()
+
+
+def test_stability_rules_and_densities_reach_python(tmp_path):
+    # A lid on four corner posts: PCT's rule lets it stand, Zhao's does not (tests/bpp has the
+    # rule itself; here the choice must reach the environment and its mask).
+    posts = [(1, 1, 2)] * 4 + [(5, 5, 1)]
+    actions = []
+    for rule in ("pct", "zhao", "none"):
+        env = grevit.PackingEnv(bin=(10, 10, 10), orientations=2, items=posts, stability=rule)
+        assert env.stability == rule
+        env.reset()
+        for x, y in ((0, 0), (4, 0), (0, 4), (4, 4)):
+            env.step(env.placement_action(x, y, 1, 1, 2))
+        lid = env.placement_action(0, 0, 5, 5, 1)
+        actions.append(bool(env.action_mask[lid]))
+    assert actions == [True, False, True]
+    with pytest.raises(ValueError, match="stability rule 'tipsy'"):
+        grevit.PackingEnv(stability="tipsy")
+    venv = grevit.VectorPackingEnv(2, bin=(6, 6, 6), items=[(1, 1, 1)], stability="none")
+    assert venv.stability == "none"
+    # Densities travel as a fourth value, through a file and back.
+    seqs = [[(1, 2, 3, 0.25), (2, 2, 2)], [(1, 1, 1, 0.5)]]
+    path = str(tmp_path / "d.csv")
+    grevit.write_sequences(path, seqs)
+    assert open(path).readline().strip() == "sequence,x,y,z,density"
+    assert grevit.read_sequences(path) == [[(1, 2, 3, 0.25), (2, 2, 2)], [(1, 1, 1, 0.5)]]
+    with pytest.raises(ValueError, match="density"):
+        grevit.PackingEnv(items=[(1, 1, 1, -2.0)])
+    heavy = grevit.PackingEnv(bin=(6, 2, 10), orientations=2, stability="pct",
+                              items=[(2, 2, 1), (3, 2, 1), (1, 2, 3, 1.0)])
+    heavy.reset()
+    heavy.step(heavy.placement_action(0, 0, 2, 2, 1))
+    heavy.step(heavy.placement_action(0, 0, 3, 2, 1))
+    assert not heavy.action_mask[heavy.placement_action(2, 0, 1, 2, 3)]  # it would tip the plank under it
+    light = grevit.PackingEnv(bin=(6, 2, 10), orientations=2, stability="pct",
+                              items=[(2, 2, 1), (3, 2, 1), (1, 2, 3, 0.5)])
+    light.reset()
+    light.step(light.placement_action(0, 0, 2, 2, 1))
+    light.step(light.placement_action(0, 0, 3, 2, 1))
+    assert light.action_mask[light.placement_action(2, 0, 1, 2, 3)]
