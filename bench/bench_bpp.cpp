@@ -9,6 +9,7 @@
 
 #include "bpp/environment.h"
 #include "bpp/heuristics.h"
+#include "bpp/rng.h"
 #include "bpp/sequences.h"
 
 using namespace grevit::bpp;
@@ -111,6 +112,75 @@ void BM_OnDemandReplayShippedCut2_10(benchmark::State& st) {
   st.counters["mean_ratio"] = volume / static_cast<double>(set.size());
 }
 BENCHMARK(BM_OnDemandReplayShippedCut2_10)->Unit(benchmark::kMillisecond);
+
+// Square bins of side S (and height S) with blocks scaled to the bin (sides 10% to 50% of S, as
+// GOPT's larger bins), half-way through an hm-full episode: the mask of one decision, and one whole
+// hm-full decision (its mask and its choice). S = 10, 32, 64, 100.
+MidEpisode mid_episode_scaled(int side, uint64_t seed) {
+  const Bin bin{side, side, side};
+  const int lo = std::max(1, side / 10), hi = std::max(lo, side / 2);
+  Rng rng(seed);
+  std::vector<Block> seq;
+  for (int i = 0; i < 4000; ++i)
+    seq.push_back({lo + static_cast<int>(rng.below(static_cast<uint64_t>(hi - lo + 1))),
+                   lo + static_cast<int>(rng.below(static_cast<uint64_t>(hi - lo + 1))),
+                   lo + static_cast<int>(rng.below(static_cast<uint64_t>(hi - lo + 1)))});
+  Environment env(bin);
+  env.reset(seq);
+  const auto hm = make_heuristic("hm-full");
+  hm->reset(bin, 6);
+  while (!env.done() && env.ratio() < 0.35) env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
+  return {env.state(), env.done() ? seq.back() : env.current_block()};
+}
+
+void BM_FeasibilityMaskScaledBin(benchmark::State& st) {
+  const MidEpisode m = mid_episode_scaled(static_cast<int>(st.range(0)), 11);
+  std::vector<uint8_t> mask(static_cast<size_t>(m.state.bin.num_actions()));
+  int feasible = 0;
+  for (auto _ : st) {
+    feasible = feasibility_mask(m.state, m.next, 6, mask.data());
+    benchmark::ClobberMemory();
+  }
+  st.counters["feasible"] = feasible;
+}
+BENCHMARK(BM_FeasibilityMaskScaledBin)->Arg(10)->Arg(32)->Arg(64)->Arg(100)->Unit(benchmark::kMicrosecond);
+
+void BM_HMFullDecisionScaledBin(benchmark::State& st) {
+  const MidEpisode m = mid_episode_scaled(static_cast<int>(st.range(0)), 11);
+  std::vector<uint8_t> mask(static_cast<size_t>(m.state.bin.num_actions()));
+  const auto hm = make_heuristic("hm-full");
+  hm->reset(m.state.bin, 6);
+  for (auto _ : st) {
+    feasibility_mask(m.state, m.next, 6, mask.data());
+    benchmark::DoNotOptimize(hm->choose(m.state, m.next, mask.data()));
+  }
+}
+BENCHMARK(BM_HMFullDecisionScaledBin)->Arg(10)->Arg(32)->Arg(64)->Arg(100)->Unit(benchmark::kMicrosecond);
+
+// PCT's setting 1 (bin 10, sides 1..5, two orientations, the pct rule): the mask of a mid-episode
+// state, whose every placement above the floor walks the stacking tree.
+void BM_FeasibilityMaskPct10(benchmark::State& st) {
+  const Bin bin{10, 10, 10, Stability::Pct};
+  Rng rng(5);
+  std::vector<Block> seq;
+  for (int i = 0; i < 150; ++i)
+    seq.push_back({1 + static_cast<int>(rng.below(5)), 1 + static_cast<int>(rng.below(5)), 1 + static_cast<int>(rng.below(5))});
+  Environment env(bin, 2);
+  env.reset(seq);
+  const auto hm = make_heuristic("hm-full");
+  hm->reset(bin, 2);
+  while (!env.done() && env.ratio() < 0.35) env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
+  const Block next = env.done() ? Block{3, 4, 2} : env.current_block();
+  uint8_t mask[600];
+  int feasible = 0;
+  for (auto _ : st) {
+    feasible = feasibility_mask(env.state(), next, 2, mask);
+    benchmark::ClobberMemory();
+  }
+  st.counters["feasible"] = feasible;
+  st.counters["boxes"] = env.state().stack.num_boxes();
+}
+BENCHMARK(BM_FeasibilityMaskPct10)->Unit(benchmark::kMicrosecond);
 
 void BM_HMDecision10(benchmark::State& st) {
   const MidEpisode m = mid_episode(7);
