@@ -164,10 +164,12 @@ class Trainer {
       throw InputError("train: warm-up policy '" + o.warmup_policy +
                        "': expected one of random, hm, dbl, hm-full, dbl-full (a policy that places every "
                        "block that fits; cp, ep and ems close the bin when their candidates fail)");
-    if (o.bin.stability == Stability::Pct)
-      throw InputError("train: --stability pct: training under PCT's rule is not supported yet (the replay buffer, the "
-                       "augmentation and the rollout targets keep heightmaps without the placed boxes and their loads "
-                       "that the rule weighs); train under --stability none or zhao");
+    // Rollout targets check placements only on the environments' own states; TD targets rebuild
+    // states from the replay's heightmaps and recompute masks on augmented ones, which the pct rule
+    // cannot judge without the placed boxes and their loads.
+    if (o.bin.stability == Stability::Pct && o.rollout_policy.empty())
+      throw InputError("train: --stability pct trains with rollout targets only (--targets rollout): TD targets "
+                       "recompute masks on states rebuilt from heightmaps, without the boxes and loads the rule weighs");
     for (const Bin& b : o.episode_bins) {
       validate_bin(b);
       if (b.stability != o.bin.stability)

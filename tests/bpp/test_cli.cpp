@@ -508,3 +508,81 @@ TEST(Cli, TheCheckerRefusesHostileFilesWithoutATraceback) {
   EXPECT_NE(t.result.out.find("--bin"), std::string::npos) << t.result.out;
   EXPECT_LT(t.seconds, 10);
 }
+
+// PCT's settings: every heuristic's placements under the pct and none rules (setting 3's densities
+// from the file's fifth column) pass the independent checker under the same rule, and fail it under
+// a stricter one.
+TEST(Cli, PctSettingsPassTheIndependentCheckerUnderTheirRule) {
+  REQUIRE_GREVIT();
+  const auto r_check = [](const std::string& cmd, int code, const std::string& text) {
+    const CmdResult c = run(cmd);
+    EXPECT_EQ(c.code, code) << cmd << ": " << c.out;
+    if (!text.empty()) {
+      EXPECT_NE(c.out.find(text), std::string::npos) << c.out;
+    }
+  };
+  const std::string seqs = tmp("pct_s3.csv");
+  {
+    std::ofstream f(seqs);
+    f << "sequence,x,y,z,density\n";
+    // Two sequences of PCT's items with varied densities, drawn by a fixed formula.
+    for (int s = 0; s < 2; ++s)
+      for (int i = 0; i < 150; ++i)
+        f << s << ',' << 1 + (i * 7 + s) % 5 << ',' << 1 + (i * 3 + 2 * s) % 5 << ',' << 1 + (i * 11 + s) % 5 << ','
+          << 0.05 + 0.95 * ((i * 37 + s * 11) % 100) / 100.0 << '\n';
+  }
+  for (const auto& [rule, orientations] : std::vector<std::pair<std::string, int>>{{"pct", 2}, {"none", 6}}) {
+    for (const std::string policy : {"cp", "ep", "ems", "hm", "dbl", "hm-full", "dbl-full"}) {
+      const std::string pl = tmp("pl_pct_" + rule + "_" + policy + ".csv");
+      const std::string common = " --bin 10,10,10 --orientations " + std::to_string(orientations);
+      CmdResult r = run(kGrevit + " eval --policy " + policy + " --sequences " + seqs + common + " --stability " + rule +
+                        " --placements " + pl);
+      ASSERT_EQ(r.code, 0) << r.out;
+      EXPECT_NE(r.out.find(rule + " stability"), std::string::npos) << r.out;
+      r = run(kChecker + " --sequences " + seqs + " --placements " + pl + common + " --stability " + rule);
+      EXPECT_EQ(r.code, 0) << policy << " under " << rule << ": " << r.out;
+    }
+  }
+  // A hand-built tower the checker must judge as the C++ rule does: a plank B overhanging its
+  // support A, then a box C on the overhang. At density 1, C would tip B (refused by PCT's rule, fine
+  // without one); at density 0.5, B holds.
+  for (const auto& [density, pct_code] : std::vector<std::pair<std::string, int>>{{"1", 1}, {"0.5", 0}}) {
+    const std::string tower = tmp("tower.csv"), placed = tmp("tower_placements.csv");
+    std::ofstream(tower) << "sequence,x,y,z,density\n0,2,2,1,1\n0,3,2,1,1\n0,1,2,3," << density << "\n";
+    std::ofstream(placed) << "sequence,step,x,y,z,dx,dy,dz\n0,0,0,0,0,2,2,1\n0,1,0,0,1,3,2,1\n0,2,2,0,2,1,2,3\n";
+    const std::string files = " --sequences " + tower + " --placements " + placed + " --bin 6,2,10 --orientations 2";
+    r_check(kChecker + files + " --stability pct", pct_code, pct_code ? "unstable under PCT's rule" : "");
+    r_check(kChecker + files + " --stability none", 0, "");
+    r_check(kChecker + files + " --stability zhao", 1, "unstable: 4 of 6 cells supported");
+  }
+}
+
+TEST(Cli, BadStabilityRulesDensitiesAndModelRulesAreRefusedByName) {
+  REQUIRE_GREVIT();
+  const std::string seqs = kSource + "/data/random_10x10x10.csv";
+  CmdResult r = run(kGrevit + " eval --policy hm --sequences " + seqs + " --bin 10,10,10 --stability wobbly");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("--stability"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("'wobbly'"), std::string::npos) << r.out;
+  for (const std::string density : {"0", "-0.5", "nan", "inf", "heavy", ""}) {
+    const std::string bad = tmp("bad_density.csv");
+    std::ofstream(bad) << "sequence,x,y,z,density\n0,2,2,2,0.5\n0,3,3,3," << density << "\n";
+    r = run(kGrevit + " eval --policy hm --sequences " + bad + " --bin 10,10,10 --stability pct");
+    EXPECT_EQ(r.code, 1) << density << ": " << r.out;
+    EXPECT_NE(r.out.find(":3: density"), std::string::npos) << density << ": " << r.out;
+    EXPECT_NE(r.out.find("positive number"), std::string::npos) << r.out;
+  }
+  // The shipped models were trained under zhao: another rule needs --any-stability.
+  const std::string model = kSource + "/models/grevit-bin10.safetensors";
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + seqs +
+          " --count 2 --bin 10,10,10 --stability none");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("trained under the zhao stability rule, not none"), std::string::npos) << r.out;
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + seqs +
+          " --count 2 --bin 10,10,10 --stability none --any-stability");
+  EXPECT_EQ(r.code, 0) << r.out;
+  // TD training cannot judge the pct rule on rebuilt states, and says so before it starts.
+  r = run(kGrevit + " train --bin 10,10,10 --stability pct --steps 10 --out " + tmp("pct_td_run"));
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("--targets rollout"), std::string::npos) << r.out;
+}
