@@ -5,7 +5,11 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <map>
+#include <queue>
 #include <nlohmann/json.hpp>
+#include <set>
+#include <string_view>
 
 namespace grevit::bpp {
 
@@ -64,18 +68,58 @@ size_t weighted_pick(const std::vector<double>& weights, Rng& rng) {
   return 0;
 }
 
+// Where a value sits in the file ("of[2].sides.x"), as a chain of the readers' frames: built
+// into text only for a message, so reading costs nothing per level (paths copied into every
+// level grew quadratically with the nesting).
+struct Path {
+  const Path* up = nullptr;
+  std::string_view key;  // a field of the object above, or
+  long index = -1;       // an element of the array above
+  Path field(std::string_view k) const { return Path{this, k, -1}; }
+  Path at(size_t i) const { return Path{this, {}, static_cast<long>(i)}; }
+  std::string text() const {
+    std::vector<const Path*> chain;
+    for (const Path* p = this; p && p->up; p = p->up) chain.push_back(p);
+    std::string out;
+    for (auto it = chain.rbegin(); it != chain.rend(); ++it) {
+      // Appended piece by piece: g++ 12 warns (-Wrestrict, falsely) on "[" + to_string(i) + "]".
+      if ((*it)->index >= 0) {
+        out += '[';
+        out += std::to_string((*it)->index);
+        out += ']';
+      } else {
+        if (!out.empty()) out += '.';
+        out += (*it)->key;
+      }
+    }
+    return out;
+  }
+};
+
+// At most the first `shown` bytes of a text (cut on a character boundary): a message quotes what
+// it refuses, never a whole megabyte of it.
+std::string clipped(const std::string& text, size_t shown = 60) {
+  if (text.size() <= shown) return text;
+  size_t n = shown;
+  while (n > 0 && (static_cast<unsigned char>(text[n]) & 0xC0) == 0x80) --n;  // not inside a UTF-8 sequence
+  return text.substr(0, n) + "... (" + std::to_string(text.size()) + " bytes)";
+}
+// A value as a message shows it (the parser's depth limit keeps dump()'s recursion shallow).
+std::string shown(const json& v) { return clipped(v.dump(-1, ' ', false, json::error_handler_t::replace)); }
+
 // The JSON reader: every error names the source, the field's path and what was expected.
 class Reader {
  public:
   explicit Reader(std::string source) : source_(std::move(source)) {}
 
-  [[noreturn]] void fail(const std::string& path, const std::string& what) const {
-    throw InputError(source_ + ": " + (path.empty() ? std::string() : "'" + path + "': ") + what);
+  [[noreturn]] void fail(const Path& path, const std::string& what) const {
+    const std::string where = path.text();
+    throw InputError(source_ + ": " + (where.empty() ? std::string() : "'" + clipped(where, 200) + "': ") + what);
   }
 
-  int integer(const json& v, const std::string& path, int lo, int hi) const {
+  int integer(const json& v, const Path& path, int lo, int hi) const {
     if (!v.is_number_integer())
-      fail(path, "expected an integer in " + std::to_string(lo) + ".." + std::to_string(hi) + ", got " + v.dump());
+      fail(path, "expected an integer in " + std::to_string(lo) + ".." + std::to_string(hi) + ", got " + shown(v));
     const auto x = v.get<int64_t>();
     if (x < lo || x > hi)
       fail(path, "expected an integer in " + std::to_string(lo) + ".." + std::to_string(hi) + ", got " +
@@ -83,26 +127,26 @@ class Reader {
     return static_cast<int>(x);
   }
 
-  double weight(const json& v, const std::string& path) const {
+  double weight(const json& v, const Path& path) const {
     if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < 0)
-      fail(path, "expected a non-negative number, got " + v.dump());
+      fail(path, "expected a non-negative number, got " + shown(v));
     return v.get<double>();
   }
 
-  SideRange range(const json& v, const std::string& path) const {
+  SideRange range(const json& v, const Path& path) const {
     if (!v.is_array() || v.size() != 2)
-      fail(path, "expected [lo, hi] with 1 <= lo <= hi <= " + std::to_string(kMaxBinSide) + ", got " + v.dump());
-    SideRange r{integer(v[0], path + "[0]", 1, kMaxBinSide), integer(v[1], path + "[1]", 1, kMaxBinSide)};
+      fail(path, "expected [lo, hi] with 1 <= lo <= hi <= " + std::to_string(kMaxBinSide) + ", got " + shown(v));
+    SideRange r{integer(v[0], path.at(0), 1, kMaxBinSide), integer(v[1], path.at(1), 1, kMaxBinSide)};
     if (r.lo > r.hi) fail(path, "lo " + std::to_string(r.lo) + " is above hi " + std::to_string(r.hi));
     return r;
   }
 
-  void only_keys(const json& v, const std::string& path, const std::vector<std::string>& allowed) const {
+  void only_keys(const json& v, const Path& path, const std::vector<std::string>& allowed) const {
     for (auto it = v.begin(); it != v.end(); ++it) {
       if (std::find(allowed.begin(), allowed.end(), it.key()) != allowed.end()) continue;
       std::string list;
       for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
-      fail(path.empty() ? it.key() : path + "." + it.key(), "unknown field; expected one of " + list);
+      fail(path.field(it.key()), "unknown field; expected one of " + list);
     }
   }
 
@@ -112,41 +156,113 @@ class Reader {
   std::string source_;
 };
 
-std::string join(const std::string& path, const std::string& key) { return path.empty() ? key : path + "." + key; }
+// JSON nesting an items file may have: two levels per mixture, so 30 mixtures deep. Deeper text
+// is refused while it is parsed, before anything recursive (this reader, dump(), a message) sees it.
+constexpr size_t kMaxDepth = 64;
+
+// nlohmann's DOM builder, refusing what it would take silently: nesting beyond kMaxDepth, and a
+// key twice in one object (JSON readers disagree on which one counts).
+class StrictDom : public nlohmann::detail::json_sax_dom_parser<json> {
+  using Base = nlohmann::detail::json_sax_dom_parser<json>;
+
+ public:
+  StrictDom(json& out, const std::string& source) : Base(out), source_(source) {}
+
+  bool null() { return value() && Base::null(); }
+  bool boolean(bool v) { return value() && Base::boolean(v); }
+  bool number_integer(json::number_integer_t v) { return value() && Base::number_integer(v); }
+  bool number_unsigned(json::number_unsigned_t v) { return value() && Base::number_unsigned(v); }
+  bool number_float(json::number_float_t v, const json::string_t& s) { return value() && Base::number_float(v, s); }
+  bool string(json::string_t& v) { return value() && Base::string(v); }
+  bool binary(json::binary_t& v) { return value() && Base::binary(v); }
+  bool start_object(size_t n) { return open(true) && Base::start_object(n); }
+  bool start_array(size_t n) { return open(false) && Base::start_array(n); }
+  bool end_object() { frames_.pop_back(); return Base::end_object(); }
+  bool end_array() { frames_.pop_back(); return Base::end_array(); }
+  bool key(json::string_t& k) {
+    Frame& f = frames_.back();
+    if (!f.keys.insert(k).second) {
+      f.key = k;
+      throw InputError(source_ + ": '" + clipped(where(), 200) + "' appears twice in one object; a key may appear once");
+    }
+    f.key = k;
+    return Base::key(k);
+  }
+
+ private:
+  struct Frame {
+    bool object;
+    std::set<std::string> keys;
+    std::string key;  // the object's current key
+    size_t count = 0; // the array's elements so far
+  };
+  bool value() {
+    if (!frames_.empty() && !frames_.back().object) ++frames_.back().count;
+    return true;
+  }
+  bool open(bool object) {
+    value();
+    if (frames_.size() >= kMaxDepth)
+      throw InputError(source_ + ": '" + clipped(where(), 200) + "': nested deeper than " + std::to_string(kMaxDepth) +
+                       " levels (an items file needs two per mixture)");
+    frames_.push_back(Frame{object, {}, {}, 0});
+    return true;
+  }
+  // The path of the current value (only for a message).
+  std::string where() const {
+    std::string out;
+    for (const Frame& f : frames_) {
+      if (f.object) {
+        if (!out.empty()) out += '.';
+        out += f.key;
+      } else {
+        out += '[';
+        out += std::to_string(f.count == 0 ? 0 : f.count - 1);
+        out += ']';
+      }
+    }
+    return out;
+  }
+  const std::string& source_;
+  std::vector<Frame> frames_;
+};
 
 }  // namespace
 
 struct ItemDistributionParser {
-  static ItemDistribution node(const json& v, const Reader& r, const std::string& path) {
-    if (!v.is_object()) r.fail(path, "expected an object {\"kind\": ...}, got " + v.dump());
+  static ItemDistribution node(const json& v, const Reader& r, const Path& path) {
+    if (!v.is_object()) r.fail(path, "expected an object {\"kind\": ...}, got " + shown(v));
     if (!v.contains("kind") || !v["kind"].is_string())
-      r.fail(join(path, "kind"), "missing or not a string: expected uniform, catalogue, perfect-fill or mixture");
+      r.fail(path.field("kind"), "missing or not a string: expected uniform, catalogue, perfect-fill or mixture");
     ItemDistribution d;
     const std::string kind = v["kind"].get<std::string>();
     if (v.contains("name")) {
       if (!v["name"].is_string() || v["name"].get<std::string>().size() > 200)
-        r.fail(join(path, "name"), "expected a string of at most 200 characters");
+        r.fail(path.field("name"), "expected a string of at most 200 characters");
       d.name_ = v["name"].get<std::string>();
     }
     auto read_sides = [&](bool per_axis_allowed) {
       if (!v.contains("sides")) return;
       const json& s = v["sides"];
+      const Path sp = path.field("sides");
       d.has_sides_ = true;
       if (s.is_object() && per_axis_allowed) {
-        r.only_keys(s, join(path, "sides"), {"x", "y", "z"});
+        r.only_keys(s, sp, {"x", "y", "z"});
         const char* axes[3] = {"x", "y", "z"};
         for (int a = 0; a < 3; ++a) {
-          if (!s.contains(axes[a])) r.fail(join(path, "sides"), std::string("missing the range of ") + axes[a]);
-          d.sides_[a] = r.range(s[axes[a]], join(path, "sides") + "." + axes[a]);
+          if (!s.contains(axes[a])) r.fail(sp, std::string("missing the range of ") + axes[a]);
+          d.sides_[a] = r.range(s[axes[a]], sp.field(axes[a]));
         }
       } else {
-        const SideRange all = r.range(s, join(path, "sides"));
+        const SideRange all = r.range(s, sp);
         for (auto& x : d.sides_) x = all;
       }
     };
     auto read_length = [&] {
-      if (v.contains("length")) d.length_ = r.integer(v["length"], join(path, "length"), 1, kMaxSequenceLength);
+      if (v.contains("length")) d.length_ = r.integer(v["length"], path.field("length"), 1, kMaxSequenceLength);
     };
+    // A string field's value as a message quotes it.
+    auto name_of = [](const json& x) { return clipped(x.is_string() ? x.get<std::string>() : shown(x)); };
     if (kind == "uniform") {
       d.kind_ = ItemDistribution::Kind::Uniform;
       r.only_keys(v, path, {"kind", "name", "sides", "length"});
@@ -155,23 +271,23 @@ struct ItemDistributionParser {
     } else if (kind == "catalogue") {
       d.kind_ = ItemDistribution::Kind::Catalogue;
       r.only_keys(v, path, {"kind", "name", "boxes", "length"});
-      const std::string bp = join(path, "boxes");
+      const Path bp = path.field("boxes");
       if (!v.contains("boxes") || !v["boxes"].is_array() || v["boxes"].empty())
         r.fail(bp, "expected a non-empty list of {\"size\": [a, b, c], \"weight\": w}");
       if (v["boxes"].size() > 10000) r.fail(bp, "more than 10000 boxes");
       double total = 0;
       for (size_t i = 0; i < v["boxes"].size(); ++i) {
         const json& b = v["boxes"][i];
-        const std::string p = bp + "[" + std::to_string(i) + "]";
-        if (!b.is_object()) r.fail(p, "expected {\"size\": [a, b, c], \"weight\": w}, got " + b.dump());
+        const Path p = bp.at(i), size = p.field("size");
+        if (!b.is_object()) r.fail(p, "expected {\"size\": [a, b, c], \"weight\": w}, got " + shown(b));
         r.only_keys(b, p, {"size", "weight"});
         if (!b.contains("size") || !b["size"].is_array() || b["size"].size() != 3)
-          r.fail(p + ".size", "expected [a, b, c], three sides in 1.." + std::to_string(kMaxBinSide));
+          r.fail(size, "expected [a, b, c], three sides in 1.." + std::to_string(kMaxBinSide));
         ItemDistribution::Box box;
-        box.size = Block{r.integer(b["size"][0], p + ".size[0]", 1, kMaxBinSide),
-                         r.integer(b["size"][1], p + ".size[1]", 1, kMaxBinSide),
-                         r.integer(b["size"][2], p + ".size[2]", 1, kMaxBinSide)};
-        if (b.contains("weight")) box.weight = r.weight(b["weight"], p + ".weight");
+        box.size = Block{r.integer(b["size"][0], size.at(0), 1, kMaxBinSide),
+                         r.integer(b["size"][1], size.at(1), 1, kMaxBinSide),
+                         r.integer(b["size"][2], size.at(2), 1, kMaxBinSide)};
+        if (b.contains("weight")) box.weight = r.weight(b["weight"], p.field("weight"));
         total += box.weight;
         d.boxes_.push_back(box);
       }
@@ -181,50 +297,50 @@ struct ItemDistributionParser {
       d.kind_ = ItemDistribution::Kind::PerfectFill;
       r.only_keys(v, path, {"kind", "name", "sides", "count", "order", "swap_xy", "cuts"});
       read_sides(false);
-      if (v.contains("count")) d.count_ = r.integer(v["count"], join(path, "count"), 1, kMaxBinSide * kMaxBinSide * kMaxBinSide);
+      if (v.contains("count"))
+        d.count_ = r.integer(v["count"], path.field("count"), 1, kMaxBinSide * kMaxBinSide * kMaxBinSide);
       if (v.contains("order")) {
         const json& o = v["order"];
-        const std::string name = o.is_string() ? o.get<std::string>() : o.dump();
+        const std::string name = o.is_string() ? o.get<std::string>() : "";
         if (name == "random") d.order_ = ItemDistribution::FillOrder::Random;
         else if (name == "bottom-up") d.order_ = ItemDistribution::FillOrder::BottomUp;
         else if (name == "stacking") d.order_ = ItemDistribution::FillOrder::Stacking;
-        else r.fail(join(path, "order"), "'" + name + "': expected random, bottom-up (CUT-1) or stacking (CUT-2)");
+        else r.fail(path.field("order"), "'" + name_of(o) + "': expected random, bottom-up (CUT-1) or stacking (CUT-2)");
       }
       if (v.contains("cuts")) {
         const json& c = v["cuts"];
-        const std::string name = c.is_string() ? c.get<std::string>() : c.dump();
+        const std::string name = c.is_string() ? c.get<std::string>() : "";
         if (name == "guillotine") d.cuts_ = ItemDistribution::Cuts::Guillotine;
         else if (name == "grid") d.cuts_ = ItemDistribution::Cuts::Grid;
-        else r.fail(join(path, "cuts"), "'" + name + "': expected guillotine or grid");
+        else r.fail(path.field("cuts"), "'" + name_of(c) + "': expected guillotine or grid");
         if (d.cuts_ == ItemDistribution::Cuts::Grid && d.count_ == 0)
-          r.fail(join(path, "cuts"), "grid cuts need 'count' (the number of blocks, nx * ny * nz)");
+          r.fail(path.field("cuts"), "grid cuts need 'count' (the number of blocks, nx * ny * nz)");
       }
       if (v.contains("swap_xy")) {
-        if (!v["swap_xy"].is_boolean()) r.fail(join(path, "swap_xy"), "expected true or false");
+        if (!v["swap_xy"].is_boolean()) r.fail(path.field("swap_xy"), "expected true or false");
         d.swap_xy_ = v["swap_xy"].get<bool>();
       }
     } else if (kind == "mixture") {
       d.kind_ = ItemDistribution::Kind::Mixture;
       r.only_keys(v, path, {"kind", "name", "of", "weights"});
-      const std::string op = join(path, "of");
+      const Path op = path.field("of");
       if (!v.contains("of") || !v["of"].is_array() || v["of"].empty())
         r.fail(op, "expected a non-empty list of distributions");
       if (v["of"].size() > 100) r.fail(op, "more than 100 distributions");
-      for (size_t i = 0; i < v["of"].size(); ++i)
-        d.parts_.push_back(node(v["of"][i], r, op + "[" + std::to_string(i) + "]"));
+      for (size_t i = 0; i < v["of"].size(); ++i) d.parts_.push_back(node(v["of"][i], r, op.at(i)));
       if (v.contains("weights")) {
-        const std::string wp = join(path, "weights");
+        const Path wp = path.field("weights");
         if (!v["weights"].is_array() || v["weights"].size() != d.parts_.size())
           r.fail(wp, "expected " + std::to_string(d.parts_.size()) + " numbers, one per distribution of 'of'");
         double total = 0;
         for (size_t i = 0; i < d.parts_.size(); ++i) {
-          d.weights_.push_back(r.weight(v["weights"][i], wp + "[" + std::to_string(i) + "]"));
+          d.weights_.push_back(r.weight(v["weights"][i], wp.at(i)));
           total += d.weights_.back();
         }
         if (!(total > 0)) r.fail(wp, "every weight is 0: nothing can be drawn");
       }
     } else {
-      r.fail(join(path, "kind"), "'" + kind + "': expected uniform, catalogue, perfect-fill or mixture");
+      r.fail(path.field("kind"), "'" + clipped(kind) + "': expected uniform, catalogue, perfect-fill or mixture");
     }
     return d;
   }
@@ -265,11 +381,12 @@ struct ItemDistributionParser {
 ItemDistribution ItemDistribution::parse(const std::string& json_text, const std::string& source) {
   json j;
   try {
-    j = json::parse(json_text);
+    StrictDom dom(j, source);
+    json::sax_parse(json_text, &dom);
   } catch (const json::exception& e) {  // parse_error, and out_of_range for numbers like 1e99999
-    throw InputError(source + ": not valid JSON (" + e.what() + ")");
+    throw InputError(source + ": not valid JSON (" + clipped(e.what(), 300) + ")");
   }
-  return ItemDistributionParser::node(j, Reader(source), "");
+  return ItemDistributionParser::node(j, Reader(source), Path{});
 }
 
 ItemDistribution ItemDistribution::read_file(const std::string& path) {
@@ -400,6 +517,142 @@ std::vector<CutPiece> grid_fill(const Bin& bin, int count, SideRange r, Rng& rng
   return pieces;
 }
 
+
+// The cutting of a perfect fill with a count (ItemDistribution::perfect_fill). Scanning every
+// piece's cuts for each cut was quadratic in the count (32,768 pieces took minutes); this draws
+// the same cuts (numbered piece by piece, axis by axis, position by position, one drawn with
+// rng.below of their number) in about linear time:
+// - a piece's cuts and what each does to the reach depend only on its extents (cached per extents);
+// - the reach only narrows (cutting never lowers the fewest pieces the parts need nor raises the
+//   most), so a cut once out of reach stays out: each piece's count of cuts in reach changes only
+//   when the reach passes one of its thresholds (kept in two heaps), and a Fenwick tree over the
+//   pieces' counts finds the drawn cut.
+class ReachableCuts {
+ public:
+  ReachableCuts(SideRange r, int count) : r_(r), count_(count), tree_(static_cast<size_t>(count) + 1) {}
+
+  std::vector<CutPiece> run(const CutPiece& whole, Rng& rng) {
+    pieces_.assign(1, whole);
+    slots_.assign(1, Slot{});
+    std::fill(tree_.begin(), tree_.end(), 0);
+    lo_heap_ = {};
+    hi_heap_ = {};
+    lo_slack_ = count_ - min_pieces(whole, r_.lo, r_.hi);
+    hi_slack_ = max_pieces(whole, r_.lo, r_.hi) - count_;
+    recount(0);
+    while (static_cast<int>(pieces_.size()) < count_) {
+      const int64_t total = prefix(pieces_.size());
+      if (total == 0) break;
+      int64_t k = static_cast<int64_t>(rng.below(static_cast<uint64_t>(total)));
+      const size_t i = find(k);  // k becomes the rank among piece i's cuts in reach
+      const Cut* cut = nullptr;
+      for (const Cut& c : *slots_[i].cuts)
+        if (in_reach(c) && k-- == 0) {
+          cut = &c;
+          break;
+        }
+      const auto [p, q] = split_piece(pieces_[i], cut->axis, cut->at);
+      lo_slack_ -= cut->lo_gain;
+      hi_slack_ -= cut->hi_loss;
+      pieces_[i] = p;
+      slots_[i].cuts = &cuts_of(p);
+      pieces_.push_back(q);
+      slots_.push_back(Slot{});
+      recount(i);
+      recount(pieces_.size() - 1);
+      settle(lo_heap_, lo_slack_, &Slot::lo_key);
+      settle(hi_heap_, hi_slack_, &Slot::hi_key);
+    }
+    return pieces_;
+  }
+
+ private:
+  struct Cut {
+    int axis, at;
+    int lo_gain, hi_loss;  // how much the fewest pieces grow and the most shrink (both >= 0)
+  };
+  struct Slot {
+    const std::vector<Cut>* cuts = nullptr;
+    int64_t in_reach = 0;  // its cuts in reach (the value in the tree)
+    int lo_key = 0, hi_key = 0;  // the largest lo_gain / hi_loss among them
+  };
+  using Heap = std::priority_queue<std::pair<int, size_t>>;  // (key, piece)
+
+  bool in_reach(const Cut& c) const { return c.lo_gain <= lo_slack_ && c.hi_loss <= hi_slack_; }
+
+  const std::vector<Cut>& cuts_of(const CutPiece& piece) {
+    auto [it, added] = cache_.try_emplace({piece.dx, piece.dy, piece.dz});
+    if (!added) return it->second;
+    const int ext[3] = {piece.dx, piece.dy, piece.dz};
+    const int lo = min_pieces(piece, r_.lo, r_.hi), hi = max_pieces(piece, r_.lo, r_.hi);
+    for (int a = 0; a < 3; ++a)
+      for (int c = r_.lo; c <= ext[a] - r_.lo; ++c) {
+        if (!decomposable(c, r_.lo, r_.hi) || !decomposable(ext[a] - c, r_.lo, r_.hi)) continue;
+        const auto [p, q] = split_piece(piece, a, c);
+        it->second.push_back(Cut{a, c, min_pieces(p, r_.lo, r_.hi) + min_pieces(q, r_.lo, r_.hi) - lo,
+                                 hi - max_pieces(p, r_.lo, r_.hi) - max_pieces(q, r_.lo, r_.hi)});
+      }
+    return it->second;
+  }
+
+  // Counts piece i's cuts in reach anew, and files its thresholds.
+  void recount(size_t i) {
+    Slot& s = slots_[i];
+    if (!s.cuts) s.cuts = &cuts_of(pieces_[i]);
+    int64_t n = 0;
+    s.lo_key = s.hi_key = 0;
+    for (const Cut& c : *s.cuts)
+      if (in_reach(c)) {
+        ++n;
+        s.lo_key = std::max(s.lo_key, c.lo_gain);
+        s.hi_key = std::max(s.hi_key, c.hi_loss);
+      }
+    add(i, n - s.in_reach);
+    s.in_reach = n;
+    if (s.lo_key > 0) lo_heap_.push({s.lo_key, i});
+    if (s.hi_key > 0) hi_heap_.push({s.hi_key, i});
+  }
+
+  // Recounts the pieces whose threshold the slack fell below (entries a recount superseded are
+  // skipped: only the piece's current key counts).
+  void settle(Heap& heap, int slack, int Slot::*key) {
+    while (!heap.empty() && heap.top().first > slack) {
+      const auto [k, i] = heap.top();
+      heap.pop();
+      if (slots_[i].*key == k) recount(i);
+    }
+  }
+
+  // Fenwick tree over the pieces' counts (1-based).
+  void add(size_t i, int64_t d) {
+    for (size_t x = i + 1; x < tree_.size(); x += x & (~x + 1)) tree_[x] += d;
+  }
+  int64_t prefix(size_t n) const {
+    int64_t s = 0;
+    for (size_t x = n; x > 0; x -= x & (~x + 1)) s += tree_[x];
+    return s;
+  }
+  // The piece holding cut number k (0-based, over all pieces in order); k becomes its number there.
+  size_t find(int64_t& k) const {
+    size_t pos = 0, step = 1;
+    while (step * 2 < tree_.size()) step *= 2;
+    for (; step > 0; step /= 2)
+      if (pos + step < tree_.size() && tree_[pos + step] <= k) {
+        pos += step;
+        k -= tree_[pos];
+      }
+    return pos;  // the 0-based piece index is the 1-based position after the prefix
+  }
+
+  SideRange r_;
+  int count_;
+  std::vector<CutPiece> pieces_;
+  std::vector<Slot> slots_;
+  std::vector<int64_t> tree_;
+  Heap lo_heap_, hi_heap_;
+  int lo_slack_ = 0, hi_slack_ = 0;  // count_ - the fewest pieces in reach, the most - count_
+  std::map<std::array<int, 3>, std::vector<Cut>> cache_;
+};
 }  // namespace
 
 std::vector<CutPiece> ItemDistribution::perfect_fill(const Bin& bin, Rng& rng) const {
@@ -419,36 +672,9 @@ std::vector<CutPiece> ItemDistribution::perfect_fill(const Bin& bin, Rng& rng) c
   const CutPiece whole{0, 0, 0, bin.X, bin.Y, bin.Z, false};
   if (min_pieces(whole, r.lo, r.hi) > 0 && min_pieces(whole, r.lo, r.hi) <= count_ &&
       count_ <= max_pieces(whole, r.lo, r.hi)) {
-    struct Cut {
-      size_t piece;
-      int axis, at;
-    };
-    std::vector<Cut> cuts;
+    ReachableCuts search(r, count_);
     for (int attempt = 0; attempt < kMaxPerfectFillTries; ++attempt) {
-      std::vector<CutPiece> pieces{whole};
-      int lo_sum = min_pieces(whole, r.lo, r.hi), hi_sum = max_pieces(whole, r.lo, r.hi);
-      while (static_cast<int>(pieces.size()) < count_) {
-        cuts.clear();
-        for (size_t i = 0; i < pieces.size(); ++i) {
-          const int ext[3] = {pieces[i].dx, pieces[i].dy, pieces[i].dz};
-          const int lo_i = min_pieces(pieces[i], r.lo, r.hi), hi_i = max_pieces(pieces[i], r.lo, r.hi);
-          for (int a = 0; a < 3; ++a)
-            for (int c = r.lo; c <= ext[a] - r.lo; ++c) {
-              if (!decomposable(c, r.lo, r.hi) || !decomposable(ext[a] - c, r.lo, r.hi)) continue;
-              const auto [p, q] = split_piece(pieces[i], a, c);
-              const int lo_new = lo_sum - lo_i + min_pieces(p, r.lo, r.hi) + min_pieces(q, r.lo, r.hi);
-              const int hi_new = hi_sum - hi_i + max_pieces(p, r.lo, r.hi) + max_pieces(q, r.lo, r.hi);
-              if (lo_new <= count_ && count_ <= hi_new) cuts.push_back({i, a, c});
-            }
-        }
-        if (cuts.empty()) break;
-        const Cut cut = cuts[rng.below(cuts.size())];
-        const auto [p, q] = split_piece(pieces[cut.piece], cut.axis, cut.at);
-        lo_sum += min_pieces(p, r.lo, r.hi) + min_pieces(q, r.lo, r.hi) - min_pieces(pieces[cut.piece], r.lo, r.hi);
-        hi_sum += max_pieces(p, r.lo, r.hi) + max_pieces(q, r.lo, r.hi) - max_pieces(pieces[cut.piece], r.lo, r.hi);
-        pieces[cut.piece] = p;
-        pieces.push_back(q);
-      }
+      std::vector<CutPiece> pieces = search.run(whole, rng);
       bool sides_ok = static_cast<int>(pieces.size()) == count_;
       for (const auto& p : pieces) sides_ok = sides_ok && std::max({p.dx, p.dy, p.dz}) <= r.hi;
       if (sides_ok) return pieces;

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
 #include <map>
 #include <set>
 
@@ -232,4 +233,98 @@ TEST(Items, BlocksThatCannotFitTheBinOrACutThatCannotBeMadeAreRefused) {
             std::string::npos);
   EXPECT_NE(error_of([&] { parse(R"({"kind": "uniform"})").validate_for(bin, 3); }).find("orientations = 3"),
             std::string::npos);
+}
+
+namespace {
+
+// `depth` mixtures, each the only part of the one above it, around a uniform distribution.
+std::string nested_mixtures(int depth) {
+  std::string text;
+  for (int i = 0; i < depth; ++i) text += R"({"kind": "mixture", "of": [)";
+  text += R"({"kind": "uniform"})";
+  for (int i = 0; i < depth; ++i) text += "]}";
+  return text;
+}
+
+template <class F>
+double seconds_of(F f) {
+  const auto t0 = std::chrono::steady_clock::now();
+  f();
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+TEST(Items, DeepNestingIsRefusedQuicklyWithoutExhaustingTheStack) {
+  // 40,000 mixtures overflowed the stack; 10,000 took 793 MB of path strings.
+  for (int depth : {10000, 40000}) {
+    std::string msg;
+    const double s = seconds_of([&] { msg = error_of([&] { (void)parse(nested_mixtures(depth)); }); });
+    EXPECT_NE(msg.find("test.json"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("nested deeper than"), std::string::npos) << msg;
+    EXPECT_LT(s, 1.0) << depth;
+  }
+  // A mixture 20 levels deep is still an items file.
+  EXPECT_EQ(error_of([] { (void)parse(nested_mixtures(20)); }), "");
+  // A "sides" value nested 300,000 deep crashed in the message's dump.
+  const std::string deep_sides = R"({"kind": "uniform", "sides": )" + std::string(300000, '[') + std::string(300000, ']') + "}";
+  EXPECT_NE(error_of([&] { (void)parse(deep_sides); }).find("nested deeper than"), std::string::npos);
+}
+
+TEST(Items, MessagesShowAtMostTheStartOfAValue) {
+  std::string big = "[";
+  for (int i = 0; i < 100000; ++i) big += (i ? ",7" : "7");
+  big += "]";
+  const std::string msg = error_of([&] { (void)parse(R"({"kind": "uniform", "sides": )" + big + "}"); });
+  EXPECT_NE(msg.find("'sides'"), std::string::npos) << msg.substr(0, 300);
+  EXPECT_NE(msg.find("[7,7,7"), std::string::npos) << msg.substr(0, 300);
+  EXPECT_LT(msg.size(), 400u) << msg.substr(0, 300);
+  const std::string kind = error_of([] { (void)parse(R"({"kind": ")" + std::string(100000, 'g') + "\"}"); });
+  EXPECT_NE(kind.find("'kind': 'ggg"), std::string::npos) << kind.substr(0, 300);
+  EXPECT_LT(kind.size(), 400u);
+}
+
+TEST(Items, DuplicateKeysAreRefusedNamingTheKey) {
+  EXPECT_NE(error_of([] { (void)parse(R"({"kind": "uniform", "kind": "catalogue"})"); }).find("'kind' appears twice"),
+            std::string::npos);
+  const std::string msg = error_of([] {
+    (void)parse(R"({"kind": "mixture", "of": [{"kind": "uniform"}, {"kind": "uniform", "sides": {"x": [1, 2], "x": [2, 3]}}]})");
+  });
+  EXPECT_NE(msg.find("'of[1].sides.x' appears twice"), std::string::npos) << msg;
+  // The same key in two objects is no duplicate.
+  EXPECT_EQ(error_of([] { (void)parse(R"({"kind": "mixture", "of": [{"kind": "uniform"}, {"kind": "uniform"}]})"); }), "");
+}
+
+TEST(Items, APerfectFillOfManyPiecesIsQuick) {
+  // 32 ^ 3 unit blocks: every cut of every piece stays in reach, so the old scan of all pieces per
+  // cut took minutes.
+  const ItemDistribution unit = parse(R"({"kind": "perfect-fill", "sides": [1, 1], "count": 32768})");
+  std::vector<Block> seq;
+  const double s = seconds_of([&] { seq = unit.sequence(Bin{32, 32, 32}, 5); });
+  EXPECT_EQ(seq.size(), 32768u);
+  EXPECT_LT(s, 5.0);
+}
+
+TEST(Items, APerfectFillWithACountDrawsAsBefore) {
+  // The same draws as the scan over every piece (these sums are from it): cut sequences of a
+  // seed are data (training runs, items files), so a faster search must not change them.
+  auto digest = [](const std::vector<Block>& q) {
+    uint64_t h = 1469598103934665603ull;
+    for (const auto& b : q)
+      for (int v : {b.x, b.y, b.z}) h = (h ^ static_cast<uint64_t>(v)) * 1099511628211ull;
+    return h;
+  };
+  const ItemDistribution a = parse(R"({"kind": "perfect-fill", "sides": [2, 5], "count": 30, "order": "bottom-up"})");
+  const ItemDistribution b = parse(R"({"kind": "perfect-fill", "sides": [2, 5], "count": 12, "order": "random"})");
+  const ItemDistribution c = parse(R"({"kind": "perfect-fill", "sides": [1, 4], "count": 200, "order": "stacking"})");
+  std::vector<uint64_t> got;
+  for (uint64_t seed : {1, 2, 3}) {
+    got.push_back(digest(a.sequence(Bin{10, 10, 10}, seed)));
+    got.push_back(digest(b.sequence(Bin{10, 10, 10}, seed)));
+    got.push_back(digest(c.sequence(Bin{12, 9, 10}, seed)));
+  }
+  const std::vector<uint64_t> before{0x2f2862845a9f6311ull, 0xf28935570bf21819ull, 0x4ffceb6a81e6952bull,
+                                     0xa953b8932d7f6f6full, 0x473a6a9471d3b421ull, 0x0a5ba2afa6f74ca0ull,
+                                     0xf005c62e4e6a3861ull, 0x81a227855a7f6575ull, 0xd355a0cf76bc37d6ull};
+  EXPECT_EQ(got, before);
 }
