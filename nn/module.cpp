@@ -1,5 +1,6 @@
 #include "nn/module.h"
 
+#include <cmath>
 #include <cstring>
 #include <stdexcept>
 
@@ -59,6 +60,13 @@ void Module::load_state(const std::map<std::string, Tensor>& values, const std::
     if (it->second.shape() != v.shape())
       throw std::runtime_error(origin + ": tensor '" + name + "' has shape " + tensor::shape_string(it->second.shape()) +
                                ", the model expects " + tensor::shape_string(v.shape()));
+    // A NaN or infinite weight makes every output NaN (or every action tie) without a word: refuse
+    // it where the file is read.
+    const float* data = it->second.data();
+    for (int64_t i = 0; i < it->second.numel(); ++i)
+      if (!std::isfinite(data[i]))
+        throw std::runtime_error(origin + ": tensor '" + name + "' holds " + std::to_string(data[i]) + " at element " +
+                                 std::to_string(i) + "; a model's weights must be finite numbers");
   }
   for (const auto& [name, t] : values) {
     bool known = false;

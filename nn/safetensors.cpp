@@ -6,7 +6,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <optional>
-#include <set>
+#include <unordered_set>
 #include <stdexcept>
 #include <system_error>
 #include <vector>
@@ -30,6 +30,17 @@ constexpr uint64_t kMaxHeaderBytes = 100'000'000;
 constexpr uint64_t kFirstReadChunk = uint64_t{64} << 10, kMaxReadChunk = uint64_t{64} << 20;
 
 [[noreturn]] void fail(const std::string& path, const std::string& what) { throw std::runtime_error(path + ": " + what); }
+
+// At most the first 100 bytes of a name or value (cut on a character boundary): a message quotes
+// what it refuses, never megabytes of a hostile header.
+std::string clipped(const std::string& text) {
+  constexpr size_t kShown = 100;
+  if (text.size() <= kShown) return text;
+  size_t n = kShown;
+  while (n > 0 && (static_cast<unsigned char>(text[n]) & 0xC0) == 0x80) --n;
+  return text.substr(0, n) + "... (" + std::to_string(text.size()) + " bytes)";
+}
+std::string shown(const json& v) { return clipped(v.dump(-1, ' ', false, json::error_handler_t::replace)); }
 
 // Appends up to n bytes from `is` to `out`; returns false when the stream ends first.
 bool read_up_to(std::istream& is, uint64_t n, std::string& out) {
@@ -56,25 +67,25 @@ struct Entry {
 };
 
 Entry parse_entry(const std::string& path, const std::string& name, const json& e) {
-  const std::string where = "tensor '" + name + "'";
+  const std::string where = "tensor '" + clipped(name) + "'";
   if (!e.is_object()) fail(path, where + ": expected an object with dtype, shape and data_offsets");
   for (const auto& [key, value] : e.items()) {
     (void)value;
     if (key != "dtype" && key != "shape" && key != "data_offsets")
-      fail(path, "malformed safetensors header: unknown key '" + key + "' in " + where);
+      fail(path, "malformed safetensors header: unknown key '" + clipped(key) + "' in " + where);
   }
   if (!e.contains("dtype") || !e.contains("shape") || !e.contains("data_offsets"))
     fail(path, where + " lacks a dtype, a shape or a [begin, end] data_offsets");
   const json& dtype = e.at("dtype");
   if (!dtype.is_string()) fail(path, where + ": dtype is not a string");
   if (dtype.get<std::string>() != "F32")
-    fail(path, where + " has dtype '" + dtype.get<std::string>() + "', only F32 is supported");
+    fail(path, where + " has dtype '" + clipped(dtype.get<std::string>()) + "', only F32 is supported");
   auto unsigned_ints = [&](const char* key) {
     const json& a = e.at(key);
     std::vector<uint64_t> out;
     if (!a.is_array()) fail(path, where + ": " + key + " is not an array");
     for (const json& v : a) {
-      if (!v.is_number_unsigned()) fail(path, where + ": " + key + " holds " + v.dump() + ", expected non-negative integers");
+      if (!v.is_number_unsigned()) fail(path, where + ": " + key + " holds " + shown(v) + ", expected non-negative integers");
       out.push_back(v.get<uint64_t>());
     }
     return out;
@@ -103,25 +114,74 @@ Entry parse_entry(const std::string& path, const std::string& name, const json& 
   return out;
 }
 
-// Parses the JSON header (strict JSON: UTF-8 checked, \u escapes decoded; the format allows
-// trailing spaces as padding) and refuses duplicate keys, which JSON readers resolve differently.
-json parse_header(const std::string& path, const std::string& text) {
-  std::vector<std::set<std::string>> keys;  // one set per open object
-  std::string duplicate;
-  auto track = [&](int, json::parse_event_t event, json& parsed) {
-    if (event == json::parse_event_t::object_start) keys.emplace_back();
-    else if (event == json::parse_event_t::object_end) keys.pop_back();
-    else if (event == json::parse_event_t::key && !keys.back().insert(parsed.get<std::string>()).second && duplicate.empty())
-      duplicate = parsed.get<std::string>();
-    return true;
+// A header nests three levels (header, tensor, shape); deeper text is refused while it is parsed,
+// before anything recursive (dump() in a message) sees it.
+constexpr size_t kMaxHeaderDepth = 16;
+
+// nlohmann's DOM builder, refusing duplicate keys (JSON readers resolve them differently) and
+// nesting beyond kMaxHeaderDepth. A SAX handler sees each key once: nlohmann's callback parser,
+// used here before, made 100,000 tensors take minutes.
+class StrictDom : public nlohmann::detail::json_sax_dom_parser<json> {
+  using Base = nlohmann::detail::json_sax_dom_parser<json>;
+
+ public:
+  StrictDom(json& out, const std::string& path) : Base(out), path_(path) {}
+  bool start_object(size_t n) { return open() && Base::start_object(n); }
+  bool start_array(size_t n) { return open() && Base::start_array(n); }
+  bool end_object() {
+    --depth_;
+    return Base::end_object();
+  }
+  bool end_array() {
+    --depth_;
+    return Base::end_array();
+  }
+  bool key(json::string_t& k) {
+    Keys& f = frames_[depth_ - 1];
+    bool seen = false;
+    if (f.many.empty()) {
+      seen = std::find(f.few.begin(), f.few.end(), k) != f.few.end();
+      f.few.push_back(k);
+      if (f.few.size() > 16) f.many.insert(f.few.begin(), f.few.end());
+    } else {
+      seen = !f.many.insert(k).second;
+    }
+    if (seen) fail(path_, "malformed safetensors header: key '" + clipped(k) + "' appears twice");
+    return Base::key(k);
+  }
+
+ private:
+  // The keys of one open object (arrays get one too, unused, so that every end closes one): a
+  // tensor's three scanned, the header's many hashed. Kept per depth and reused, since a header
+  // of 100,000 tensors opens 200,000 objects and arrays.
+  struct Keys {
+    std::vector<std::string> few;
+    std::unordered_set<std::string> many;
   };
+  bool open() {
+    if (depth_ >= kMaxHeaderDepth)
+      fail(path_, "malformed safetensors header: nested deeper than " + std::to_string(kMaxHeaderDepth) + " levels");
+    if (depth_ == frames_.size()) frames_.emplace_back();
+    Keys& f = frames_[depth_++];
+    f.few.clear();
+    f.many.clear();
+    return true;
+  }
+  const std::string& path_;
+  std::vector<Keys> frames_;
+  size_t depth_ = 0;
+};
+
+// Parses the JSON header (strict JSON: UTF-8 checked, \u escapes decoded; the format allows
+// trailing spaces as padding).
+json parse_header(const std::string& path, const std::string& text) {
   json h;
   try {
-    h = json::parse(text, track);
+    StrictDom dom(h, path);
+    json::sax_parse(text, &dom);
   } catch (const json::exception& e) {
     fail(path, std::string("malformed safetensors header (") + e.what() + ")");
   }
-  if (!duplicate.empty()) fail(path, "malformed safetensors header: key '" + duplicate + "' appears twice");
   if (!h.is_object()) fail(path, "malformed safetensors header: expected a JSON object");
   return h;
 }
@@ -209,7 +269,7 @@ SafetensorsFile read_safetensors(std::istream& is, const std::string& path, std:
     if (name == "__metadata__") {
       if (!value.is_object()) fail(path, "__metadata__ is not an object of strings");
       for (const auto& [k, v] : value.items()) {
-        if (!v.is_string()) fail(path, "__metadata__ '" + k + "' is " + v.dump() + ", expected a string");
+        if (!v.is_string()) fail(path, "__metadata__ '" + clipped(k) + "' is " + shown(v) + ", expected a string");
         out.metadata[k] = v.get<std::string>();
       }
     } else {
@@ -223,7 +283,7 @@ SafetensorsFile read_safetensors(std::istream& is, const std::string& path, std:
   uint64_t data_size = 0;
   for (const Entry& e : entries) {
     if (e.begin != data_size)
-      fail(path, "tensor '" + e.name + "' has data_offsets [" + std::to_string(e.begin) + ", " + std::to_string(e.end) +
+      fail(path, "tensor '" + clipped(e.name) + "' has data_offsets [" + std::to_string(e.begin) + ", " + std::to_string(e.end) +
                      "]: tensors must lie back to back from byte 0 without overlapping (expected it to begin at " +
                      std::to_string(data_size) + ")");
     data_size = e.end;

@@ -8,7 +8,11 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <chrono>
+#include <cstdio>
 #include <filesystem>
+#include <functional>
+#include <limits>
 #include <fstream>
 #include <iterator>
 #include <stdexcept>
@@ -422,3 +426,65 @@ TEST_F(Safetensors, APipeIsReadToTheSizesItsHeaderGives) {
 }
 
 }  // namespace
+
+namespace {
+double seconds_of(const std::function<void()>& f) {
+  const auto t0 = std::chrono::steady_clock::now();
+  f();
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+}  // namespace
+
+TEST_F(Safetensors, AHeaderOfAHundredThousandTensorsIsReadInLinearTime) {
+  // 100,000 zero-size tensors (5.8 MB of header) took over 2 minutes with nlohmann's callback
+  // parser; the bound the issue asks for is 2 s in the release build.
+  std::string header = "{";
+  char name[16];
+  for (int i = 0; i < 100000; ++i) {
+    std::snprintf(name, sizeof name, "t%06d", i);
+    header += std::string(i ? "," : "") + "\"" + name + R"(":{"dtype":"F32","shape":[0],"data_offsets":[0,0]})";
+  }
+  const std::string p = path("many.safetensors");
+  write_bytes(p, make_file(header + "}", ""));
+  size_t count = 0;
+  double s = seconds_of([&] { count = nn::load_safetensors(p).tensors.size(); });
+  EXPECT_EQ(count, 100000u);
+  EXPECT_LT(s, 2.0);
+  std::printf("100,000-tensor header: %.3f s\n", s);
+  // The same with the last name twice: refused, as quickly, naming it.
+  write_bytes(p, make_file(header + R"(,"t099999":{"dtype":"F32","shape":[0],"data_offsets":[0,0]}})", ""));
+  std::string m;
+  s = seconds_of([&] { m = load_error([&] { nn::load_safetensors(p); }); });
+  EXPECT_NE(m.find("'t099999' appears twice"), std::string::npos) << m;
+  EXPECT_LT(s, 2.0);
+}
+
+TEST_F(Safetensors, DeepNestingAndHugeValuesAreRefusedWithAShortMessage) {
+  const std::string p = path("deep.safetensors");
+  // A shape nested 100,000 deep: the message's dump() of it recursed that deep.
+  write_bytes(p, make_file(R"({"a":{"dtype":"F32","shape":)" + std::string(100000, '[') + std::string(100000, ']') +
+                               R"(,"data_offsets":[0,0]}})", ""));
+  std::string m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("nested deeper than"), std::string::npos) << m.substr(0, 300);
+  // A dtype of 100,000 characters is quoted by its start only.
+  write_bytes(p, make_file(R"({"a":{"dtype":")" + std::string(100000, 'x') + R"(","shape":[0],"data_offsets":[0,0]}})", ""));
+  m = load_error([&] { nn::load_safetensors(p); });
+  EXPECT_NE(m.find("has dtype 'xxxx"), std::string::npos) << m.substr(0, 300);
+  EXPECT_LT(m.size(), 500u) << m.substr(0, 300);
+}
+
+TEST_F(Safetensors, AModelWithNanOrInfiniteWeightsIsRefusedNamingTheTensor) {
+  Rng rng(2);
+  nn::MLP a({3, 4, 2}, nn::Activation::ReLU, rng), b({3, 4, 2}, nn::Activation::ReLU, rng);
+  for (const float bad : {std::numeric_limits<float>::quiet_NaN(), std::numeric_limits<float>::infinity(),
+                          -std::numeric_limits<float>::infinity()}) {
+    auto state = a.state();
+    for (auto& [name, t] : state)
+      if (name == "1.bias") t.data()[1] = bad;
+    nn::save_safetensors(path("bad.safetensors"), state, {});
+    const std::string m = load_error([&] { nn::load_module(path("bad.safetensors"), b); });
+    EXPECT_NE(m.find("'1.bias'"), std::string::npos) << m;
+    EXPECT_NE(m.find("element 1"), std::string::npos) << m;
+    EXPECT_NE(m.find(path("bad.safetensors")), std::string::npos) << m;
+  }
+}
