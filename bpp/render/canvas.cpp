@@ -6,8 +6,12 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cerrno>
 #include <cstring>
-#include <fstream>
+#include <filesystem>
+
+#include <fcntl.h>
+#include <unistd.h>
 
 #include "bpp/error.h"
 
@@ -180,17 +184,78 @@ std::string SvgCanvas::document() const {
   return out.str();
 }
 
+namespace {
+
+// Writes `size` bytes to `path` so that it holds the old file or the whole new one, never a part:
+// a temporary file in the same folder, every write, the fsync and the close checked, then renamed
+// onto path. A full disk or a file-size limit leaves the old file (or none) and throws.
+void write_whole_file(const std::string& path, const void* data, size_t size, const std::string& what) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::path target = path;  // through a symbolic link to the file it names, as writing in place did
+  if (fs::is_symlink(fs::symlink_status(target, ec))) {
+    const fs::path resolved = fs::weakly_canonical(target, ec);
+    if (!ec) target = resolved;
+  }
+  const fs::path folder = target.has_parent_path() ? target.parent_path() : fs::path(".");
+  auto error = [&](const std::string& step, int err) {
+    return bpp::InputError(path + ": cannot write the " + what + " (" + step + ": " + std::strerror(err) + ")");
+  };
+  std::string tmp;
+  int fd = -1;
+  for (int n = 0; fd < 0 && n < 100; ++n) {  // a name no other writer holds
+    std::string name(1, '.');  // appended piece by piece: g++ 12 warns falsely (-Wrestrict) on a + chain
+    name += target.filename().string();
+    name += ".tmp-";
+    name += std::to_string(::getpid());
+    name += '-';
+    name += std::to_string(n);
+    tmp = (folder / name).string();
+    fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+    if (fd < 0 && errno != EEXIST) throw error("creating " + tmp, errno);
+  }
+  if (fd < 0) throw error("creating " + tmp, EEXIST);
+  auto give_up = [&](const std::string& step) {
+    const int err = errno;
+    if (fd >= 0) ::close(fd);
+    ::unlink(tmp.c_str());
+    throw error(step, err);
+  };
+  const char* p = static_cast<const char*>(data);
+  for (size_t left = size; left > 0;) {
+    const ssize_t n = ::write(fd, p, left);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) give_up("writing " + tmp);
+    p += n;
+    left -= static_cast<size_t>(n);
+  }
+  if (::fsync(fd) != 0) give_up("flushing " + tmp);
+  const int closed = ::close(fd);
+  fd = -1;
+  if (closed != 0) give_up("closing " + tmp);
+  if (::rename(tmp.c_str(), target.c_str()) != 0) give_up("renaming " + tmp);
+}
+
+}  // namespace
+
+int64_t raster_bytes(int width, int height, int supersample) {
+  const int64_t pixels = int64_t{width} * height;
+  // The supersampled canvas, the averaged image and the PNG (at most about its raw size).
+  return pixels * 3 * (int64_t{supersample} * supersample + 2);
+}
+
 void write_png(const std::string& path, const Image& image) {
-  if (!stbi_write_png(path.c_str(), image.width, image.height, 3, image.rgb.data(), image.width * 3))
-    throw bpp::InputError(path + ": cannot write the PNG file");
+  std::string png;
+  auto append = [](void* context, void* data, int size) {
+    static_cast<std::string*>(context)->append(static_cast<const char*>(data), static_cast<size_t>(size));
+  };
+  if (!stbi_write_png_to_func(append, &png, image.width, image.height, 3, image.rgb.data(), image.width * 3))
+    throw bpp::InputError(path + ": cannot encode the PNG image");
+  write_whole_file(path, png.data(), png.size(), "PNG file");
 }
 
 void write_text_file(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary);
-  if (!out) throw bpp::InputError(path + ": cannot open for writing");
-  out << text;
-  out.flush();
-  if (!out) throw bpp::InputError(path + ": write failed");
+  write_whole_file(path, text.data(), text.size(), "file");
 }
 
 }  // namespace grevit::render

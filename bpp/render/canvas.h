@@ -79,9 +79,12 @@ class SvgCanvas : public Canvas {
   std::ostringstream body_;
 };
 
-// Writes `image` as a PNG file. Throws bpp::InputError naming the path when it cannot be written.
+// The bytes a RasterCanvas of this size and what write_png makes of it take at once.
+int64_t raster_bytes(int width, int height, int supersample = 3);
+// Write `image` as a PNG file, `text` as a file: whole or not at all (a temporary file in the same
+// folder, renamed onto `path` once every byte is on disk). Throw bpp::InputError naming the path
+// and the reason when it cannot be written (a full disk, a file-size limit); the old file stays.
 void write_png(const std::string& path, const Image& image);
-// Writes `text` to a file. Throws bpp::InputError naming the path when it cannot be written.
 void write_text_file(const std::string& path, const std::string& text);
 
 }  // namespace grevit::render

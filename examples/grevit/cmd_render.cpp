@@ -1,8 +1,12 @@
 // grevit render: pictures (PNG or SVG) of packed bins from a sequence file and placements files.
+#include <sys/resource.h>
+
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
 
+#include "bpp/agent/trainer.h"
 #include "bpp/placements_file.h"
 #include "bpp/render/bin_view.h"
 #include "bpp/sequences.h"
@@ -18,6 +22,18 @@ std::string fixed3(double v) {
   char buf[32];
   std::snprintf(buf, sizeof buf, "%.3f", v);
   return buf;
+}
+
+// The memory this process may use: the machine's (/proc/meminfo MemTotal, as train reads it),
+// or the address-space limit when that is lower. 0 when neither is known.
+int64_t memory_limit_bytes() {
+  int64_t limit = bpp::agent::machine_memory_bytes();
+  rlimit rl{};
+  if (::getrlimit(RLIMIT_AS, &rl) == 0 && rl.rlim_cur != RLIM_INFINITY) {
+    const auto as = static_cast<int64_t>(rl.rlim_cur);
+    limit = limit > 0 ? std::min(limit, as) : as;
+  }
+  return limit;
 }
 
 double volume_ratio(const bpp::Bin& bin, const std::vector<bpp::Placement>& placed, size_t count) {
@@ -84,6 +100,7 @@ int cmd_render(const std::vector<std::string>& args) {
   const bpp::SequenceSet sequences = bpp::read_sequences_file(sequences_path, bin);
   const std::vector<PackedRun> runs = read_runs(flags, "render");
   const std::vector<long> ids = sequence_ids(flags, sequences, sequences_path, runs, "render");
+  check_output_file(out, sequences_path, runs, "render");
 
   std::vector<render::BinPicture> pictures;
   for (long id : ids)
@@ -92,6 +109,16 @@ int cmd_render(const std::vector<std::string>& args) {
   const int columns = flags.has("columns") ? static_cast<int>(flags.get_int("columns", 1, 64)) : default_columns;
   const render::FigureSize size = render::figure_size(pictures.size(), columns);
   if (extension == ".png") {
+    // The canvas is allocated whole: refuse, as train does, what this machine (or the process's
+    // address-space limit) cannot hold, before allocating it.
+    const int64_t need = render::raster_bytes(size.width, size.height);
+    const int64_t have = memory_limit_bytes();
+    auto mb = [](int64_t bytes) { return std::to_string((bytes + (1 << 20) - 1) >> 20) + " MB"; };
+    if (have > 0 && need > have)
+      throw bpp::InputError("grevit render: a " + std::to_string(size.width) + "x" + std::to_string(size.height) +
+                            " pixel figure (" + std::to_string(pictures.size()) + " pictures in " +
+                            std::to_string(columns) + " columns) needs about " + mb(need) + ", more than the " +
+                            mb(have) + " this machine allows; draw fewer --sequence-ids, or write .svg");
     render::RasterCanvas canvas(size.width, size.height, render::kBackground);
     render::draw_figure(canvas, pictures, columns);
     render::write_png(out, canvas.image());

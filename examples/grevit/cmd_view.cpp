@@ -35,6 +35,7 @@ int cmd_view(const std::vector<std::string>& args) {
   const bpp::SequenceSet sequences = bpp::read_sequences_file(sequences_path, bin);
   const std::vector<PackedRun> runs = read_runs(flags, "view");
   const std::vector<long> ids = sequence_ids(flags, sequences, sequences_path, runs, "view");
+  check_output_file(flags.get("out"), sequences_path, runs, "view");
 
   std::vector<std::string> labels;
   for (const auto& run : runs) labels.push_back(run.label);

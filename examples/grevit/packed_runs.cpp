@@ -2,7 +2,9 @@
 
 #include <algorithm>
 #include <charconv>
+#include <csignal>
 #include <filesystem>
+#include <set>
 
 namespace grevit::cli {
 
@@ -48,12 +50,16 @@ std::vector<long> sequence_ids(const Flags& flags, const bpp::SequenceSet& seque
       if (!run.placements.empty()) last = std::max(last, run.placements.rbegin()->first);
     for (long id = 0; id <= last; ++id) ids.push_back(id);
   } else {
+    std::set<long> seen;
     for (const auto& item : flags.get_list("sequence-ids")) {
       long id = -1;
       const auto [ptr, ec] = std::from_chars(item.data(), item.data() + item.size(), id);
       if (ec != std::errc() || ptr != item.data() + item.size() || id < 0)
         throw UsageError("grevit " + command + ": --sequence-ids '" + text + "': '" + item +
                          "' is not a sequence id (expected non-negative integers, comma-separated, or all)");
+      if (!seen.insert(id).second)
+        throw UsageError("grevit " + command + ": --sequence-ids: sequence " + std::to_string(id) +
+                         " is named twice (each id once)");
       ids.push_back(id);
     }
   }
@@ -73,6 +79,19 @@ std::vector<long> sequence_ids(const Flags& flags, const bpp::SequenceSet& seque
     }
   }
   return ids;
+}
+
+void check_output_file(const std::string& out, const std::string& sequences_path, const std::vector<PackedRun>& runs,
+                       const std::string& command) {
+  std::vector<std::string> inputs{sequences_path};
+  for (const auto& run : runs) inputs.push_back(run.path);
+  for (const auto& input : inputs) {
+    std::error_code ec;
+    if (std::filesystem::equivalent(out, input, ec))
+      throw UsageError("grevit " + command + ": --out '" + out + "' is the input file '" + input +
+                       "'; writing it would replace what it is drawn from (choose another --out)");
+  }
+  std::signal(SIGXFSZ, SIG_IGN);
 }
 
 }  // namespace grevit::cli

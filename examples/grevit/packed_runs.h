@@ -27,8 +27,15 @@ const std::vector<bpp::Placement>& placements_of(const PackedRun& run, long sequ
 
 // The ids of --sequence-ids ("all": every sequence that has placements in a run). Each must be in
 // the sequence file and in the range of every run's file; otherwise InputError naming the id and
-// the file.
+// the file. An id given twice is a UsageError.
 std::vector<long> sequence_ids(const Flags& flags, const bpp::SequenceSet& sequences, const std::string& sequences_path,
                                const std::vector<PackedRun>& runs, const std::string& command);
+
+// Refuses (UsageError) an --out that is one of the input files, by filesystem identity (another
+// spelling, a hard or symbolic link): the picture would replace the data it was drawn from.
+// Also sets SIGXFSZ to be ignored, so that a file-size limit fails the write with an error
+// instead of killing the program.
+void check_output_file(const std::string& out, const std::string& sequences_path, const std::vector<PackedRun>& runs,
+                       const std::string& command);
 
 }  // namespace grevit::cli

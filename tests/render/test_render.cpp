@@ -9,6 +9,8 @@
 #include <filesystem>
 #include <fstream>
 #include <sstream>
+#include <tuple>
+#include <vector>
 
 #include "bpp/heuristics.h"
 #include "bpp/placements_file.h"
@@ -399,4 +401,98 @@ TEST(ViewCli, PageShowsBlocksInHeadlessChromiumOfflineWithoutErrors) {
       block_pixels += saturated(c) && !red;
     }
   EXPECT_GT(block_pixels, 5000) << "the 3D view shows no blocks";
+}
+
+namespace {
+
+std::string file_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+// Temporary files a writer left in the folder of `path`.
+std::vector<std::string> leftovers(const std::string& path) {
+  std::vector<std::string> out;
+  for (const auto& e : fs::directory_iterator(fs::path(path).parent_path()))
+    if (e.path().filename().string().find(".tmp") != std::string::npos) out.push_back(e.path().string());
+  return out;
+}
+
+}  // namespace
+
+TEST(RenderCli, AWriteThatFailsLeavesTheOldFileAndIsAnError) {
+  // Under a file-size limit (as on a full disk) render said "wrote x.png" and left a truncated
+  // PNG, or an empty SVG or HTML page, or died of SIGXFSZ.
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("full.csv"), pl = tmp("full_pl.csv");
+  write_one_block_files(seqs, pl);
+  const std::string files = " --sequences " + seqs + " --placements " + pl + " --bin 10,10,10 --out ";
+  for (const auto& [command, out, limit_kb] : std::vector<std::tuple<std::string, std::string, int>>{
+           {"render", tmp("full.png"), 4}, {"render", tmp("full.svg"), 4}, {"view", tmp("full.html"), 100}}) {
+    write_file(out, "the old picture");
+    const CmdResult r = run("bash -c 'ulimit -f " + std::to_string(limit_kb) + "; exec " + kGrevit + " " + command +
+                            files + out + "'");
+    EXPECT_EQ(r.code, 1) << out << ": " << r.out;
+    EXPECT_NE(r.out.find(out + ": cannot write the"), std::string::npos) << r.out;
+    EXPECT_NE(r.out.find("File too large"), std::string::npos) << r.out;
+    EXPECT_EQ(r.out.find("wrote"), std::string::npos) << r.out;
+    EXPECT_EQ(file_text(out), "the old picture");
+    EXPECT_EQ(leftovers(out), std::vector<std::string>{});
+    // Without the limit the new file replaces the old one whole.
+    ASSERT_EQ(run(kGrevit + " " + command + files + out).code, 0);
+    EXPECT_GT(file_text(out).size(), 1000u);
+  }
+}
+
+TEST(RenderCli, AnOutputThatIsAnInputFileIsRefused) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("in.csv"), pl = tmp("in_pl.csv");
+  write_one_block_files(seqs, pl);
+  const std::string original_seqs = file_text(seqs), original_pl = file_text(pl);
+  // The same file by another name: a symbolic link, a hard link, another spelling of the path.
+  fs::remove(tmp("link_pl.png"));
+  fs::create_symlink(pl, tmp("link_pl.png"));
+  fs::remove(tmp("hard_seqs.svg"));
+  fs::create_hard_link(seqs, tmp("hard_seqs.svg"));
+  const std::string base = " --sequences " + seqs + " --placements " + pl + " --bin 10,10,10 --out ";
+  for (const auto& [command, out, input] : std::vector<std::tuple<std::string, std::string, std::string>>{
+           {"render", tmp("link_pl.png"), pl},
+           {"render", tmp("hard_seqs.svg"), seqs},
+           {"view", scratch_dir().string() + "/./in.csv", seqs},
+           {"view", tmp("in_pl.csv"), pl}}) {
+    const CmdResult r = run(kGrevit + " " + command + base + out);
+    EXPECT_EQ(r.code, 2) << out << ": " << r.out;
+    EXPECT_NE(r.out.find("--out '" + out + "' is the input file '" + input + "'"), std::string::npos) << r.out;
+  }
+  EXPECT_EQ(file_text(seqs), original_seqs);
+  EXPECT_EQ(file_text(pl), original_pl);
+}
+
+TEST(RenderCli, DuplicateIdsAndFiguresTooLargeForMemoryAreRefused) {
+  REQUIRE_GREVIT();
+  // 120 one-block sequences at 64 columns: a 40960 x 940 figure, about 1.2 GB drawn as PNG.
+  std::string seqs_text = "sequence,x,y,z\n", pl_text = "sequence,step,x,y,z,dx,dy,dz\n", ids;
+  for (int i = 0; i < 120; ++i) {
+    seqs_text += std::to_string(i) + ",2,3,4\n";
+    pl_text += std::to_string(i) + ",0,0,0,0,2,3,4\n";
+    if (i) ids += ',';
+    ids += std::to_string(i);
+  }
+  const std::string seqs = tmp("many.csv"), pl = tmp("many_pl.csv"), out = tmp("many.png");
+  write_file(seqs, seqs_text);
+  write_file(pl, pl_text);
+  const std::string base = kGrevit + " render --sequences " + seqs + " --placements " + pl + " --bin 10,10,10 ";
+  CmdResult r = run(base + "--sequence-ids 3,5,3 --out " + out);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("--sequence-ids: sequence 3 is named twice"), std::string::npos) << r.out;
+  // Under a 600 MB address-space limit the estimate refuses the figure before allocating it.
+  r = run("bash -c 'ulimit -v 600000; exec " + base + "--columns 64 --sequence-ids " + ids + " --out " + out + "'");
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("40960x940 pixel figure (120 pictures in 64 columns) needs about"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(out));
+  // The 500 ids at 64 columns: 40960 x 3760 pixels, about 5 GB.
+  const render::FigureSize big = render::figure_size(500, 64);
+  EXPECT_GT(render::raster_bytes(big.width, big.height), int64_t{4} << 30);
 }
