@@ -7,7 +7,9 @@
 #include <filesystem>
 #include <functional>
 #include <fstream>
+#include <cstring>
 #include <iomanip>
+#include <random>
 #include <limits>
 #include <ostream>
 #include <sstream>
@@ -114,6 +116,96 @@ std::string hex(uint64_t v) {
   return buf;
 }
 
+// ---- Run identity and checksums. A checkpoint records its run's identity, a checksum of itself
+// (its metadata and tensors) and the checksums of the replay file and the log as they were when it
+// was written, so a resume refuses a damaged file, or another run's replay or log put in its place,
+// by name. Checkpoints written before these fields existed have none of them: they resume as
+// "unknown identity", their replay and log unchecked (the files they were written with are
+// gone or are the ones shipped: models/*-run/).
+
+// A 64-bit checksum of bytes, 8 at a time. Each step is a bijection of the running value for a
+// given word, so a change in any one word always changes the result; it guards against damage
+// and mix-ups, not against someone forging a file.
+class Checksum {
+ public:
+  void add(const void* data, size_t n) {
+    const auto* p = static_cast<const unsigned char*>(data);
+    for (; n >= 8; p += 8, n -= 8) {
+      uint64_t w;
+      std::memcpy(&w, p, 8);
+      mix(w);
+    }
+    uint64_t tail = 0;
+    std::memcpy(&tail, p, n);
+    mix(tail ^ (uint64_t{n} << 56));
+  }
+  void add(const std::string& text) { add(text.data(), text.size()); }
+  std::string hex() const {
+    char buf[20];
+    std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(h_));
+    return buf;
+  }
+
+ private:
+  void mix(uint64_t w) {
+    h_ ^= w;
+    h_ = ((h_ << 31) | (h_ >> 33)) * 0x9E3779B97F4A7C15ull;
+  }
+  uint64_t h_ = 0x6a09e667f3bcc908ull;
+};
+
+// A folder's own file of the run must be a plain file: a FIFO put in its place would block the
+// open (and a SIGTERM, which only sets the stop flag) forever.
+void require_regular_file(const fs::path& path, const std::string& what) {
+  std::error_code ec;
+  const fs::file_status st = fs::status(path, ec);
+  if (fs::exists(st) && !fs::is_regular_file(st))
+    throw InputError(path.string() + ": not a regular file (a FIFO, device or folder), expected " + what);
+}
+
+std::string file_checksum(const fs::path& path, const std::string& what) {
+  require_regular_file(path, what);
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw InputError(path.string() + ": cannot open " + what);
+  Checksum c;
+  std::vector<char> buf(size_t{1} << 20);
+  while (in.read(buf.data(), static_cast<std::streamsize>(buf.size())) || in.gcount() > 0)
+    c.add(buf.data(), static_cast<size_t>(in.gcount()));
+  if (in.bad()) throw InputError(path.string() + ": read error in " + what);
+  return c.hex();
+}
+
+// Over every metadata entry but "checksum" itself and every tensor (name, shape, bytes), in name order.
+template <class Tensors>
+std::string checkpoint_checksum(const std::map<std::string, std::string>& meta, const Tensors& tensors) {
+  Checksum c;
+  for (const auto& [k, v] : meta)
+    if (k != "checksum") {
+      c.add(k);
+      c.add(v);
+    }
+  std::map<std::string, const Tensor*> sorted;
+  for (const auto& [name, t] : tensors) sorted[name] = &t;
+  for (const auto& [name, t] : sorted) {
+    c.add(name);
+    c.add(tensor::shape_string(t->shape()));
+    c.add(t->data(), static_cast<size_t>(t->numel()) * sizeof(float));
+  }
+  return c.hex();
+}
+
+// A new run's identity: 128 random bits.
+std::string new_run_id() {
+  std::random_device rd;
+  std::string id;
+  for (int i = 0; i < 4; ++i) {
+    char buf[12];
+    std::snprintf(buf, sizeof buf, "%08x", static_cast<unsigned>(rd()));
+    id += buf;
+  }
+  return id;
+}
+
 // The settings a checkpoint must agree with to be resumed, the kind's own ones included.
 std::map<std::string, std::string> fingerprint(const TrainOptions& o, const TrainingTargets& targets) {
   auto m = o.agent.to_metadata();
@@ -190,14 +282,19 @@ class Trainer {
   }
 
   void run(const std::atomic<bool>* stop) {
-    if (o_.resume && fs::exists(checkpoint_path())) {
+    require_regular_file(checkpoint_path(), "the run's training checkpoint");
+    if (o_.resume) {
+      // A resume without its checkpoint must not turn into a new run: that deletes the replay
+      // files and overwrites the models and the log of the run that was meant.
+      if (!fs::exists(checkpoint_path()))
+        throw InputError(checkpoint_path() + ": no such checkpoint, nothing to resume (--resume continues the run "
+                         "whose checkpoint is in --out; without --resume a new run starts there)");
       restore();
     } else {
       // Never overwrite a run's work by accident.
-      if (!o_.resume && fs::exists(checkpoint_path()))
+      if (fs::exists(checkpoint_path()))
         throw std::runtime_error(o_.out_dir + " already holds a training checkpoint; pass --resume to continue it, "
                                  "or choose another --out folder");
-      if (o_.resume) progress_ << "no checkpoint in " << o_.out_dir << " yet: starting a new run\n";
       start_fresh();
     }
     auto last_progress = clock::now();
@@ -258,6 +355,7 @@ class Trainer {
   }
 
   void start_fresh() {
+    run_id_ = new_run_id();
     remove_stale_files("");
     if (!o_.init_from.empty()) init_from_file(o_.init_from);
     episodes_list_.clear();
@@ -479,8 +577,13 @@ class Trainer {
 
   void save_checkpoint() {
     const std::string replay_name = "replay-" + std::to_string(step_) + ".bin";
-    targets_->save_buffer((fs::path(o_.out_dir) / replay_name).string());
+    const fs::path replay = fs::path(o_.out_dir) / replay_name;
+    targets_->save_buffer(replay.string());
     auto meta = fingerprint(o_, *targets_);
+    meta["run_id"] = run_id_;
+    meta["replay_checksum"] = file_checksum(replay, "the replay file just written");
+    meta["log_checksum"] = file_checksum(log_path(), "the training log");
+    meta["log_bytes"] = std::to_string(fs::file_size(log_path()));
     meta["format"] = "grevit-checkpoint-1";
     meta["step"] = std::to_string(step_);
     meta["episodes"] = std::to_string(episodes_);
@@ -512,6 +615,7 @@ class Trainer {
     }
     auto tensors = agent_.state();
     targets_->add_checkpoint_tensors(tensors);
+    meta["checksum"] = checkpoint_checksum(meta, tensors);
     nn::save_safetensors(checkpoint_path(), tensors, meta);
     // Older replay files are no longer referenced.
     for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
@@ -531,6 +635,21 @@ class Trainer {
       return it->second;
     };
     if (get("format") != "grevit-checkpoint-1") throw std::runtime_error(path + ": not a grevit training checkpoint");
+    const bool has_id = f.metadata.count("run_id") > 0, has_sum = f.metadata.count("checksum") > 0;
+    if (has_id != has_sum)
+      throw InputError(path + ": damaged checkpoint: it has " + (has_id ? "a run identity but no checksum" : "a checksum but no run identity"));
+    if (has_sum) {
+      const std::string computed = checkpoint_checksum(f.metadata, f.tensors);
+      if (computed != get("checksum"))
+        throw InputError(path + ": damaged checkpoint: its checksum is " + computed + ", it was written with " +
+                         get("checksum") + " (restore the file, or start a new run in another --out folder)");
+      run_id_ = get("run_id");
+    } else {
+      // Written before checkpoints carried an identity: nothing to check its replay and log against.
+      run_id_ = new_run_id();
+      progress_ << path << " has no run identity (written by an older grevit): its replay file and log are "
+                << "taken unchecked; the run goes on as " << run_id_ << "\n";
+    }
     for (const auto& [key, value] : fingerprint(o_, *targets_)) {
       auto it = f.metadata.find(key);
       if (it == f.metadata.end() || it->second != value)
@@ -578,6 +697,13 @@ class Trainer {
                                "': expected a file name replay-<step>.bin");
     remove_stale_files(replay_name);
     const fs::path buffer = fs::path(o_.out_dir) / replay_name;
+    require_regular_file(buffer, "the checkpoint's replay file");
+    if (fs::exists(buffer) && f.metadata.count("replay_checksum")) {
+      const std::string computed = file_checksum(buffer, "the checkpoint's replay file");
+      if (computed != get("replay_checksum"))
+        throw InputError(buffer.string() + ": not the replay file this checkpoint wrote (checksum " + computed +
+                         ", the checkpoint's " + get("replay_checksum") + "): another run's file or a damaged one");
+    }
     if (o_.refill_missing_replay && !fs::exists(buffer)) {
       learn_after_step_ = step_ + o_.warmup_steps;
       progress_ << "the checkpoint's replay file " << buffer.string() << " is missing: the replay starts empty and "
@@ -615,12 +741,52 @@ class Trainer {
         step_episode(episodes_list_.size() - 1, a);
       }
     }
-    truncate_log();
+    if (f.metadata.count("log_checksum"))
+      keep_checkpoints_log(get("log_checksum"), integer("log_bytes"));
+    else
+      truncate_log();
     progress_ << "resumed from " << path << " at step " << step_ << "\n";
   }
 
-  // Keeps the log's rows up to the checkpoint's step: rows written after it are produced again.
+  // Keeps the log as the checkpoint saw it, its first `bytes` bytes with that checksum: what was
+  // written after it (rows the resumed run writes again, a line cut short by a kill) goes.
+  void keep_checkpoints_log(const std::string& checksum, int64_t bytes) {
+    require_regular_file(log_path(), "the training log");
+    std::ifstream in(log_path(), std::ios::binary);
+    if (!in)
+      throw InputError(log_path() + ": missing; the checkpoint was written with this log (restore it, or start a "
+                       "new run in another --out folder)");
+    std::string text(static_cast<size_t>(bytes), '\0');
+    in.read(text.data(), bytes);
+    Checksum c;
+    c.add(text);
+    if (in.gcount() != bytes || c.hex() != checksum)
+      throw InputError(log_path() + ": not the log this checkpoint was written with (" +
+                       (in.gcount() != bytes ? "shorter than its " + std::to_string(bytes) + " bytes then"
+                                             : "its first " + std::to_string(bytes) + " bytes have another checksum") +
+                       "): another run's log or a changed one; appending to it would mix two runs");
+    in.close();
+    // The last row's step (none when only the header is there).
+    size_t end = text.size();
+    if (end > 0 && text[end - 1] == '\n') --end;
+    const size_t nl = end > 0 ? text.rfind('\n', end - 1) : std::string::npos;
+    const std::string last = text.substr(nl == std::string::npos ? 0 : nl + 1, end - (nl == std::string::npos ? 0 : nl + 1));
+    last_logged_step_ = -1;
+    if (!last.empty() && last.rfind("step,", 0) != 0)
+      last_logged_step_ = parse_int(last.substr(0, last.find(',')), 0, kMaxCheckpointCount, log_path() + ": last row's step");
+    const std::string tmp = log_path() + ".tmp";
+    {
+      std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+      out << text;
+      out.flush();
+      if (!out) throw std::runtime_error(tmp + ": cannot write");
+    }
+    nn::commit_file(tmp, log_path());
+  }
+
+  // For checkpoints without a log checksum: keeps the log's rows up to the checkpoint's step.
   void truncate_log() {
+    require_regular_file(log_path(), "the training log");
     std::ifstream in(log_path());
     std::vector<std::string> keep;
     std::string line;
@@ -669,6 +835,7 @@ class Trainer {
   }
 
   TrainOptions o_;
+  std::string run_id_;  // this run's identity, kept in its checkpoints
   std::ostream& progress_;
   GREViTAgent agent_;
   std::unique_ptr<TrainingTargets> targets_;

@@ -16,6 +16,7 @@
 #include <sstream>
 #include <thread>
 
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -597,6 +598,8 @@ TEST(Training, MalformedCheckpointFieldsAreNamed) {
   auto resume_error = [&](const std::string& key, const std::string& value) {
     auto meta = original.metadata;
     meta[key] = value;
+    // As a checkpoint from before checksums: the changed field is what is read, not refused as damage.
+    for (const char* k : {"run_id", "checksum"}) meta.erase(k);
     nn::save_safetensors(path, tensors, meta);
     TrainOptions more = o;
     more.resume = true;
@@ -621,8 +624,11 @@ TEST(Training, MalformedCheckpointFieldsAreNamed) {
   }
   // An action the episode cannot take (out of range, or infeasible where it is replayed).
   EXPECT_NE(resume_error("episode.0.actions", "216").find("'episode.0.actions'"), std::string::npos);
-  // A log line whose step is not a number: the file and line are named.
-  nn::save_safetensors(path, tensors, original.metadata);
+  // A log line whose step is not a number: the file and line are named (a checkpoint with a log
+  // checksum keeps the bytes it saw instead, whatever follows them).
+  auto old_meta = original.metadata;
+  for (const char* k : {"run_id", "checksum", "log_checksum", "log_bytes"}) old_meta.erase(k);
+  nn::save_safetensors(path, tensors, old_meta);
   { std::ofstream(o.out_dir + "/log.csv", std::ios::app) << "12x,1,1\n"; }
   TrainOptions more = o;
   more.resume = true;
@@ -700,4 +706,115 @@ TEST(Training, TheCliTrainsThePapersTacByDefaultAndTheDeviationsAreFlags) {
   std::string out;
   EXPECT_EQ(run_quietly(exe + small + fresh_dir("cli-twin-rollout") + " --targets rollout --twin-critics", &out), 2);
   EXPECT_NE(out.find("--twin-critics"), std::string::npos) << out;
+}
+
+namespace {
+
+std::string file_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+}
+void put_bytes(const std::string& path, const std::string& bytes) {
+  std::ofstream(path, std::ios::binary | std::ios::trunc) << bytes;
+}
+// The message train() throws ("" when it returns).
+std::string train_error(const TrainOptions& o) {
+  std::ostringstream quiet;
+  try {
+    train(o, quiet);
+  } catch (const std::runtime_error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+}  // namespace
+
+TEST(Training, AResumeWithoutItsCheckpointIsAnErrorThatLeavesTheFolderAlone) {
+  // It used to start a new run: the replay deleted, the models and the log overwritten.
+  TrainOptions o = small_run(fresh_dir("resume_missing"));
+  o.steps = 400;
+  o.resume = true;
+  fs::create_directories(o.out_dir);
+  for (const char* name : {"replay-400.bin", "log.csv", "model.safetensors"}) put_bytes(o.out_dir + "/" + name, name);
+  const std::string m = train_error(o);
+  EXPECT_NE(m.find(o.out_dir + "/checkpoint.safetensors: no such checkpoint"), std::string::npos) << m;
+  for (const char* name : {"replay-400.bin", "log.csv", "model.safetensors"})
+    EXPECT_EQ(file_bytes(o.out_dir + "/" + name), name);
+}
+
+TEST(Training, ADamagedOrForeignCheckpointReplayOrLogIsRefusedByName) {
+  TrainOptions a = small_run(fresh_dir("identity_a")), b = small_run(fresh_dir("identity_b"));
+  a.steps = b.steps = 400;
+  b.seed = 4;  // another run with the same settings otherwise: its files have the same names
+  std::ostringstream quiet;
+  train(a, quiet);
+  train(b, quiet);
+  TrainOptions more = a;
+  more.resume = true;
+  more.steps = 800;
+  const std::string ckpt = a.out_dir + "/checkpoint.safetensors", replay = a.out_dir + "/replay-400.bin",
+                    log = a.out_dir + "/log.csv";
+  const std::string good_ckpt = file_bytes(ckpt), good_replay = file_bytes(replay), good_log = file_bytes(log);
+  auto flipped = [](std::string bytes, size_t from_end) {
+    bytes[bytes.size() - from_end] ^= 0x10;
+    return bytes;
+  };
+  auto refused = [&](const std::string& file, const std::string& bytes, const std::string& expected) {
+    put_bytes(file, bytes);
+    const std::string m = train_error(more);
+    EXPECT_NE(m.find(file + ": "), std::string::npos) << m;
+    EXPECT_NE(m.find(expected), std::string::npos) << m;
+    put_bytes(ckpt, good_ckpt);
+    put_bytes(replay, good_replay);
+    put_bytes(log, good_log);
+  };
+  refused(ckpt, flipped(good_ckpt, 100), "damaged checkpoint: its checksum");  // a weight
+  refused(replay, flipped(good_replay, 1000), "not the replay file this checkpoint wrote");
+  refused(replay, file_bytes(b.out_dir + "/replay-400.bin"), "not the replay file this checkpoint wrote");
+  refused(log, file_bytes(b.out_dir + "/log.csv"), "not the log this checkpoint was written with");
+  refused(log, good_log.substr(0, good_log.size() - 5), "not the log this checkpoint was written with");
+  // A FIFO in place of the replay: refused before it is opened (the open blocked, SIGTERM only
+  // set the stop flag).
+  fs::remove(replay);
+  ASSERT_EQ(::mkfifo(replay.c_str(), 0600), 0);
+  const std::string m = train_error(more);
+  EXPECT_NE(m.find(replay + ": not a regular file"), std::string::npos) << m;
+  fs::remove(replay);
+  put_bytes(replay, good_replay);
+  // Rows written after the checkpoint (here a line cut short by a kill) go; the run resumes.
+  { std::ofstream(log, std::ios::app) << "720,3"; }
+  EXPECT_EQ(train_error(more), "");
+  EXPECT_EQ(lines(log).size(), 3u);  // the header and the rows of steps 400 and 800
+}
+
+TEST(Training, ACheckpointWithoutRunIdentityStillResumes) {
+  // Checkpoints written before the identity and checksums existed (models/*-run/) have none of
+  // their fields, and resume with their replay and log unchecked.
+  for (const char* shipped : {"tac-run", "rollout-gre-run", "rollout-bins-run"}) {
+    const auto f = nn::load_safetensors(std::string(GREVIT_SOURCE_DIR) + "/models/" + shipped + "/checkpoint.safetensors");
+    for (const char* key : {"run_id", "checksum", "replay_checksum", "log_checksum", "log_bytes"})
+      EXPECT_EQ(f.metadata.count(key), 0u) << shipped << " " << key;
+  }
+  TrainOptions o = small_run(fresh_dir("old_checkpoint"));
+  o.steps = 400;
+  std::ostringstream quiet;
+  train(o, quiet);
+  const std::string path = o.out_dir + "/checkpoint.safetensors";
+  auto f = nn::load_safetensors(path);
+  for (const char* key : {"run_id", "checksum", "replay_checksum", "log_checksum", "log_bytes"}) f.metadata.erase(key);
+  nn::save_safetensors(path, nn::NamedTensors(f.tensors.begin(), f.tensors.end()), f.metadata);
+  TrainOptions more = o;
+  more.resume = true;
+  more.steps = 800;
+  std::ostringstream progress;
+  train(more, progress);
+  EXPECT_NE(progress.str().find("has no run identity"), std::string::npos) << progress.str();
+  EXPECT_EQ(nn::load_safetensors(path).metadata.count("run_id"), 1u);  // its checkpoints have one from now on
+  // One of the two fields alone is damage, not age.
+  auto g = nn::load_safetensors(path);
+  g.metadata.erase("checksum");
+  nn::save_safetensors(path, nn::NamedTensors(g.tensors.begin(), g.tensors.end()), g.metadata);
+  more.steps = 1200;
+  EXPECT_NE(train_error(more).find("damaged checkpoint: it has a run identity but no checksum"), std::string::npos);
 }
