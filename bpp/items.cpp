@@ -798,6 +798,25 @@ int ItemDistribution::largest_side(const Bin& bin) const {
   return m;
 }
 
+int64_t ItemDistribution::max_sequence_length(const Bin& bin) const {
+  switch (kind_) {
+    case Kind::Uniform:
+    case Kind::Catalogue:
+      return sequence_length(bin);
+    case Kind::PerfectFill: {
+      if (count_ > 0) return count_;
+      const int64_t lo = range(0, bin).lo;  // every piece has sides >= lo
+      return bin.volume() / (lo * lo * lo);
+    }
+    case Kind::Mixture: {
+      int64_t m = 0;
+      for (const auto& p : parts_) m = std::max(m, p.max_sequence_length(bin));
+      return m;
+    }
+  }
+  return 0;
+}
+
 void ItemDistribution::validate_for(const Bin& bin, int num_orientations) const {
   validate_bin(bin);
   validate_orientations(num_orientations);

@@ -77,6 +77,8 @@ class ItemDistribution {
   bool contains(const Block& block, const Bin& bin) const;
   // The longest side any block can have on `bin` (patch sides must hold it).
   int largest_side(const Bin& bin) const;
+  // The most blocks one sequence can have on `bin` (what a set of them may cost, before drawing it).
+  int64_t max_sequence_length(const Bin& bin) const;
 
   bool operator==(const ItemDistribution& other) const { return to_json() == other.to_json(); }
 

@@ -13,6 +13,9 @@
 #include <sstream>
 #include <vector>
 
+#include "bpp/items.h"
+#include "bpp/sequences.h"
+
 namespace fs = std::filesystem;
 
 namespace {
@@ -507,4 +510,39 @@ TEST(Cli, TheCheckerRefusesHostileFilesWithoutATraceback) {
   EXPECT_EQ(t.result.code, 2) << t.result.out;
   EXPECT_NE(t.result.out.find("--bin"), std::string::npos) << t.result.out;
   EXPECT_LT(t.seconds, 10);
+}
+
+TEST(Cli, GenStreamsItsSequencesBoundsTheirTotalAndWritesWholeFiles) {
+  REQUIRE_GREVIT();
+  const std::string items = tmp("long.json");
+  { std::ofstream(items) << R"({"kind": "uniform", "sides": [1, 2], "length": 1000})"; }
+  const std::string gen = kGrevit + " gen --items " + items + " --bin 10,10,10 --seed 4 ";
+  // What gen writes is the set items.sequences() draws.
+  const std::string small = tmp("gen_small.csv");
+  ASSERT_EQ(run(gen + "--count 5 --out " + small).code, 0);
+  const auto expected = grevit::bpp::ItemDistribution::read_file(items).sequences(grevit::bpp::Bin{10, 10, 10}, 5, 4);
+  EXPECT_EQ(grevit::bpp::read_sequences_file(small), expected);
+  // 3,000,000 blocks (36 MB held whole) in a 30 MB address space: written as they are drawn.
+  const std::string big = tmp("gen_big.csv");
+  CmdResult r = run("bash -c 'ulimit -v 30000; exec " + gen + "--count 3000 --out " + big + "'");
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("3000000 blocks"), std::string::npos) << r.out;
+  fs::remove(big);
+  // 1,000,000 x 1000 blocks are refused up front (they ran for hours).
+  r = run("timeout 20 " + gen + "--count 1000000 --out " + big);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("can hold 1000000000 blocks; a file holds at most 100000000"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(big));
+  // A write that fails (a file-size limit, as a full disk) leaves the old file and no other.
+  { std::ofstream(big) << "the old file"; }
+  r = run("bash -c 'ulimit -f 8; exec " + gen + "--count 50 --out " + big + "'");
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find(big + ": write failed"), std::string::npos) << r.out;
+  std::ifstream in(big);
+  EXPECT_EQ(std::string(std::istreambuf_iterator<char>(in), {}), "the old file");
+  for (const auto& e : fs::directory_iterator(scratch_dir()))
+    EXPECT_EQ(e.path().filename().string().find("gen_big.csv.tmp"), std::string::npos) << e.path();
+  // Devices are written in place (never replaced by a renamed file).
+  EXPECT_EQ(run(gen + "--count 2 --out /dev/null").code, 0);
+  EXPECT_TRUE(fs::is_character_file("/dev/null"));
 }
