@@ -582,8 +582,10 @@ class Trainer {
     auto meta = fingerprint(o_, *targets_);
     meta["run_id"] = run_id_;
     meta["replay_checksum"] = file_checksum(replay, "the replay file just written");
-    meta["log_checksum"] = file_checksum(log_path(), "the training log");
-    meta["log_bytes"] = std::to_string(fs::file_size(log_path()));
+    if (fs::exists(log_path())) {  // a log removed during the run is not checked on resume
+      meta["log_checksum"] = file_checksum(log_path(), "the training log");
+      meta["log_bytes"] = std::to_string(fs::file_size(log_path()));
+    }
     meta["format"] = "grevit-checkpoint-1";
     meta["step"] = std::to_string(step_);
     meta["episodes"] = std::to_string(episodes_);
@@ -756,21 +758,25 @@ class Trainer {
     if (!in)
       throw InputError(log_path() + ": missing; the checkpoint was written with this log (restore it, or start a "
                        "new run in another --out folder)");
+    std::error_code ec;
+    if (static_cast<int64_t>(fs::file_size(log_path(), ec)) < bytes || ec)
+      throw InputError(log_path() + ": not the log this checkpoint was written with (shorter than its " +
+                       std::to_string(bytes) + " bytes then): another run's log or a changed one");
     std::string text(static_cast<size_t>(bytes), '\0');
     in.read(text.data(), bytes);
     Checksum c;
     c.add(text);
     if (in.gcount() != bytes || c.hex() != checksum)
-      throw InputError(log_path() + ": not the log this checkpoint was written with (" +
-                       (in.gcount() != bytes ? "shorter than its " + std::to_string(bytes) + " bytes then"
-                                             : "its first " + std::to_string(bytes) + " bytes have another checksum") +
+      throw InputError(log_path() + ": not the log this checkpoint was written with (its first " +
+                       std::to_string(bytes) + " bytes have checksum " + c.hex() + ", the checkpoint's " + checksum +
                        "): another run's log or a changed one; appending to it would mix two runs");
     in.close();
     // The last row's step (none when only the header is there).
     size_t end = text.size();
     if (end > 0 && text[end - 1] == '\n') --end;
     const size_t nl = end > 0 ? text.rfind('\n', end - 1) : std::string::npos;
-    const std::string last = text.substr(nl == std::string::npos ? 0 : nl + 1, end - (nl == std::string::npos ? 0 : nl + 1));
+    const size_t begin = nl == std::string::npos ? 0 : nl + 1;
+    const std::string last = text.substr(begin, end - begin);
     last_logged_step_ = -1;
     if (!last.empty() && last.rfind("step,", 0) != 0)
       last_logged_step_ = parse_int(last.substr(0, last.find(',')), 0, kMaxCheckpointCount, log_path() + ": last row's step");
