@@ -55,6 +55,9 @@ std::string exact(double v) {
   return buf;
 }
 
+// At most the start of a field's text: a message names the field, it need not repeat a megabyte.
+std::string clipped(const std::string& text) { return text.size() <= 80 ? text : text.substr(0, 80) + "..."; }
+
 // Strict readers of checkpoint and log fields: the whole text, in range, or an error naming
 // `what` (the file and the field) and the text.
 int64_t parse_int(const std::string& text, int64_t lo, int64_t hi, const std::string& what) {
@@ -68,7 +71,7 @@ int64_t parse_int(const std::string& text, int64_t lo, int64_t hi, const std::st
     ok = v >= lo && v <= hi;
   }
   if (!ok)
-    throw std::runtime_error(what + " = '" + text + "': expected an integer in " + std::to_string(lo) + ".." +
+    throw std::runtime_error(what + " = '" + clipped(text) + "': expected an integer in " + std::to_string(lo) + ".." +
                              std::to_string(hi));
   return v;
 }
@@ -77,7 +80,7 @@ double parse_double(const std::string& text, const std::string& what) {
   char* end = nullptr;
   const double v = text.empty() ? 0.0 : std::strtod(text.c_str(), &end);
   if (text.empty() || end != text.c_str() + text.size())
-    throw std::runtime_error(what + " = '" + text + "': expected a number");
+    throw std::runtime_error(what + " = '" + clipped(text) + "': expected a number");
   return v;
 }
 
@@ -87,8 +90,8 @@ std::vector<Block> split_blocks(const std::string& text, const std::string& what
   std::string item;
   while (std::getline(is, item, ';')) {
     const size_t c1 = item.find(','), c2 = c1 == std::string::npos ? c1 : item.find(',', c1 + 1);
-    if (c2 == std::string::npos) throw std::runtime_error(what + ": malformed block '" + item + "': expected x,y,z");
-    const std::string side = what + ": block '" + item + "' side";
+    if (c2 == std::string::npos) throw std::runtime_error(what + ": malformed block '" + clipped(item) + "': expected x,y,z");
+    const std::string side = what + ": block '" + clipped(item) + "' side";
     out.push_back(Block{static_cast<int>(parse_int(item.substr(0, c1), 1, kMaxBinSide, side)),
                         static_cast<int>(parse_int(item.substr(c1 + 1, c2 - c1 - 1), 1, kMaxBinSide, side)),
                         static_cast<int>(parse_int(item.substr(c2 + 1), 1, kMaxBinSide, side))});
