@@ -3,15 +3,15 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstring>
 #include <deque>
 #include <filesystem>
 #include <functional>
 #include <fstream>
-#include <cstring>
 #include <iomanip>
-#include <random>
 #include <limits>
 #include <ostream>
+#include <random>
 #include <sstream>
 #include <stdexcept>
 
@@ -389,6 +389,8 @@ class Trainer {
       progress_ << "critic initialised from " << path << "\n";
       return;
     }
+    if (f.metadata.count("checksum") && checkpoint_checksum(f.metadata, f.tensors) != f.metadata.at("checksum"))
+      throw InputError(path + ": damaged checkpoint: its checksum does not match its contents (--init-from)");
     agent_.init_from_checkpoint(f.metadata, f.tensors, path);
     auto step = f.metadata.find("step");
     progress_ << "networks and optimiser moments initialised from the checkpoint " << path << " (its step "
@@ -642,7 +644,8 @@ class Trainer {
     if (get("format") != "grevit-checkpoint-1") throw std::runtime_error(path + ": not a grevit training checkpoint");
     const bool has_id = f.metadata.count("run_id") > 0, has_sum = f.metadata.count("checksum") > 0;
     if (has_id != has_sum)
-      throw InputError(path + ": damaged checkpoint: it has " + (has_id ? "a run identity but no checksum" : "a checksum but no run identity"));
+      throw InputError(path + ": damaged checkpoint: it has " +
+                       (has_id ? "a run identity but no checksum" : "a checksum but no run identity"));
     if (has_sum) {
       const std::string computed = checkpoint_checksum(f.metadata, f.tensors);
       if (computed != get("checksum"))
@@ -782,7 +785,8 @@ class Trainer {
     const std::string last = text.substr(begin, end - begin);
     last_logged_step_ = -1;
     if (!last.empty() && last.rfind("step,", 0) != 0)
-      last_logged_step_ = parse_int(last.substr(0, last.find(',')), 0, kMaxCheckpointCount, log_path() + ": last row's step");
+      last_logged_step_ =
+          parse_int(last.substr(0, last.find(',')), 0, kMaxCheckpointCount, log_path() + ": last row's step");
     const std::string tmp = log_path() + ".tmp";
     {
       std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
