@@ -177,8 +177,14 @@ class StrictDom : public nlohmann::detail::json_sax_dom_parser<json> {
   bool binary(json::binary_t& v) { return value() && Base::binary(v); }
   bool start_object(size_t n) { return open(true) && Base::start_object(n); }
   bool start_array(size_t n) { return open(false) && Base::start_array(n); }
-  bool end_object() { frames_.pop_back(); return Base::end_object(); }
-  bool end_array() { frames_.pop_back(); return Base::end_array(); }
+  bool end_object() {
+    frames_.pop_back();
+    return Base::end_object();
+  }
+  bool end_array() {
+    frames_.pop_back();
+    return Base::end_array();
+  }
   bool key(json::string_t& k) {
     Frame& f = frames_.back();
     if (!f.keys.insert(k).second) {
@@ -194,7 +200,7 @@ class StrictDom : public nlohmann::detail::json_sax_dom_parser<json> {
     bool object;
     std::set<std::string> keys;
     std::string key;  // the object's current key
-    size_t count = 0; // the array's elements so far
+    size_t count = 0;  // the array's elements so far
   };
   bool value() {
     if (!frames_.empty() && !frames_.back().object) ++frames_.back().count;
@@ -516,7 +522,6 @@ std::vector<CutPiece> grid_fill(const Bin& bin, int count, SideRange r, Rng& rng
                                   parts[2][static_cast<size_t>(k)], false});
   return pieces;
 }
-
 
 // The cutting of a perfect fill with a count (ItemDistribution::perfect_fill). Scanning every
 // piece's cuts for each cut was quadratic in the count (32,768 pieces took minutes); this draws
