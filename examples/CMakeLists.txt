@@ -8,7 +8,8 @@ target_link_libraries(grevit_cli PUBLIC grevit_agent PRIVATE grevit_build_flags)
 # grevit_service: the placement service's bins and journal, without HTTP (unit-tested alone).
 find_package(nlohmann_json 3.2 REQUIRED)
 find_package(ZLIB REQUIRED)
-add_library(grevit_service STATIC grevit/service/bin_service.cpp grevit/service/journal.cpp)
+add_library(grevit_service STATIC grevit/service/bin_service.cpp grevit/service/journal.cpp grevit/service/api.cpp
+            grevit/service/request_json.cpp)
 target_link_libraries(grevit_service PUBLIC grevit_cli nlohmann_json::nlohmann_json PRIVATE ZLIB::ZLIB grevit_build_flags)
 
 # cpp-httplib from Debian (libcpp-httplib-dev) ships a pkg-config file, no CMake package.

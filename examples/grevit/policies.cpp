@@ -134,13 +134,22 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
 
 std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags,
                                                   std::shared_ptr<const bpp::agent::GREViTNetwork> model) {
+  return make_policy(name, flags, std::move(model), nullptr);
+}
+
+std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags,
+                                                  std::shared_ptr<const bpp::agent::GREViTNetwork> model,
+                                                  std::shared_ptr<const bpp::ItemDistribution> model_items) {
   for (const auto& h : bpp::heuristic_names()) {
     if (name == h) return bpp::make_heuristic(name);
   }
   if (name == "grevit") {
     auto critic = [&] { return model ? model : grevit_model(flags); };
-    if (uses_rollout_planner(flags))
-      return std::make_unique<bpp::agent::RolloutPlanner>(critic(), rollout_planner_config(flags));
+    if (uses_rollout_planner(flags)) {
+      bpp::agent::RolloutPlannerConfig c = rollout_planner_config(flags);
+      if (model_items && !flags.has("items")) c.futures_from = std::move(model_items);
+      return std::make_unique<bpp::agent::RolloutPlanner>(critic(), c);
+    }
     if (flags.has("rollout-policy")) throw UsageError("--rollout-policy needs --futures F (F > 0)");
     if (flags.has("items")) throw UsageError("--items sets the rollout planner's futures: it needs --futures F (F > 0)");
     const bpp::agent::PlannerConfig c = planner_config(flags);

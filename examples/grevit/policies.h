@@ -26,6 +26,12 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
 // The same with the critic given (the Python bindings' loaded model) instead of read from --model.
 std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags,
                                                   std::shared_ptr<const bpp::agent::GREViTNetwork> model);
+// The same with the critic and the item distribution of its metadata given (the service's models,
+// loaded once at its start): the rollout planner draws its futures from `model_items` unless
+// --items names a file, as --model FILE does for grevit eval.
+std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const Flags& flags,
+                                                  std::shared_ptr<const bpp::agent::GREViTNetwork> model,
+                                                  std::shared_ptr<const bpp::ItemDistribution> model_items);
 
 // Policy settings given as (name, value) pairs instead of command-line flags (the service's JSON
 // fields, the Python keyword arguments): '_' in a name reads as '-' (top_actions = --top-actions),

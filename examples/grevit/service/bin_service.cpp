@@ -2,19 +2,25 @@
 
 #include <fcntl.h>
 #include <sys/file.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
+#include <limits>
 #include <mutex>
 
 #include "bpp/agent/network.h"
 #include "bpp/environment.h"
 #include "bpp/error.h"
 #include "bpp/policy.h"
+#include "bpp/agent/agent.h"
 #include "journal.h"
 #include "policies.h"
+#include "request_json.h"
 
 namespace grevit::service {
 
@@ -39,14 +45,23 @@ void require_object(const json& request, const std::vector<std::string>& fields,
   for (const auto& [key, value] : request.items()) {
     (void)value;
     if (std::find(fields.begin(), fields.end(), key) == fields.end())
-      throw RequestError(400, what + ": unknown field \"" + key + "\"; valid fields: " + join(fields));
+      throw RequestError(400, what + ": unknown field " + json_quoted(key) + "; valid fields: " + join(fields));
   }
 }
 
-// A value as it appears in a message: its JSON, cut at 80 characters.
+// A value as it appears in a message: its JSON (control characters escaped, so no NUL cuts the
+// message short), cut at 80 characters.
 std::string shown(const json& v) {
-  std::string s = v.dump();
+  std::string s = v.dump(-1, ' ', false, json::error_handler_t::replace);
   return s.size() > 80 ? s.substr(0, 77) + "..." : s;
+}
+
+using Models = std::map<std::string, BinService::Model>;
+
+std::string model_names(const Models& models) {
+  std::string s;
+  for (const auto& [name, m] : models) s += (s.empty() ? "" : ", ") + name;
+  return s;
 }
 
 // An integer field in [lo, hi] (a JSON number without a fraction).
@@ -89,8 +104,11 @@ json triple_json(int a, int b, int c) { return json::array({a, b, c}); }
 class BinSession {
  public:
   // Builds the bin from a create request (or a journal's create record): settings checked, policy
-  // made. `default_model` is the model of a "grevit" bin that names none.
-  BinSession(std::string id, const json& request, const std::string& default_model) : id_(std::move(id)) {
+  // made. `default_model` names the model of a "grevit" bin that names none (empty: it must);
+  // `max_budget` bounds the planner settings' product.
+  BinSession(std::string id, const json& request, const Models& models, const std::string& default_model,
+             long max_budget)
+      : id_(std::move(id)) {
     require_object(request, kCreateFields, "POST /bins");
     if (!request.contains("bin")) throw RequestError(400, "POST /bins: missing field \"bin\": [X, Y, Z], sides 1..32");
     const auto b = triple(request["bin"], "bin");
@@ -108,37 +126,47 @@ class BinSession {
     }
     const auto names = cli::policy_names();
     if (std::find(names.begin(), names.end(), policy_name_) == names.end())
-      throw RequestError(400, "unknown policy \"" + policy_name_ + "\"; valid policies: " + join(names));
+      throw RequestError(400, "unknown policy " + json_quoted(policy_name_) + "; valid policies: " + join(names));
 
     // The policy settings, as the eval flags of the same names.
     std::vector<std::pair<std::string, std::string>> flag_values;
     for (const auto& [key, value] : request.items()) {
       if (key == "id" || key == "bin" || key == "orientations" || key == "policy") continue;
       if (policy_name_ != "grevit")
-        throw RequestError(400, "\"" + key + "\" is a setting of the grevit policy; heuristic \"" + policy_name_ +
-                                    "\" takes none");
+        throw RequestError(400, json_quoted(key) + " is a setting of the grevit policy; heuristic " + json_quoted(policy_name_) +
+                                    " takes none");
       const bool text = key == "model" || key == "rollout_policy";
       if (text != value.is_string() || (!text && !value.is_number()))
-        throw RequestError(400, "\"" + key + "\" must be " + (text ? "a string" : "a number") + ", got " + shown(value));
-      // A model is recorded by its absolute path: a restart from another folder finds it again.
-      options_[key] = key == "model" ? json(fs::absolute(value.get<std::string>()).lexically_normal().string()) : value;
-      flag_values.emplace_back(key, options_[key].is_string() ? options_[key].get<std::string>() : value.dump());
+        throw RequestError(400, json_quoted(key) + " must be " + (text ? "a string" : "a number") + ", got " + shown(value));
+      options_[key] = value;
+      // The model is chosen by name, never read from a path here: it is passed to the policy.
+      if (key != "model") flag_values.emplace_back(key, value.is_string() ? value.get<std::string>() : value.dump());
     }
-    if (policy_name_ == "grevit" && !options_.contains("model")) {
-      if (default_model.empty())
-        throw RequestError(400, "policy \"grevit\" needs \"model\": a model file (or start the service with --model FILE)");
-      options_["model"] = fs::absolute(default_model).lexically_normal().string();
-      flag_values.emplace_back("model", options_["model"].get<std::string>());
+    const BinService::Model* model = nullptr;
+    if (policy_name_ == "grevit") {
+      if (!options_.contains("model")) {
+        if (default_model.empty())
+          throw RequestError(400, "policy \"grevit\" needs \"model\", the name of a model of this service, but it "
+                                  "was started without --model NAME=FILE");
+        options_["model"] = default_model;
+      }
+      const std::string name = options_["model"].get<std::string>();
+      const auto it = models.find(name);
+      if (it == models.end())
+        throw RequestError(400, "unknown model " + json_quoted(name) + "; " +
+                                    (models.empty() ? "this service has no models (start it with --model NAME=FILE)"
+                                                    : "models of this service: " + model_names(models)));
+      model = &it->second;
     }
     try {
       const cli::Flags flags = cli::policy_options(flag_values, "serve");
-      policy_ = cli::make_policy(policy_name_, flags);
-      if (policy_name_ == "grevit") {
-        const auto model = cli::grevit_model(flags);
-        if (bin_.X > model->config().max_side || bin_.Y > model->config().max_side)
-          throw RequestError(400, "bin " + bpp::to_string(bin_) + " is larger than the model's training bin (" +
-                                      std::to_string(model->config().max_side) + " cells per side)");
-      }
+      if (model) check_budget(flags, max_budget);
+      policy_ = model ? cli::make_policy(policy_name_, flags, model->network, model->items)
+                      : cli::make_policy(policy_name_, flags);
+      if (model && (bin_.X > model->network->config().max_side || bin_.Y > model->network->config().max_side))
+        throw RequestError(400, "bin " + bpp::to_string(bin_) + " is larger than the training bin of model " +
+                                    json_quoted(options_["model"].get<std::string>()) + " (" +
+                                    std::to_string(model->network->config().max_side) + " cells per side)");
     } catch (const cli::UsageError& e) {
       throw RequestError(400, e.what());
     } catch (const bpp::InputError& e) {
@@ -213,7 +241,7 @@ class BinSession {
     const size_t steps = placements_.size() + (closed_ ? 1 : 0);
     try {
       const std::string type = record.at("type").get<std::string>();
-      if (closed_ || record.at("step").get<size_t>() != steps || (type != "place" && type != "close"))
+      if (closed_ || (type != "place" && type != "close") || record.at("step").get<size_t>() != steps)
         throw std::runtime_error("expected a place or close record of step " + std::to_string(steps));
       const bpp::Block block = block_of(record.at("block"), "block", bin_, orientations_);
       int action = bpp::kNoPlacement;
@@ -254,20 +282,47 @@ class BinSession {
     return {{"id", id_}, {"policy", policy_name_}, {"placed", placements_.size()}, {"ratio", ratio()}, {"closed", closed_}};
   }
 
-  // Marks the bin deleted and removes its journal. Called with mutex() held.
-  void remove_journal() {
+  bool deleted() const { return deleted_; }
+
+  // Removes the bin's journal and marks the bin deleted; `dir_fd` is the journal folder. When the
+  // file cannot be removed the bin is left as it was and std::runtime_error says why (the bin
+  // would come back on a restart). Called with mutex() held.
+  void remove_journal(int dir_fd) {
+    if (journal_) {
+      const std::string name = fs::path(journal_->path()).filename().string();
+      if (::unlinkat(dir_fd, name.c_str(), 0) != 0 && errno != ENOENT)
+        throw std::runtime_error("cannot remove the journal of bin " + json_quoted(id_) + " (" + name +
+                                 "): " + std::strerror(errno) + "; the bin is kept");
+      journal_.reset();
+    }
     deleted_ = true;
-    if (!journal_) return;
-    const std::string path = journal_->path();
-    journal_.reset();
-    std::error_code ec;
-    fs::remove(path, ec);
-    sync_directory(fs::path(path).parent_path().string());
   }
 
   void set_max_preview(size_t n) { max_preview_ = n; }
 
  private:
+  // The planner's work per decision is about the product of its settings (each range-checked
+  // alone by the flags): refused above `max_budget`.
+  static void check_budget(const cli::Flags& flags, long max_budget) {
+    long budget = 1;
+    std::string what;
+    if (cli::uses_rollout_planner(flags)) {
+      const auto c = cli::rollout_planner_config(flags);
+      budget = static_cast<long>(c.lookahead) * c.candidates * c.futures;
+      what = "lookahead " + std::to_string(c.lookahead) + " x top_actions " + std::to_string(c.candidates) +
+             " x futures " + std::to_string(c.futures);
+    } else {
+      const auto c = cli::planner_config(flags);
+      if (c.lookahead > 1) budget = static_cast<long>(c.lookahead) * c.top_actions * c.expansions;
+      what = "lookahead " + std::to_string(c.lookahead) + " x top_actions " + std::to_string(c.top_actions) +
+             " x expansions " + std::to_string(c.expansions);
+    }
+    if (budget > max_budget)
+      throw RequestError(400, "the planner settings cost " + what + " = " + std::to_string(budget) +
+                                  " per decision; this service allows at most " + std::to_string(max_budget) +
+                                  " (--max-decision-budget)");
+  }
+
   double ratio() const { return static_cast<double>(placed_volume_) / bin_.volume(); }
 
   void apply(const bpp::Block& block, int action) {
@@ -331,15 +386,49 @@ class BinSession {
   std::unique_ptr<JournalWriter> journal_;
 };
 
+namespace {
+
+bool valid_model_name(const std::string& name) {
+  static const std::string allowed = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789.-_";
+  return !name.empty() && name.size() <= 64 && name.find_first_not_of(allowed) == std::string::npos;
+}
+
+}  // namespace
+
 BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(std::random_device{}()) {
+  for (const auto& spec : config_.models) {
+    const std::string where = "--model " + spec.name + "=" + spec.path;
+    if (!valid_model_name(spec.name))
+      throw bpp::InputError(where + ": the name must be 1 to 64 letters, digits, '.', '-' or '_'");
+    if (models_.count(spec.name)) throw bpp::InputError(where + ": a model named " + json_quoted(spec.name) + " was given before");
+    // A FIFO or a device would block the start in open() (or never end): only regular files.
+    struct stat st {};
+    if (::stat(spec.path.c_str(), &st) != 0)
+      throw bpp::InputError(where + ": cannot read the model file: " + std::strerror(errno));
+    if (!S_ISREG(st.st_mode)) throw bpp::InputError(where + ": not a regular file (a model is a file written by grevit train)");
+    Model m;
+    std::map<std::string, std::string> metadata;
+    try {
+      m.network = bpp::agent::load_model(spec.path, &metadata);
+    } catch (const std::runtime_error& e) {
+      throw bpp::InputError(where + ": " + e.what());
+    }
+    if (const auto it = metadata.find("items"); it != metadata.end())
+      m.items = std::make_shared<const bpp::ItemDistribution>(
+          bpp::ItemDistribution::parse(it->second, spec.path + " (metadata 'items')"));
+    m.path = fs::absolute(spec.path).lexically_normal().string();
+    models_[spec.name] = std::move(m);
+  }
   if (config_.journal_dir.empty()) return;
   std::error_code ec;
   fs::create_directories(config_.journal_dir, ec);
   if (!fs::is_directory(config_.journal_dir))
     throw bpp::InputError(config_.journal_dir + ": cannot create the journal folder");
-  const std::string lock_path = (fs::path(config_.journal_dir) / "LOCK").string();
-  lock_fd_ = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-  if (lock_fd_ < 0) throw bpp::InputError(lock_path + ": cannot open the journal folder's lock file");
+  // The lock is the folder itself: a lock file could be removed (rm -r of its contents) while
+  // held, and a second service would then lock a new one beside the first.
+  lock_fd_ = ::open(config_.journal_dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (lock_fd_ < 0)
+    throw bpp::InputError(config_.journal_dir + ": cannot open the journal folder: " + std::strerror(errno));
   if (::flock(lock_fd_, LOCK_EX | LOCK_NB) != 0) {
     ::close(lock_fd_);
     lock_fd_ = -1;
@@ -364,9 +453,14 @@ BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(
     json request = create;
     request.erase("type");
     request.erase("id");
+    // Journals written before models had names record the model's absolute path.
+    if (request.contains("model") && request["model"].is_string() && !models_.count(request["model"].get<std::string>()))
+      for (const auto& [name, m] : models_)
+        if (m.path == request["model"].get<std::string>()) request["model"] = name;
     std::shared_ptr<BinSession> session;
     try {
-      session = std::make_shared<BinSession>(id, request, "");
+      // Admitted when it was created: no budget is applied again.
+      session = std::make_shared<BinSession>(id, request, models_, "", std::numeric_limits<long>::max());
     } catch (const RequestError& e) {
       throw bpp::InputError(path.string() + ":1: cannot restore bin \"" + id + "\": " + e.what());
     }
@@ -379,7 +473,7 @@ BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(
     bins_[id] = std::move(session);
     ++recovery_.bins;
   }
-  if (recovery_.dropped > 0) sync_directory(config_.journal_dir);
+  if (recovery_.dropped > 0) sync_directory(lock_fd_);
 }
 
 BinService::~BinService() {
@@ -391,13 +485,14 @@ std::string BinService::new_id() {
   while (true) {
     char buf[17];
     std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(rng_()));
-    if (!bins_.count(buf)) return buf;
+    if (!bins_.count(buf) && !deleting_.count(buf)) return buf;
   }
 }
 
 json BinService::create(const json& request) {
   // Settings checked and the policy (a model, maybe) made before any lock is taken.
-  auto session = std::make_shared<BinSession>("", request, config_.default_model);
+  const std::string default_model = config_.models.empty() ? "" : config_.models.front().name;
+  auto session = std::make_shared<BinSession>("", request, models_, default_model, config_.max_decision_budget);
   session->set_max_preview(config_.max_preview);
   std::string wanted_id;
   if (request.contains("id")) {
@@ -413,6 +508,8 @@ json BinService::create(const json& request) {
   std::string id;
   {
     std::unique_lock lock(mutex_);
+    if (deleting_.count(wanted_id))
+      throw RequestError(409, "bin " + json_quoted(wanted_id) + " is being deleted; repeat the create once its DELETE is answered");
     if (!wanted_id.empty()) {
       if (const auto it = bins_.find(wanted_id); it != bins_.end()) {
         // A retried create (its answer lost): the same bin when the settings are the same.
@@ -433,10 +530,13 @@ json BinService::create(const json& request) {
   }
   if (!config_.journal_dir.empty()) {
     const std::string path = (fs::path(config_.journal_dir) / (id + ".journal")).string();
+    bool made = false;
     try {
-      auto journal = std::make_unique<JournalWriter>(path);
+      // A new file or none: appending to a journal left behind would put two bins in one file.
+      auto journal = std::make_unique<JournalWriter>(path, JournalWriter::kCreateNew);
+      made = true;
       journal->append(session->create_record());
-      sync_directory(config_.journal_dir);
+      sync_directory(lock_fd_);
       session->attach_journal(std::move(journal));
     } catch (...) {
       {
@@ -444,8 +544,7 @@ json BinService::create(const json& request) {
         bins_.erase(id);
       }
       session->mark_deleted();
-      std::error_code ec;
-      fs::remove(path, ec);
+      if (made) ::unlinkat(lock_fd_, (id + ".journal").c_str(), 0);
       throw;
     }
   }
@@ -455,7 +554,7 @@ json BinService::create(const json& request) {
 std::shared_ptr<BinSession> BinService::find(const std::string& id) const {
   std::shared_lock lock(mutex_);
   const auto it = bins_.find(id);
-  if (it == bins_.end()) throw RequestError(404, "no bin \"" + id + "\"");
+  if (it == bins_.end()) throw RequestError(404, "no bin " + json_quoted(id));
   return it->second;
 }
 
@@ -490,12 +589,29 @@ void BinService::remove(const std::string& id) {
   {
     std::unique_lock lock(mutex_);
     const auto it = bins_.find(id);
-    if (it == bins_.end()) throw RequestError(404, "no bin \"" + id + "\"");
+    if (it == bins_.end()) throw RequestError(404, "no bin " + json_quoted(id));
+    if (deleting_.count(id)) throw RequestError(409, "bin " + json_quoted(id) + " is being deleted by another request");
     session = it->second;
-    bins_.erase(it);
+    deleting_.insert(id);
   }
-  std::lock_guard lock(session->mutex());
-  session->remove_journal();
+  // The bin stays listed (and its id taken) until its journal is gone: a create of the same id
+  // meanwhile is refused, never given the file this DELETE is about to remove.
+  struct Done {
+    BinService& s;
+    const std::string& id;
+    ~Done() {
+      std::unique_lock lock(s.mutex_);
+      s.deleting_.erase(id);
+    }
+  } done{*this, id};
+  std::lock_guard session_lock(session->mutex());
+  if (session->deleted()) throw RequestError(404, "no bin " + json_quoted(id) + " (it was deleted)");
+  session->remove_journal(lock_fd_);
+  {
+    std::unique_lock lock(mutex_);
+    bins_.erase(id);
+  }
+  if (lock_fd_ >= 0) sync_directory(lock_fd_);
 }
 
 }  // namespace grevit::service

@@ -8,6 +8,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <stdexcept>
@@ -79,15 +80,29 @@ JournalContents read_journal(const std::string& path) {
   return out;
 }
 
-JournalWriter::JournalWriter(const std::string& path, size_t keep_bytes) : path_(path) {
-  fd_ = ::open(path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
-  if (fd_ < 0) throw std::runtime_error(system_error("cannot open the journal", path));
+JournalWriter::JournalWriter(const std::string& path, size_t keep_bytes)
+    : path_(path), name_(std::filesystem::path(path).filename().string()) {
+  open(O_CREAT, keep_bytes);
+}
+
+JournalWriter::JournalWriter(const std::string& path, CreateNew)
+    : path_(path), name_(std::filesystem::path(path).filename().string()) {
+  open(O_CREAT | O_EXCL, static_cast<size_t>(-1));
+}
+
+void JournalWriter::open(int flags, size_t keep_bytes) {
+  fd_ = ::open(path_.c_str(), O_WRONLY | O_APPEND | O_CLOEXEC | flags, 0644);
+  if (fd_ < 0) throw std::runtime_error(system_error("cannot open the journal", name_));
   struct stat st {};
-  if (::fstat(fd_, &st) != 0) throw std::runtime_error(system_error("cannot stat the journal", path));
+  if (::fstat(fd_, &st) != 0 || !S_ISREG(st.st_mode)) {
+    const std::string msg = system_error("cannot stat the journal (or not a regular file)", name_);
+    ::close(fd_);
+    throw std::runtime_error(msg);
+  }
   size_ = static_cast<size_t>(st.st_size);
   if (size_ > keep_bytes) {
     if (::ftruncate(fd_, static_cast<off_t>(keep_bytes)) != 0 || ::fsync(fd_) != 0) {
-      const std::string msg = system_error("cannot cut the torn tail of the journal", path);
+      const std::string msg = system_error("cannot cut the torn tail of the journal", name_);
       ::close(fd_);
       throw std::runtime_error(msg);
     }
@@ -100,14 +115,14 @@ JournalWriter::~JournalWriter() {
 }
 
 void JournalWriter::append(const nlohmann::json& record) {
-  if (broken_) throw std::runtime_error(path_ + ": the journal could not be repaired after a failed append");
+  if (broken_) throw std::runtime_error(name_ + ": the journal could not be repaired after a failed append");
   const std::string line = journal_line(record);
   size_t written = 0;
   while (written < line.size()) {
     const ssize_t n = ::write(fd_, line.data() + written, line.size() - written);
     if (n < 0 && errno == EINTR) continue;
     if (n <= 0) {
-      const std::string msg = system_error("cannot append to the journal", path_);
+      const std::string msg = system_error("cannot append to the journal", name_);
       // Cut the partial line off again, so that later appends do not follow a damaged one.
       if (::ftruncate(fd_, static_cast<off_t>(size_)) != 0) broken_ = true;
       throw std::runtime_error(msg);
@@ -115,11 +130,15 @@ void JournalWriter::append(const nlohmann::json& record) {
     written += static_cast<size_t>(n);
   }
   if (::fdatasync(fd_) != 0) {
-    const std::string msg = system_error("cannot sync the journal", path_);
+    const std::string msg = system_error("cannot sync the journal", name_);
     if (::ftruncate(fd_, static_cast<off_t>(size_)) != 0) broken_ = true;
     throw std::runtime_error(msg);
   }
   size_ += line.size();
+}
+
+void sync_directory(int dir_fd) {
+  if (::fsync(dir_fd) != 0) throw std::runtime_error(system_error("cannot sync", "the journal folder"));
 }
 
 void sync_directory(const std::string& dir) {

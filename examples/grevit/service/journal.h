@@ -29,11 +29,18 @@ struct JournalContents {
 JournalContents read_journal(const std::string& path);
 
 // Appends records to one journal file; every append is written and fsync'ed before it returns.
+// Its errors name the file without its folder: they may be answered to a client, which has no
+// business learning the server's paths.
 class JournalWriter {
  public:
+  struct CreateNew {};
+  static constexpr CreateNew kCreateNew{};
+
   // Opens (creating if needed) `path` for appending, first cutting it to `keep_bytes` when it is
   // longer (a torn tail). Throws std::runtime_error naming the file.
   explicit JournalWriter(const std::string& path, size_t keep_bytes = static_cast<size_t>(-1));
+  // Creates `path`, which must not exist yet (a new bin never appends to a file left behind).
+  JournalWriter(const std::string& path, CreateNew);
   ~JournalWriter();
   JournalWriter(const JournalWriter&) = delete;
   JournalWriter& operator=(const JournalWriter&) = delete;
@@ -43,7 +50,10 @@ class JournalWriter {
   const std::string& path() const { return path_; }
 
  private:
+  void open(int flags, size_t keep_bytes);
+
   std::string path_;
+  std::string name_;  // the file name, for messages
   int fd_ = -1;
   size_t size_ = 0;      // bytes of whole records in the file
   bool broken_ = false;  // a failed append could not be cut off again: refuse further appends
@@ -51,5 +61,6 @@ class JournalWriter {
 
 // fsyncs a directory, so that files created or removed in it survive a crash.
 void sync_directory(const std::string& dir);
+void sync_directory(int dir_fd);
 
 }  // namespace grevit::service
