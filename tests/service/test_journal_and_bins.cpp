@@ -1,16 +1,21 @@
 // The service's logic without HTTP: the journal format, and bins played, journalled, restored.
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <sstream>
+#include <thread>
 
 #include "bpp/error.h"
 #include "bpp/heuristics.h"
 #include "bpp/sequences.h"
 #include "service/bin_service.h"
 #include "service/journal.h"
+#include "service/request_json.h"
 
 namespace fs = std::filesystem;
 using grevit::service::BinService;
@@ -229,5 +234,219 @@ TEST(BinService, RefusesAJournalInUseOrDamagedInTheMiddle) {
     ADD_FAILURE() << "a damaged journal was accepted";
   } catch (const bpp::InputError& e) {
     EXPECT_NE(std::string(e.what()).find(id + ".journal:2"), std::string::npos) << e.what();
+  }
+}
+
+// --- hardening (issue 31) ---
+
+namespace {
+
+const std::string kModelFile = std::string(GREVIT_SOURCE_DIR) + "/models/grevit-bin10.safetensors";
+
+int status_of(const std::function<void()>& request) {
+  try {
+    request();
+  } catch (const RequestError& e) {
+    return e.status();
+  }
+  return 200;
+}
+
+}  // namespace
+
+TEST(RequestJson, RefusesDeepNestingDuplicateKeysAndOverflowingNumbersAsBadRequests) {
+  using grevit::service::parse_request_json;
+  EXPECT_EQ(parse_request_json(R"({"bin":[1,2,3],"preview":[[1,1,1]]})")["bin"][2], 3);
+  auto message = [](const std::string& body) {
+    try {
+      parse_request_json(body);
+    } catch (const RequestError& e) {
+      EXPECT_EQ(e.status(), 400);
+      return std::string(e.what());
+    }
+    return std::string("accepted");
+  };
+  // 100,000 levels: nlohmann would parse them (it does not recurse) but every dump of the value
+  // in a message recursed once per level and overflowed the stack.
+  const std::string deep = "{\"bin\":" + std::string(100000, '[') + std::string(100000, ']') + "}";
+  EXPECT_NE(message(deep).find("deeper than 16 levels"), std::string::npos) << message(deep);
+  EXPECT_EQ(message("{\"a\":" + std::string(15, '[') + std::string(15, ']') + "}"), "accepted");
+  EXPECT_NE(message(R"({"bin":[1,1,1],"bin":[2,2,2]})").find("\"bin\" appears twice"), std::string::npos);
+  EXPECT_NE(message(R"({"a":{"k":1,"k":2}})").find("appears twice"), std::string::npos);
+  EXPECT_EQ(message(R"({"a":{"k":1},"b":{"k":2}})"), "accepted");  // one key per object, not per body
+  EXPECT_NE(message(R"({"bin":[1e400,1,1]})").find("number overflow"), std::string::npos);
+  EXPECT_NE(message("{\"bin\":").find("malformed JSON"), std::string::npos);
+}
+
+TEST(BinService, MessagesEchoRequestTextEscapedNotCutAtANul) {
+  BinService service(ServiceConfig{});
+  try {
+    service.create({{"bin", {10, 10, 10}}, {"policy", std::string("hm\0-full", 8)}});
+    ADD_FAILURE() << "accepted";
+  } catch (const RequestError& e) {
+    EXPECT_NE(std::string(e.what()).find("\"hm\\u0000-full\"; valid policies"), std::string::npos) << e.what();
+  }
+  try {
+    service.describe(std::string("ab\0cd", 5));
+    ADD_FAILURE() << "found";
+  } catch (const RequestError& e) {
+    EXPECT_EQ(std::string(e.what()), "no bin \"ab\\u0000cd\"");
+  }
+}
+
+TEST(BinService, RequestsChooseModelsByNameAndNeverByPath) {
+  ServiceConfig config;
+  config.models = {{"bin10", kModelFile}};
+  BinService service(config);
+  const json d = service.describe(service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}})["id"]);
+  EXPECT_EQ(d["model"], "bin10");  // the default (first) model, recorded by name: no path is shown
+  EXPECT_EQ(service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"model", "bin10"}})["created"], true);
+  for (const std::string& path : {kModelFile, std::string("/etc/passwd"), std::string("/proc/self/root/etc/passwd"),
+                                  std::string(""), std::string("bin10\0", 6)}) {
+    try {
+      service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"model", path}});
+      ADD_FAILURE() << "model " << path << " accepted";
+    } catch (const RequestError& e) {
+      EXPECT_EQ(e.status(), 400);
+      EXPECT_NE(std::string(e.what()).find("unknown model"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find("models of this service: bin10"), std::string::npos) << e.what();
+    }
+  }
+  // A service without models says so.
+  BinService none(ServiceConfig{});
+  EXPECT_EQ(status_of([&] { none.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}}); }), 400);
+}
+
+TEST(BinService, ModelsThatAreNotRegularFilesAreRefusedAtTheStart) {
+  const fs::path dir = fresh_dir("fifo_model");
+  const std::string fifo = (dir / "model.fifo").string();
+  ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
+  for (const std::string& path : {fifo, dir.string()}) {
+    ServiceConfig config;
+    config.models = {{"m", path}};
+    try {
+      BinService service(config);  // a FIFO would block in open() for ever
+      ADD_FAILURE() << path << " accepted";
+    } catch (const bpp::InputError& e) {
+      EXPECT_NE(std::string(e.what()).find("not a regular file"), std::string::npos) << e.what();
+    }
+  }
+  ServiceConfig twice;
+  twice.models = {{"m", kModelFile}, {"m", kModelFile}};
+  EXPECT_THROW(BinService service(twice), bpp::InputError);
+  ServiceConfig bad_name;
+  bad_name.models = {{"a b", kModelFile}};
+  EXPECT_THROW(BinService service(bad_name), bpp::InputError);
+}
+
+TEST(BinService, PlannerSettingsWhoseProductExceedsTheBudgetAreRefused) {
+  ServiceConfig config;
+  config.models = {{"bin10", kModelFile}};
+  config.max_decision_budget = 1000;
+  BinService service(config);
+  // Each in range alone; together 10 x 10 x 11 = 1100 rollouts a decision.
+  try {
+    service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"futures", 11}, {"top_actions", 10}, {"lookahead", 10}});
+    ADD_FAILURE() << "accepted";
+  } catch (const RequestError& e) {
+    EXPECT_EQ(e.status(), 400);
+    EXPECT_NE(std::string(e.what()).find("= 1100 per decision; this service allows at most 1000"), std::string::npos)
+        << e.what();
+  }
+  EXPECT_EQ(status_of([&] {
+              service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"lookahead", 10}, {"top_actions", 10},
+                              {"expansions", 11}});
+            }),
+            400);
+  EXPECT_EQ(status_of([&] {
+              service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"futures", 10}, {"top_actions", 10}, {"lookahead", 10}});
+            }),
+            200);
+}
+
+TEST(BinService, TheJournalLockIsTheFolderItselfSoRemovingItsFilesDoesNotFreeIt) {
+  const fs::path dir = fresh_dir("lock_rm");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  BinService first(config);
+  first.create({{"bin", {10, 10, 10}}, {"id", "a"}});
+  for (const auto& e : fs::directory_iterator(dir)) fs::remove(e.path());  // rm DIR/*
+  try {
+    BinService second(config);
+    ADD_FAILURE() << "a second service shares the journal folder";
+  } catch (const bpp::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("in use by another grevit serve"), std::string::npos) << e.what();
+  }
+}
+
+TEST(BinService, ADeleteThatCannotRemoveTheJournalIsAnErrorAndKeepsTheBin) {
+  const fs::path dir = fresh_dir("unlink_fails");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  BinService service(config);
+  service.create({{"bin", {10, 10, 10}}, {"id", "stuck"}});
+  service.place("stuck", {{"block", {2, 2, 2}}});
+  // unlink() of a non-empty folder fails even for root: the journal's name now is one.
+  fs::rename(dir / "stuck.journal", dir / "moved");
+  fs::create_directories(dir / "stuck.journal" / "x");
+  try {
+    service.remove("stuck");
+    ADD_FAILURE() << "a DELETE whose unlink failed was answered as done";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("cannot remove the journal of bin \"stuck\""), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).find(dir.string()), std::string::npos) << "the message shows the folder: " << e.what();
+  }
+  EXPECT_EQ(service.describe("stuck")["placements"].size(), 1u);  // kept, still served
+  // A create of the id is the same bin again, not a second create record in some file.
+  EXPECT_FALSE(service.create({{"bin", {10, 10, 10}}, {"id", "stuck"}})["created"].get<bool>());
+}
+
+TEST(BinService, ACreateNeverAppendsToAJournalFileLeftBehind) {
+  const fs::path dir = fresh_dir("leftover");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  BinService service(config);
+  std::ofstream(dir / "old.journal") << "left by someone\n";
+  try {
+    service.create({{"bin", {10, 10, 10}}, {"id", "old"}});
+    ADD_FAILURE() << "created on top of a leftover journal";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("old.journal"), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).find(dir.string()), std::string::npos) << "the message shows the folder: " << e.what();
+  }
+  std::ifstream in(dir / "old.journal");
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_EQ(text, "left by someone\n");
+  EXPECT_EQ(status_of([&] { service.describe("old"); }), 404);
+}
+
+TEST(BinService, ACreateWhileTheSameIdIsBeingDeletedNeverLosesTheNewBin) {
+  const fs::path dir = fresh_dir("delete_race");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  config.models = {{"bin10", kModelFile}};
+  std::atomic<int> create_status{0};
+  {
+    BinService service(config);
+    // A decision of about a second (1,024 futures per candidate) holds the bin's mutex.
+    service.create({{"bin", {10, 10, 10}}, {"id", "busy"}, {"policy", "grevit"}, {"futures", 1024}, {"top_actions", 32}});
+    std::thread placing([&] { EXPECT_EQ(status_of([&] { service.place("busy", {{"block", {3, 3, 3}}}); }), 200); });
+    std::this_thread::sleep_for(std::chrono::milliseconds(150));
+    std::thread deleting([&] { service.remove("busy"); });  // waits for the decision
+    std::this_thread::sleep_for(std::chrono::milliseconds(150));
+    create_status = status_of([&] { service.create({{"bin", {10, 10, 10}}, {"id", "busy"}, {"policy", "hm-full"}}); });
+    if (create_status == 200) {
+      for (int i = 0; i < 3; ++i) service.place("busy", {{"block", {2, 2, 2}}, {"step", i}});
+    }
+    placing.join();
+    deleting.join();
+  }
+  EXPECT_EQ(create_status, 409) << "a create during the DELETE was accepted";
+  BinService restarted(config);
+  // Whatever was answered, an acknowledged bin is never lost: here none was acknowledged.
+  if (create_status == 200) {
+    EXPECT_EQ(status_of([&] { restarted.describe("busy"); }), 200) << "the 201 create and its placements are gone";
+  } else {
+    EXPECT_EQ(status_of([&] { restarted.describe("busy"); }), 404);
   }
 }
