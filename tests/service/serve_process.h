@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <functional>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -22,7 +23,8 @@ inline const std::string kGrevitBinary = std::string(GREVIT_BINARY_DIR) + "/exam
 class ServeProcess {
  public:
   // Starts `grevit serve --port <port> <extra...>` and waits (up to 60 s) for its "listening" line.
-  ServeProcess(int port, const std::vector<std::string>& extra) {
+  // `in_child` runs in the child before the exec (e.g. to set a resource limit).
+  ServeProcess(int port, const std::vector<std::string>& extra, const std::function<void()>& in_child = nullptr) {
     int fds[2];
     if (pipe(fds) != 0) throw std::runtime_error("pipe failed");
     std::vector<std::string> args = {kGrevitBinary, "serve", "--port", std::to_string(port)};
@@ -31,6 +33,7 @@ class ServeProcess {
     if (pid_ < 0) throw std::runtime_error("fork failed");
     if (pid_ == 0) {
       dup2(fds[1], 1);
+      if (in_child) in_child();
       close(fds[0]);
       close(fds[1]);
       std::vector<char*> argv;
@@ -66,7 +69,15 @@ class ServeProcess {
 
   int port() const { return port_; }
   const std::string& first_line() const { return first_line_; }
-  bool alive() const { return pid_ > 0 && ::kill(pid_, 0) == 0; }
+  // Whether the server still runs (a dead child is reaped here: kill(pid, 0) succeeds on a zombie).
+  bool alive() {
+    if (pid_ <= 0) return false;
+    int status = 0;
+    if (waitpid(pid_, &status, WNOHANG) == 0) return true;
+    pid_ = -1;
+    close(out_);
+    return false;
+  }
 
   // SIGKILL: no chance to flush or clean up anything.
   void kill_now() { finish(SIGKILL); }

@@ -3,7 +3,10 @@
 #include <arpa/inet.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
 
 #include <algorithm>
 #include <atomic>
@@ -29,6 +32,7 @@ namespace {
 
 const std::string kSource = GREVIT_SOURCE_DIR;
 const std::string kModel = kSource + "/models/grevit-bin10.safetensors";
+const std::string kModelFlag = "bin10=" + kModel;  // grevit serve --model NAME=FILE
 
 fs::path scratch(const std::string& name) {
   const fs::path d = fs::path(GREVIT_BINARY_DIR) / ("test_serve_" + std::to_string(getpid())) / name;
@@ -99,7 +103,7 @@ std::string served_placements(int port, const json& create, const std::string& d
 
 TEST(Serve, PlacementsEqualGrevitEvalByteForByte) {
   REQUIRE_SERVE();
-  ServeProcess server(0, {"--model", kModel});
+  ServeProcess server(0, {"--model", kModelFlag});
   // A whole shipped set with the strongest heuristic, and one stateful heuristic.
   EXPECT_EQ(served_placements(server.port(), {{"bin", {10, 10, 10}}, {"policy", "hm-full"}}, "cut2", 500, 1),
             eval_placements("cut2", "--policy hm-full", 500));
@@ -122,7 +126,7 @@ TEST(Serve, ParallelClientsOfTheLearnedPolicyPlaceAsGrevitEval) {
   REQUIRE_SERVE();
   // Four clients drive greedy GREViT bins at once (the critic's forward passes run concurrently
   // in the service's worker threads on one shared model); each bin must still place as eval.
-  ServeProcess server(0, {"--model", kModel});
+  ServeProcess server(0, {"--model", kModelFlag});
   constexpr int kClients = 4, kPerClient = 3;
   std::vector<std::string> csv(kClients * kPerClient);
   std::vector<std::thread> clients;
@@ -212,10 +216,10 @@ TEST(Serve, LoadTestSixteenClientsFiveHundredPlacementsEach) {
 TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
   REQUIRE_SERVE();
   const fs::path journal = scratch("kill_journal");
-  auto server = std::make_unique<ServeProcess>(0, std::vector<std::string>{"--journal", journal.string()});
+  auto server = std::make_unique<ServeProcess>(0, std::vector<std::string>{"--journal", journal.string(), "--model", kModelFlag});
   const int port = server->port();
   // 24 bins on CUT-2 sequences, with heuristics that keep state between decisions among them.
-  // The learned policy among them: its bins are restored by reloading the model the journal names.
+  // The learned policy among them: its bins are restored with the model the journal names.
   const std::vector<std::string> policies = {"hm-full", "ep", "ems", "dbl-full", "grevit", "hm-full"};
   constexpr int kBins = 24, kClients = 4, kKills = 5;
   std::atomic<int> retries{0}, finished{0};
@@ -236,7 +240,7 @@ TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
       for (int b = c; b < kBins; b += kClients) {
         const std::string id = "kill-" + std::to_string(b);
         json create = {{"id", id}, {"bin", {10, 10, 10}}, {"policy", policies[b % policies.size()]}};
-        if (create["policy"] == "grevit") create["model"] = kModel;
+        if (create["policy"] == "grevit") create["model"] = "bin10";
         const Reply made = until_answered("/bins", create);
         EXPECT_TRUE(made.status == 201 || made.status == 200) << made.raw;
         ids[static_cast<size_t>(b)] = id;
@@ -259,7 +263,7 @@ TEST(Serve, SigkillAndRestartLosesAndDuplicatesNothing) {
     if (finished.load() == kClients) break;
     server->kill_now();
     ++kills;
-    server = std::make_unique<ServeProcess>(port, std::vector<std::string>{"--journal", journal.string()});
+    server = std::make_unique<ServeProcess>(port, std::vector<std::string>{"--journal", journal.string(), "--model", kModelFlag});
     restarts.push_back(server->first_line());
   }
   for (auto& t : clients) t.join();
@@ -314,7 +318,7 @@ std::string raw_exchange(int port, const std::string& bytes) {
 
 TEST(Serve, EveryBadRequestGetsA4xxJsonErrorAndTheServiceKeepsServing) {
   REQUIRE_SERVE();
-  ServeProcess server(0, {});
+  ServeProcess server(0, {"--model", kModelFlag});
   JsonClient client(server.port());
   const std::string bin = client.post("/bins", json{{"bin", {10, 10, 10}}}).body["id"];
   const std::string place = "/bins/" + bin + "/place";
@@ -349,11 +353,17 @@ TEST(Serve, EveryBadRequestGetsA4xxJsonErrorAndTheServiceKeepsServing) {
       {"POST", "/bins", R"({"bin":[10,10,10],"policy":7})", 400, "must be a string"},
       {"POST", "/bins", R"({"bin":[10,10,10],"policy":"best"})", 400, "unknown policy"},
       {"POST", "/bins", R"({"bin":[10,10,10],"policy":"hm","futures":32})", 400, "takes none"},
-      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit"})", 400, "needs \"model\""},
-      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":"/no/such.safetensors"})", 400, "/no/such"},
-      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":")" + kModel + R"(","futures":"many"})", 400, "must be a number"},
-      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":")" + kModel + R"(","lookahead":0})", 400, "--lookahead"},
-      {"POST", "/bins", R"({"bin":[12,12,12],"policy":"grevit","model":")" + kModel + R"("})", 400, "larger than the model"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":"/no/such.safetensors"})", 400, "unknown model"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":")" + kModel + R"("})", 400, "unknown model"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":""})", 400, "unknown model \"\"; models of this service: bin10"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":"bin10","futures":"many"})", 400, "must be a number"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","model":"bin10","lookahead":0})", 400, "--lookahead"},
+      {"POST", "/bins", R"({"bin":[12,12,12],"policy":"grevit","model":"bin10"})", 400, "larger than the training bin"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"policy":"grevit","futures":100000,"top_actions":6144,"lookahead":64})", 400,
+       "per decision; this service allows at most"},
+      {"POST", "/bins", R"({"bin":[1e400,1,1]})", 400, "number overflow"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"bin":[2,2,2]})", 400, "\"bin\" appears twice"},
+      {"POST", "/bins", R"({"bin":[10,10,10],"a\u0000b":1})", 400, "unknown field \"a\\u0000b\"; valid fields"},
       {"POST", "/bins", R"({"bin":[10,10,10],"colour":"red"})", 400, "unknown field \"colour\""},
       {"POST", "/bins", R"({"bin":[10,10,10],"id":"no spaces"})", 400, "\"id\""},
       {"POST", "/bins", R"({"bin":[10,10,11],"id":")" + tiny + R"("})", 409, "other settings"},
@@ -377,8 +387,8 @@ TEST(Serve, EveryBadRequestGetsA4xxJsonErrorAndTheServiceKeepsServing) {
       {"POST", "/bins", std::string(70000, ' '), 413, "larger than 65536 bytes"},
       {"GET", "/bins/nope", "", 404, "no bin"},
       {"DELETE", "/bins/nope", "", 404, "no bin"},
-      {"GET", "/nothing/here", "", 404, "no endpoint GET /nothing/here"},
-      {"PUT", "/bins", "{}", 404, "no endpoint PUT /bins"},
+      {"GET", "/nothing/here", "", 404, "no endpoint GET \"/nothing/here\""},
+      {"PUT", "/bins", "{}", 404, "no endpoint PUT \"/bins\""},
   };
   for (const auto& c : cases) {
     httplib::Result r = c.method == "POST"     ? client.raw().Post(c.path, c.body, "application/json")
@@ -421,4 +431,201 @@ TEST(Serve, EveryBadRequestGetsA4xxJsonErrorAndTheServiceKeepsServing) {
   EXPECT_EQ(d.body["placements"].size(), 0u);
   EXPECT_EQ(fresh.post(place, json{{"block", {2, 2, 2}}}).status, 200);
   EXPECT_EQ(fresh.get("/bins").body["bins"].size(), 2u);
+}
+
+// --- hardening (issue 31): each request that once killed, starved or fooled the service ---
+
+namespace {
+
+// One request on its own connection, the body sent chunked (httplib's payload limit never saw
+// chunked bodies).
+std::string chunked_request(int port, const std::string& path, const std::string& body, size_t chunk = 8192) {
+  std::string req = "POST " + path + " HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(port) +
+                    "\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\nConnection: close\r\n\r\n";
+  for (size_t at = 0; at < body.size(); at += chunk) {
+    const std::string part = body.substr(at, chunk);
+    char size[32];
+    std::snprintf(size, sizeof size, "%zx\r\n", part.size());
+    req += size + part + "\r\n";
+  }
+  return req + "0\r\n\r\n";
+}
+
+int status_line(const std::string& answer) {
+  return answer.rfind("HTTP/1.1 ", 0) == 0 ? std::atoi(answer.c_str() + 9) : -1;
+}
+
+}  // namespace
+
+TEST(Serve, DeepNestingInAnyFieldIsA400AndChunkedBodiesObeyMaxBody) {
+  REQUIRE_SERVE();
+  ServeProcess server(0, {"--max-body", "1000000"});
+  JsonClient client(server.port());
+  const std::string bin = client.post("/bins", json{{"bin", {10, 10, 10}}}).body["id"];
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');
+  for (const std::string field : {"bin", "policy", "id"}) {
+    const std::string got = raw_exchange(server.port(), chunked_request(server.port(), "/bins", "{\"" + field + "\":" + deep + "}"));
+    EXPECT_EQ(status_line(got), 400) << field << ": " << got.substr(0, 300);
+    EXPECT_NE(got.find("deeper than 16 levels"), std::string::npos) << got.substr(0, 300);
+    ASSERT_TRUE(server.alive()) << "a deep \"" << field << "\" killed the service";
+  }
+  for (const std::string field : {"block", "preview", "step"}) {
+    const std::string got =
+        raw_exchange(server.port(), chunked_request(server.port(), "/bins/" + bin + "/place", "{\"" + field + "\":" + deep + "}"));
+    EXPECT_EQ(status_line(got), 400) << field << ": " << got.substr(0, 300);
+    ASSERT_TRUE(server.alive()) << "a deep \"" << field << "\" killed the service";
+  }
+  // 2 MB chunked (in 1-byte chunks for the first kilobyte: framing is not counted as body).
+  const std::string big = "{\"bin\":[10,10,10],\"id\":\"" + std::string(2000000, 'a') + "\"}";
+  std::string got = raw_exchange(server.port(), chunked_request(server.port(), "/bins", big));
+  EXPECT_EQ(status_line(got), 413) << got.substr(0, 300);
+  EXPECT_NE(got.find("larger than 1000000 bytes"), std::string::npos) << got.substr(0, 300);
+  got = raw_exchange(server.port(), chunked_request(server.port(), "/bins", R"({"bin":[10,10,10]})", 1));
+  EXPECT_EQ(status_line(got), 201) << got.substr(0, 300);
+  EXPECT_EQ(client.get("/health").status, 200);
+}
+
+TEST(Serve, OnlyJsonRequestsForTheBoundHostAndWithTheTokenAreServed) {
+  REQUIRE_SERVE();
+  const fs::path dir = scratch("token");
+  std::ofstream(dir / "token") << "s3cret-token\n";
+  ServeProcess server(0, {"--token-file", (dir / "token").string()});
+  httplib::Client c("127.0.0.1", server.port());
+  const std::string create = R"({"bin":[10,10,10]})";
+  // No token, a wrong one, the right one.
+  auto r = c.Post("/bins", create, "application/json");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->status, 401) << r->body;
+  EXPECT_EQ(r->get_header_value("WWW-Authenticate"), "Bearer");
+  c.set_bearer_token_auth("s3cret-tokeN");
+  EXPECT_EQ(c.Get("/health")->status, 401);
+  c.set_bearer_token_auth("s3cret-token");
+  EXPECT_EQ(c.Post("/bins", create, "application/json")->status, 201);
+  EXPECT_EQ(c.Get("/health")->status, 200);
+  // A page in a browser posts text/plain (no preflight) with its own site as the Host.
+  r = c.Post("/bins", create, "text/plain");
+  EXPECT_EQ(r->status, 415) << r->body;
+  EXPECT_EQ(c.Post("/bins", create, "application/json; charset=utf-8")->status, 201);
+  for (const std::string& host : {std::string("evil.example:") + std::to_string(server.port()), std::string("127.0.0.1:1"),
+                                  std::string("localhost.evil.example"), std::string("")}) {
+    r = c.Post("/bins", httplib::Headers{{"Host", host}}, create, "application/json");
+    ASSERT_TRUE(r);
+    EXPECT_EQ(r->status, 421) << "Host " << host << ": " << r->body;
+  }
+  EXPECT_EQ(c.Get("/health", httplib::Headers{{"Host", "localhost:" + std::to_string(server.port())}})->status, 200);
+  // Beyond loopback without a token: the service says so on stderr.
+  const std::string warn = (dir / "warn.txt").string();
+  std::system(("timeout -s INT 3 " + grevit_test::kGrevitBinary + " serve --port 0 --host 0.0.0.0 > /dev/null 2> " + warn).c_str());
+  EXPECT_NE(read_file(warn).find("warning: listening on 0.0.0.0, beyond loopback, without --token-file"), std::string::npos)
+      << read_file(warn);
+}
+
+TEST(Serve, ModelsAreNamedAtTheStartAndOnlyRegularFiles) {
+  REQUIRE_SERVE();
+  const fs::path dir = scratch("models");
+  const std::string fifo = (dir / "model.fifo").string();
+  ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
+  const std::string err = (dir / "err.txt").string();
+  auto start = [&](const std::string& flags) {
+    const int rc = std::system(("timeout 20 " + grevit_test::kGrevitBinary + " serve --port 0 " + flags + " > /dev/null 2> " + err).c_str());
+    return WEXITSTATUS(rc);
+  };
+  EXPECT_EQ(start("--model a=" + fifo), 1);  // not 124: it did not block in open()
+  EXPECT_NE(read_file(err).find("not a regular file"), std::string::npos) << read_file(err);
+  EXPECT_EQ(start("--model " + kModel), 2);
+  EXPECT_NE(read_file(err).find("expected NAME=FILE"), std::string::npos) << read_file(err);
+  // Two models; a request chooses one by name (the first is the default) and no path is shown.
+  ServeProcess server(0, {"--model", kModelFlag, "--model=other=" + kModel});
+  JsonClient client(server.port());
+  const Reply made = client.post("/bins", json{{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"model", "other"}});
+  ASSERT_EQ(made.status, 201) << made.raw;
+  const Reply d = client.get("/bins/" + made.body["id"].get<std::string>());
+  EXPECT_EQ(d.body["model"], "other");
+  EXPECT_EQ(d.raw.find(kModel), std::string::npos) << d.raw;
+  for (const std::string& path : {std::string("/etc/passwd"), fifo, std::string("/proc/self/root") + kModel}) {
+    const Reply r = client.post("/bins", json{{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"model", path}});
+    EXPECT_EQ(r.status, 400) << r.raw;
+    EXPECT_NE(r.raw.find("unknown model"), std::string::npos) << r.raw;
+  }
+  EXPECT_EQ(client.get("/health").status, 200);
+}
+
+TEST(Serve, AFileSizeLimitFailsTheRequestNotTheService) {
+  REQUIRE_SERVE();
+  const fs::path journal = scratch("fsize_journal");
+  // ulimit -f 4 (KiB per file): an append past it raised SIGXFSZ, whose default action ends the
+  // process; a bin's journal reaches it after about 60 placements.
+  ServeProcess server(0, {"--journal", journal.string()}, [] {
+    const rlimit limit{4096, 4096};
+    setrlimit(RLIMIT_FSIZE, &limit);
+  });
+  JsonClient client(server.port());
+  Reply failed;
+  for (int b = 0; b < 2 && failed.status < 0; ++b) {
+    const Reply made = client.post("/bins", json{{"bin", {10, 10, 10}}});
+    if (made.status != 201) {
+      failed = made;
+      break;
+    }
+    for (int i = 0; i < 1000; ++i) {
+      const Reply r = client.post("/bins/" + made.body["id"].get<std::string>() + "/place", json{{"block", {1, 1, 1}}});
+      if (r.status != 200) {
+        failed = r;
+        break;
+      }
+    }
+  }
+  ASSERT_TRUE(server.alive()) << "the service died at the file-size limit";
+  EXPECT_EQ(failed.status, 500) << failed.raw;
+  EXPECT_NE(failed.raw.find("File too large"), std::string::npos) << failed.raw;
+  EXPECT_EQ(failed.raw.find(journal.string()), std::string::npos) << "the journal's path in an answer: " << failed.raw;
+  EXPECT_EQ(JsonClient(server.port()).get("/health").status, 200);
+}
+
+TEST(Serve, SlowClientsAndHugeHeadersDoNotStarveTheService) {
+  REQUIRE_SERVE();
+  ServeProcess server(0, {"--workers", "4", "--request-timeout", "1"});
+  const int port = server.port();
+  // Eight clients (twice the workers) each send a header line every half second, for 8 s: each
+  // holds a worker for the request timeout (1 s), not for as long as it trickles.
+  std::atomic<bool> stop{false};
+  std::vector<std::thread> slow;
+  for (int i = 0; i < 8; ++i) {
+    slow.emplace_back([&] {
+      const int fd = socket(AF_INET, SOCK_STREAM, 0);
+      sockaddr_in addr{};
+      addr.sin_family = AF_INET;
+      addr.sin_port = htons(static_cast<uint16_t>(port));
+      addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+      if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0) {
+        (void)!send(fd, "GET /health HTTP/1.1\r\n", 22, MSG_NOSIGNAL);
+        for (int k = 0; k < 16 && !stop; ++k) {
+          std::this_thread::sleep_for(std::chrono::milliseconds(500));
+          if (send(fd, "X-Slow: 1\r\n", 11, MSG_NOSIGNAL) < 0) break;
+        }
+      }
+      close(fd);
+    });
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  httplib::Client c("127.0.0.1", port);
+  c.set_read_timeout(6);
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto health = c.Get("/health");
+  const double waited = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  stop = true;
+  for (auto& t : slow) t.join();
+  ASSERT_TRUE(health) << "/health unanswered while slow clients held every worker";
+  EXPECT_EQ(health->status, 200);
+  EXPECT_LT(waited, 5.0);
+  // Header count and size.
+  std::string many = "GET /health HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(port) + "\r\n";
+  for (int i = 0; i < 200; ++i) many += "X-H" + std::to_string(i) + ": 1\r\n";
+  std::string got = raw_exchange(port, many + "\r\n");
+  EXPECT_EQ(status_line(got), 431) << got.substr(0, 300);
+  std::string large = "GET /health HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(port) + "\r\n";
+  for (int i = 0; i < 10; ++i) large += "X-Big" + std::to_string(i) + ": " + std::string(4000, 'x') + "\r\n";
+  got = raw_exchange(port, large + "\r\n");
+  EXPECT_EQ(status_line(got), 431) << got.substr(0, 300);
+  EXPECT_EQ(JsonClient(port).get("/health").status, 200);
 }
