@@ -5,6 +5,7 @@
 #   fuzz_flags           the grevit CLI's flag parser (examples/grevit/flags.h)
 #   fuzz_model_metadata  NetworkConfig::from_metadata and the network it describes
 #   fuzz_items           bpp::ItemDistribution (the items file of --items FILE) and what it generates
+#   fuzz_service         grevit serve's request handling (examples/grevit/service/api.h), without HTTP
 # Seed inputs: fuzz/corpus/<name>/. Run them with scripts/fuzz.sh.
 # A new input format adds a harness here: fuzz_<name>.cpp, a line below, a corpus/<name>/ folder
 # (and scripts/fuzz.sh picks it up).
@@ -32,3 +33,13 @@ target_link_libraries(fuzz_model_metadata PRIVATE grevit_rl grevit_bpp)
 
 grevit_add_fuzzer(items)
 target_link_libraries(fuzz_items PRIVATE grevit_bpp)
+
+# The service's sources and the CLI's policy mapping they use, compiled here: the sanitizer build
+# has GREVIT_BUILD_EXAMPLES off, so their libraries do not exist in it.
+find_package(ZLIB REQUIRED)
+set(grevit_examples ${PROJECT_SOURCE_DIR}/examples/grevit)
+grevit_add_fuzzer(service ${grevit_examples}/service/api.cpp ${grevit_examples}/service/bin_service.cpp
+                  ${grevit_examples}/service/journal.cpp ${grevit_examples}/service/request_json.cpp
+                  ${grevit_examples}/policies.cpp ${grevit_examples}/flags.cpp)
+target_include_directories(fuzz_service PRIVATE ${grevit_examples})
+target_link_libraries(fuzz_service PRIVATE grevit_agent nlohmann_json::nlohmann_json ZLIB::ZLIB)

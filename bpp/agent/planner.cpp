@@ -169,6 +169,7 @@ int MctsPlanner::choose(const State& state, const Block& block, const uint8_t* m
     if (!mask[a]) throw std::logic_error("MctsPlanner: the caller's mask disagrees with the planner's");
 
   for (int e = 0; e < config_.expansions && !nodes_[0].complete && nodes_[0].actions.size() > 1; ++e) {
+    if (stop_ && stop_()) return kNoPlacement;  // kept_child_ is -1: the next decision starts afresh
     // Select: descend through expanded nodes to the first node not yet expanded.
     std::vector<int> path{0};
     int cur = 0;

@@ -27,6 +27,7 @@
 #pragma once
 
 #include <cstddef>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -63,6 +64,10 @@ class MctsPlanner : public PlacementPolicy {
   int lookahead() const override { return config_.lookahead; }
   void preview(const Block* upcoming, size_t count) override;
   int choose(const State& state, const Block& block, const uint8_t* mask) override;
+  // Polled before each expansion: once it returns true the decision ends early, choose() returns
+  // kNoPlacement and the next decision searches from a fresh tree. The service's wall-clock cap
+  // and its check for a client that has left.
+  void set_stop(std::function<bool()> stop) { stop_ = std::move(stop); }
 
   const PlannerConfig& config() const { return config_; }
   const PlannerStats& last_stats() const { return stats_; }
@@ -92,6 +97,8 @@ class MctsPlanner : public PlacementPolicy {
   // Makes the subtree kept from the last decision the new tree when it is this decision's (same
   // heightmap, same blocks at every depth it covers); returns false otherwise.
   bool reuse_kept_subtree(const State& state);
+
+  std::function<bool()> stop_;
 
   std::shared_ptr<const GREViTNetwork> critic_;
   PlannerConfig config_;

@@ -3,6 +3,7 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <stdexcept>
 
 #include "bpp/agent/agent.h"
@@ -80,6 +81,7 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
   scratch_masks_.resize(static_cast<size_t>(threads) * static_cast<size_t>(bin.num_actions()));
   values_.assign(candidates_.size(), 0.0f);
   const int num_candidates = static_cast<int>(candidates_.size());
+  std::atomic<bool> stopped{false};
 #pragma omp parallel for schedule(dynamic) num_threads(threads)
   for (int c = 0; c < num_candidates; ++c) {
     const size_t t = static_cast<size_t>(omp_get_thread_num());
@@ -88,11 +90,17 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
     const Action act = decode_action(bin, candidates_[static_cast<size_t>(c)]);
     apply_placement(after, oriented(block, act.o), act.x, act.y);
     long total = 0;
-    for (const auto& f : futures)
+    for (const auto& f : futures) {
+      if (stop_ && (stopped.load(std::memory_order_relaxed) || stop_())) {
+        stopped = true;
+        break;
+      }
       total += rollout_volume_into(*bases_[t], after, f.data(), f.size(), num_orientations_, scratch);
+    }
     const double mean = static_cast<double>(total) / num_futures + block.volume();
     values_[static_cast<size_t>(c)] = static_cast<float>(mean / bin.volume());
   }
+  if (stopped) return kNoPlacement;  // before any state changes: a stopped decision never happened
   // The best value; ties keep the earlier (higher-Q) candidate.
   size_t best = 0;
   for (size_t c = 1; c < values_.size(); ++c)

@@ -24,6 +24,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -56,6 +57,10 @@ class RolloutPlanner : public PlacementPolicy {
   int choose(const State& state, const Block& block, const uint8_t* mask) override;
 
   const RolloutPlannerConfig& config() const { return config_; }
+  // Polled before each rollout, from the OpenMP threads (it must be thread-safe): once it returns
+  // true the decision ends early, choose() returns kNoPlacement and the planner's state is as
+  // before the call. The service's wall-clock cap and its check for a client that has left.
+  void set_stop(std::function<bool()> stop) { stop_ = std::move(stop); }
   // The last decision's candidates (highest Q first) and their values (mean packed volume from the
   // decision on, as a fraction of the bin).
   const std::vector<int>& last_candidates() const { return candidates_; }
@@ -71,6 +76,7 @@ class RolloutPlanner : public PlacementPolicy {
   std::vector<int> candidates_;
   std::vector<float> values_;
   std::vector<uint8_t> scratch_masks_;  // one 6*X*Y mask buffer per thread
+  std::function<bool()> stop_;
 };
 
 }  // namespace grevit::bpp::agent

@@ -110,6 +110,12 @@ class Connection : public httplib::Stream {
   void body_read() { working_ = true; }
 
   Refusal refusal() const { return refusal_; }
+  // Whether the client has closed (or half-closed) its side: no one will read the answer. Safe
+  // to call from any thread.
+  bool client_gone() const {
+    pollfd p{sock_, POLLRDHUP, 0};
+    return ::poll(&p, 1, 0) > 0 && (p.revents & (POLLRDHUP | POLLHUP | POLLERR));
+  }
   // The rest of the connection cannot be trusted to start a request (a body left unread, a
   // limit hit): it is closed after this answer.
   void close_after_answer() { must_close_ = true; }
@@ -325,6 +331,8 @@ int cmd_serve(const std::vector<std::string>& args) {
                {"max-bins", "N", "open bins at most (a create beyond: 429)", false, "10000"},
                {"max-decision-budget", "N", "a grevit bin's planner settings multiplied (lookahead x top_actions x "
                 "futures, or x expansions for MCTS) at most", false, std::to_string(1L << 20)},
+               {"decision-timeout", "S", "seconds a planner's decision may take (then 503, nothing placed); it also "
+                "stops when the client disconnects", false, "60"},
                {"request-timeout", "S", "seconds a client has to send each request's headers and body (then 408)",
                 false, "10"}});
   // --model repeats, which Flags (one value per name) does not: its values are taken out first.
@@ -355,6 +363,7 @@ int cmd_serve(const std::vector<std::string>& args) {
   if (flags.has("journal")) config.journal_dir = flags.get("journal");
   config.max_bins = static_cast<size_t>(flags.get_int("max-bins", 1, 100000000));
   config.max_decision_budget = flags.get_int("max-decision-budget", 1, 1L << 40);
+  config.decision_timeout_s = flags.get_double("decision-timeout", 0.001, 86400);
   const long request_timeout = flags.get_int("request-timeout", 1, 3600);
   const std::string token = flags.has("token-file") ? read_token(flags.get("token-file")) : "";
 
@@ -409,7 +418,9 @@ int cmd_serve(const std::vector<std::string>& args) {
   auto answer = [&bins, threads](const httplib::Request& req, httplib::Response& res, const std::string& body) {
     if (current_connection) current_connection->body_read();
     omp_set_num_threads(threads);
-    const service::Reply reply = service::respond(bins, req.method, req.path, body);
+    const Connection* conn = current_connection;
+    const service::Reply reply =
+        service::respond(bins, req.method, req.path, body, [conn] { return conn && conn->client_gone(); });
     if (reply.status >= 500) std::cerr << "grevit serve: " << req.method << " " << req.path << ": " << reply.body["error"] << std::endl;
     send(res, reply);
   };

@@ -629,3 +629,24 @@ TEST(Serve, SlowClientsAndHugeHeadersDoNotStarveTheService) {
   EXPECT_EQ(status_line(got), 431) << got.substr(0, 300);
   EXPECT_EQ(JsonClient(port).get("/health").status, 200);
 }
+
+TEST(Serve, APlannerDecisionStopsWhenItsClientDisconnects) {
+  REQUIRE_SERVE();
+  ServeProcess server(0, {"--model", kModelFlag});
+  JsonClient client(server.port());
+  // Minutes of rollouts per decision, inside the settings' budget and the 60 s decision cap.
+  const Reply made = client.post("/bins", json{{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"futures", 30000}, {"top_actions", 32}});
+  ASSERT_EQ(made.status, 201) << made.raw;
+  const std::string id = made.body["id"];
+  const std::string body = json{{"block", {3, 3, 3}}}.dump();
+  // The client sends the placement and leaves at once.
+  (void)raw_exchange(server.port(), "POST /bins/" + id + "/place HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(server.port()) +
+                                        "\r\nContent-Type: application/json\r\nContent-Length: " +
+                                        std::to_string(body.size()) + "\r\n\r\n" + body);
+  // The bin's next request waits for that decision: it must have stopped, not run on for minutes.
+  const auto t0 = std::chrono::steady_clock::now();
+  const Reply d = client.get("/bins/" + id);
+  EXPECT_EQ(d.status, 200) << d.raw;
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 5.0);
+  EXPECT_EQ(d.body["placements"].size(), 0u);
+}

@@ -15,7 +15,8 @@ Reply error_reply(int status, const std::string& message) { return {status, {{"e
 
 namespace {
 
-Reply route(BinService& bins, const std::string& method, const std::string& path, const std::string& body) {
+Reply route(BinService& bins, const std::string& method, const std::string& path, const std::string& body,
+            const std::function<bool()>& client_gone) {
   if (path == "/health" && method == "GET") return {200, {{"status", "ok"}}};
   if (path == "/bins" && method == "POST") {
     json answer = bins.create(parse_request_json(body));
@@ -33,16 +34,17 @@ Reply route(BinService& bins, const std::string& method, const std::string& path
       return {200, {{"deleted", id}}};
     }
     if (!id.empty() && rest.substr(slash + 1) == "place" && method == "POST")
-      return {200, bins.place(id, parse_request_json(body))};
+      return {200, bins.place(id, parse_request_json(body), client_gone)};
   }
   return error_reply(404, "no endpoint " + method + " " + json_quoted(path) + " (endpoints: " + kEndpoints + ")");
 }
 
 }  // namespace
 
-Reply respond(BinService& bins, const std::string& method, const std::string& path, const std::string& body) {
+Reply respond(BinService& bins, const std::string& method, const std::string& path, const std::string& body,
+              const std::function<bool()>& client_gone) {
   try {
-    return route(bins, method, path, body);
+    return route(bins, method, path, body, client_gone);
   } catch (const RequestError& e) {
     return error_reply(e.status(), e.what());
   } catch (const std::bad_alloc&) {

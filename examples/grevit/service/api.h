@@ -3,6 +3,7 @@
 // Content-Type); the request fuzzer (fuzz/fuzz_service.cpp) drives it directly.
 #pragma once
 
+#include <functional>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -19,7 +20,9 @@ struct Reply {
 // The endpoints: POST /bins, GET /bins, GET|DELETE /bins/{id}, POST /bins/{id}/place, GET /health.
 // Never throws for a request: a refused one is its 4xx {"error", "status"}, a failure of the
 // service (the journal's disk) a 500 naming it.
-Reply respond(BinService& bins, const std::string& method, const std::string& path, const std::string& body);
+// `client_gone` (may be null) tells whether the client has left (BinService::place).
+Reply respond(BinService& bins, const std::string& method, const std::string& path, const std::string& body,
+              const std::function<bool()>& client_gone = nullptr);
 
 // {"error": message, "status": status}.
 Reply error_reply(int status, const std::string& message);

@@ -6,7 +6,9 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cerrno>
+#include <chrono>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -18,6 +20,8 @@
 #include "bpp/error.h"
 #include "bpp/policy.h"
 #include "bpp/agent/agent.h"
+#include "bpp/agent/planner.h"
+#include "bpp/agent/rollout_planner.h"
 #include "journal.h"
 #include "policies.h"
 #include "request_json.h"
@@ -107,8 +111,8 @@ class BinSession {
   // made. `default_model` names the model of a "grevit" bin that names none (empty: it must);
   // `max_budget` bounds the planner settings' product.
   BinSession(std::string id, const json& request, const Models& models, const std::string& default_model,
-             long max_budget)
-      : id_(std::move(id)) {
+             long max_budget, double decision_timeout_s)
+      : id_(std::move(id)), decision_timeout_(std::chrono::duration<double>(decision_timeout_s)) {
     require_object(request, kCreateFields, "POST /bins");
     if (!request.contains("bin")) throw RequestError(400, "POST /bins: missing field \"bin\": [X, Y, Z], sides 1..32");
     const auto b = triple(request["bin"], "bin");
@@ -175,6 +179,9 @@ class BinSession {
     state_ = bpp::State(bin_);
     mask_.resize(static_cast<size_t>(bin_.num_actions()));
     policy_->reset(bin_, orientations_);
+    // The planners stop a decision on request; the session stays at one address (shared_ptr).
+    if (auto* p = dynamic_cast<bpp::agent::RolloutPlanner*>(policy_.get())) p->set_stop([this] { return should_stop(); });
+    if (auto* p = dynamic_cast<bpp::agent::MctsPlanner*>(policy_.get())) p->set_stop([this] { return should_stop(); });
   }
 
   std::mutex& mutex() { return mutex_; }
@@ -191,8 +198,8 @@ class BinSession {
 
   void attach_journal(std::unique_ptr<JournalWriter> journal) { journal_ = std::move(journal); }
 
-  // Places (or, replaying a journal, re-applies) one block. Called with mutex() held.
-  json place(const json& request) {
+  // Places one block. Called with mutex() held.
+  json place(const json& request, const std::function<bool()>& client_gone) {
     if (deleted_) throw RequestError(404, "no bin \"" + id_ + "\" (it was deleted)");
     require_object(request, kPlaceFields, "POST /bins/" + id_ + "/place");
     if (!request.contains("block")) throw RequestError(400, "missing field \"block\": [a, b, c]");
@@ -222,7 +229,18 @@ class BinSession {
     if (bpp::feasibility_mask(state_, block, orientations_, mask_.data()) > 0) {
       if (policy_->lookahead() > 1)
         policy_->preview(preview.data(), std::min(preview.size(), static_cast<size_t>(policy_->lookahead() - 1)));
+      deadline_ = std::chrono::steady_clock::now() +
+                  std::chrono::duration_cast<std::chrono::steady_clock::duration>(decision_timeout_);
+      client_gone_ = client_gone;
+      stopped_ = Stop::No;
       action = policy_->choose(state_, block, mask_.data());
+      client_gone_ = nullptr;
+      if (stopped_ == Stop::Timeout)
+        throw RequestError(503, "the decision was stopped after " + json(decision_timeout_.count()).dump() +
+                                    " s (the service's --decision-timeout); nothing was placed: lower the planner "
+                                    "settings of bin " + json_quoted(id_));
+      if (stopped_ == Stop::ClientGone)
+        throw RequestError(408, "the client left during the decision; it was stopped and nothing was placed");
       if (action != bpp::kNoPlacement && (action < 0 || action >= bin_.num_actions() || !mask_[static_cast<size_t>(action)]))
         throw std::logic_error("policy '" + policy_->name() + "' chose infeasible action " + std::to_string(action));
     }
@@ -301,6 +319,16 @@ class BinSession {
   void set_max_preview(size_t n) { max_preview_ = n; }
 
  private:
+  enum class Stop { No, Timeout, ClientGone };
+
+  // The planner's question, from its threads, during a decision.
+  bool should_stop() {
+    if (stopped_ != Stop::No) return true;
+    if (std::chrono::steady_clock::now() >= deadline_) stopped_ = Stop::Timeout;
+    else if (client_gone_ && client_gone_()) stopped_ = Stop::ClientGone;
+    return stopped_ != Stop::No;
+  }
+
   // The planner's work per decision is about the product of its settings (each range-checked
   // alone by the flags): refused above `max_budget`.
   static void check_budget(const cli::Flags& flags, long max_budget) {
@@ -384,6 +412,10 @@ class BinSession {
   bool deleted_ = false;
   size_t max_preview_ = 64;
   std::unique_ptr<JournalWriter> journal_;
+  std::chrono::duration<double> decision_timeout_;
+  std::chrono::steady_clock::time_point deadline_;  // of the decision in progress
+  std::function<bool()> client_gone_;               // of the request in progress (may be null)
+  std::atomic<Stop> stopped_{Stop::No};
 };
 
 namespace {
@@ -460,7 +492,8 @@ BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(
     std::shared_ptr<BinSession> session;
     try {
       // Admitted when it was created: no budget is applied again.
-      session = std::make_shared<BinSession>(id, request, models_, "", std::numeric_limits<long>::max());
+      session = std::make_shared<BinSession>(id, request, models_, "", std::numeric_limits<long>::max(),
+                                             config_.decision_timeout_s);
     } catch (const RequestError& e) {
       throw bpp::InputError(path.string() + ":1: cannot restore bin \"" + id + "\": " + e.what());
     }
@@ -492,7 +525,8 @@ std::string BinService::new_id() {
 json BinService::create(const json& request) {
   // Settings checked and the policy (a model, maybe) made before any lock is taken.
   const std::string default_model = config_.models.empty() ? "" : config_.models.front().name;
-  auto session = std::make_shared<BinSession>("", request, models_, default_model, config_.max_decision_budget);
+  auto session = std::make_shared<BinSession>("", request, models_, default_model, config_.max_decision_budget,
+                                              config_.decision_timeout_s);
   session->set_max_preview(config_.max_preview);
   std::string wanted_id;
   if (request.contains("id")) {
@@ -558,10 +592,10 @@ std::shared_ptr<BinSession> BinService::find(const std::string& id) const {
   return it->second;
 }
 
-json BinService::place(const std::string& id, const json& request) {
+json BinService::place(const std::string& id, const json& request, const std::function<bool()>& client_gone) {
   const auto session = find(id);
   std::lock_guard lock(session->mutex());
-  return session->place(request);
+  return session->place(request, client_gone);
 }
 
 json BinService::describe(const std::string& id) const {

@@ -19,7 +19,9 @@
 // Budgets: a planner's work per decision grows with the product of its settings (lookahead x
 // top_actions x futures for the rollout planner, lookahead x top_actions x expansions for MCTS),
 // each of which is range-checked alone; a create whose product exceeds max_decision_budget is
-// refused.
+// refused. A planner's decision is also stopped after decision_timeout_s, or as soon as its
+// client has gone: nothing is journalled or placed, and the bin is as before the request (an
+// MCTS planner searches its next decision from a fresh tree, as after a restart).
 //
 // Journal: one file per bin, <journal dir>/<id>.journal (journal.h): a "create" record with the
 // settings as resolved (the model's name included), then one "place" record per decision (its
@@ -37,6 +39,7 @@
 #pragma once
 
 #include <cstddef>
+#include <functional>
 #include <map>
 #include <memory>
 #include <random>
@@ -75,6 +78,7 @@ struct ServiceConfig {
   size_t max_bins = 10000;         // open bins at most (a create beyond: 429)
   size_t max_preview = 64;         // previewed blocks per request at most
   long max_decision_budget = 1L << 20;  // the planner settings' product per decision at most
+  double decision_timeout_s = 60;       // a planner's decision stopped after this (503, nothing placed)
 };
 
 struct RecoveryReport {
@@ -99,8 +103,11 @@ class BinService {
 
   // POST /bins: answers {"id": ...}.
   nlohmann::json create(const nlohmann::json& request);
-  // POST /bins/{id}/place.
-  nlohmann::json place(const std::string& id, const nlohmann::json& request);
+  // POST /bins/{id}/place. `client_gone` (may be null; called from the planner's threads) tells
+  // whether the client has left: a planner's decision then stops (408, nothing placed), as it
+  // does after config.decision_timeout_s (503).
+  nlohmann::json place(const std::string& id, const nlohmann::json& request,
+                       const std::function<bool()>& client_gone = nullptr);
   // GET /bins/{id}: settings, heightmap (X rows of Y heights), placements, ratio, closed.
   nlohmann::json describe(const std::string& id) const;
   // GET /bins: {"bins": [{"id", "policy", "placed", "ratio", "closed"}, ...]} in id order.
