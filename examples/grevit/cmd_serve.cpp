@@ -59,18 +59,23 @@ class Connection : public httplib::Stream {
   bool is_writable() const override { return wait(POLLOUT, kIoTimeoutMs); }
 
   ssize_t read(char* ptr, size_t size) override {
-    if (pos_ == len_) {
+    while (pos_ == len_) {
       int wait_ms = kIoTimeoutMs;
       if (!working_) {
-        const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline_ - Clock::now()).count();
+        // Rounded up: a wait that ends a fraction of a millisecond early must not end the read
+        // without the refusal (the connection would go on to its next request, deadline renewed).
+        const auto left = std::chrono::ceil<std::chrono::milliseconds>(deadline_ - Clock::now()).count();
         if (left <= 0) return refuse(Refusal::TimedOut);
         wait_ms = static_cast<int>(std::min<long>(wait_ms, left));
       }
-      if (!wait(POLLIN, wait_ms)) return !working_ && Clock::now() >= deadline_ ? refuse(Refusal::TimedOut) : -1;
+      if (!wait(POLLIN, wait_ms)) {
+        if (!working_) continue;  // the deadline decides
+        return fail();
+      }
       ssize_t n;
       do n = ::recv(sock_, buffer_, sizeof buffer_, 0);
       while (n < 0 && errno == EINTR);
-      if (n <= 0) return n;
+      if (n <= 0) return n < 0 ? fail() : (must_close_ = true, 0);
       pos_ = 0;
       len_ = static_cast<size_t>(n);
     }
@@ -124,6 +129,10 @@ class Connection : public httplib::Stream {
  private:
   ssize_t refuse(Refusal r) {
     refusal_ = r;
+    return fail();
+  }
+  // A read that failed leaves the connection mid-request: it is closed after the answer.
+  ssize_t fail() {
     must_close_ = true;
     return -1;
   }

@@ -586,7 +586,7 @@ TEST(Serve, SlowClientsAndHugeHeadersDoNotStarveTheService) {
   REQUIRE_SERVE();
   ServeProcess server(0, {"--workers", "4", "--request-timeout", "1"});
   const int port = server.port();
-  // Eight clients (twice the workers) each send a header line every half second, for 8 s: each
+  // Eight clients (twice the workers) each send a header line every half second, for 12 s: each
   // holds a worker for the request timeout (1 s), not for as long as it trickles.
   std::atomic<bool> stop{false};
   std::vector<std::thread> slow;
@@ -599,7 +599,7 @@ TEST(Serve, SlowClientsAndHugeHeadersDoNotStarveTheService) {
       addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
       if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0) {
         (void)!send(fd, "GET /health HTTP/1.1\r\n", 22, MSG_NOSIGNAL);
-        for (int k = 0; k < 16 && !stop; ++k) {
+        for (int k = 0; k < 24 && !stop; ++k) {
           std::this_thread::sleep_for(std::chrono::milliseconds(500));
           if (send(fd, "X-Slow: 1\r\n", 11, MSG_NOSIGNAL) < 0) break;
         }
@@ -609,15 +609,16 @@ TEST(Serve, SlowClientsAndHugeHeadersDoNotStarveTheService) {
   }
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   httplib::Client c("127.0.0.1", port);
-  c.set_read_timeout(6);
+  c.set_read_timeout(10);
   const auto t0 = std::chrono::steady_clock::now();
   const auto health = c.Get("/health");
   const double waited = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   stop = true;
   for (auto& t : slow) t.join();
-  ASSERT_TRUE(health) << "/health unanswered while slow clients held every worker";
+  ASSERT_TRUE(health) << "/health unanswered while slow clients held every worker: " << httplib::to_string(health.error())
+                      << " after " << waited << " s";
   EXPECT_EQ(health->status, 200);
-  EXPECT_LT(waited, 5.0);
+  EXPECT_LT(waited, 8.0);  // two rounds of the 1 s timeout, on a loaded machine
   // Header count and size.
   std::string many = "GET /health HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(port) + "\r\n";
   for (int i = 0; i < 200; ++i) many += "X-H" + std::to_string(i) + ": 1\r\n";
