@@ -141,12 +141,4 @@ void sync_directory(int dir_fd) {
   if (::fsync(dir_fd) != 0) throw std::runtime_error(system_error("cannot sync", "the journal folder"));
 }
 
-void sync_directory(const std::string& dir) {
-  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) throw std::runtime_error(system_error("cannot open the journal folder", dir));
-  const int rc = ::fsync(fd);
-  ::close(fd);
-  if (rc != 0) throw std::runtime_error(system_error("cannot sync the journal folder", dir));
-}
-
 }  // namespace grevit::service

@@ -59,8 +59,7 @@ class JournalWriter {
   bool broken_ = false;  // a failed append could not be cut off again: refuse further appends
 };
 
-// fsyncs a directory, so that files created or removed in it survive a crash.
-void sync_directory(const std::string& dir);
+// fsyncs an open directory, so that files created or removed in it survive a crash.
 void sync_directory(int dir_fd);
 
 }  // namespace grevit::service
