@@ -9,6 +9,7 @@
 #include <queue>
 #include <nlohmann/json.hpp>
 #include <set>
+#include <tuple>
 #include <string_view>
 
 namespace grevit::bpp {
@@ -131,6 +132,17 @@ class Reader {
     if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < 0)
       fail(path, "expected a non-negative number, got " + shown(v));
     return v.get<double>();
+  }
+
+  // "density": [lo, hi] with 0 <= lo <= hi and hi > 0, or one positive number (lo = hi).
+  std::pair<double, double> density_range(const json& v, const Path& path) const {
+    const auto number = [&](const json& x) { return x.is_number() && std::isfinite(x.get<double>()); };
+    if (number(v) && v.get<double>() > 0) return {v.get<double>(), v.get<double>()};
+    if (!v.is_array() || v.size() != 2 || !number(v[0]) || !number(v[1]) || !(v[0].get<double>() >= 0) ||
+        !(v[1].get<double>() >= v[0].get<double>()) || !(v[1].get<double>() > 0))
+      fail(path, "expected [lo, hi] with 0 <= lo <= hi and hi > 0 (densities drawn in (lo, hi]) or a positive number, got " +
+                     shown(v));
+    return {v[0].get<double>(), v[1].get<double>()};
   }
 
   SideRange range(const json& v, const Path& path) const {
@@ -264,6 +276,11 @@ struct ItemDistributionParser {
         for (auto& x : d.sides_) x = all;
       }
     };
+    auto read_density = [&] {
+      if (!v.contains("density")) return;
+      d.has_density_ = true;
+      std::tie(d.density_lo_, d.density_hi_) = r.density_range(v["density"], path.field("density"));
+    };
     auto read_length = [&] {
       if (v.contains("length")) d.length_ = r.integer(v["length"], path.field("length"), 1, kMaxSequenceLength);
     };
@@ -271,12 +288,14 @@ struct ItemDistributionParser {
     auto name_of = [](const json& x) { return clipped(x.is_string() ? x.get<std::string>() : shown(x)); };
     if (kind == "uniform") {
       d.kind_ = ItemDistribution::Kind::Uniform;
-      r.only_keys(v, path, {"kind", "name", "sides", "length"});
+      r.only_keys(v, path, {"kind", "name", "sides", "length", "density"});
       read_sides(true);
       read_length();
+      read_density();
     } else if (kind == "catalogue") {
       d.kind_ = ItemDistribution::Kind::Catalogue;
-      r.only_keys(v, path, {"kind", "name", "boxes", "length"});
+      r.only_keys(v, path, {"kind", "name", "boxes", "length", "density"});
+      read_density();
       const Path bp = path.field("boxes");
       if (!v.contains("boxes") || !v["boxes"].is_array() || v["boxes"].empty())
         r.fail(bp, "expected a non-empty list of {\"size\": [a, b, c], \"weight\": w}");
@@ -286,7 +305,7 @@ struct ItemDistributionParser {
         const json& b = v["boxes"][i];
         const Path p = bp.at(i), size = p.field("size");
         if (!b.is_object()) r.fail(p, "expected {\"size\": [a, b, c], \"weight\": w}, got " + shown(b));
-        r.only_keys(b, p, {"size", "weight"});
+        r.only_keys(b, p, {"size", "weight", "density"});
         if (!b.contains("size") || !b["size"].is_array() || b["size"].size() != 3)
           r.fail(size, "expected [a, b, c], three sides in 1.." + std::to_string(kMaxBlockSide));
         ItemDistribution::Box box;
@@ -294,6 +313,13 @@ struct ItemDistributionParser {
                          r.integer(b["size"][1], size.at(1), 1, kMaxBlockSide),
                          r.integer(b["size"][2], size.at(2), 1, kMaxBlockSide)};
         if (b.contains("weight")) box.weight = r.weight(b["weight"], p.field("weight"));
+        if (b.contains("density")) {
+          const json& dv = b["density"];
+          if (!dv.is_number() || !std::isfinite(dv.get<double>()) || !(dv.get<double>() > 0))
+            r.fail(p.field("density"), "expected a positive number, got " + shown(dv));
+          box.size.density = dv.get<double>();
+          box.has_density = true;
+        }
         total += box.weight;
         d.boxes_.push_back(box);
       }
@@ -301,8 +327,9 @@ struct ItemDistributionParser {
       read_length();
     } else if (kind == "perfect-fill") {
       d.kind_ = ItemDistribution::Kind::PerfectFill;
-      r.only_keys(v, path, {"kind", "name", "sides", "count", "order", "swap_xy", "cuts"});
+      r.only_keys(v, path, {"kind", "name", "sides", "count", "order", "swap_xy", "cuts", "density"});
       read_sides(false);
+      read_density();
       if (v.contains("count"))
         d.count_ = r.integer(v["count"], path.field("count"), 1, kMaxBinSide * kMaxBinSide * kMaxBinSide);
       if (v.contains("order")) {
@@ -365,9 +392,14 @@ struct ItemDistributionParser {
       }
     }
     if (d.length_ > 0) j["length"] = d.length_;
+    if (d.has_density_) j["density"] = {d.density_lo_, d.density_hi_};
     if (d.kind_ == ItemDistribution::Kind::Catalogue) {
       j["boxes"] = json::array();
-      for (const auto& b : d.boxes_) j["boxes"].push_back({{"size", {b.size.x, b.size.y, b.size.z}}, {"weight", b.weight}});
+      for (const auto& b : d.boxes_) {
+        json box = {{"size", {b.size.x, b.size.y, b.size.z}}, {"weight", b.weight}};
+        if (b.has_density) box["density"] = b.size.density;
+        j["boxes"].push_back(box);
+      }
     }
     if (d.kind_ == ItemDistribution::Kind::PerfectFill) {
       if (d.count_ > 0) j["count"] = d.count_;
@@ -695,6 +727,20 @@ const ItemDistribution& ItemDistribution::pick_part(Rng& rng) const {
 }
 
 std::vector<Block> ItemDistribution::sequence(const Bin& bin, uint64_t seed) const {
+  std::vector<Block> seq = sizes(bin, seed);
+  if (has_density_ && kind_ != Kind::Mixture) {
+    Rng rng(seed ^ 0xde45117e5eedull);  // a stream of its own: the sizes do not depend on it
+    for (Block& b : seq) {
+      if (kind_ == Kind::Catalogue && b.density != 0.0) continue;  // the box's own
+      // On a grid of 10,000 steps of (lo, hi]: short in a file, and fine enough for any rule.
+      const double u = static_cast<double>(1 + rng.below(10000)) / 10000.0;
+      b.density = density_lo_ == density_hi_ ? density_lo_ : density_lo_ + (density_hi_ - density_lo_) * u;
+    }
+  }
+  return seq;
+}
+
+std::vector<Block> ItemDistribution::sizes(const Bin& bin, uint64_t seed) const {
   validate_bin(bin);
   Rng rng(seed);
   std::vector<Block> seq;
@@ -713,7 +759,11 @@ std::vector<Block> ItemDistribution::sequence(const Bin& bin, uint64_t seed) con
       std::vector<double> w;
       for (const auto& b : boxes_) w.push_back(b.weight);
       seq.resize(static_cast<size_t>(sequence_length(bin)));
-      for (auto& b : seq) b = boxes_[weighted_pick(w, rng)].size;
+      for (auto& b : seq) {
+        const Box& box = boxes_[weighted_pick(w, rng)];
+        b = box.size;
+        if (!box.has_density) b.density = has_density_ ? 0.0 : 1.0;  // 0: drawn by sequence()
+      }
       return seq;
     }
     case Kind::PerfectFill: {
@@ -757,6 +807,15 @@ std::vector<Block> ItemDistribution::future(const Bin& bin, uint64_t seed, size_
   // holds after as many blocks.
   if (kind_ == Kind::PerfectFill) s.erase(s.begin(), s.begin() + static_cast<long>(std::min(seen, s.size())));
   return s;
+}
+
+bool ItemDistribution::draws_densities() const {
+  if (has_density_) return true;
+  for (const Box& b : boxes_)
+    if (b.has_density) return true;
+  for (const ItemDistribution& p : parts_)
+    if (p.draws_densities()) return true;
+  return false;
 }
 
 bool ItemDistribution::contains(const Block& block, const Bin& bin) const {

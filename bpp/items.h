@@ -16,6 +16,11 @@
 //       "stacking" CUT-2's, "random" a uniform shuffle.
 //   {"kind": "mixture", "of": [distribution, ...], "weights": [w, ...]}
 //       each sequence drawn from one of the distributions (uniformly unless weighted).
+// uniform, catalogue and perfect-fill take "density": [lo, hi] (0 <= lo <= hi, hi > 0), each
+// block's density drawn uniformly in (lo, hi] on a grid of 10,000 steps (PCT's setting 3: [0, 1]), or a
+// number for one density;
+// a catalogue box may give its own "density". Densities are drawn from a stream of their own, so a
+// distribution's sizes are the same with or without them. Without "density" every density is 1.
 // Every kind takes an optional "name". "sides" left out means the built-in range 2..floor(min side
 // / 2) of the bin; "length" left out means ceil(bin volume / smallest block volume), so an i.i.d.
 // sequence cannot run out before the bin is full. perfect-fill takes "swap_xy" (default true, as
@@ -45,8 +50,9 @@ class ItemDistribution {
   enum class FillOrder { BottomUp, Stacking, Random };
   enum class Cuts { Guillotine, Grid };
   struct Box {
-    Block size;
+    Block size;  // with its density, when the box gives one
     double weight = 1;
+    bool has_density = false;
   };
 
   // Parses the JSON text of a distribution; `source` (a file name) starts every error message,
@@ -61,6 +67,8 @@ class ItemDistribution {
   std::string to_json() const;
   // "random", "robot-8", ...: the "name" field, or the kind.
   std::string label() const;
+  // Whether some block's density can differ from 1 ("density", or a catalogue box's own).
+  bool draws_densities() const;
   Kind kind() const { return kind_; }
 
   // Throws InputError (naming the field) unless every block the distribution can produce fits
@@ -86,6 +94,7 @@ class ItemDistribution {
 
  private:
   SideRange range(int axis, const Bin& bin) const;  // sides_[axis], or the built-in range
+  std::vector<Block> sizes(const Bin& bin, uint64_t seed) const;  // a sequence before its densities
   int sequence_length(const Bin& bin) const;
   std::vector<CutPiece> perfect_fill(const Bin& bin, Rng& rng) const;
   const ItemDistribution& pick_part(Rng& rng) const;  // a mixture's part for one sequence
@@ -100,6 +109,10 @@ class ItemDistribution {
   Cuts cuts_ = Cuts::Guillotine;
   bool swap_xy_ = true;
   std::vector<Box> boxes_;
+  // Densities drawn uniformly in (lo, hi] (exactly lo when lo == hi) for the blocks that do not
+  // carry their own (a catalogue box's "density"); without "density", every block's is 1.
+  bool has_density_ = false;
+  double density_lo_ = 1, density_hi_ = 1;
   std::vector<ItemDistribution> parts_;
   std::vector<double> weights_;
 };

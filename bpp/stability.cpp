@@ -75,10 +75,13 @@ std::vector<Point> shrunk_hull(const std::vector<Contact>& contacts) {
   return out;
 }
 
+// Centres of mass are sums of products: a centre that is exactly on an edge or on a contact's
+// border comes out a rounding error to either side. Within kMargin of it counts as on it (outside,
+// as PCT's point_in_polygen counts an edge), so that no decision turns on the order of a sum.
+constexpr double kMargin = 1e-9;
+
 bool strictly_inside(const Point* hull, int n, double px, double py) {
   if (!std::isfinite(px) || !std::isfinite(py)) return false;
-  // On an edge (within rounding) counts as outside, as in PCT's point_in_polygen.
-  constexpr double kMargin = 1e-9;
   for (int i = 0; i < n; ++i) {
     const Point& a = hull[i];
     const Point& b = hull[(i + 1) % n];
@@ -95,7 +98,7 @@ void load_shares(const Contact* c, int n, double cx, double cy, double* shares, 
     return;
   }
   for (int i = 0; i < n; ++i) {
-    if (cx > c[i].x1 && cx < c[i].x2 && cy > c[i].y1 && cy < c[i].y2) {
+    if (cx > c[i].x1 + kMargin && cx < c[i].x2 - kMargin && cy > c[i].y1 + kMargin && cy < c[i].y2 - kMargin) {
       shares[i] = 1;  // the centre stands on this contact: it takes the whole load
       return;
     }
@@ -115,7 +118,8 @@ void load_shares(const Contact* c, int n, double cx, double cy, double* shares, 
     return;
   }
   // Three or more: one equation share_i = r * share_j per pair with PCT's r (its signs included:
-  // r = |(c - u_j).b| / ((c - u_i).b), b = u_i - u_j; a pair with (c - u_i).b == 0 gives a zero row),
+  // r = |(c - u_j).b| / ((c - u_i).b), b = u_i - u_j; a pair with (c - u_i).b == 0, within kMargin,
+  // gives a zero row),
   // and the shares summing to one; the minimum-norm least-squares solution with numpy's default
   // cut-off for small singular values (eps * max(rows, n)).
   const int rows = n * (n - 1) / 2 + 1;
@@ -127,7 +131,7 @@ void load_shares(const Contact* c, int n, double cx, double cy, double* shares, 
       const double bx = ux[static_cast<size_t>(i)] - ux[static_cast<size_t>(j)];
       const double by = uy[static_cast<size_t>(i)] - uy[static_cast<size_t>(j)];
       const double num = (cx - ux[static_cast<size_t>(i)]) * bx + (cy - uy[static_cast<size_t>(i)]) * by;
-      if (num != 0) {
+      if (std::abs(num) > kMargin) {
         A(r, i) = 1;
         A(r, j) = -std::abs((cx - ux[static_cast<size_t>(j)]) * bx + (cy - uy[static_cast<size_t>(j)]) * by) / num;
       }

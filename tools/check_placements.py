@@ -144,13 +144,19 @@ def shrunk_support_polygon(rects):
     return [(x - 0.1 * (x - mx), y - 0.1 * (y - my)) for (x, y) in hull]
 
 
+# A centre of mass is a sum of products: one exactly on an edge or on a contact's border comes out a
+# rounding error to either side. Within MARGIN of it counts as on it (outside), as in grevit's rule,
+# so that no decision turns on the order of a sum.
+MARGIN = 1e-9
+
+
 def strictly_inside(poly, px, py):
     if not (math.isfinite(px) and math.isfinite(py)) or len(poly) < 3:
         return False
     n = len(poly)
     for i in range(n):
         (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
-        if (bx - ax) * (py - ay) - (by - ay) * (px - ax) <= 0:
+        if (bx - ax) * (py - ay) - (by - ay) * (px - ax) <= MARGIN:
             return False
     return True
 
@@ -200,7 +206,7 @@ def shares_of_load(rects, cx, cy):
     if len(rects) == 1:
         return [(1.0, cx, cy)]
     for k, (x1, y1, x2, y2) in enumerate(rects):
-        if x1 < cx < x2 and y1 < cy < y2:
+        if x1 + MARGIN < cx < x2 - MARGIN and y1 + MARGIN < cy < y2 - MARGIN:
             return [(1.0 if i == k else 0.0, cx, cy) for i in range(len(rects))]
     centres = [((x1 + x2) / 2, (y1 + y2) / 2) for (x1, y1, x2, y2) in rects]
     if len(rects) == 2:
@@ -216,7 +222,7 @@ def shares_of_load(rects, cx, cy):
             ux, uy = centres[i][0] - centres[j][0], centres[i][1] - centres[j][1]
             denominator = (cx - centres[i][0]) * ux + (cy - centres[i][1]) * uy
             row = [0.0] * n
-            if denominator != 0:
+            if abs(denominator) > MARGIN:
                 row[i] = 1.0
                 row[j] = -abs((cx - centres[j][0]) * ux + (cy - centres[j][1]) * uy) / denominator
             rows.append(row)

@@ -26,7 +26,8 @@ constexpr int64_t kMaxGenBlocks = 100'000'000;
 
 int cmd_gen(const std::vector<std::string>& args) {
   Flags flags("gen",
-              "Generates block sequences into a CSV file (header sequence,x,y,z). Sequence i uses the\n"
+              "Generates block sequences into a CSV file (header sequence,x,y,z, and a density column when the\n"
+              "items give densities). Sequence i uses the\n"
               "stream sequence_seed(seed, i), so the result depends only on the flags (and the items file).\n"
               "At most " + std::to_string(kMaxGenBlocks) + " blocks in all (--count times the longest sequence).",
               {{"data", "random|cut1|cut2", "built-in dataset to generate (or --items)", false, ""},
@@ -81,12 +82,17 @@ int cmd_gen(const std::vector<std::string>& args) {
     drop();
     throw bpp::InputError(out + ": " + what + " (disk full or a file-size limit?)");
   };
-  file << "sequence,x,y,z\n";
+  const bool densities = items.draws_densities();  // the density column, as write_sequences writes it
+  file << (densities ? "sequence,x,y,z,density\n" : "sequence,x,y,z\n");
   size_t blocks = 0;
   try {
     for (int i = 0; i < count && file; ++i) {
       const std::vector<bpp::Block> seq = items.sequence(bin, bpp::sequence_seed(seed, static_cast<uint64_t>(i)));
-      for (const bpp::Block& b : seq) file << i << ',' << b.x << ',' << b.y << ',' << b.z << '\n';
+      for (const bpp::Block& b : seq) {
+        file << i << ',' << b.x << ',' << b.y << ',' << b.z;
+        if (densities) file << ',' << bpp::format_density(b.density);
+        file << '\n';
+      }
       blocks += seq.size();
     }
   } catch (const bpp::InputError& e) {

@@ -588,6 +588,7 @@ TEST(Cli, BadStabilityRulesDensitiesAndModelRulesAreRefusedByName) {
   r = run(kGrevit + " train --bin 10,10,10 --stability pct --steps 10 --out " + tmp("pct_td_run"));
   EXPECT_EQ(r.code, 1) << r.out;
   EXPECT_NE(r.out.find("--targets rollout"), std::string::npos) << r.out;
+}
 
 TEST(Cli, GenStreamsItsSequencesBoundsTheirTotalAndWritesWholeFiles) {
   REQUIRE_GREVIT();

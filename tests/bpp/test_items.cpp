@@ -328,3 +328,53 @@ TEST(Items, APerfectFillWithACountDrawsAsBefore) {
                                      0xf005c62e4e6a3861ull, 0x81a227855a7f6575ull, 0xd355a0cf76bc37d6ull};
   EXPECT_EQ(got, before);
 }
+
+TEST(Items, DensitiesAreDrawnInTheirRangeFromTheirOwnStream) {
+  const Bin bin{10, 10, 10};
+  const ItemDistribution plain = parse(R"({"kind": "uniform", "sides": [1, 5], "length": 150})");
+  const ItemDistribution dense = parse(R"({"kind": "uniform", "sides": [1, 5], "length": 150, "density": [0, 1]})");
+  const auto a = plain.sequence(bin, 7), b = dense.sequence(bin, 7);
+  ASSERT_EQ(a.size(), b.size());
+  double lo = 2, hi = -1;
+  std::set<double> distinct;
+  for (size_t i = 0; i < a.size(); ++i) {
+    EXPECT_EQ(a[i].x, b[i].x);  // the same sizes: densities have a stream of their own
+    EXPECT_EQ(a[i].y, b[i].y);
+    EXPECT_EQ(a[i].z, b[i].z);
+    EXPECT_EQ(a[i].density, 1.0);
+    EXPECT_GT(b[i].density, 0.0);
+    EXPECT_LE(b[i].density, 1.0);
+    lo = std::min(lo, b[i].density);
+    hi = std::max(hi, b[i].density);
+    distinct.insert(b[i].density);
+  }
+  EXPECT_LT(lo, 0.1);
+  EXPECT_GT(hi, 0.9);
+  EXPECT_GT(distinct.size(), 140u);
+  EXPECT_TRUE(dense.sequence(bin, 7) == b);  // same seed, same densities
+  EXPECT_TRUE(parse(dense.to_json()) == dense);
+  // One density for all, per catalogue box, and perfect fills.
+  for (const Block& k : parse(R"({"kind": "uniform", "density": 0.25})").sequence(bin, 3)) EXPECT_EQ(k.density, 0.25);
+  const ItemDistribution cat = parse(R"({"kind": "catalogue", "density": [2, 2],
+      "boxes": [{"size": [2, 2, 2], "density": 0.5}, {"size": [3, 3, 3]}]})");
+  for (const Block& k : cat.sequence(bin, 5)) EXPECT_EQ(k.density, k.x == 2 ? 0.5 : 2.0);
+  EXPECT_TRUE(parse(cat.to_json()) == cat);
+  for (const Block& k : parse(R"({"kind": "perfect-fill", "density": [0.5, 0.75]})").sequence(bin, 9)) {
+    EXPECT_GT(k.density, 0.5);
+    EXPECT_LE(k.density, 0.75);
+  }
+  // Bad densities are refused naming the field.
+  for (const auto& [text, field] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"kind": "uniform", "density": [1, 0.5]})", "'density'"},
+           {R"({"kind": "uniform", "density": [0, 0]})", "'density'"},
+           {R"({"kind": "uniform", "density": -1})", "'density'"},
+           {R"({"kind": "uniform", "density": "heavy"})", "'density'"},
+           {R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 2], "density": 0}]})", "'boxes[0].density'"}}) {
+    try {
+      parse(text);
+      ADD_FAILURE() << text;
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(field), std::string::npos) << text << " -> " << e.what();
+    }
+  }
+}
