@@ -475,3 +475,49 @@ TEST(BinService, APlannerDecisionStopsAtTheWallClockCapOrWhenTheClientIsGone) {
     EXPECT_EQ(service.describe(id), before) << "a stopped decision changed the bin";
   }
 }
+
+// A bin's stability rule and its blocks' densities reach the environment, survive a restart on the
+// journal, and a model of another rule needs "any_stability".
+TEST(BinService, StabilityRulesAndDensitiesAreAppliedAndJournalled) {
+  const fs::path dir = fresh_dir("stability");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  config.models = {{"bin10", kModelFile}};
+  const json bin = {{"bin", {4, 5, 10}}, {"policy", "dbl-full"}, {"orientations", 2}};
+  json pct_request = bin, zhao_request = bin;
+  pct_request["stability"] = "pct";
+  BinService twin(ServiceConfig{});  // the same bin, never restarted
+  const std::string twin_id = twin.create(pct_request)["id"];
+  std::string pct, zhao;
+  json before;
+  // A plank [2, 5, 1] on the floor, then [3, 5, 1], which fits only over it, overhanging one cell:
+  // PCT's rule holds it (its centre 1.5 inside the contact shrunk to [0.1, 1.9]); Zhao's refuses it
+  // (10 of 15 cells supported, two corners), so that bin closes.
+  const std::vector<json> blocks = {{2, 5, 1, 0.5}, {3, 5, 1, 0.25}, {1, 5, 1}, {1, 5, 2, 0.75}, {2, 2, 2}};
+  {
+    BinService service(config);
+    pct = service.create(pct_request)["id"];
+    zhao = service.create(zhao_request)["id"];
+    for (const std::string& id : {pct, zhao}) service.place(id, {{"block", blocks[0]}});
+    const json over = service.place(pct, {{"block", blocks[1]}});
+    EXPECT_EQ(over["z"], 1) << over;
+    EXPECT_EQ(over["block"], blocks[1]);  // the density is echoed
+    EXPECT_EQ(service.place(zhao, {{"block", blocks[1]}})["placed"], false);
+    before = service.describe(pct);
+    EXPECT_EQ(status_of([&] { service.create({{"bin", {10, 10, 10}}, {"stability", "wobbly"}}); }), 400);
+    EXPECT_EQ(status_of([&] { service.place(pct, {{"block", {1, 1, 1, -1}}}); }), 400);
+    EXPECT_EQ(status_of([&] { service.place(pct, {{"block", {1, 1, 1, "heavy"}}}); }), 400);
+    // The shipped model was trained under zhao.
+    EXPECT_EQ(status_of([&] { service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"stability", "none"}}); }), 400);
+    EXPECT_EQ(service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"stability", "none"}, {"any_stability", true}})["created"],
+              true);
+  }
+  for (size_t k = 0; k < 2; ++k) twin.place(twin_id, {{"block", blocks[k]}});
+  BinService restored(config);
+  EXPECT_EQ(restored.describe(pct), before);
+  // The restored bin knows its boxes and their loads: it decides as the bin that never restarted.
+  for (size_t k = 2; k < blocks.size(); ++k) {
+    const json a = restored.place(pct, {{"block", blocks[k]}}), b = twin.place(twin_id, {{"block", blocks[k]}});
+    EXPECT_EQ(a, b) << k;
+  }
+}

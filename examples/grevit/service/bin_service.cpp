@@ -33,9 +33,10 @@ using nlohmann::json;
 
 namespace {
 
-const std::vector<std::string> kCreateFields = {"id", "bin",         "orientations", "policy",      "model",
-                                                "lookahead",   "futures",      "top_actions", "expansions",
-                                                "q_weight",    "exploration",  "rollout_policy"};
+const std::vector<std::string> kCreateFields = {"id",          "bin",         "orientations", "stability",
+                                                "policy",      "model",       "any_stability", "lookahead",
+                                                "futures",     "top_actions", "expansions",   "q_weight",
+                                                "exploration", "rollout_policy"};
 const std::vector<std::string> kPlaceFields = {"block", "preview", "step"};
 
 std::string join(const std::vector<std::string>& items) {
@@ -80,18 +81,30 @@ long integer(const json& v, const std::string& name, long lo, long hi) {
   return x;
 }
 
-// [a, b, c]: three integers in 1..32.
+// [x, y, z]: a bin's sides (x and y 1..100, z 1..255).
 std::array<int, 3> triple(const json& v, const std::string& name) {
   if (!v.is_array() || v.size() != 3)
     throw RequestError(400, "\"" + name + "\" must be an array of three integers [x, y, z], got " + shown(v));
   std::array<int, 3> t{};
-  for (size_t i = 0; i < 3; ++i) t[i] = static_cast<int>(integer(v[i], name + "[" + std::to_string(i) + "]", 1, bpp::kMaxBinSide));
+  const long hi[3] = {bpp::kMaxBinSide, bpp::kMaxBinSide, bpp::kMaxBinHeight};
+  for (size_t i = 0; i < 3; ++i) t[i] = static_cast<int>(integer(v[i], name + "[" + std::to_string(i) + "]", 1, hi[i]));
   return t;
 }
 
+// [a, b, c] or [a, b, c, density]: a block's sides (1..255) and its density (a positive number, 1
+// when left out; the pct stability rule weighs it).
 bpp::Block block_of(const json& v, const std::string& name, const bpp::Bin& bin, int orientations) {
-  const auto t = triple(v, name);
-  const bpp::Block b{t[0], t[1], t[2]};
+  if (!v.is_array() || (v.size() != 3 && v.size() != 4))
+    throw RequestError(400, "\"" + name + "\" must be a block [a, b, c] or [a, b, c, density], got " + shown(v));
+  bpp::Block b;
+  int* sides[3] = {&b.x, &b.y, &b.z};
+  for (size_t i = 0; i < 3; ++i)
+    *sides[i] = static_cast<int>(integer(v[i], name + "[" + std::to_string(i) + "]", 1, bpp::kMaxBlockSide));
+  if (v.size() == 4) {
+    if (!v[3].is_number() || !std::isfinite(v[3].get<double>()) || !(v[3].get<double>() > 0))
+      throw RequestError(400, "\"" + name + "[3]\", the density, must be a positive number, got " + shown(v[3]));
+    b.density = v[3].get<double>();
+  }
   for (int o = 0; o < orientations; ++o) {
     const bpp::Dims d = bpp::oriented(b, o);
     if (d.w <= bin.X && d.l <= bin.Y && d.h <= bin.Z) return b;
@@ -101,6 +114,12 @@ bpp::Block block_of(const json& v, const std::string& name, const bpp::Bin& bin,
 }
 
 json triple_json(int a, int b, int c) { return json::array({a, b, c}); }
+// A block as requests give it: [a, b, c], and its density when it is not 1.
+json block_json(const bpp::Block& b) {
+  json j = json::array({b.x, b.y, b.z});
+  if (b.density != 1.0) j.push_back(b.density);
+  return j;
+}
 
 }  // namespace
 
@@ -114,9 +133,24 @@ class BinSession {
              long max_budget, double decision_timeout_s)
       : id_(std::move(id)), decision_timeout_(std::chrono::duration<double>(decision_timeout_s)) {
     require_object(request, kCreateFields, "POST /bins");
-    if (!request.contains("bin")) throw RequestError(400, "POST /bins: missing field \"bin\": [X, Y, Z], sides 1..32");
+    if (!request.contains("bin")) throw RequestError(400, "POST /bins: missing field \"bin\": [X, Y, Z] (X and Y 1..100, Z 1..255)");
     const auto b = triple(request["bin"], "bin");
     bin_ = bpp::Bin{b[0], b[1], b[2]};
+    if (request.contains("stability")) {
+      const json& r = request["stability"];
+      if (!r.is_string()) throw RequestError(400, "\"stability\" must be a string (zhao, pct or none), got " + shown(r));
+      try {
+        bin_.stability = bpp::parse_stability(r.get<std::string>());
+      } catch (const bpp::InputError& e) {
+        throw RequestError(400, std::string("\"stability\": ") + e.what());
+      }
+    }
+    bool any_stability = false;
+    if (request.contains("any_stability")) {
+      if (!request["any_stability"].is_boolean())
+        throw RequestError(400, "\"any_stability\" must be true or false, got " + shown(request["any_stability"]));
+      any_stability = request["any_stability"].get<bool>();
+    }
     orientations_ = 6;
     if (request.contains("orientations")) {
       orientations_ = static_cast<int>(integer(request["orientations"], "orientations", 2, 6));
@@ -135,7 +169,9 @@ class BinSession {
     // The policy settings, as the eval flags of the same names.
     std::vector<std::pair<std::string, std::string>> flag_values;
     for (const auto& [key, value] : request.items()) {
-      if (key == "id" || key == "bin" || key == "orientations" || key == "policy") continue;
+      if (key == "id" || key == "bin" || key == "orientations" || key == "policy" || key == "stability" ||
+          key == "any_stability")
+        continue;
       if (policy_name_ != "grevit")
         throw RequestError(400, json_quoted(key) + " is a setting of the grevit policy; heuristic " + json_quoted(policy_name_) +
                                     " takes none");
@@ -161,6 +197,11 @@ class BinSession {
                                     (models.empty() ? "this service has no models (start it with --model NAME=FILE)"
                                                     : "models of this service: " + model_names(models)));
       model = &it->second;
+      if (model->stability != bin_.stability && !any_stability)
+        throw RequestError(400, "model " + json_quoted(name) + " was trained under the " +
+                                    bpp::stability_name(model->stability) + " stability rule, not " +
+                                    bpp::stability_name(bin_.stability) + "; send \"any_stability\": true to use it anyway");
+      if (any_stability) options_["any_stability"] = true;
     }
     try {
       const cli::Flags flags = cli::policy_options(flag_values, "serve");
@@ -192,6 +233,7 @@ class BinSession {
   json create_record() const {
     json r = {{"type", "create"}, {"id", id_}, {"bin", triple_json(bin_.X, bin_.Y, bin_.Z)},
               {"orientations", orientations_}, {"policy", policy_name_}};
+    if (bin_.stability != bpp::Stability::Zhao) r["stability"] = bpp::stability_name(bin_.stability);  // absent: zhao
     for (const auto& [k, v] : options_.items()) r[k] = v;
     return r;
   }
@@ -246,7 +288,7 @@ class BinSession {
     }
     json record = {{"type", action == bpp::kNoPlacement ? "close" : "place"},
                    {"step", steps},
-                   {"block", triple_json(block.x, block.y, block.z)}};
+                   {"block", block_json(block)}};
     if (action != bpp::kNoPlacement) record["action"] = action;
     if (journal_) journal_->append(record);  // synced before anything is applied or answered
     apply(block, action);
@@ -369,7 +411,7 @@ class BinSession {
   json placement_json(size_t step) const {
     const bpp::Placement& p = placements_[step];
     const bpp::Block& b = blocks_[step];
-    return {{"step", step},          {"block", triple_json(b.x, b.y, b.z)}, {"x", p.x},
+    return {{"step", step},          {"block", block_json(b)}, {"x", p.x},
             {"y", p.y},              {"z", p.z},                            {"extents", triple_json(p.dx, p.dy, p.dz)},
             {"orientation", p.orientation}, {"action", p.action}};
   }
@@ -390,8 +432,7 @@ class BinSession {
     const bpp::Block& recorded = step < blocks_.size() ? blocks_[step] : closing_block_;
     if (!(recorded == block))
       throw RequestError(409, "step " + std::to_string(step) + " of bin \"" + id_ + "\" was block " +
-                                  triple_json(recorded.x, recorded.y, recorded.z).dump() + ", not " +
-                                  triple_json(block.x, block.y, block.z).dump());
+                                  block_json(recorded).dump() + ", not " + block_json(block).dump());
     return answer(step);
   }
 
@@ -448,6 +489,7 @@ BinService::BinService(ServiceConfig config) : config_(std::move(config)), rng_(
     if (const auto it = metadata.find("items"); it != metadata.end())
       m.items = std::make_shared<const bpp::ItemDistribution>(
           bpp::ItemDistribution::parse(it->second, spec.path + " (metadata 'items')"));
+    m.stability = cli::model_stability(metadata, spec.path);
     m.path = fs::absolute(spec.path).lexically_normal().string();
     models_[spec.name] = std::move(m);
   }

@@ -120,6 +120,7 @@ class BinService {
   struct Model {
     std::shared_ptr<const bpp::agent::GREViTNetwork> network;
     std::shared_ptr<const bpp::ItemDistribution> items;  // its metadata's "items", or null
+    bpp::Stability stability = bpp::Stability::Zhao;      // the rule it was trained under
     std::string path;                                     // absolute, as given at the start
   };
 
