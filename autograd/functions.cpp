@@ -6,7 +6,20 @@ namespace grevit::autograd {
 
 namespace T = grevit::tensor;
 
+namespace {
+// Ops refuse an undefined input by name instead of dereferencing it.
+void require(const char* op, std::initializer_list<const Variable*> inputs) {
+  int i = 0;
+  for (const Variable* v : inputs) {
+    ++i;
+    if (!v->defined())
+      throw T::ShapeError(std::string(op) + ": input " + std::to_string(i) + " is an undefined Variable");
+  }
+}
+}  // namespace
+
 Variable add(const Variable& a, const Variable& b) {
+  require("add", {&a, &b});
   const Shape sa = a.shape(), sb = b.shape();
   return make_result(T::add(a.value(), b.value()), {a, b},
                      [sa, sb](const Tensor& g) {
@@ -16,6 +29,7 @@ Variable add(const Variable& a, const Variable& b) {
 }
 
 Variable sub(const Variable& a, const Variable& b) {
+  require("sub", {&a, &b});
   const Shape sa = a.shape(), sb = b.shape();
   return make_result(T::sub(a.value(), b.value()), {a, b},
                      [sa, sb](const Tensor& g) {
@@ -25,6 +39,7 @@ Variable sub(const Variable& a, const Variable& b) {
 }
 
 Variable mul(const Variable& a, const Variable& b) {
+  require("mul", {&a, &b});
   Tensor va = a.value(), vb = b.value();
   const bool ga = a.requires_grad(), gb = b.requires_grad();
   return make_result(T::mul(va, vb), {a, b},
@@ -32,10 +47,11 @@ Variable mul(const Variable& a, const Variable& b) {
                        return std::vector<Tensor>{ga ? T::sum_to_shape(T::mul(g, vb), va.shape()) : Tensor(),
                                                   gb ? T::sum_to_shape(T::mul(g, va), vb.shape()) : Tensor()};
                      },
-                     "mul");
+                     "mul", {ga ? vb : Tensor(), gb ? va : Tensor()});
 }
 
 Variable div(const Variable& a, const Variable& b) {
+  require("div", {&a, &b});
   Tensor va = a.value(), vb = b.value();
   Tensor out = T::div(va, vb);
   const bool ga = a.requires_grad(), gb = b.requires_grad();
@@ -46,76 +62,91 @@ Variable div(const Variable& a, const Variable& b) {
                            ga ? T::sum_to_shape(gq, sa) : Tensor(),
                            gb ? T::sum_to_shape(T::neg(T::mul(gq, out)), vb.shape()) : Tensor()};
                      },
-                     "div");
+                     "div", {vb, gb ? out : Tensor()});
 }
 
 Variable add_scalar(const Variable& a, float s) {
+  require("add_scalar", {&a});
   return make_result(T::add_scalar(a.value(), s), {a}, [](const Tensor& g) { return std::vector<Tensor>{g}; },
                      "add_scalar");
 }
 
 Variable mul_scalar(const Variable& a, float s) {
+  require("mul_scalar", {&a});
   return make_result(T::mul_scalar(a.value(), s), {a},
                      [s](const Tensor& g) { return std::vector<Tensor>{T::mul_scalar(g, s)}; }, "mul_scalar");
 }
 
-Variable neg(const Variable& a) { return mul_scalar(a, -1.0f); }
+Variable neg(const Variable& a) {
+  require("neg", {&a});
+  return mul_scalar(a, -1.0f);
+}
 
 Variable exp(const Variable& a) {
+  require("exp", {&a});
   Tensor out = T::exp(a.value());
-  return make_result(out, {a}, [out](const Tensor& g) { return std::vector<Tensor>{T::mul(g, out)}; }, "exp");
+  return make_result(out, {a}, [out](const Tensor& g) { return std::vector<Tensor>{T::mul(g, out)}; }, "exp",
+                     {out});
 }
 
 Variable log(const Variable& a) {
+  require("log", {&a});
   Tensor x = a.value();
-  return make_result(T::log(x), {a}, [x](const Tensor& g) { return std::vector<Tensor>{T::div(g, x)}; }, "log");
+  return make_result(T::log(x), {a}, [x](const Tensor& g) { return std::vector<Tensor>{T::div(g, x)}; }, "log",
+                     {x});
 }
 
 Variable sqrt(const Variable& a) {
+  require("sqrt", {&a});
   Tensor out = T::sqrt(a.value());
   return make_result(out, {a},
                      [out](const Tensor& g) { return std::vector<Tensor>{T::div(T::mul_scalar(g, 0.5f), out)}; },
-                     "sqrt");
+                     "sqrt", {out});
 }
 
 Variable pow(const Variable& a, float e) {
+  require("pow", {&a});
   Tensor x = a.value();
   return make_result(T::pow(x, e), {a},
                      [x, e](const Tensor& g) {
                        return std::vector<Tensor>{T::mul(g, T::mul_scalar(T::pow(x, e - 1.0f), e))};
                      },
-                     "pow");
+                     "pow", {x});
 }
 
 Variable tanh(const Variable& a) {
+  require("tanh", {&a});
   Tensor out = T::tanh(a.value());
   return make_result(out, {a},
                      [out](const Tensor& g) {
                        // d tanh = 1 - tanh^2
                        return std::vector<Tensor>{T::mul(g, T::add_scalar(T::neg(T::mul(out, out)), 1.0f))};
                      },
-                     "tanh");
+                     "tanh", {out});
 }
 
 Variable sigmoid(const Variable& a) {
+  require("sigmoid", {&a});
   Tensor out = T::sigmoid(a.value());
   return make_result(out, {a},
                      [out](const Tensor& g) {
                        return std::vector<Tensor>{T::mul(g, T::mul(out, T::add_scalar(T::neg(out), 1.0f)))};
                      },
-                     "sigmoid");
+                     "sigmoid", {out});
 }
 
 Variable relu(const Variable& a) {
+  require("relu", {&a});
   Tensor x = a.value();
   return make_result(T::relu(x), {a}, [x](const Tensor& g) { return std::vector<Tensor>{T::relu_backward(x, g)}; },
-                     "relu");
+                     "relu", {x});
 }
 
 Variable gelu(const Variable& a) {
+  require("gelu", {&a});
   Tensor x = a.value();
   return make_result(T::gelu(x), {a}, [x](const Tensor& g) { return std::vector<Tensor>{T::gelu_backward(x, g)}; },
-                     "gelu");
+                     "gelu", {x});
 }
 
 namespace {
@@ -130,6 +161,7 @@ Tensor expand_over(const Tensor& g, const Shape& shape, int dim, bool keepdim) {
 }  // namespace
 
 Variable sum(const Variable& a, int dim, bool keepdim) {
+  require("sum", {&a});
   const Shape s = a.shape();
   return make_result(T::sum(a.value(), dim, keepdim), {a},
                      [s, dim, keepdim](const Tensor& g) { return std::vector<Tensor>{expand_over(g, s, dim, keepdim)}; },
@@ -137,6 +169,7 @@ Variable sum(const Variable& a, int dim, bool keepdim) {
 }
 
 Variable mean(const Variable& a, int dim, bool keepdim) {
+  require("mean", {&a});
   const Shape s = a.shape();
   const float n = static_cast<float>(a.dim(dim));
   return make_result(T::mean(a.value(), dim, keepdim), {a},
@@ -147,12 +180,14 @@ Variable mean(const Variable& a, int dim, bool keepdim) {
 }
 
 Variable sum_all(const Variable& a) {
+  require("sum_all", {&a});
   const Shape s = a.shape();
   return make_result(T::sum_all(a.value()), {a},
                      [s](const Tensor& g) { return std::vector<Tensor>{Tensor::full(s, g.item())}; }, "sum_all");
 }
 
 Variable mean_all(const Variable& a) {
+  require("mean_all", {&a});
   const Shape s = a.shape();
   const float n = static_cast<float>(a.value().numel());
   return make_result(T::mean_all(a.value()), {a},
@@ -161,19 +196,22 @@ Variable mean_all(const Variable& a) {
 }
 
 Variable softmax(const Variable& a, const Tensor& mask) {
+  require("softmax", {&a});
   Tensor out = T::softmax(a.value(), mask);
   return make_result(out, {a}, [out](const Tensor& g) { return std::vector<Tensor>{T::softmax_backward(out, g)}; },
-                     "softmax");
+                     "softmax", {out});
 }
 
 Variable log_softmax(const Variable& a, const Tensor& mask) {
+  require("log_softmax", {&a});
   Tensor out = T::log_softmax(a.value(), mask);
   return make_result(out, {a},
                      [out](const Tensor& g) { return std::vector<Tensor>{T::log_softmax_backward(out, g)}; },
-                     "log_softmax");
+                     "log_softmax", {out});
 }
 
 Variable matmul(const Variable& a, const Variable& b, bool ta, bool tb) {
+  require("matmul", {&a, &b});
   Tensor va = a.value(), vb = b.value();
   const bool ga = a.requires_grad(), gb = b.requires_grad();
   return make_result(
@@ -193,10 +231,11 @@ Variable matmul(const Variable& a, const Variable& b, bool ta, bool tb) {
         }
         return std::vector<Tensor>{da, db};
       },
-      "matmul");
+      "matmul", {ga ? vb : Tensor(), gb ? va : Tensor()});
 }
 
 Variable linear(const Variable& x, const Variable& weight, const Variable& bias) {
+  require("linear", {&x, &weight});
   Tensor vx = x.value(), vw = weight.value();
   const bool has_bias = bias.defined();
   const bool gx = x.requires_grad();
@@ -209,10 +248,11 @@ Variable linear(const Variable& x, const Variable& weight, const Variable& bias)
                        if (has_bias) out.push_back(lg.dbias);
                        return out;
                      },
-                     "linear");
+                     "linear", {vx, gx ? vw : Tensor()});
 }
 
 Variable linear_residual(const Variable& x, const Variable& weight, const Variable& bias, const Variable& residual) {
+  require("linear_residual", {&x, &weight, &residual});
   Tensor vx = x.value(), vw = weight.value();
   const bool has_bias = bias.defined();
   const bool gx = x.requires_grad();
@@ -225,10 +265,11 @@ Variable linear_residual(const Variable& x, const Variable& weight, const Variab
                        if (has_bias) out.push_back(lg.dbias);
                        return out;
                      },
-                     "linear_residual");
+                     "linear_residual", {vx, gx ? vw : Tensor()});
 }
 
 Variable layer_norm(const Variable& x, const Variable& gamma, const Variable& beta, float eps) {
+  require("layer_norm", {&x, &gamma, &beta});
   Tensor vx = x.value(), vg = gamma.value();
   T::LayerNormResult r = T::layer_norm(vx, vg, beta.value(), eps);
   Tensor m = r.mean, rs = r.rstd;
@@ -237,22 +278,25 @@ Variable layer_norm(const Variable& x, const Variable& gamma, const Variable& be
                        T::LayerNormGrads lg = T::layer_norm_backward(vx, vg, m, rs, g);
                        return std::vector<Tensor>{lg.dx, lg.dgamma, lg.dbeta};
                      },
-                     "layer_norm");
+                     "layer_norm", {vx, vg});
 }
 
 Variable reshape(const Variable& a, const Shape& shape) {
+  require("reshape", {&a});
   const Shape s = a.shape();
   return make_result(a.value().reshape(shape), {a},
                      [s](const Tensor& g) { return std::vector<Tensor>{g.reshape(s)}; }, "reshape");
 }
 
 Variable transpose(const Variable& a, int d0, int d1) {
+  require("transpose", {&a});
   return make_result(T::transpose(a.value(), d0, d1), {a},
                      [d0, d1](const Tensor& g) { return std::vector<Tensor>{T::transpose(g, d0, d1)}; },
                      "transpose");
 }
 
 Variable slice(const Variable& a, int dim, int64_t begin, int64_t end) {
+  require("slice", {&a});
   const Shape s = a.shape();
   return make_result(T::slice(a.value(), dim, begin, end), {a},
                      [s, dim, begin](const Tensor& g) {
@@ -264,6 +308,7 @@ Variable slice(const Variable& a, int dim, int64_t begin, int64_t end) {
 }
 
 Variable concat(const std::vector<Variable>& parts, int dim) {
+  for (const Variable& p : parts) require("concat", {&p});
   std::vector<Tensor> values;
   std::vector<int64_t> sizes;
   for (const Variable& p : parts) {
@@ -284,6 +329,7 @@ Variable concat(const std::vector<Variable>& parts, int dim) {
 }
 
 Variable gather(const Variable& a, int dim, const std::vector<int64_t>& index, const Shape& index_shape) {
+  require("gather", {&a});
   const Shape s = a.shape();
   return make_result(T::gather(a.value(), dim, index, index_shape), {a},
                      [s, dim, index](const Tensor& g) {

@@ -20,13 +20,28 @@ Variable::Variable(Tensor value, bool requires_grad) : impl_(std::make_shared<Im
   impl_->requires_grad = requires_grad;
 }
 
+void Variable::throw_undefined(const char* accessor) {
+  throw tensor::ShapeError(std::string("Variable::") + accessor +
+                           ": the Variable is undefined (default-constructed, e.g. the bias of a layer built "
+                           "without one)");
+}
+
+float* Variable::update_in_place() {
+  Impl& state = impl("update_in_place()");
+  if (state.node)
+    throw std::logic_error(std::string("update_in_place: the Variable is the result of ") + state.node->op +
+                           ", not a leaf; writing it would corrupt its graph (update the parameters it came from)");
+  return state.value.data();
+}
+
 Variable Variable::from_op(Tensor value, std::shared_ptr<Node> node) {
   Variable v(std::move(value), true);
   v.impl_->node = std::move(node);
   return v;
 }
 
-Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op) {
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                     std::vector<Tensor> saved) {
   bool needs = false;
   if (grad_enabled())
     for (const Variable& in : inputs) needs = needs || in.requires_grad();
@@ -35,8 +50,30 @@ Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn back
   node->inputs = std::move(inputs);
   node->backward = std::move(backward);
   node->op = op;
+  node->saved.reserve(saved.size());
+  for (Tensor& t : saved)
+    if (t.defined()) {
+      const uint64_t version = t.version();
+      node->saved.push_back({std::move(t), version});
+    }
   return Variable::from_op(std::move(value), std::move(node));
 }
+
+namespace {
+// Every node is checked before any backward runs, so a refused backward leaves every gradient
+// and the graph as they were.
+void check_saved_versions(const Node& node) {
+  for (const SavedTensor& s : node.saved) {
+    const uint64_t now = s.tensor.version();
+    if (now != s.version)
+      throw std::logic_error(std::string("backward: a tensor of shape ") + tensor::shape_string(s.tensor.shape()) +
+                             " that " + node.op + " saved for its gradient was modified by an in-place write " +
+                             "(its version is " + std::to_string(now) + ", it was saved at " +
+                             std::to_string(s.version) + "); run the backward before changing the value " +
+                             "(e.g. before the optimiser's step), or run the forward again after it");
+  }
+}
+}  // namespace
 
 void run_backward(const Variable& root, const Tensor& grad_output) {
   using Impl = Variable::Impl;
@@ -73,6 +110,7 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
         stack.push_back({child.get(), 0});
       }
     } else {
+      if (impl->node) check_saved_versions(*impl->node);
       order.push_back(std::move(owner[impl]));
       stack.pop_back();
     }

@@ -10,7 +10,17 @@
 //   backward once, and sums gradients where a value fans out.
 // - As each node runs it drops its inputs and its saved tensors, so the graph frees itself and
 //   a second backward through the same graph is refused with a clear error.
-// Under a NoGradGuard ops record nothing (inference).
+// - Saved tensors share storage with the values they came from, so a node also records the
+//   storage version (tensor/tensor.h) of each tensor its backward reads. backward() compares
+//   them all before it runs anything, and refuses, naming the op, if one was written since
+//   (PyTorch's "modified by an inplace operation"): the gradient would mix the old forward with
+//   the new values. Writes to values no backward reads (add's inputs, say) are fine.
+// - Parameters change in place through update_in_place(), which counts as a write: the
+//   optimisers' step, Module::load_state and Polyak averaging use it. So `loss.backward();
+//   opt.step();` works as always, while a backward through a graph built before the step (two
+//   forwards, `la.backward(); opt.step(); lb.backward()`) throws instead of using new weights.
+// Under a NoGradGuard ops record nothing (inference), so nothing is checked either.
+// Every accessor and op refuses an undefined Variable by name (tensor::ShapeError).
 #pragma once
 
 #include <functional>
@@ -31,10 +41,17 @@ class Variable;
 // that input needs no gradient.
 using BackwardFn = std::function<std::vector<Tensor>(const Tensor& grad_output)>;
 
+// A tensor the backward reads, with its storage version when it was saved.
+struct SavedTensor {
+  Tensor tensor;
+  uint64_t version;
+};
+
 struct Node {
   std::vector<Variable> inputs;
   BackwardFn backward;
   const char* op = "";  // for error messages
+  std::vector<SavedTensor> saved;
 };
 
 class Variable {
@@ -43,31 +60,37 @@ class Variable {
   explicit Variable(Tensor value, bool requires_grad = false);
 
   bool defined() const { return impl_ != nullptr; }
-  const Tensor& value() const { return impl_->value; }
-  Tensor& value() { return impl_->value; }
-  const Shape& shape() const { return impl_->value.shape(); }
-  int64_t dim(int i) const { return impl_->value.dim(i); }
-  bool requires_grad() const { return impl_ && impl_->requires_grad; }
-  bool is_leaf() const { return !impl_->node; }
+  const Tensor& value() const { return impl("value()").value; }
+  // Mutable access to the value; writing its elements counts as an in-place write (see above).
+  Tensor& value() { return impl("value()").value; }
+  const Shape& shape() const { return impl("shape()").value.shape(); }
+  int64_t dim(int i) const { return impl("dim()").value.dim(i); }
+  bool requires_grad() const { return impl_ && impl_->requires_grad; }  // false when undefined
+  bool is_leaf() const { return !impl("is_leaf()").node; }
+
+  // The explicit way to change a leaf's value in place (optimisers, Module::load_state, Polyak
+  // averaging): the value's elements to write. It counts as a write, so a graph that saved the
+  // old value refuses its backward. Refused for an op's result, whose graph it would corrupt.
+  float* update_in_place();
 
   // The accumulated gradient (undefined until a backward reaches this variable).
-  const Tensor& grad() const { return impl_->grad; }
-  bool has_grad() const { return impl_->grad.defined(); }
-  void set_grad(Tensor g) { impl_->grad = std::move(g); }
+  const Tensor& grad() const { return impl("grad()").grad; }
+  bool has_grad() const { return impl("has_grad()").grad.defined(); }
+  void set_grad(Tensor g) { impl("set_grad()").grad = std::move(g); }
   // In-place access for optimisers and clipping (leaf gradients own their buffers).
-  Tensor& mutable_grad() const { return impl_->grad; }
-  void zero_grad() { impl_->grad = Tensor(); }
+  Tensor& mutable_grad() const { return impl("mutable_grad()").grad; }
+  void zero_grad() { impl("zero_grad()").grad = Tensor(); }
 
   // Backward from a one-element result (seeded with 1), or from any result with its gradient.
   void backward() const;
   void backward(const Tensor& grad_output) const;
 
   // The same value, cut off from the graph.
-  Variable detach() const { return Variable(impl_->value, false); }
+  Variable detach() const { return Variable(impl("detach()").value, false); }
 
   // Used by ops: a result carrying `node`.
   static Variable from_op(Tensor value, std::shared_ptr<Node> node);
-  const std::shared_ptr<Node>& node() const { return impl_->node; }
+  const std::shared_ptr<Node>& node() const { return impl("node()").node; }
   const void* id() const { return impl_.get(); }
 
  private:
@@ -78,6 +101,12 @@ class Variable {
     std::shared_ptr<Node> node;
     bool consumed = false;  // its graph was already freed by a backward
   };
+  // The state, or a ShapeError naming the accessor when this Variable is undefined.
+  Impl& impl(const char* accessor) const {
+    if (!impl_) throw_undefined(accessor);
+    return *impl_;
+  }
+  [[noreturn]] static void throw_undefined(const char* accessor);
   std::shared_ptr<Impl> impl_;
   friend void run_backward(const Variable& root, const Tensor& grad_output);
 };
@@ -96,7 +125,12 @@ class NoGradGuard {
 };
 
 // Builds the result of an op: records a Node only if grad mode is on and some input needs a
-// gradient; otherwise the result is a plain constant and `backward` is dropped.
-Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op);
+// gradient; otherwise the result is a plain constant and `backward` is dropped. `saved` lists
+// the tensors `backward` reads that a caller can reach (inputs' values, the result, views of
+// them; undefined entries are skipped): their versions are recorded now and checked before the
+// backward runs. A custom op that captures such a tensor should list it, as PyTorch's
+// save_for_backward; one it leaves out is not checked.
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                     std::vector<Tensor> saved = {});
 
 }  // namespace grevit::autograd

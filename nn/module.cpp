@@ -2,25 +2,42 @@
 
 #include <cstring>
 #include <stdexcept>
+#include <utility>
 
 namespace grevit::nn {
 
-Variable Module::register_parameter(const std::string& name, Tensor value) {
+void Module::check_new_name(const std::string& name, const char* caller) const {
+  if (name.empty()) throw std::invalid_argument(std::string(caller) + ": the name is empty");
+  if (name.find('.') != std::string::npos)
+    throw std::invalid_argument(std::string(caller) + ": name '" + name +
+                                "' contains '.', which separates the parts of a parameter's full name");
   for (const auto& p : params_)
-    if (p.first == name) throw std::logic_error("register_parameter: duplicate name " + name);
+    if (p.first == name)
+      throw std::invalid_argument(std::string(caller) + ": name '" + name + "' is already a parameter of this module");
+  for (const auto& c : children_)
+    if (c.first == name)
+      throw std::invalid_argument(std::string(caller) + ": name '" + name + "' is already a child module of this module");
+}
+
+Variable Module::register_parameter(const std::string& name, Tensor value) {
+  check_new_name(name, "register_parameter");
+  if (!value.defined()) throw std::invalid_argument("register_parameter: the value of '" + name + "' is undefined");
   Variable v(std::move(value), true);
   params_.emplace_back(name, v);
   return v;
 }
 
-void Module::collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out) const {
-  for (const auto& [name, v] : params_) out.emplace_back(prefix + name, v);
-  for (const auto& [name, child] : children_) child->collect(prefix + name + ".", out);
+void Module::collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out,
+                     std::unordered_set<const void*>& seen) const {
+  for (const auto& [name, v] : params_)
+    if (seen.insert(v.id()).second) out.emplace_back(prefix + name, v);
+  for (const auto& [name, child] : children_) child->collect(prefix + name + ".", out, seen);
 }
 
 std::vector<std::pair<std::string, Variable>> Module::named_parameters() const {
   std::vector<std::pair<std::string, Variable>> out;
-  collect("", out);
+  std::unordered_set<const void*> seen;
+  collect("", out, seen);
   return out;
 }
 
@@ -67,7 +84,7 @@ void Module::load_state(const std::map<std::string, Tensor>& values, const std::
   }
   for (auto [name, v] : params) {
     const Tensor& src = values.at(name);
-    std::memcpy(v.value().data(), src.data(), static_cast<size_t>(src.numel()) * sizeof(float));
+    std::memcpy(v.update_in_place(), src.data(), static_cast<size_t>(src.numel()) * sizeof(float));
   }
 }
 
@@ -81,8 +98,8 @@ void Module::polyak_update_from(const Module& source, float tau) {
   for (size_t i = 0; i < mine.size(); ++i) {
     if (mine[i].first != theirs[i].first || mine[i].second.shape() != theirs[i].second.shape())
       throw std::logic_error("polyak_update_from: parameter " + mine[i].first + " does not match " + theirs[i].first);
-    float* dst = mine[i].second.value().data();
-    const float* src = theirs[i].second.value().data();
+    float* dst = mine[i].second.update_in_place();
+    const float* src = std::as_const(theirs[i].second).value().data();  // a read: the source is not bumped
     const int64_t n = mine[i].second.value().numel();
     if (tau == 1.0f)
       std::memcpy(dst, src, static_cast<size_t>(n) * sizeof(float));

@@ -3,7 +3,9 @@
 
 #include <map>
 #include <memory>
+#include <stdexcept>
 #include <string>
+#include <unordered_set>
 #include <utility>
 #include <vector>
 
@@ -27,7 +29,9 @@ class Module {
   Module(const Module&) = delete;
   Module& operator=(const Module&) = delete;
 
-  // Parameters of this module and its children, named "child.grandchild.param".
+  // Parameters of this module and its children, named "child.grandchild.param". A module
+  // registered twice (shared) lists its parameters once, under the first name, so optimisers step
+  // each parameter once and state() saves it once.
   std::vector<std::pair<std::string, Variable>> named_parameters() const;
   std::vector<Variable> parameters() const;
   int64_t parameter_count() const;
@@ -49,15 +53,22 @@ class Module {
   void polyak_update_from(const Module& source, float tau);
 
  protected:
+  // Names are one name space for parameters and children, non-empty and without '.' (the
+  // separator of full names); a repeated or malformed name, an undefined value or a null module
+  // throws std::invalid_argument naming it. The same module may be registered under two names.
   Variable register_parameter(const std::string& name, Tensor value);
   template <typename M>
   std::shared_ptr<M> register_module(const std::string& name, std::shared_ptr<M> module) {
+    check_new_name(name, "register_module");
+    if (!module) throw std::invalid_argument("register_module: module '" + name + "' is null");
     children_.emplace_back(name, module);
     return module;
   }
 
  private:
-  void collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out) const;
+  void check_new_name(const std::string& name, const char* caller) const;
+  void collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out,
+               std::unordered_set<const void*>& seen) const;
   std::vector<std::pair<std::string, Variable>> params_;
   std::vector<std::pair<std::string, std::shared_ptr<Module>>> children_;
   bool training_ = true;

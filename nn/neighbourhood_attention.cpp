@@ -23,6 +23,7 @@ std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int 
 
 autograd::Variable neighbourhood_attention(const autograd::Variable& qkv, const kernels::GridNeighbourhood& grid,
                                            int heads) {
+  if (!qkv.defined()) throw tensor::ShapeError("neighbourhood_attention: qkv is an undefined Variable");
   const Tensor& x = qkv.value();
   if (x.ndim() != 3 || x.dim(1) != grid.tokens() || heads < 1 || x.dim(2) % (3 * heads) != 0)
     throw tensor::ShapeError("neighbourhood_attention: qkv " + tensor::shape_string(x.shape()) + " must be [B, " +
@@ -46,7 +47,7 @@ autograd::Variable neighbourhood_attention(const autograd::Variable& qkv, const 
                                                   dqkv.data() + d, dqkv.data() + 2 * d, 3 * d);
         return std::vector<Tensor>{dqkv};
       },
-      "neighbourhood_attention");
+      "neighbourhood_attention", {x, out});
 }
 
 NeighbourhoodAttention::NeighbourhoodAttention(int64_t features, int64_t heads, int radius, Rng& rng)

@@ -5,7 +5,23 @@
 
 namespace grevit::nn {
 
+namespace {
+// Optimisers refuse an undefined parameter, and a repeated one (it would be stepped twice).
+void check_parameters(const std::vector<Variable>& params, const char* who) {
+  for (size_t i = 0; i < params.size(); ++i) {
+    if (!params[i].defined())
+      throw std::invalid_argument(std::string(who) + ": parameter " + std::to_string(i) + " is an undefined Variable");
+    for (size_t j = 0; j < i; ++j)
+      if (params[j].id() == params[i].id())
+        throw std::invalid_argument(std::string(who) + ": parameter " + std::to_string(i) +
+                                    " is the same Variable as parameter " + std::to_string(j) +
+                                    "; it would be updated twice per step");
+  }
+}
+}  // namespace
+
 Adam::Adam(std::vector<Variable> params, AdamOptions options) : params_(std::move(params)), options_(options) {
+  check_parameters(params_, "Adam");
   for (const Variable& p : params_) {
     m_.push_back(Tensor::zeros(p.shape()));
     v_.push_back(Tensor::zeros(p.shape()));
@@ -20,7 +36,7 @@ void Adam::step() {
   for (size_t i = 0; i < params_.size(); ++i) {
     Variable& p = params_[i];
     if (!p.has_grad()) continue;
-    float* w = p.value().data();
+    float* w = p.update_in_place();  // counts as a write: graphs that saved the old value refuse their backward
     const float* g = p.grad().data();
     float* m = m_[i].data();
     float* v = v_[i].data();
@@ -69,6 +85,7 @@ void Adam::load_state(const std::map<std::string, Tensor>& values, const std::st
 }
 
 float clip_grad_norm(const std::vector<Variable>& params, float max_norm) {
+  check_parameters(params, "clip_grad_norm");
   double total = 0.0;
   for (const Variable& p : params)
     if (p.has_grad()) {

@@ -428,6 +428,7 @@ Tensor log_softmax(const Tensor& a, const Tensor& mask) { return masked_softmax_
 
 Tensor softmax_backward(const Tensor& y, const Tensor& dy) {
   check_cpu(y, "softmax_backward");
+  check_cpu(dy, "softmax_backward");
   if (y.shape() != dy.shape()) throw ShapeError("softmax_backward: shape mismatch");
   const int64_t n = y.dim(-1), rows = n == 0 ? 0 : y.numel() / n;
   Tensor dx = Tensor::empty(y.shape());
@@ -445,6 +446,7 @@ Tensor softmax_backward(const Tensor& y, const Tensor& dy) {
 
 Tensor log_softmax_backward(const Tensor& y, const Tensor& dy) {
   check_cpu(y, "log_softmax_backward");
+  check_cpu(dy, "log_softmax_backward");
   if (y.shape() != dy.shape()) throw ShapeError("log_softmax_backward: shape mismatch");
   const int64_t n = y.dim(-1), rows = n == 0 ? 0 : y.numel() / n;
   Tensor dx = Tensor::empty(y.shape());
@@ -608,6 +610,7 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const T
 
 LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor& dy, bool need_dx, bool has_bias) {
   check_linear(x, weight, Tensor(), "linear_backward");
+  check_cpu(dy, "linear_backward");
   const int64_t K = weight.dim(1), N = weight.dim(0), M = x.numel() / std::max<int64_t>(K, 1);
   if (dy.numel() != M * N) throw ShapeError("linear_backward: output gradient has the wrong size");
   LinearGrads g;
@@ -653,6 +656,8 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
 
 LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& beta, float eps) {
   check_cpu(x, "layer_norm");
+  check_cpu(gamma, "layer_norm");
+  check_cpu(beta, "layer_norm");
   const int64_t D = x.dim(-1), rows = D == 0 ? 0 : x.numel() / D;
   if (gamma.numel() != D || beta.numel() != D)
     throw ShapeError("layer_norm: gamma/beta must have " + std::to_string(D) + " entries");
@@ -687,7 +692,7 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
 
 LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const Tensor& mean, const Tensor& rstd,
                                    const Tensor& dy) {
-  check_cpu(x, "layer_norm_backward");
+  for (const Tensor* t : {&x, &gamma, &mean, &rstd, &dy}) check_cpu(*t, "layer_norm_backward");
   const int64_t D = x.dim(-1), rows = D == 0 ? 0 : x.numel() / D;
   LayerNormGrads g{Tensor::empty(x.shape()), Tensor::zeros({D}), Tensor::zeros({D})};
   const float* px = x.data();
@@ -883,6 +888,8 @@ void copy_into_slice(Tensor& dst, int dim, int64_t begin, const Tensor& src) {
 }
 
 bool allclose(const Tensor& a, const Tensor& b, float rtol, float atol) {
+  check_cpu(a, "allclose");
+  check_cpu(b, "allclose");
   if (a.shape() != b.shape()) return false;
   const float* x = a.data();
   const float* y = b.data();
@@ -895,6 +902,8 @@ bool allclose(const Tensor& a, const Tensor& b, float rtol, float atol) {
 }
 
 float max_abs_diff(const Tensor& a, const Tensor& b) {
+  check_cpu(a, "max_abs_diff");
+  check_cpu(b, "max_abs_diff");
   if (a.shape() != b.shape())
     throw ShapeError("max_abs_diff: shapes " + shape_string(a.shape()) + " and " + shape_string(b.shape()));
   float m = 0.0f;

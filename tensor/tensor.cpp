@@ -148,6 +148,11 @@ Tensor Tensor::from_vector(const Shape& shape, const std::vector<float>& values)
   return t;
 }
 
+void Tensor::throw_undefined(const char* accessor) {
+  throw ShapeError(std::string("Tensor::") + accessor +
+                   ": the tensor is undefined (default-constructed, or a gradient that no backward has reached)");
+}
+
 int64_t Tensor::dim(int i) const {
   const int n = ndim();
   const int j = i < 0 ? i + n : i;
@@ -157,6 +162,7 @@ int64_t Tensor::dim(int i) const {
 }
 
 float Tensor::item() const {
+  if (!storage_) throw_undefined("item()");
   if (numel_ != 1) throw ShapeError("item() needs one element, shape is " + shape_string(shape_));
   return *data();
 }
@@ -167,6 +173,7 @@ std::vector<float> Tensor::to_vector() const {
 }
 
 Tensor Tensor::reshape(const Shape& shape) const {
+  if (!storage_) throw_undefined("reshape()");
   Shape out = shape;
   int64_t known = 1;
   int infer = -1;
@@ -192,6 +199,7 @@ Tensor Tensor::reshape(const Shape& shape) const {
 }
 
 Tensor Tensor::rows(int64_t begin, int64_t end) const {
+  if (!storage_) throw_undefined("rows()");
   if (ndim() == 0 || begin < 0 || end < begin || end > shape_[0])
     throw ShapeError("rows(" + std::to_string(begin) + ", " + std::to_string(end) + ") out of range for shape " +
                      shape_string(shape_));
@@ -204,6 +212,7 @@ Tensor Tensor::rows(int64_t begin, int64_t end) const {
 }
 
 Tensor Tensor::clone() const {
+  if (!storage_) throw_undefined("clone()");
   Tensor t = empty(shape_, device());
   std::memcpy(t.data(), data(), static_cast<size_t>(numel_) * sizeof(float));
   return t;

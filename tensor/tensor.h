@@ -9,8 +9,16 @@
 //   same shapes every step, so after the first step no large allocation touches the OS again.
 // - A Device tag sits on every buffer: the seam for a later CUDA backend. Today only CPU exists,
 //   and ops check it (ops.cpp) so a future device cannot reach a CPU kernel by accident.
+// - Every buffer carries a version counter, shared by all views of it. What counts as a write,
+//   and bumps it: the non-const data() (every kernel and every op writes through it, and so do
+//   the optimisers' in-place updates, Module::load_state and copy_into_slice). Reading through
+//   the const data() does not. Autograd records the version of each tensor an op saves for its
+//   backward and refuses the backward if it moved (autograd/variable.h), so a value changed in
+//   place after it was saved gives an error, never a silently wrong gradient. A read through a
+//   non-const tensor also counts: read saved values through a const reference (std::as_const).
 #pragma once
 
+#include <atomic>
 #include <cstdint>
 #include <initializer_list>
 #include <memory>
@@ -50,10 +58,18 @@ class Storage {
   int64_t size() const { return size_; }
   Device device() const { return device_; }
 
+  // The number of writes so far. Bumped by a relaxed load and store, not a locked increment: it
+  // costs a plain add per write. Concurrent writers (rows of one batch filled by several threads)
+  // may lose increments, but every value stored after a version was read is above it, so a saved
+  // version is still told apart from the current one, which is all the check needs.
+  uint64_t version() const { return version_.load(std::memory_order_relaxed); }
+  void bump_version() { version_.store(version_.load(std::memory_order_relaxed) + 1, std::memory_order_relaxed); }
+
  private:
   float* data_;
   int64_t size_;
   Device device_;
+  std::atomic<uint64_t> version_{0};
 };
 
 // Counters of the caching allocator, for tests and benchmarks.
@@ -85,8 +101,22 @@ class Tensor {
   int64_t numel() const { return numel_; }
   Device device() const { return storage_ ? storage_->device() : Device::CPU; }
 
-  float* data() { return storage_->data() + offset_; }
-  const float* data() const { return storage_->data() + offset_; }
+  // The elements. The non-const form counts as a write (it bumps version()); both throw for an
+  // undefined tensor (a default-constructed one, or a gradient no backward has reached yet).
+  float* data() {
+    if (!storage_) throw_undefined("data()");
+    storage_->bump_version();
+    return storage_->data() + offset_;
+  }
+  const float* data() const {
+    if (!storage_) throw_undefined("data()");
+    return storage_->data() + offset_;
+  }
+  // Writes to this tensor's storage so far (any view of it); see the file comment.
+  uint64_t version() const {
+    if (!storage_) throw_undefined("version()");
+    return storage_->version();
+  }
   // The single value of a one-element tensor.
   float item() const;
   std::vector<float> to_vector() const;
@@ -101,6 +131,7 @@ class Tensor {
   long storage_use_count() const { return storage_.use_count(); }
 
  private:
+  [[noreturn]] static void throw_undefined(const char* accessor);
   std::shared_ptr<Storage> storage_;
   int64_t offset_ = 0;
   int64_t numel_ = 0;
