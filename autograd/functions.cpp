@@ -16,6 +16,9 @@ void require(const char* op, std::initializer_list<const Variable*> inputs) {
       throw T::ShapeError(std::string(op) + ": input " + std::to_string(i) + " is an undefined Variable");
   }
 }
+
+// A tensor the backward reads only when `needed` (the gradient that uses it is wanted).
+SavedTensor saved_if(bool needed, const Tensor& t) { return needed ? SavedTensor(t) : SavedTensor(); }
 }  // namespace
 
 Variable add(const Variable& a, const Variable& b) {
@@ -47,7 +50,7 @@ Variable mul(const Variable& a, const Variable& b) {
                        return std::vector<Tensor>{ga ? T::sum_to_shape(T::mul(g, vb), va.shape()) : Tensor(),
                                                   gb ? T::sum_to_shape(T::mul(g, va), vb.shape()) : Tensor()};
                      },
-                     "mul", {ga ? vb : Tensor(), gb ? va : Tensor()});
+                     "mul", {saved_if(ga, vb), saved_if(gb, va)});
 }
 
 Variable div(const Variable& a, const Variable& b) {
@@ -62,7 +65,7 @@ Variable div(const Variable& a, const Variable& b) {
                            ga ? T::sum_to_shape(gq, sa) : Tensor(),
                            gb ? T::sum_to_shape(T::neg(T::mul(gq, out)), vb.shape()) : Tensor()};
                      },
-                     "div", {vb, gb ? out : Tensor()});
+                     "div", {vb, saved_if(gb, out)});
 }
 
 Variable add_scalar(const Variable& a, float s) {
@@ -231,7 +234,7 @@ Variable matmul(const Variable& a, const Variable& b, bool ta, bool tb) {
         }
         return std::vector<Tensor>{da, db};
       },
-      "matmul", {ga ? vb : Tensor(), gb ? va : Tensor()});
+      "matmul", {saved_if(ga, vb), saved_if(gb, va)});
 }
 
 Variable linear(const Variable& x, const Variable& weight, const Variable& bias) {
@@ -248,7 +251,7 @@ Variable linear(const Variable& x, const Variable& weight, const Variable& bias)
                        if (has_bias) out.push_back(lg.dbias);
                        return out;
                      },
-                     "linear", {vx, gx ? vw : Tensor()});
+                     "linear", {vx, saved_if(gx, vw)});
 }
 
 Variable linear_residual(const Variable& x, const Variable& weight, const Variable& bias, const Variable& residual) {
@@ -265,7 +268,7 @@ Variable linear_residual(const Variable& x, const Variable& weight, const Variab
                        if (has_bias) out.push_back(lg.dbias);
                        return out;
                      },
-                     "linear_residual", {vx, gx ? vw : Tensor()});
+                     "linear_residual", {vx, saved_if(gx, vw)});
 }
 
 Variable layer_norm(const Variable& x, const Variable& gamma, const Variable& beta, float eps) {

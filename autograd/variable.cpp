@@ -41,7 +41,7 @@ Variable Variable::from_op(Tensor value, std::shared_ptr<Node> node) {
 }
 
 Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
-                     std::vector<Tensor> saved) {
+                     std::initializer_list<SavedTensor> saved) {
   bool needs = false;
   if (grad_enabled())
     for (const Variable& in : inputs) needs = needs || in.requires_grad();
@@ -50,12 +50,14 @@ Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn back
   node->inputs = std::move(inputs);
   node->backward = std::move(backward);
   node->op = op;
-  node->saved.reserve(saved.size());
-  for (Tensor& t : saved)
-    if (t.defined()) {
-      const uint64_t version = t.version();
-      node->saved.push_back({std::move(t), version});
-    }
+  size_t n = 0;
+  for (const SavedTensor& s : saved) {
+    if (!s.recorded()) continue;
+    if (n < node->saved.size())
+      node->saved[n++] = s;
+    else
+      node->saved_more.push_back(s);
+  }
   return Variable::from_op(std::move(value), std::move(node));
 }
 
@@ -63,15 +65,19 @@ namespace {
 // Every node is checked before any backward runs, so a refused backward leaves every gradient
 // and the graph as they were.
 void check_saved_versions(const Node& node) {
-  for (const SavedTensor& s : node.saved) {
-    const uint64_t now = s.tensor.version();
-    if (now != s.version)
-      throw std::logic_error(std::string("backward: a tensor of shape ") + tensor::shape_string(s.tensor.shape()) +
-                             " that " + node.op + " saved for its gradient was modified by an in-place write " +
-                             "(its version is " + std::to_string(now) + ", it was saved at " +
-                             std::to_string(s.version) + "); run the backward before changing the value " +
-                             "(e.g. before the optimiser's step), or run the forward again after it");
-  }
+  int index = 0;
+  auto check = [&](const SavedTensor& s) {
+    ++index;
+    if (!s.recorded() || s.current_version() == s.saved_version()) return;
+    throw std::logic_error("backward: one of the tensors that " + std::string(node.op) +
+                           " saved for its gradient (number " + std::to_string(index) +
+                           ") was modified by an in-place write: its version is " +
+                           std::to_string(s.current_version()) + ", it was saved at " +
+                           std::to_string(s.saved_version()) + ". Run the backward before changing the value " +
+                           "(e.g. before the optimiser's step), or run the forward again after it");
+  };
+  for (const SavedTensor& s : node.saved) check(s);
+  for (const SavedTensor& s : node.saved_more) check(s);
 }
 }  // namespace
 

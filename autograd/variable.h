@@ -23,7 +23,9 @@
 // Every accessor and op refuses an undefined Variable by name (tensor::ShapeError).
 #pragma once
 
+#include <array>
 #include <functional>
+#include <initializer_list>
 #include <memory>
 #include <string>
 #include <vector>
@@ -41,17 +43,30 @@ class Variable;
 // that input needs no gradient.
 using BackwardFn = std::function<std::vector<Tensor>(const Tensor& grad_output)>;
 
-// A tensor the backward reads, with its storage version when it was saved.
-struct SavedTensor {
-  Tensor tensor;
-  uint64_t version;
+// The buffer of a tensor a backward reads, and its version when the op saved it. Holds only the
+// buffer (no shape), so recording it costs a reference count, not an allocation.
+class SavedTensor {
+ public:
+  SavedTensor() = default;
+  // Implicit, so ops write make_result(..., {x, out}); an undefined tensor records nothing.
+  SavedTensor(const Tensor& t) : storage_(t.storage()), version_(storage_ ? storage_->version() : 0) {}
+  bool recorded() const { return storage_ != nullptr; }
+  uint64_t saved_version() const { return version_; }
+  uint64_t current_version() const { return storage_->version(); }
+
+ private:
+  std::shared_ptr<const tensor::Storage> storage_;
+  uint64_t version_ = 0;
 };
 
 struct Node {
   std::vector<Variable> inputs;
   BackwardFn backward;
   const char* op = "";  // for error messages
-  std::vector<SavedTensor> saved;
+  // What the backward reads. Built-in ops save at most two tensors, kept inline so recording them
+  // allocates nothing beyond the Node; a custom op's further ones go to saved_more.
+  std::array<SavedTensor, 2> saved;
+  std::vector<SavedTensor> saved_more;
 };
 
 class Variable {
@@ -131,6 +146,6 @@ class NoGradGuard {
 // backward runs. A custom op that captures such a tensor should list it, as PyTorch's
 // save_for_backward; one it leaves out is not checked.
 Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
-                     std::vector<Tensor> saved = {});
+                     std::initializer_list<SavedTensor> saved = {});
 
 }  // namespace grevit::autograd

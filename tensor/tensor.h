@@ -129,6 +129,8 @@ class Tensor {
   // True when both tensors read the same memory (used to keep gradient buffers private).
   bool shares_storage_with(const Tensor& other) const { return storage_ == other.storage_; }
   long storage_use_count() const { return storage_.use_count(); }
+  // The buffer itself (shared by every view), read-only: autograd keeps it to watch its version.
+  std::shared_ptr<const Storage> storage() const { return storage_; }
 
  private:
   [[noreturn]] static void throw_undefined(const char* accessor);
