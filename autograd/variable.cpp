@@ -20,13 +20,28 @@ Variable::Variable(Tensor value, bool requires_grad) : impl_(std::make_shared<Im
   impl_->requires_grad = requires_grad;
 }
 
+void Variable::throw_undefined(const char* accessor) {
+  throw tensor::ShapeError(std::string("Variable::") + accessor +
+                           ": the Variable is undefined (default-constructed, e.g. the bias of a layer built "
+                           "without one)");
+}
+
+float* Variable::update_in_place() {
+  Impl& state = impl("update_in_place()");
+  if (state.node)
+    throw std::logic_error(std::string("update_in_place: the Variable is the result of ") + state.node->op +
+                           ", not a leaf; writing it would corrupt its graph (update the parameters it came from)");
+  return state.value.data();
+}
+
 Variable Variable::from_op(Tensor value, std::shared_ptr<Node> node) {
   Variable v(std::move(value), true);
   v.impl_->node = std::move(node);
   return v;
 }
 
-Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op) {
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                     std::initializer_list<SavedTensor> saved) {
   bool needs = false;
   if (grad_enabled())
     for (const Variable& in : inputs) needs = needs || in.requires_grad();
@@ -35,8 +50,36 @@ Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn back
   node->inputs = std::move(inputs);
   node->backward = std::move(backward);
   node->op = op;
+  size_t n = 0;
+  for (const SavedTensor& s : saved) {
+    if (!s.recorded()) continue;
+    if (n < node->saved.size())
+      node->saved[n++] = s;
+    else
+      node->saved_more.push_back(s);
+  }
   return Variable::from_op(std::move(value), std::move(node));
 }
+
+namespace {
+// Every node is checked before any backward runs, so a refused backward leaves every gradient
+// and the graph as they were.
+void check_saved_versions(const Node& node) {
+  int index = 0;
+  auto check = [&](const SavedTensor& s) {
+    ++index;
+    if (!s.recorded() || s.current_version() == s.saved_version()) return;
+    throw std::logic_error("backward: one of the tensors that " + std::string(node.op) +
+                           " saved for its gradient (number " + std::to_string(index) +
+                           ") was modified by an in-place write: its version is " +
+                           std::to_string(s.current_version()) + ", it was saved at " +
+                           std::to_string(s.saved_version()) + ". Run the backward before changing the value " +
+                           "(e.g. before the optimiser's step), or run the forward again after it");
+  };
+  for (const SavedTensor& s : node.saved) check(s);
+  for (const SavedTensor& s : node.saved_more) check(s);
+}
+}  // namespace
 
 void run_backward(const Variable& root, const Tensor& grad_output) {
   using Impl = Variable::Impl;
@@ -73,6 +116,7 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
         stack.push_back({child.get(), 0});
       }
     } else {
+      if (impl->node) check_saved_versions(*impl->node);
       order.push_back(std::move(owner[impl]));
       stack.pop_back();
     }
