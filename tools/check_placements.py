@@ -174,9 +174,10 @@ def min_norm_least_squares(rows, rhs):
                 alpha = sum(U[i][p] * U[i][p] for i in range(m))
                 beta = sum(U[i][q] * U[i][q] for i in range(m))
                 gamma = sum(U[i][p] * U[i][q] for i in range(m))
-                if gamma == 0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+                norms = math.sqrt(alpha) * math.sqrt(beta)  # not sqrt(alpha * beta): tiny columns underflow
+                if gamma == 0 or norms == 0 or abs(gamma) <= 1e-15 * norms:
                     continue
-                off = max(off, abs(gamma) / math.sqrt(alpha * beta))
+                off = max(off, abs(gamma) / norms)
                 zeta = (beta - alpha) / (2 * gamma)
                 t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1 + zeta * zeta))
                 c = 1 / math.sqrt(1 + t * t)

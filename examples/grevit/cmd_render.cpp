@@ -77,6 +77,7 @@ int cmd_render(const std::vector<std::string>& args) {
       {"compare", "A.csv,B.csv", "two or more placements files of the same sequences, drawn side by side", false, ""},
       {"labels", "A,B", "the runs' names in the captions (default: the files' names without .csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
+      stability_flag_spec(),
       {"sequence-ids", "I,J,...", "the sequences to draw (ids in the sequence file)", false, "0"},
       {"step", "K", "draw each bin after its first K placements, the next one outlined in red", false, ""},
       {"columns", "N", "pictures per row (default: the number of runs with --compare, else up to 3)", false, ""},
@@ -89,7 +90,7 @@ int cmd_render(const std::vector<std::string>& args) {
               "Every placement is replayed and checked (its block, inside the bin, resting where it says, stable).",
               specs);
   if (!flags.parse(args)) return 0;
-  const bpp::Bin bin = flags.get_bin("bin");
+  const bpp::Bin bin = bin_flag(flags);  // placements are replayed and checked under its rule
   const std::string out = flags.get("out");
   const std::string extension = std::filesystem::path(out).extension().string();
   if (extension != ".png" && extension != ".svg")

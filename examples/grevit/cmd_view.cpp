@@ -18,6 +18,7 @@ int cmd_view(const std::vector<std::string>& args) {
       {"compare", "A.csv,B.csv", "two or more placements files of the same sequences (a run picker)", false, ""},
       {"labels", "A,B", "the runs' names (default: the files' names without .csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
+      stability_flag_spec(),
       {"sequence-ids", "I,J,...|all", "the sequences to include", false, "all"},
       {"title", "TEXT", "the page's title", false, "grevit view"},
       {"out", "FILE.html", "the page to write", true, ""},
@@ -30,7 +31,7 @@ int cmd_view(const std::vector<std::string>& args) {
               "replayed and checked first, as in grevit render.",
               specs);
   if (!flags.parse(args)) return 0;
-  const bpp::Bin bin = flags.get_bin("bin");
+  const bpp::Bin bin = bin_flag(flags);  // placements are replayed and checked under its rule
   const std::string sequences_path = flags.get("sequences");
   const bpp::SequenceSet sequences = bpp::read_sequences_file(sequences_path, bin);
   const std::vector<PackedRun> runs = read_runs(flags, "view");
