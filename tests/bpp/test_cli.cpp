@@ -1,10 +1,12 @@
 // End-to-end: the grevit program and the independent Python checker (tools/check_placements.py).
 #include <gtest/gtest.h>
 #include <unistd.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 
 #include <chrono>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -623,4 +625,109 @@ TEST(Cli, GenStreamsItsSequencesBoundsTheirTotalAndWritesWholeFiles) {
   // Devices are written in place (never replaced by a renamed file).
   EXPECT_EQ(run(gen + "--count 2 --out /dev/null").code, 0);
   EXPECT_TRUE(fs::is_character_file("/dev/null"));
+}
+
+// Sixty hostile variants of the shipped model (truncations, header lengths, damaged JSON, deep
+// nesting, huge shapes and offsets, duplicate and non-finite values, flipped bytes): each is
+// refused with exit 1, or loads and plays (exit 0), never a crash, in at most 2 s of CPU time
+// (measured on the child process, so a busy machine does not count against it).
+TEST(Cli, SixtyHostileModelFilesEachEndWithinTwoSeconds) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("hostile60_seqs.csv");
+  ASSERT_EQ(run(kGrevit + " gen --data random --bin 10,10,10 --count 1 --seed 3 --out " + seqs).code, 0);
+  std::ifstream in(kSource + "/models/grevit-bin10.safetensors", std::ios::binary);
+  const std::string good((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_GT(good.size(), 1000u);
+  uint64_t n = 0;
+  std::memcpy(&n, good.data(), 8);
+  const std::string header = good.substr(8, static_cast<size_t>(n)), data = good.substr(8 + static_cast<size_t>(n));
+  const auto with_header = [&](const std::string& h) {
+    std::string f(8, '\0');
+    const uint64_t len = h.size();
+    std::memcpy(f.data(), &len, 8);
+    return f + h + data;
+  };
+  const auto with_length = [&](uint64_t len) {
+    std::string f = good;
+    std::memcpy(f.data(), &len, 8);
+    return f;
+  };
+  const auto replaced = [&](const std::string& from, const std::string& to) {
+    std::string h = header;
+    const size_t at = h.find(from);
+    if (at != std::string::npos) h.replace(at, from.size(), to);
+    return with_header(h);
+  };
+  std::vector<std::string> files;
+  for (size_t cut : {size_t{0}, size_t{4}, size_t{8}, size_t{9}, size_t{100}, 8 + static_cast<size_t>(n) - 1,
+                     8 + static_cast<size_t>(n), 8 + static_cast<size_t>(n) + 1, good.size() / 2, good.size() - 1})
+    files.push_back(good.substr(0, cut));
+  for (uint64_t len : {uint64_t{0}, uint64_t{1}, uint64_t{2}, n - 1, n + 1, n + 8, uint64_t{good.size()},
+                       uint64_t{100000000}, uint64_t{1} << 40, ~uint64_t{0}})
+    files.push_back(with_length(len));
+  files.push_back(with_header(std::string(header.size(), '{')));
+  files.push_back(with_header(std::string(100000, '[') + std::string(100000, ']')));
+  files.push_back(with_header(header.substr(0, header.size() / 2)));
+  files.push_back(with_header("[]"));
+  files.push_back(with_header("null"));
+  files.push_back(with_header("{}"));
+  files.push_back(with_header(std::string("{\"a\":") + std::string(50000, '[') + std::string(50000, ']') + "}"));
+  files.push_back(replaced("\"F32\"", "\"F64\""));
+  files.push_back(replaced("\"F32\"", "\"BF16\""));
+  files.push_back(replaced("\"F32\"", "7"));
+  files.push_back(replaced("\"shape\":[", "\"shape\":[4611686018427387904,"));
+  files.push_back(replaced("\"shape\":[", "\"shape\":[-1,"));
+  files.push_back(replaced("\"shape\":[", "\"shape\":[1e300,"));
+  files.push_back(replaced("\"data_offsets\":[", "\"data_offsets\":[99999999999,"));
+  files.push_back(replaced("\"data_offsets\":[0,", "\"data_offsets\":[4,"));
+  files.push_back(replaced("\"data_offsets\":[", "\"data_offsets\":[-8,"));
+  files.push_back(replaced("\"data_offsets\":[", "\"data_offsets\":\"x\",\"y\":["));
+  files.push_back(replaced("\"__metadata__\":{", "\"__metadata__\":{\"critic.layers\":\"3\","));  // a duplicate key
+  files.push_back(replaced("\"__metadata__\":{", "\"__metadata__\":{\"items\":\"" + std::string(20000, '[') + "\","));
+  files.push_back(replaced("\"__metadata__\":{", "\"__metadata__\":{\"stability\":\"wobbly\","));
+  files.push_back(replaced("\"__metadata__\":{", "\"__metadata__\":{\"x\":" + std::string(1000, '[') + std::string(1000, ']') + ","));
+  files.push_back(replaced("\"critic.features\":\"64\"", "\"critic.features\":\"-64\""));
+  files.push_back(replaced("\"critic.heads\":\"4\"", "\"critic.heads\":\"0\""));
+  files.push_back(replaced("\"critic.patch_side\":\"5\"", "\"critic.patch_side\":\"100000\""));
+  files.push_back(replaced("\"critic.height_scale\":\"10\"", "\"critic.height_scale\":\"NaN\""));
+  files.push_back(replaced("\"format\":\"grevit-critic-1\"", "\"format\":\"grevit-critic-9\""));
+  files.push_back(replaced("\"num_orientations\":\"6\"", "\"num_orientations\":\"5\""));
+  {
+    std::string many = "{";
+    for (int i = 0; i < 100000; ++i) many += "\"t" + std::to_string(i) + "\":{\"dtype\":\"F32\",\"shape\":[0],\"data_offsets\":[0,0]},";
+    files.push_back(with_header(many + "\"__metadata__\":{}}"));
+  }
+  // Non-finite weights, and bytes flipped across the header and the data.
+  for (const uint32_t bits : {0x7fc00000u, 0x7f800000u, 0xff800000u}) {
+    std::string f = good;
+    std::memcpy(f.data() + 8 + n + 4 * 17, &bits, 4);
+    files.push_back(f);
+  }
+  for (size_t k = 0; files.size() < 60; ++k) {
+    std::string f = good;
+    f[(k * 7919 + 13) % f.size()] ^= static_cast<char>(1 + k % 255);
+    files.push_back(f);
+  }
+  ASSERT_EQ(files.size(), 60u);
+  const std::string model = tmp("hostile60.safetensors");
+  int refused = 0;
+  for (size_t i = 0; i < files.size(); ++i) {
+    std::ofstream(model, std::ios::binary) << files[i];
+    rusage before{}, after{};
+    getrusage(RUSAGE_CHILDREN, &before);
+    const CmdResult r = run(kGrevit + " eval --policy grevit --sequences " + seqs + " --bin 10,10,10 --model " + model);
+    getrusage(RUSAGE_CHILDREN, &after);
+    const auto seconds = [](const rusage& u) {
+      return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + (u.ru_utime.tv_usec + u.ru_stime.tv_usec) / 1e6;
+    };
+    EXPECT_TRUE(r.code == 0 || r.code == 1) << "file " << i << ": exit " << r.code << ": " << r.out.substr(0, 300);
+    EXPECT_LE(seconds(after) - seconds(before), 2.0) << "file " << i << ": " << r.out.substr(0, 300);
+    if (r.code == 1) {
+      ++refused;
+      EXPECT_NE(r.out.find("error"), std::string::npos) << "file " << i << ": " << r.out.substr(0, 300);
+    }
+  }
+  // The damaged headers and lengths are all refused; some flipped data bytes leave a model that loads.
+  std::cout << refused << " of " << files.size() << " hostile model files refused\n";
+  EXPECT_GE(refused, 45);
 }
