@@ -1,6 +1,8 @@
 // Sequence generators and the sequence file format.
 #include <gtest/gtest.h>
 
+#include <cmath>
+
 #include <sstream>
 
 #include "bpp/sequences.h"
@@ -215,5 +217,34 @@ TEST(SequenceFile, ADirectoryIsRefusedAsSuch) {
     FAIL() << "a directory was read as a sequence file";
   } catch (const InputError& ex) {
     EXPECT_TRUE(contains(ex.what(), "/tmp: is a directory")) << ex.what();
+  }
+}
+
+// write_sequences writes only what read_sequences reads back: densities round-trip exactly (and
+// the column appears only when one is not 1), and a block the reader would refuse is refused
+// before anything is written, naming the sequence and block.
+TEST(SequenceFile, WritesOnlyWhatItReadsBackDensitiesIncluded) {
+  const SequenceSet with = {{{1, 2, 3, 0.1}, {255, 1, 1, 1.0}}, {{2, 2, 2, 1.0 / 3}}};
+  std::stringstream ss;
+  write_sequences(ss, with);
+  EXPECT_EQ(ss.str().substr(0, ss.str().find('\n')), "sequence,x,y,z,density");
+  EXPECT_EQ(read_sequences(ss, "mem"), with);  // the shortest text of each double reads back exactly
+  std::stringstream plain;
+  write_sequences(plain, {{{1, 2, 3}}});
+  EXPECT_EQ(plain.str(), "sequence,x,y,z\n0,1,2,3\n");
+  for (const auto& [set, says] : std::vector<std::pair<SequenceSet, std::string>>{
+           {{{{0, 2, 2}}}, "sequence 0, block 0: x = 0"},
+           {{{{2, 2, 2}}, {{2, 256, 2}}}, "sequence 1, block 0: y = 256"},
+           {{{{2, 2, 2}, {2, 2, 2, std::nan("")}}}, "sequence 0, block 1: density = nan"},
+           {{{{2, 2, 2, -1}}}, "density = -1"},
+           {{{{2, 2, 2}}, {}}, "sequence 1 is empty"}}) {
+    std::stringstream out;
+    try {
+      write_sequences(out, set);
+      ADD_FAILURE() << says;
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(says), std::string::npos) << e.what();
+    }
+    EXPECT_TRUE(out.str().empty()) << says;  // nothing written
   }
 }
