@@ -1,6 +1,7 @@
 // Fuzzes the sequence file reader: any bytes either parse into sequences that satisfy the
 // format's rules, or throw bpp::InputError. Anything else (a crash, a sanitizer report, another
 // exception) is a finding.
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstdlib>
@@ -21,8 +22,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     if (set.empty()) std::abort();  // the reader promises at least one block
     for (const auto& seq : set)
       for (const Block& b : seq)
-        if (seq.empty() || b.x < 1 || b.y < 1 || b.z < 1 || b.x > kMaxBinSide || b.y > kMaxBinSide || b.z > kMaxBinSide)
+        if (seq.empty() || b.x < 1 || b.y < 1 || b.z < 1 || b.x > kMaxBlockSide || b.y > kMaxBlockSide ||
+            b.z > kMaxBlockSide || !(std::isfinite(b.density) && b.density > 0))
           std::abort();
+    // What was read writes back and reads again to the same set.
+    std::stringstream out;
+    write_sequences(out, set);
+    if (!(read_sequences(out, "fuzz-again") == set)) std::abort();
   } catch (const InputError&) {
   }
   return 0;
