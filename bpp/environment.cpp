@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <bit>
-#include <bitset>
 #include <cstring>
 #include <stdexcept>
 
@@ -51,6 +50,22 @@ struct LaneBits {
     return static_cast<int>((((lo & kOnes) * kOnes) >> 56) + (((hi & kOnes) * kOnes) >> 56));
   }
 };
+
+// Sets of row indices (the scan's rows whose window maxima are computed): one word for bins of
+// up to 64 rows, the ones the paper and the lane scan serve (kept in a register), two beyond.
+struct Rows64 {
+  uint64_t word = 0;
+  bool has(int r) const { return (word >> r & 1u) != 0; }
+  void add(int r) { word |= uint64_t{1} << r; }
+  void clear() { word = 0; }
+};
+struct Rows128 {
+  uint64_t words[2] = {0, 0};
+  bool has(int r) const { return (words[r >> 6] >> (r & 63) & 1u) != 0; }
+  void add(int r) { words[r >> 6] |= uint64_t{1} << (r & 63); }
+  void clear() { words[0] = words[1] = 0; }
+};
+static_assert(kMaxBinSide <= 128, "Rows128 holds 128 rows");
 
 // Lanes 0 .. n-1 set (n <= 16).
 inline U8x16 first_lanes(int n) {
@@ -230,10 +245,19 @@ namespace {
 template <bool kFirstOnly>
 int scan_other_rules(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out);
 
+template <bool kFirstOnly, typename Rows>
+int scan_zhao(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out);
+
 template <bool kFirstOnly>
 int scan_placements(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
   if (state.bin.stability != Stability::Zhao)
     return scan_other_rules<kFirstOnly>(state, block, num_orientations, mask, z_out);
+  if (state.bin.X <= 64) return scan_zhao<kFirstOnly, Rows64>(state, block, num_orientations, mask, z_out);
+  return scan_zhao<kFirstOnly, Rows128>(state, block, num_orientations, mask, z_out);
+}
+
+template <bool kFirstOnly, typename Rows>
+int scan_zhao(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, Z = bin.Z;
   const int XY = X * Y;
@@ -255,7 +279,7 @@ int scan_placements(const State& state, const Block& block, int num_orientations
   alignas(64) uint8_t winmax[kMaxBinSide];
   U8x16 rowmax_lanes[kMaxBinSide];
   int cached_l = -1, cached_lanes_l = -1;
-  std::bitset<kMaxBinSide> rows_ready, lane_rows_ready;
+  Rows rows_ready, lane_rows_ready;
   int count = 0;
 
   for (int o = 0; o < kNumOrientations && o < num_orientations; ++o) {
@@ -273,7 +297,7 @@ int scan_placements(const State& state, const Block& block, int num_orientations
     if (lane_bin && n <= kMaxLaneFootprint) {
       if (l != cached_lanes_l) {
         cached_lanes_l = l;
-        lane_rows_ready.reset();
+        lane_rows_ready.clear();
       }
       const U8x16 valid = first_lanes(ny);  // positions y < ny
       const U8x16 zmax_lanes = U8x16{} + static_cast<uint8_t>(zmax);
@@ -283,11 +307,11 @@ int scan_placements(const State& state, const Block& block, int num_orientations
       for (int xi = 0; xi < nx; ++xi) {
         const int x = kFirstOnly ? nx - 1 - xi : xi;
         for (int r = x; r < x + w; ++r) {
-          if (lane_rows_ready[static_cast<size_t>(r)]) continue;
+          if (lane_rows_ready.has(r)) continue;
           U8x16 m = load_lanes(H + r * Y);
           for (int j = 1; j < l; ++j) m = max_lanes(m, load_lanes(H + r * Y + j));
           rowmax_lanes[r] = m;
-          lane_rows_ready[static_cast<size_t>(r)] = true;
+          lane_rows_ready.add(r);
         }
         U8x16 z = rowmax_lanes[x];
         for (int i = 1; i < w; ++i) z = max_lanes(z, rowmax_lanes[x + i]);
@@ -321,17 +345,17 @@ int scan_placements(const State& state, const Block& block, int num_orientations
 
     if (l != cached_l) {
       cached_l = l;
-      rows_ready.reset();
+      rows_ready.clear();
     }
     auto compute_rows = [&](int x) {  // rows x .. x + w - 1 of rowmax
       for (int r = x; r < x + w; ++r) {
-        if (rows_ready[static_cast<size_t>(r)]) continue;
+        if (rows_ready.has(r)) continue;
         const uint8_t* row = H + r * Y;
         uint8_t* out = rowmax + r * kMaxBinSide;
         for (int y = 0; y < ny; ++y) out[y] = row[y];
         for (int j = 1; j < l; ++j)
           for (int y = 0; y < ny; ++y) out[y] = std::max(out[y], row[y + j]);
-        rows_ready[static_cast<size_t>(r)] = true;
+        rows_ready.add(r);
       }
     };
     for (int xi = 0; xi < nx; ++xi) {
