@@ -250,6 +250,11 @@ int scan_zhao(const State& state, const Block& block, int num_orientations, uint
 
 template <bool kFirstOnly>
 int scan_placements(const State& state, const Block& block, int num_orientations, uint8_t* mask, uint8_t* z_out) {
+  if constexpr (!kFirstOnly) {  // every rule's scan writes only the feasible placements
+    const size_t actions = static_cast<size_t>(kNumOrientations) * static_cast<size_t>(state.bin.cells());
+    std::memset(mask, 0, actions);
+    if (z_out) std::memset(z_out, 0, actions);
+  }
   if (state.bin.stability != Stability::Zhao)
     return scan_other_rules<kFirstOnly>(state, block, num_orientations, mask, z_out);
   if (state.bin.X <= 64) return scan_zhao<kFirstOnly, Rows64>(state, block, num_orientations, mask, z_out);
@@ -261,10 +266,6 @@ int scan_zhao(const State& state, const Block& block, int num_orientations, uint
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, Z = bin.Z;
   const int XY = X * Y;
-  if constexpr (!kFirstOnly) {
-    std::memset(mask, 0, static_cast<size_t>(kNumOrientations) * XY);
-    if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
-  }
   const uint8_t* H = state.h.data();
   // A 16-byte read at H + x*Y + j (x < X, j < Y <= 16) ends at most 15 bytes past the last cell,
   // inside the heightmap's padding; its lanes past the row are never used.
@@ -402,10 +403,6 @@ int scan_other_rules(const State& state, const Block& block, int num_orientation
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, Z = bin.Z;
   const int XY = X * Y;
-  if constexpr (!kFirstOnly) {
-    std::memset(mask, 0, static_cast<size_t>(kNumOrientations) * XY);
-    if (z_out) std::memset(z_out, 0, static_cast<size_t>(kNumOrientations) * XY);
-  }
   const uint8_t* H = state.h.data();
   std::vector<uint8_t> rowmax(static_cast<size_t>(XY)), winmax(static_cast<size_t>(XY));
   int count = 0;
