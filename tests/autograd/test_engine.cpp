@@ -11,26 +11,17 @@
 #include "autograd/gradcheck.h"
 #include "tensor/ops.h"
 #include "tensor/random.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
 
 namespace ag = grevit::autograd;
 namespace T = grevit::tensor;
 using ag::Variable;
 using T::Shape;
 using T::Tensor;
-
-// Runs f, expects an exception of type E and returns its message.
-template <typename E, typename F>
-std::string error_message(F f) {
-  try {
-    f();
-  } catch (const E& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an exception";
-  return "";
-}
 
 TEST(Engine, VariableBasics) {
   Variable u;

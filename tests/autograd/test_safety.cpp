@@ -11,26 +11,17 @@
 
 #include "autograd/functions.h"
 #include "tensor/ops.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
+using grevit::test::contains;
 
 namespace ag = grevit::autograd;
 namespace T = grevit::tensor;
 using ag::Variable;
 using T::Tensor;
-
-template <typename E, typename F>
-std::string error_message(F f) {
-  try {
-    f();
-  } catch (const E& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an exception";
-  return "";
-}
-
-bool contains(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
 
 TEST(InPlace, WriteToASavedInputIsRefusedNamingTheOp) {
   // The case: without the check w.grad came out 10 (2 * the new value), not 2.

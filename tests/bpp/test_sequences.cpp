@@ -6,10 +6,13 @@
 #include <sstream>
 
 #include "bpp/sequences.h"
+#include "tests/expect_error.h"
 
 using namespace grevit::bpp;
 
 namespace {
+
+using grevit::test::contains;
 
 std::string error_of(const std::string& text, const std::optional<Bin>& bin = {}) {
   std::istringstream in(text);
@@ -20,8 +23,6 @@ std::string error_of(const std::string& text, const std::optional<Bin>& bin = {}
   }
   return "";
 }
-
-bool contains(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
 
 }  // namespace
 

@@ -9,8 +9,11 @@
 #include <vector>
 
 #include "nn/layers.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
 
 using grevit::nn::Activation;
 using grevit::nn::LayerNorm;
@@ -38,17 +41,6 @@ std::vector<std::string> names_of(const Module& m) {
   std::vector<std::string> out;
   for (const auto& [name, v] : m.named_parameters()) out.push_back(name);
   return out;
-}
-
-template <typename F>
-std::string runtime_error_message(F f) {
-  try {
-    f();
-  } catch (const std::runtime_error& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected a std::runtime_error";
-  return "";
 }
 
 TEST(Module, NamedParametersOfLayers) {
@@ -173,14 +165,14 @@ TEST(Module, LoadStateErrorsNameTheTensorAndTheOrigin) {
 
   auto missing = good;
   missing.erase("1.bias");
-  std::string m = runtime_error_message([&] { mlp.load_state(missing, "ckpt/model.safetensors"); });
+  std::string m = error_message<std::runtime_error>([&] { mlp.load_state(missing, "ckpt/model.safetensors"); });
   EXPECT_NE(m.find("'1.bias'"), std::string::npos) << m;
   EXPECT_NE(m.find("missing"), std::string::npos) << m;
   EXPECT_NE(m.find("ckpt/model.safetensors"), std::string::npos) << m;
 
   auto wrong = good;
   wrong["0.weight"] = Tensor::zeros({2, 3});
-  m = runtime_error_message([&] { mlp.load_state(wrong, "a.safetensors"); });
+  m = error_message<std::runtime_error>([&] { mlp.load_state(wrong, "a.safetensors"); });
   EXPECT_NE(m.find("'0.weight'"), std::string::npos) << m;
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;
   EXPECT_NE(m.find("[3, 2]"), std::string::npos) << m;
@@ -188,7 +180,7 @@ TEST(Module, LoadStateErrorsNameTheTensorAndTheOrigin) {
 
   auto extra = good;
   extra["2.weight"] = Tensor::zeros({1});
-  m = runtime_error_message([&] { mlp.load_state(extra, "b.safetensors"); });
+  m = error_message<std::runtime_error>([&] { mlp.load_state(extra, "b.safetensors"); });
   EXPECT_NE(m.find("'2.weight'"), std::string::npos) << m;
   EXPECT_NE(m.find("not a parameter"), std::string::npos) << m;
   EXPECT_NE(m.find("b.safetensors"), std::string::npos) << m;

@@ -13,27 +13,18 @@
 #include "autograd/functions.h"
 #include "nn/layers.h"
 #include "nn/optim.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
+using grevit::test::contains;
 
 namespace ag = grevit::autograd;
 namespace nn = grevit::nn;
 using grevit::autograd::Variable;
 using grevit::tensor::Rng;
 using grevit::tensor::Tensor;
-
-template <typename E, typename F>
-std::string error_message(F f) {
-  try {
-    f();
-  } catch (const E& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an exception";
-  return "";
-}
-
-bool contains(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
 
 class TwoLayers : public nn::Module {
  public:

@@ -11,8 +11,11 @@
 #include <vector>
 
 #include "tensor/random.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
 
 namespace T = grevit::tensor;
 using T::Rng;
@@ -33,17 +36,6 @@ void expect_values(const Tensor& t, const Shape& shape, const std::vector<float>
   ASSERT_EQ(t.numel(), static_cast<int64_t>(values.size()));
   for (int64_t i = 0; i < t.numel(); ++i)
     EXPECT_NEAR(t.data()[i], values[static_cast<size_t>(i)], tol) << "element " << i;
-}
-
-template <typename F>
-std::string shape_error_message(F f) {
-  try {
-    f();
-  } catch (const ShapeError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected a ShapeError";
-  return "";
 }
 
 // Plain reference for broadcasting: index each input through its padded shape.
@@ -191,13 +183,13 @@ TEST(Elementwise, LargeInputsUseThreadsAndStayExact) {
 }
 
 TEST(Elementwise, BroadcastErrorsNameTheShapes) {
-  std::string m = shape_error_message([] { T::add(Tensor::zeros({2, 3}), Tensor::zeros({4})); });
+  std::string m = error_message<ShapeError>([] { T::add(Tensor::zeros({2, 3}), Tensor::zeros({4})); });
   EXPECT_EQ(m.rfind("add:", 0), 0u) << m;
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;
   EXPECT_NE(m.find("[4]"), std::string::npos) << m;
-  m = shape_error_message([] { T::mul(Tensor::zeros({2, 3}), Tensor::zeros({3, 3})); });
+  m = error_message<ShapeError>([] { T::mul(Tensor::zeros({2, 3}), Tensor::zeros({3, 3})); });
   EXPECT_NE(m.find("[3, 3]"), std::string::npos) << m;
-  m = shape_error_message([] { T::add(Tensor(), Tensor::zeros({1})); });
+  m = error_message<ShapeError>([] { T::add(Tensor(), Tensor::zeros({1})); });
   EXPECT_NE(m.find("undefined"), std::string::npos) << m;
   EXPECT_EQ(T::broadcast_shapes({2, 1, 3}, {4, 1}), (Shape{2, 4, 3}));
   EXPECT_EQ(T::broadcast_shapes({}, {5}), (Shape{5}));
@@ -250,7 +242,7 @@ TEST(SumToShape, IsTheInverseOfBroadcasting) {
     for (int i = 0; i < 1000; ++i) ref += big.data()[i * 5 + k];
     EXPECT_NEAR(col.data()[k], ref, 1e-3);
   }
-  std::string m = shape_error_message([&] { T::sum_to_shape(g, {5}); });
+  std::string m = error_message<ShapeError>([&] { T::sum_to_shape(g, {5}); });
   EXPECT_NE(m.find("sum_to_shape"), std::string::npos) << m;
 }
 
@@ -275,9 +267,9 @@ TEST(Reductions, SumAndMeanAlongDims) {
   expect_values(T::mean(x, -1), {2, 3}, {1.5f, 5.5f, 9.5f, 13.5f, 17.5f, 21.5f});
   expect_values(T::mean(x, 0, true), {1, 3, 4}, {6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17});
   expect_values(T::sum(Tensor::from_vector({3}, {1, 2, 3}), 0), {}, {6});
-  EXPECT_NE(shape_error_message([&] { T::sum(x, 3); }).find("out of range"), std::string::npos);
-  EXPECT_NE(shape_error_message([&] { T::mean(x, -4); }).find("mean"), std::string::npos);
-  EXPECT_NE(shape_error_message([] { T::mean(Tensor::zeros({2, 0}), 1); }).find("empty"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { T::sum(x, 3); }).find("out of range"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { T::mean(x, -4); }).find("mean"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([] { T::mean(Tensor::zeros({2, 0}), 1); }).find("empty"), std::string::npos);
 }
 
 TEST(Reductions, SumAllAndMeanAll) {
@@ -444,8 +436,8 @@ TEST(Softmax, BackwardsMatchTheFormulas) {
 }
 
 TEST(Softmax, ShapeErrors) {
-  EXPECT_NE(shape_error_message([] { T::softmax(Tensor::scalar(1.0f)); }).find("softmax"), std::string::npos);
-  const std::string m = shape_error_message([] { T::log_softmax(Tensor::zeros({2, 3}), Tensor::ones({2})); });
+  EXPECT_NE(error_message<ShapeError>([] { T::softmax(Tensor::scalar(1.0f)); }).find("softmax"), std::string::npos);
+  const std::string m = error_message<ShapeError>([] { T::log_softmax(Tensor::zeros({2, 3}), Tensor::ones({2})); });
   EXPECT_NE(m.find("log_softmax"), std::string::npos) << m;
   EXPECT_NE(m.find("[2]"), std::string::npos) << m;
   EXPECT_THROW(T::softmax(Tensor::zeros({2, 3}), Tensor::ones({3, 3})), ShapeError);
@@ -480,13 +472,13 @@ TEST(Indexing, GatherAndScatterAdd) {
   EXPECT_NEAR(T::sum_all(T::mul(ga, y)).item(), T::sum_all(T::mul(a, T::scatter_add({2, 4, 3}, 1, idx, y))).item(),
               1e-4);
   // Errors.
-  std::string m = shape_error_message([&] { T::gather(x, 1, {3, 0}, {2, 1}); });
+  std::string m = error_message<ShapeError>([&] { T::gather(x, 1, {3, 0}, {2, 1}); });
   EXPECT_NE(m.find("index 3 out of range"), std::string::npos) << m;
-  m = shape_error_message([&] { T::gather(x, 1, {0, 0}, {1, 2}); });
+  m = error_message<ShapeError>([&] { T::gather(x, 1, {0, 0}, {1, 2}); });
   EXPECT_NE(m.find("outside dimension"), std::string::npos) << m;
-  m = shape_error_message([&] { T::gather(x, 1, {0}, {2, 1}); });
+  m = error_message<ShapeError>([&] { T::gather(x, 1, {0}, {2, 1}); });
   EXPECT_NE(m.find("index holds 1"), std::string::npos) << m;
-  m = shape_error_message([&] { T::gather(x, 1, {0, 0}, {2}); });
+  m = error_message<ShapeError>([&] { T::gather(x, 1, {0, 0}, {2}); });
   EXPECT_NE(m.find("rank"), std::string::npos) << m;
   EXPECT_THROW(T::gather(x, 1, {-1, 0}, {2, 1}), ShapeError);
 }
@@ -528,7 +520,7 @@ TEST(Layout, SliceConcatAndCopyIntoSlice) {
       for (int k = 0; k < 3; ++k) EXPECT_EQ(s.data()[(i * 2 + j) * 3 + k], x.data()[(i * 4 + j + 1) * 3 + k]);
   expect_values(T::slice(x, -1, 2, 3), {2, 4, 1}, {2, 5, 8, 11, 14, 17, 20, 23});
   EXPECT_EQ(T::slice(x, 0, 1, 1).numel(), 0);
-  std::string m = shape_error_message([&] { T::slice(x, 1, 2, 5); });
+  std::string m = error_message<ShapeError>([&] { T::slice(x, 1, 2, 5); });
   EXPECT_NE(m.find("[2, 5)"), std::string::npos) << m;
   EXPECT_NE(m.find("[2, 4, 3]"), std::string::npos) << m;
 
@@ -540,7 +532,7 @@ TEST(Layout, SliceConcatAndCopyIntoSlice) {
                 {1, 2, 3, 4, 5, 6});
   expect_values(T::concat({Tensor::from_vector({2, 1}, {1, 2}), Tensor::from_vector({2, 2}, {3, 4, 5, 6})}, -1), {2, 3},
                 {1, 3, 4, 2, 5, 6});
-  m = shape_error_message([] { T::concat({Tensor::zeros({2, 3}), Tensor::zeros({3, 3})}, 1); });
+  m = error_message<ShapeError>([] { T::concat({Tensor::zeros({2, 3}), Tensor::zeros({3, 3})}, 1); });
   EXPECT_NE(m.find("differ outside dimension"), std::string::npos) << m;
   EXPECT_THROW(T::concat({}, 0), ShapeError);
   EXPECT_THROW(T::concat({Tensor::zeros({2}), Tensor::zeros({2, 1})}, 0), ShapeError);
@@ -549,7 +541,7 @@ TEST(Layout, SliceConcatAndCopyIntoSlice) {
   Tensor dst = Tensor::zeros({2, 4});
   T::copy_into_slice(dst, 1, 1, Tensor::from_vector({2, 2}, {1, 2, 3, 4}));
   expect_values(dst, {2, 4}, {0, 1, 2, 0, 0, 3, 4, 0});
-  m = shape_error_message([&] { T::copy_into_slice(dst, 1, 3, Tensor::zeros({2, 2})); });
+  m = error_message<ShapeError>([&] { T::copy_into_slice(dst, 1, 3, Tensor::zeros({2, 2})); });
   EXPECT_NE(m.find("does not fit"), std::string::npos) << m;
   EXPECT_THROW(T::copy_into_slice(dst, 1, 0, Tensor::zeros({3, 2})), ShapeError);
 }

@@ -8,35 +8,27 @@
 
 #include "tensor/ops.h"
 #include "tensor/tensor.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
 
 namespace T = grevit::tensor;
 using T::ShapeError;
 using T::Tensor;
 
-template <typename F>
-std::string shape_error_message(F f) {
-  try {
-    f();
-  } catch (const ShapeError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected a ShapeError";
-  return "";
-}
-
 TEST(Undefined, TensorAccessorsThrowNamingTheAccessor) {
   Tensor t;
   const Tensor& c = t;
-  std::string m = shape_error_message([&] { (void)t.data(); });
+  std::string m = error_message<ShapeError>([&] { (void)t.data(); });
   EXPECT_NE(m.find("data()"), std::string::npos) << m;
   EXPECT_NE(m.find("undefined"), std::string::npos) << m;
-  EXPECT_NE(shape_error_message([&] { (void)c.data(); }).find("undefined"), std::string::npos);
-  EXPECT_NE(shape_error_message([&] { (void)c.item(); }).find("item()"), std::string::npos);
-  EXPECT_NE(shape_error_message([&] { (void)c.clone(); }).find("clone()"), std::string::npos);
-  EXPECT_NE(shape_error_message([&] { (void)c.reshape({1}); }).find("reshape()"), std::string::npos);
-  EXPECT_NE(shape_error_message([&] { (void)c.rows(0, 0); }).find("rows()"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { (void)c.data(); }).find("undefined"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { (void)c.item(); }).find("item()"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { (void)c.clone(); }).find("clone()"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { (void)c.reshape({1}); }).find("reshape()"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([&] { (void)c.rows(0, 0); }).find("rows()"), std::string::npos);
 }
 
 TEST(Undefined, OpsThrowNamingTheOp) {
@@ -45,19 +37,19 @@ TEST(Undefined, OpsThrowNamingTheOp) {
     EXPECT_NE(message.find(op), std::string::npos) << message;
     EXPECT_NE(message.find("undefined"), std::string::npos) << message;
   };
-  expect_names("add", shape_error_message([&] { T::add(x, u); }));
-  expect_names("exp", shape_error_message([&] { T::exp(u); }));
-  expect_names("matmul", shape_error_message([&] { T::matmul(u, x); }));
-  expect_names("softmax_backward", shape_error_message([&] { T::softmax_backward(x, u); }));
-  expect_names("log_softmax_backward", shape_error_message([&] { T::log_softmax_backward(x, u); }));
-  expect_names("linear", shape_error_message([&] { T::linear(x, u, Tensor()); }));
-  expect_names("linear_backward", shape_error_message([&] { T::linear_backward(x, Tensor::ones({4, 3}), u, true, true); }));
-  expect_names("layer_norm", shape_error_message([&] { T::layer_norm(x, u, Tensor::zeros({3}), 1e-5f); }));
-  expect_names("layer_norm_backward", shape_error_message([&] {
+  expect_names("add", error_message<ShapeError>([&] { T::add(x, u); }));
+  expect_names("exp", error_message<ShapeError>([&] { T::exp(u); }));
+  expect_names("matmul", error_message<ShapeError>([&] { T::matmul(u, x); }));
+  expect_names("softmax_backward", error_message<ShapeError>([&] { T::softmax_backward(x, u); }));
+  expect_names("log_softmax_backward", error_message<ShapeError>([&] { T::log_softmax_backward(x, u); }));
+  expect_names("linear", error_message<ShapeError>([&] { T::linear(x, u, Tensor()); }));
+  expect_names("linear_backward", error_message<ShapeError>([&] { T::linear_backward(x, Tensor::ones({4, 3}), u, true, true); }));
+  expect_names("layer_norm", error_message<ShapeError>([&] { T::layer_norm(x, u, Tensor::zeros({3}), 1e-5f); }));
+  expect_names("layer_norm_backward", error_message<ShapeError>([&] {
     T::layer_norm_backward(x, Tensor::ones({3}), Tensor::zeros({2}), Tensor::ones({2}), u);
   }));
-  expect_names("allclose", shape_error_message([&] { T::allclose(u, u); }));
-  expect_names("max_abs_diff", shape_error_message([&] { T::max_abs_diff(u, u); }));
+  expect_names("allclose", error_message<ShapeError>([&] { T::allclose(u, u); }));
+  expect_names("max_abs_diff", error_message<ShapeError>([&] { T::max_abs_diff(u, u); }));
 }
 
 
@@ -73,7 +65,7 @@ TEST(Version, NonConstDataCountsAsAWriteConstDataDoesNot) {
   EXPECT_EQ(t.version(), v0);
   t.data()[0] = 1.0f;
   EXPECT_EQ(t.version(), v0 + 1);
-  EXPECT_NE(shape_error_message([] { (void)Tensor().version(); }).find("version()"), std::string::npos);
+  EXPECT_NE(error_message<ShapeError>([] { (void)Tensor().version(); }).find("version()"), std::string::npos);
 }
 
 TEST(Version, ViewsShareTheCounterAndClonesDoNot) {

@@ -9,25 +9,16 @@
 
 #include "tensor/ops.h"
 #include "tensor/random.h"
+#include "tests/expect_error.h"
 
 namespace {
+
+using grevit::test::error_message;
 
 using grevit::tensor::Rng;
 using grevit::tensor::Shape;
 using grevit::tensor::ShapeError;
 using grevit::tensor::Tensor;
-
-// Runs f, expects a ShapeError and returns its message (empty if none was thrown).
-template <typename F>
-std::string shape_error_message(F f) {
-  try {
-    f();
-  } catch (const ShapeError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected a ShapeError";
-  return "";
-}
 
 TEST(Tensor, DefaultIsUndefined) {
   Tensor t;
@@ -83,35 +74,35 @@ TEST(Tensor, ShapeNumelRefusesCountsThatOverflow) {
 }
 
 TEST(Tensor, ShapeErrorsNameTheShapes) {
-  std::string m = shape_error_message([] { Tensor::from_vector({2, 3}, {1, 2, 3}); });
+  std::string m = error_message<ShapeError>([] { Tensor::from_vector({2, 3}, {1, 2, 3}); });
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;
   EXPECT_NE(m.find("got 3"), std::string::npos) << m;
 
-  m = shape_error_message([] { Tensor::zeros({2, -1}); });
+  m = error_message<ShapeError>([] { Tensor::zeros({2, -1}); });
   EXPECT_NE(m.find("negative"), std::string::npos) << m;
 
   Tensor t = Tensor::zeros({2, 3});
-  m = shape_error_message([&] { (void)t.dim(2); });
+  m = error_message<ShapeError>([&] { (void)t.dim(2); });
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;
-  m = shape_error_message([&] { (void)t.dim(-3); });
+  m = error_message<ShapeError>([&] { (void)t.dim(-3); });
   EXPECT_NE(m.find("-3"), std::string::npos) << m;
 
-  m = shape_error_message([&] { (void)t.item(); });
+  m = error_message<ShapeError>([&] { (void)t.item(); });
   EXPECT_NE(m.find("item"), std::string::npos) << m;
 
-  m = shape_error_message([&] { (void)t.reshape({4, 2}); });
+  m = error_message<ShapeError>([&] { (void)t.reshape({4, 2}); });
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;
   EXPECT_NE(m.find("[4, 2]"), std::string::npos) << m;
-  m = shape_error_message([&] { (void)t.reshape({-1, -1}); });
+  m = error_message<ShapeError>([&] { (void)t.reshape({-1, -1}); });
   EXPECT_NE(m.find("-1"), std::string::npos) << m;
-  m = shape_error_message([&] { (void)t.reshape({-1, 4}); });
+  m = error_message<ShapeError>([&] { (void)t.reshape({-1, 4}); });
   EXPECT_NE(m.find("cannot reshape"), std::string::npos) << m;
 
-  m = shape_error_message([&] { (void)t.rows(1, 3); });
+  m = error_message<ShapeError>([&] { (void)t.rows(1, 3); });
   EXPECT_NE(m.find("rows(1, 3)"), std::string::npos) << m;
-  m = shape_error_message([&] { (void)t.rows(2, 1); });
+  m = error_message<ShapeError>([&] { (void)t.rows(2, 1); });
   EXPECT_NE(m.find("[2, 3]"), std::string::npos) << m;
-  m = shape_error_message([] { (void)Tensor::scalar(1.0f).rows(0, 1); });
+  m = error_message<ShapeError>([] { (void)Tensor::scalar(1.0f).rows(0, 1); });
   EXPECT_NE(m.find("rows"), std::string::npos) << m;
 }
 
