@@ -218,13 +218,20 @@ void write_sequences(std::ostream& out, const SequenceSet& set) {
       validate_block(set[s][k], "sequence " + std::to_string(s) + ", block " + std::to_string(k));
   }
   const bool densities = has_densities(set);
-  out << (densities ? "sequence,x,y,z,density\n" : "sequence,x,y,z\n");
-  for (size_t s = 0; s < set.size(); ++s)
-    for (const Block& b : set[s]) {
-      out << s << ',' << b.x << ',' << b.y << ',' << b.z;
-      if (densities) out << ',' << format_density(b.density);
-      out << '\n';
-    }
+  write_sequences_header(out, densities);
+  for (size_t s = 0; s < set.size(); ++s) write_sequence_rows(out, s, set[s], densities);
+}
+
+void write_sequences_header(std::ostream& out, bool with_density) {
+  out << (with_density ? "sequence,x,y,z,density\n" : "sequence,x,y,z\n");
+}
+
+void write_sequence_rows(std::ostream& out, size_t id, const std::vector<Block>& sequence, bool with_density) {
+  for (const Block& b : sequence) {
+    out << id << ',' << b.x << ',' << b.y << ',' << b.z;
+    if (with_density) out << ',' << format_density(b.density);
+    out << '\n';
+  }
 }
 
 void write_sequences_file(const std::string& path, const SequenceSet& set) {

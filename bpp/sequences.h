@@ -87,6 +87,11 @@ constexpr int kMaxBlockSide = kMaxBinHeight;
 // 1..255, a density that is not a positive finite number.
 void write_sequences(std::ostream& out, const SequenceSet& set);
 void write_sequences_file(const std::string& path, const SequenceSet& set);
+// The two parts of write_sequences, for a writer that streams sequences as it draws them
+// (`grevit gen`): the header, with or without the density column, and sequence `id`'s rows. They
+// check nothing: the caller's blocks must be ones read_sequences accepts.
+void write_sequences_header(std::ostream& out, bool with_density);
+void write_sequence_rows(std::ostream& out, size_t id, const std::vector<Block>& sequence, bool with_density);
 // Shortest decimal text of a density that reads back to the same double.
 std::string format_density(double density);
 // Parses a sequence file; `source` names it in error messages. With a bin, every block must fit the

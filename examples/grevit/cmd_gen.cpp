@@ -82,17 +82,13 @@ int cmd_gen(const std::vector<std::string>& args) {
     drop();
     throw bpp::InputError(out + ": " + what + " (disk full or a file-size limit?)");
   };
-  const bool densities = items.draws_densities();  // the density column, as write_sequences writes it
-  file << (densities ? "sequence,x,y,z,density\n" : "sequence,x,y,z\n");
+  const bool densities = items.draws_densities();
+  bpp::write_sequences_header(file, densities);
   size_t blocks = 0;
   try {
     for (int i = 0; i < count && file; ++i) {
       const std::vector<bpp::Block> seq = items.sequence(bin, bpp::sequence_seed(seed, static_cast<uint64_t>(i)));
-      for (const bpp::Block& b : seq) {
-        file << i << ',' << b.x << ',' << b.y << ',' << b.z;
-        if (densities) file << ',' << bpp::format_density(b.density);
-        file << '\n';
-      }
+      bpp::write_sequence_rows(file, static_cast<size_t>(i), seq, densities);
       blocks += seq.size();
     }
   } catch (const bpp::InputError& e) {
