@@ -404,7 +404,9 @@ int scan_other_rules(const State& state, const Block& block, int num_orientation
   const int X = bin.X, Y = bin.Y, Z = bin.Z;
   const int XY = X * Y;
   const uint8_t* H = state.h.data();
-  std::vector<uint8_t> rowmax(static_cast<size_t>(XY)), winmax(static_cast<size_t>(XY));
+  // On the stack, as the zhao scan's: a rollout computes a mask per step.
+  alignas(64) uint8_t rowmax[kMaxCells];
+  alignas(64) uint8_t winmax[kMaxCells];
   int count = 0;
   for (int o = 0; o < kNumOrientations && o < num_orientations; ++o) {
     if (!orientation_offered(block, o, num_orientations)) continue;
@@ -416,19 +418,19 @@ int scan_other_rules(const State& state, const Block& block, int num_orientation
       for (int y = 0; y < ny; ++y) {
         uint8_t m = H[r * Y + y];
         for (int j = 1; j < d.l; ++j) m = std::max(m, H[r * Y + y + j]);
-        rowmax[static_cast<size_t>(r * Y + y)] = m;
+        rowmax[r * Y + y] = m;
       }
     for (int xi = 0; xi < nx; ++xi) {
       const int x = kFirstOnly ? nx - 1 - xi : xi;
       for (int y = 0; y < ny; ++y) {
-        uint8_t m = rowmax[static_cast<size_t>(x * Y + y)];
-        for (int i = 1; i < d.w; ++i) m = std::max(m, rowmax[static_cast<size_t>((x + i) * Y + y)]);
-        winmax[static_cast<size_t>(x * Y + y)] = m;
+        uint8_t m = rowmax[x * Y + y];
+        for (int i = 1; i < d.w; ++i) m = std::max(m, rowmax[(x + i) * Y + y]);
+        winmax[x * Y + y] = m;
       }
-      if (z_out && !kFirstOnly) std::memcpy(z_out + o * XY + x * Y, winmax.data() + x * Y, static_cast<size_t>(ny));
+      if (z_out && !kFirstOnly) std::memcpy(z_out + o * XY + x * Y, winmax + x * Y, static_cast<size_t>(ny));
       for (int yi = 0; yi < ny; ++yi) {
         const int y = kFirstOnly ? ny - 1 - yi : yi;
-        const int z = winmax[static_cast<size_t>(x * Y + y)];
+        const int z = winmax[x * Y + y];
         if (z > zmax) continue;
         if (bin.stability == Stability::Pct && !state.stack.stable(H, Y, d.w, d.l, d.h, z, x, y, d.density)) continue;
         if constexpr (kFirstOnly) {
