@@ -1,4 +1,4 @@
-// Stability rules: which resting placements a bin accepts (README, "Stability rules").
+// Stability rules: which resting placements a bin accepts (docs/stability.md).
 //
 // * zhao — Zhao et al. (AAAI 2021), the GREViT paper's rule: the share s of footprint cells at the
 //   resting height and the number k of corner cells there decide (environment.h). Needs the

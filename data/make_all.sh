@@ -13,7 +13,7 @@ done
 # Item-distribution sets (data/items/*.json): the paper's robot setting and a warehouse catalogue.
 "$GREVIT" gen --items items/robot-8.json --bin 8,8,8 --count 200 --seed 2008 --out robot_8x8x8.csv
 "$GREVIT" gen --items items/warehouse-12.json --bin 12,12,12 --count 200 --seed 3012 --out warehouse_12x12x12.csv
-# PCT's settings (README, "Stability rules and PCT's settings"): 2,000 sequences of 150 items with
+# PCT's settings (docs/stability.md): 2,000 sequences of 150 items with
 # sides 1..5 (uniform over the 125 triples); setting 3's items carry densities uniform in (0, 1].
 "$GREVIT" gen --items items/pct.json --bin 10,10,10 --count 2000 --seed 4101 --out pct_s1_10x10x10.csv
 "$GREVIT" gen --items items/pct.json --bin 10,10,10 --count 2000 --seed 4102 --out pct_s2_10x10x10.csv
