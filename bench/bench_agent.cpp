@@ -6,6 +6,9 @@
 //   BM_ActingStep/<envs>     one acting step of <envs> environments in lock-step (actor forward,
 //                            sampling, environment step), the data-collection side of training
 //   BM_GreedyDecision        one greedy critic decision (what `grevit eval --policy grevit` does)
+//   BM_AnyBinGreedyDecision/<side>  one greedy decision (the mask and the critic) of the any-bin
+//                            network (--reference-side 10, the default width) on a side^3 bin,
+//                            ten HM placements into a Random sequence: how it grows with the bin
 //   BM_RolloutValues         the rollout targets of one state: every feasible action valued by an
 //                            hm-full rollout on the rest of the sequence (`--targets rollout`)
 //   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
@@ -218,6 +221,33 @@ void BM_GreedyDecision(benchmark::State& state) {
   for (auto _ : state) benchmark::DoNotOptimize(policy.choose(t[10].state, t[10].block, mask.data()));
 }
 
+void BM_AnyBinGreedyDecision(benchmark::State& state) {
+  const int side = static_cast<int>(state.range(0));
+  const Bin bin{side, side, side};
+  agent::NetworkConfig config;
+  config.reference_side = 10;
+  config.height_scale = 10;
+  config.patch_side = 5;
+  config.placement_features = true;
+  tensor::Rng rng(1);
+  auto critic = std::make_shared<const agent::GREViTNetwork>(config, rng);
+  agent::GREViTPolicy policy(critic);
+  policy.reset(bin, kNumOrientations);
+  Environment env(bin);
+  env.reset(generate_sequence(Dataset::Random, bin, 3));
+  auto hm = make_heuristic("hm");
+  hm->reset(bin, kNumOrientations);
+  for (int i = 0; i < 10 && !env.done(); ++i) {
+    env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
+    hm->observe(env.state(), env.placements().back());
+  }
+  for (auto _ : state) {
+    const auto mask = feasibility_mask(env.state(), env.current_block(), kNumOrientations);
+    benchmark::DoNotOptimize(policy.choose(env.state(), env.current_block(), mask.data()));
+  }
+  state.counters["cells"] = static_cast<double>(bin.cells());
+}
+
 // States of HM episodes with their sequences' remaining blocks, at every step of the episode.
 struct ValuedState {
   State state;
@@ -341,5 +371,6 @@ BENCHMARK(BM_CriticForward) GREVIT_CRITIC_SHAPES->Unit(benchmark::kMillisecond)-
 BENCHMARK(BM_CriticForwardBackward) GREVIT_CRITIC_SHAPES->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_TrainingSteps)->Unit(benchmark::kSecond)->UseRealTime()->Iterations(1);
 BENCHMARK(BM_GreedyDecision)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_AnyBinGreedyDecision)->Arg(10)->Arg(32)->Arg(64)->Arg(100)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();

@@ -12,12 +12,13 @@ namespace grevit::nn {
 
 namespace ag = grevit::autograd;
 
-std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius) {
+std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius, float spacing) {
   static std::mutex mutex;
-  static std::map<std::tuple<int, int, int>, std::shared_ptr<const kernels::GridNeighbourhood>> cache;
+  static std::map<std::tuple<int, int, int, float>, std::shared_ptr<const kernels::GridNeighbourhood>> cache;
   std::lock_guard<std::mutex> lock(mutex);
-  auto& entry = cache[{X, Y, radius}];
-  if (!entry) entry = std::make_shared<const kernels::GridNeighbourhood>(kernels::make_grid_neighbourhood(X, Y, radius));
+  auto& entry = cache[{X, Y, radius, spacing}];
+  if (!entry)
+    entry = std::make_shared<const kernels::GridNeighbourhood>(kernels::make_grid_neighbourhood(X, Y, radius, spacing));
   return entry;
 }
 
@@ -37,7 +38,7 @@ autograd::Variable neighbourhood_attention(const autograd::Variable& qkv, const 
   kernels::neighbourhood_attention_forward(grid, shape, scale, x.data(), x.data() + d, x.data() + 2 * d, 3 * d,
                                            out.data(), d, lse.data());
   // The backward keeps the table alive through a shared handle.
-  auto table = grid_neighbourhood(grid.X, grid.Y, grid.radius);
+  auto table = grid_neighbourhood(grid.X, grid.Y, grid.radius, grid.spacing);
   return ag::make_result(
       out, {qkv},
       [x, out, lse, table, shape, scale, d](const Tensor& g) {
@@ -60,16 +61,16 @@ NeighbourhoodAttention::NeighbourhoodAttention(int64_t features, int64_t heads, 
   out_ = register_module("out", std::make_shared<Linear>(features, features, rng));
 }
 
-Variable NeighbourhoodAttention::forward(const Variable& x, int grid_x, int grid_y) const {
-  return forward_residual(x, grid_x, grid_y, Variable());
+Variable NeighbourhoodAttention::forward(const Variable& x, int grid_x, int grid_y, float spacing) const {
+  return forward_residual(x, grid_x, grid_y, Variable(), spacing);
 }
 
-Variable NeighbourhoodAttention::forward_residual(const Variable& x, int grid_x, int grid_y,
-                                                  const Variable& residual) const {
+Variable NeighbourhoodAttention::forward_residual(const Variable& x, int grid_x, int grid_y, const Variable& residual,
+                                                  float spacing) const {
   if (x.value().ndim() != 3 || x.dim(2) != features_ || x.dim(1) != int64_t{grid_x} * grid_y)
     throw tensor::ShapeError("NeighbourhoodAttention: input " + tensor::shape_string(x.shape()) + " must be [B, " +
                              std::to_string(grid_x * grid_y) + ", " + std::to_string(features_) + "]");
-  auto grid = grid_neighbourhood(grid_x, grid_y, radius_);
+  auto grid = grid_neighbourhood(grid_x, grid_y, radius_, spacing);
   const Variable core = neighbourhood_attention(qkv_->forward(x), *grid, static_cast<int>(heads_));
   return residual.defined() ? out_->forward_residual(core, residual) : out_->forward(core);
 }
@@ -82,9 +83,9 @@ GridTransformerBlock::GridTransformerBlock(int64_t features, int64_t heads, int6
                                                       Activation::GELU, rng));
 }
 
-Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y) const {
+Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y, float spacing) const {
   // The residual adds ride on the output projections (no pass of their own).
-  Variable h = attention_->forward_residual(norm1_->forward(x), grid_x, grid_y, x);
+  Variable h = attention_->forward_residual(norm1_->forward(x), grid_x, grid_y, x, spacing);
   return mlp_->forward_residual(norm2_->forward(h), h);
 }
 

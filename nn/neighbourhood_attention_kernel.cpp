@@ -995,12 +995,18 @@ void with_kernel(const Problem& p, F&& f) {
 
 }  // namespace
 
-GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius) {
-  if (X < 1 || Y < 1 || radius < 0)
+int grid_offset(int k, float spacing) {
+  const int magnitude = static_cast<int>(std::floor(static_cast<double>(std::abs(k)) * spacing + 0.5));
+  return k < 0 ? -magnitude : magnitude;
+}
+
+GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacing) {
+  if (X < 1 || Y < 1 || radius < 0 || !(spacing >= 1.0f) || !std::isfinite(spacing))
     throw std::invalid_argument("make_grid_neighbourhood: grid " + std::to_string(X) + " x " +
-                                std::to_string(Y) + ", radius " + std::to_string(radius) +
-                                ": expected X >= 1, Y >= 1, radius >= 0");
-  // A radius past the grid's longer side adds no neighbours: every cell is already within reach.
+                                std::to_string(Y) + ", radius " + std::to_string(radius) + ", spacing " +
+                                std::to_string(spacing) + ": expected X >= 1, Y >= 1, radius >= 0, spacing >= 1");
+  // A radius past the grid's longer side adds no neighbours: every cell is already within reach
+  // (offsets grow by at least one per step of k at spacing >= 1).
   // Clamping first keeps the table's size arithmetic in range for any radius (a model file's
   // radius 2124266926 once overflowed it into a heap write past the table).
   radius = std::min(radius, std::max(X, Y) - 1);
@@ -1014,8 +1020,11 @@ GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius) {
   g.X = X;
   g.Y = Y;
   g.radius = radius;
+  g.spacing = spacing;
   g.max_keys = static_cast<int>(side * side);
   const int N = X * Y, K = g.max_keys;
+  std::vector<int> offsets;  // ascending, as k is
+  for (int k = -radius; k <= radius; ++k) offsets.push_back(grid_offset(k, spacing));
   g.keys.assign(static_cast<size_t>(table), -1);
   g.reverse_slot.assign(static_cast<size_t>(table), -1);
   g.counts.assign(static_cast<size_t>(N), 0);
@@ -1023,10 +1032,15 @@ GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius) {
     for (int y = 0; y < Y; ++y) {
       const int n = x * Y + y;
       int c = 0;
-      // x outer, y inner: keys come out in ascending row-major order
-      for (int xx = std::max(0, x - radius); xx <= std::min(X - 1, x + radius); ++xx)
-        for (int yy = std::max(0, y - radius); yy <= std::min(Y - 1, y + radius); ++yy)
-          g.keys[static_cast<size_t>(n) * K + c++] = xx * Y + yy;
+      // x outer, y inner, offsets ascending: keys come out in ascending row-major order
+      for (const int dx : offsets) {
+        const int xx = x + dx;
+        if (xx < 0 || xx >= X) continue;
+        for (const int dy : offsets) {
+          const int yy = y + dy;
+          if (yy >= 0 && yy < Y) g.keys[static_cast<size_t>(n) * K + c++] = xx * Y + yy;
+        }
+      }
       g.counts[static_cast<size_t>(n)] = c;
     }
   for (int n = 0; n < N; ++n)

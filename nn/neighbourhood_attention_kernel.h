@@ -32,8 +32,14 @@ namespace grevit::nn::kernels {
 // |x_n - x_m| <= radius and |y_n - y_m| <= radius inside the grid (itself included): corners see
 // 4 tokens at radius 1, edges 6, the inside 9. The relation is symmetric, which is what lets the
 // backward pass gather dK / dV over the same stencil instead of scattering with atomics.
+// With a spacing s > 1 the stencil is spread out: the offsets along each axis are
+// round(k * s) for k = -radius..radius (rounded half away from zero, so still symmetric), the
+// (2r+1)^2 neighbours of a token on a grid drawn s times finer. A network that reads a bin at
+// s cells per unit (bpp/agent/network.h, reference_side) sees the same neighbourhood, in units of
+// the bin, on every bin.
 struct GridNeighbourhood {
   int X = 0, Y = 0, radius = 0, max_keys = 0;  // max_keys = (2r+1)^2
+  float spacing = 1.0f;
   std::vector<int32_t> keys;                   // [N * max_keys], ascending, padded with -1
   std::vector<int32_t> counts;                 // [N]
   // reverse_slot[n * max_keys + i] = the slot of n in the key list of m = keys[n * max_keys + i]
@@ -42,8 +48,10 @@ struct GridNeighbourhood {
   int tokens() const { return X * Y; }
 };
 
-// Throws std::invalid_argument on X < 1, Y < 1 or radius < 0.
-GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius);
+// Throws std::invalid_argument on X < 1, Y < 1, radius < 0 or spacing < 1 (or not finite).
+GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacing = 1.0f);
+// The stencil's offset k (-radius..radius) at `spacing`: round(k * spacing), half away from zero.
+int grid_offset(int k, float spacing);
 
 struct AttentionShape {
   int batch = 0, tokens = 0, heads = 0, head_dim = 0;

@@ -162,7 +162,7 @@ void GREViTAgent::init_from_checkpoint(const std::map<std::string, std::string>&
 
 Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
                             const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks, float fill) {
-  PatchBatch batch = make_patch_batch(states, blocks, net.config().patch_side, net.config().height_scale);
+  PatchBatch batch = make_patch_batch(net.config(), states, blocks);
   add_feasible_orientations(batch, masks);
   const int S = batch.samples;
   if (batch.pairs.empty()) return Tensor::full({S, batch.bin.num_actions()}, fill);
@@ -262,7 +262,7 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
       }
 
     // Q(s, a) on the taken orientation only.
-    PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.critic.patch_side, config_.critic.height_scale);
+    PatchBatch patches = make_patch_batch(config_.critic, g.states, g.blocks);
     std::vector<int64_t> cells;
     for (int b = 0; b < B; ++b) {
       const Action a = decode_action(bin, g.items[static_cast<size_t>(b)]->action);
@@ -293,7 +293,7 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
       const int B = static_cast<int>(g.items.size());
       const Bin bin = g.items[0]->state.bin;
       const Tensor q_all = evaluate_all_actions(*critic_, g.states, g.blocks, g.mask_ptrs, 0.0f);
-      PatchBatch patches = make_patch_batch(g.states, g.blocks, config_.actor.patch_side, config_.actor.height_scale);
+      PatchBatch patches = make_patch_batch(config_.actor, g.states, g.blocks);
       add_feasible_orientations(patches, g.mask_ptrs);
       Variable logits = pairs_to_actions(actor_->forward(patches), patches.pairs, B, 0.0f);
       rl::ActorLoss a = rl::tsallis_actor_loss_full(logits, q_all, mask_tensor(g.mask_ptrs, bin.num_actions()),
@@ -366,7 +366,7 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
     }
     Tensor weights = per_sample.clone();
     for (int64_t i = 0; i < weights.numel(); ++i) weights.data()[i] /= static_cast<float>(samples_with_values);
-    PatchBatch patches = make_patch_batch(group_states, group_blocks, config_.critic.patch_side, config_.critic.height_scale);
+    PatchBatch patches = make_patch_batch(config_.critic, group_states, group_blocks);
     add_feasible_orientations(patches, valued_ptrs);
     Variable q = pairs_to_actions(critic_->forward(patches), patches.pairs, B, 0.0f);
     // sum_a w_a d_a^2 = sum_a w_a (d_a - dbar)^2 + dbar^2 per sample (w summing to 1 over its

@@ -14,12 +14,26 @@ using autograd::Variable;
 using tensor::Tensor;
 
 std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string& prefix) const {
-  return {{prefix + "features", std::to_string(features)},   {prefix + "heads", std::to_string(heads)},
+  std::map<std::string, std::string> m{{prefix + "features", std::to_string(features)},   {prefix + "heads", std::to_string(heads)},
           {prefix + "layers", std::to_string(layers)},       {prefix + "radius", std::to_string(radius)},
           {prefix + "mlp_hidden", std::to_string(mlp_hidden)}, {prefix + "patch_side", std::to_string(patch_side)},
           {prefix + "max_side", std::to_string(max_side)},   {prefix + "sigmoid_output", sigmoid_output ? "1" : "0"},
           {prefix + "placement_features", placement_features ? "1" : "0"},
           {prefix + "height_scale", std::to_string(height_scale)}};
+  // Written only when set: the metadata of every other model stays what it was.
+  if (reference_side > 0) m[prefix + "reference_side"] = std::to_string(reference_side);
+  return m;
+}
+
+std::string NetworkConfig::cannot_read(const Bin& bin) const {
+  if (reference_side > 0) return "";
+  if (bin.X > max_side || bin.Y > max_side)
+    return "bin " + to_string(bin) + " is larger than the training bin of the model (" + std::to_string(max_side) +
+           " cells per side, where its positional tables stop; a model trained with --reference-side reads any bin)";
+  if (height_scale > 0 && bin.Z > height_scale)
+    return "bin " + to_string(bin) + " is taller than the model's height scale " + std::to_string(height_scale) +
+           " (the training bin's height)";
+  return "";
 }
 
 static_assert(kLimits.side == kMaxBinSide, "model sides are bounded by the bin side");
@@ -52,6 +66,10 @@ NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::stri
   // Absent in models written before the option existed: those have none.
   c.placement_features = m.count(prefix + "placement_features") ? get("placement_features", 0, 1) != 0 : false;
   c.height_scale = m.count(prefix + "height_scale") ? get("height_scale", 0, b.side) : 0;
+  c.reference_side = m.count(prefix + "reference_side") ? get("reference_side", 1, b.side) : 0;
+  if (c.reference_side > 0 && (c.height_scale < 1 || !c.placement_features))
+    throw std::runtime_error(origin + ": metadata '" + prefix + "reference_side' = " + std::to_string(c.reference_side) +
+                             " needs '" + prefix + "height_scale' >= 1 and '" + prefix + "placement_features' = 1");
   if (c.features % c.heads != 0)
     throw std::runtime_error(origin + ": metadata '" + prefix + "features' = " + std::to_string(c.features) +
                              " is not a multiple of '" + prefix + "heads' = " + std::to_string(c.heads));
@@ -64,21 +82,27 @@ int64_t NetworkConfig::parameter_count() const {
                             + (d * 3 * d + 3 * d)         // attention qkv
                             + (d * d + d)                 // attention out
                             + (d * h + h) + (h * d + d);  // MLP
-  return (P2 * d + d) + P2 * d + 2 * int64_t{max_side} * d + layers * per_block + 2 * d + (d + 1) +
+  const int64_t positions = reference_side > 0 ? int64_t{kWallFeatures} * d : 2 * int64_t{max_side} * d;
+  return (P2 * d + d) + P2 * d + positions + layers * per_block + 2 * d + (d + 1) +
          (placement_features ? int64_t{kPlacementFeatures} * d : 0);
 }
 
 GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : config_(config) {
   if (config.features < 1 || config.heads < 1 || config.features % config.heads != 0 || config.layers < 0 ||
       config.radius < 0 || config.mlp_hidden < 1 || config.patch_side < 1 || config.max_side < 1 ||
-      config.height_scale < 0)
+      config.height_scale < 0 || config.reference_side < 0 ||
+      (config.reference_side > 0 && (config.height_scale < 1 || !config.placement_features)))
     throw std::invalid_argument("GREViTNetwork: invalid configuration (features " + std::to_string(config.features) +
                                 ", heads " + std::to_string(config.heads) + ")");
   const int64_t P2 = int64_t{config.patch_side} * config.patch_side, d = config.features;
   state_embed_ = register_module("state_embed", std::make_shared<nn::Linear>(P2, d, rng));
   block_embed_ = register_module("block_embed", std::make_shared<nn::Linear>(P2, d, rng, false));
-  pos_x_ = register_parameter("pos_x", tensor::randn({config.max_side, d}, rng, 0.02f));
-  pos_y_ = register_parameter("pos_y", tensor::randn({config.max_side, d}, rng, 0.02f));
+  if (config.reference_side > 0) {
+    wall_embed_ = register_module("wall_embed", std::make_shared<nn::Linear>(kWallFeatures, d, rng, false));
+  } else {
+    pos_x_ = register_parameter("pos_x", tensor::randn({config.max_side, d}, rng, 0.02f));
+    pos_y_ = register_parameter("pos_y", tensor::randn({config.max_side, d}, rng, 0.02f));
+  }
   for (int i = 0; i < config.layers; ++i)
     blocks_.push_back(register_module("block" + std::to_string(i),
                                       std::make_shared<nn::GridTransformerBlock>(d, config.heads, config.mlp_hidden,
@@ -94,6 +118,16 @@ GREViTNetwork::GREViTNetwork(const NetworkConfig& config, tensor::Rng& rng) : co
 
 Tensor placement_features(const PatchBatch& batch) {
   const int64_t N = batch.bin.cells(), P = static_cast<int64_t>(batch.pairs.size());
+  if (batch.reference_side > 0) {  // computed on the cells by make_patch_batch: gathered per pair
+    Tensor out = Tensor::empty({P * N, kPlacementFeatures});
+    for (int64_t p = 0; p < P; ++p) {
+      const auto& pr = batch.pairs[static_cast<size_t>(p)];
+      const float* src =
+          batch.placements.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * N * kPlacementFeatures;
+      std::copy(src, src + N * kPlacementFeatures, out.data() + p * N * kPlacementFeatures);
+    }
+    return out;
+  }
   const int L = batch.patch_side;
   const int64_t P2 = int64_t{L} * L;
   Tensor out = Tensor::empty({P * N, kPlacementFeatures});
@@ -221,11 +255,79 @@ Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, c
       "assemble_tokens");
 }
 
+// token[p, n] = state[s_p, n] + block[s_p * 6 + o_p] + position[n]: the scaled network's tokens,
+// whose position rows are the wall embedding of each cell.
+Variable assemble_tokens_at(const Variable& state_emb, const Variable& block_emb, const Variable& position,
+                            const std::vector<OrientationPair>& pairs) {
+  const int64_t N = position.dim(0), d = state_emb.dim(-1), P = static_cast<int64_t>(pairs.size());
+  Tensor out = Tensor::empty({P, N, d});
+  const float* es = state_emb.value().data();
+  const float* eb = block_emb.value().data();
+  const float* pos = position.value().data();
+  float* o = out.data();
+#pragma omp parallel for schedule(static)
+  for (int64_t p = 0; p < P; ++p) {
+    const auto& pr = pairs[static_cast<size_t>(p)];
+    const float* bvec = eb + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
+    for (int64_t n = 0; n < N; ++n) {
+      const float* s = es + (int64_t{pr.sample} * N + n) * d;
+      const float* c = pos + n * d;
+      float* t = o + (p * N + n) * d;
+      for (int64_t k = 0; k < d; ++k) t[k] = s[k] + bvec[k] + c[k];
+    }
+  }
+  const tensor::Shape s_shape = state_emb.shape(), b_shape = block_emb.shape();
+  return ag::make_result(
+      out, {state_emb, block_emb, position},
+      [pairs, s_shape, b_shape, N, d, P](const Tensor& g) {
+        Tensor ds = Tensor::zeros(s_shape), db = Tensor::zeros(b_shape), dpos = Tensor::zeros({N, d}),
+               per_pair = Tensor::zeros({P, d});
+        const float* pg = g.data();
+        // As assemble_tokens: sums in pair order and cell order whatever the thread count.
+#pragma omp parallel for schedule(static)
+        for (int64_t n = 0; n < N; ++n) {
+          float* t = dpos.data() + n * d;
+          for (int64_t p = 0; p < P; ++p) {
+            const float* row = pg + (p * N + n) * d;
+            float* srow = ds.data() + (int64_t{pairs[static_cast<size_t>(p)].sample} * N + n) * d;
+            for (int64_t k = 0; k < d; ++k) {
+              srow[k] += row[k];
+              t[k] += row[k];
+            }
+          }
+        }
+#pragma omp parallel for schedule(static)
+        for (int64_t p = 0; p < P; ++p) {
+          float* acc = per_pair.data() + p * d;
+          for (int64_t n = 0; n < N; ++n) {
+            const float* row = pg + (p * N + n) * d;
+            for (int64_t k = 0; k < d; ++k) acc[k] += row[k];
+          }
+        }
+        for (int64_t p = 0; p < P; ++p) {
+          const auto& pr = pairs[static_cast<size_t>(p)];
+          float* brow = db.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
+          for (int64_t k = 0; k < d; ++k) brow[k] += per_pair.data()[p * d + k];
+        }
+        return std::vector<Tensor>{ds, db, dpos};
+      },
+      "assemble_tokens_at");
+}
+
 }  // namespace
+
+PatchBatch make_patch_batch(const NetworkConfig& net, const std::vector<const State*>& states,
+                            const std::vector<Block>& blocks) {
+  return make_patch_batch(states, blocks, net.patch_side, net.height_scale, net.reference_side);
+}
 
 Variable GREViTNetwork::forward(const PatchBatch& batch) const {
   const Bin& bin = batch.bin;
-  if (bin.X > config_.max_side || bin.Y > config_.max_side)
+  if (batch.reference_side != config_.reference_side)
+    throw std::invalid_argument("GREViT network: patches made with reference side " +
+                                std::to_string(batch.reference_side) + ", the model reads bins with " +
+                                std::to_string(config_.reference_side));
+  if (config_.reference_side == 0 && (bin.X > config_.max_side || bin.Y > config_.max_side))
     throw std::invalid_argument("GREViT network: bin " + to_string(bin) + " is larger than the model's " +
                                 std::to_string(config_.max_side) + " cells per side");
   if (batch.patch_side != config_.patch_side)
@@ -238,13 +340,17 @@ Variable GREViTNetwork::forward(const PatchBatch& batch) const {
   const int64_t S = batch.samples, N = bin.cells(), P2 = int64_t{batch.patch_side} * batch.patch_side;
   const Variable state_in(Tensor::from_vector({S, N, P2}, batch.state_patches));
   const Variable block_in(Tensor::from_vector({S * kNumOrientations, P2}, batch.block_patches));
-  Variable h = assemble_tokens(state_embed_->forward(state_in), block_embed_->forward(block_in), pos_x_, pos_y_,
-                               batch.pairs, bin.X, bin.Y);
+  Variable h = config_.reference_side > 0
+                   ? assemble_tokens_at(state_embed_->forward(state_in), block_embed_->forward(block_in),
+                                        wall_embed_->forward(Variable(Tensor::from_vector({N, kWallFeatures}, batch.walls))),
+                                        batch.pairs)
+                   : assemble_tokens(state_embed_->forward(state_in), block_embed_->forward(block_in), pos_x_, pos_y_,
+                                     batch.pairs, bin.X, bin.Y);
   if (config_.placement_features) {
     const int64_t P = static_cast<int64_t>(batch.pairs.size());
     h = h + ag::reshape(feature_embed_->forward(Variable(placement_features(batch))), {P, N, config_.features});
   }
-  for (const auto& block : blocks_) h = block->forward(h, bin.X, bin.Y);
+  for (const auto& block : blocks_) h = block->forward(h, bin.X, bin.Y, batch.scale);
   Variable q = ag::reshape(head_->forward(final_norm_->forward(h)), {static_cast<int64_t>(batch.pairs.size()), N});
   return config_.sigmoid_output ? ag::sigmoid(q) : q;
 }

@@ -41,8 +41,19 @@ struct NetworkConfig {
   // one as a state it knows. 0: heights divided by each bin's own Z (models written before this
   // option; they read differently on smaller bins).
   int height_scale = 10;
+  // The any-bin network (0: off, the paper's network and every model written before it). With
+  // R > 0 the network reads a bin in units of s = max(1, max(X, Y) / R, Z / height_scale) cells
+  // (patches.h, scaled patches): its patches sample squares of s x s cells, its attention stencil
+  // is spread s cells apart (nn::kernels::GridNeighbourhood), its placement features are computed
+  // on the cells, and in place of the positional tables (which stop at max_side) each token gets a
+  // linear embedding of its distances to the four walls in units of s R. So a bin R s cells a side
+  // with items scaled to it reads as the R-cell bin, whatever s, and no table limits the bin.
+  // Placement features are always on in this mode (the coarse samples alone cannot place exactly).
+  int reference_side = 0;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
+  // Whether the network can read `bin`; when not, why (an empty string when it can).
+  std::string cannot_read(const Bin& bin) const;
   // Throws std::runtime_error naming `origin` and the key when a field is missing, malformed or
   // outside kLimits.
   static NetworkConfig from_metadata(const std::map<std::string, std::string>& m, const std::string& prefix,
@@ -77,15 +88,21 @@ class GREViTNetwork : public nn::Module {
   std::vector<std::shared_ptr<nn::GridTransformerBlock>> blocks_;
   std::shared_ptr<nn::LayerNorm> final_norm_;
   std::shared_ptr<nn::Linear> feature_embed_;  // with placement_features
+  std::shared_ptr<nn::Linear> wall_embed_;     // with reference_side
 };
+
+// The patches `net` reads for these states (its patch side, height scale and reference side).
+PatchBatch make_patch_batch(const NetworkConfig& net, const std::vector<const State*>& states,
+                            const std::vector<Block>& blocks);
 
 // The placement of the token's orientation at its cell, read from its patches (heights in units
 // of Z; the footprint = the block patch's non-zero cells; z = the footprint's highest cell):
 //   0: z   1: z + h   2: void volume under the block, sum (z - H) / L_p^2
 //   3: supported share of the footprint (cells at z)   4: corners at z / 4
 //   5: 1 if the footprint is inside the bin and z + h <= 1, else 0
-// [pairs * X*Y, kPlacementFeatures]. Finite for every token, feasible or not.
-constexpr int kPlacementFeatures = 6;
+// [pairs * X*Y, kPlacementFeatures]. Finite for every token, feasible or not. For scaled
+// patches, the same read from the cells (batch.placements): heights in units of s *
+// height_scale, the void volume over (L_p s)^2, and 0 for a footprint leaving the bin.
 tensor::Tensor placement_features(const PatchBatch& batch);
 
 // Spreads per-pair outputs [P, N] over the action layout [samples, 6*N] (o*N + cell); actions of

@@ -12,6 +12,17 @@
 // A token of orientation o is [state patch | block patch]: since the embedding is linear, the
 // network embeds the two halves separately and adds them, sharing the state half across the six
 // orientations.
+//
+// Scaled patches (reference_side R > 0, the any-bin network): the bin is read in units of
+// s = max(1, max(X, Y) / R, Z / height_scale) cells, so that a bin B x B x B with items scaled
+// to it reads the same for every B. Sample (u, v) of a patch covers the cells
+// [floor(u s), floor((u + 1) s)) along each axis from the token's cell: a state sample is the
+// highest cell there (-1 when the square starts outside the bin), a block sample is h times the
+// share of the square the footprint covers. Heights read (H + S - Z) / S with S = s *
+// height_scale (the lid at 1). At s = 1 these are exactly the cell patches. Beside them the batch
+// carries what the coarse samples cannot say exactly, computed on the cells themselves: each
+// placement's geometry (placement features, network.h) and each cell's distances to the four
+// walls in units of s * R (from its min corner: i / (s R), (X - i) / (s R), likewise in y).
 #pragma once
 
 #include <vector>
@@ -34,15 +45,27 @@ struct OrientationPair {
   int sample = 0, orientation = 0;
 };
 
+// The number of placement features per (orientation, cell) (network.h lists them).
+constexpr int kPlacementFeatures = 6;
+constexpr int kWallFeatures = 4;
+
 struct PatchBatch {
   Bin bin;
   int patch_side = 0;
   int height_scale = 0;
+  int reference_side = 0;  // 0: cell patches
+  float scale = 1.0f;      // s, cells per sample (1 for cell patches)
   int samples = 0;
   std::vector<float> state_patches;  // [samples, X*Y, L_p*L_p]
   std::vector<float> block_patches;  // [samples, 6, L_p*L_p]
   std::vector<OrientationPair> pairs;
+  // Scaled patches only: [X*Y, 4] wall distances, and [samples, 6, X*Y, kPlacementFeatures].
+  std::vector<float> walls;
+  std::vector<float> placements;
 };
+
+// s for a bin read with reference side R and height scale S (scaled patches; 1 when R is 0).
+float patch_scale(const Bin& bin, int reference_side, int height_scale);
 
 // State patches of one heightmap into out[X*Y * L_p*L_p].
 void state_patches(const State& state, int patch_side, int height_scale, float* out);
@@ -50,9 +73,10 @@ void state_patches(const State& state, int patch_side, int height_scale, float* 
 void block_patch(const Block& block, int orientation, int Z, int patch_side, int height_scale, float* out);
 
 // Patches of a batch of states (all on one bin). pairs left empty. Throws std::invalid_argument
-// when the bin is taller than a non-zero height scale (the model never saw such heights).
+// when the bin is taller than a non-zero height scale (the model never saw such heights; scaled
+// patches read any bin), or reference_side > 0 with height_scale 0.
 PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                            int patch_side, int height_scale);
+                            int patch_side, int height_scale, int reference_side = 0);
 // Adds every orientation of each sample whose mask row has a feasible action in it.
 // masks: [samples, 6*X*Y] bytes.
 void add_feasible_orientations(PatchBatch& batch, const std::vector<const uint8_t*>& masks);

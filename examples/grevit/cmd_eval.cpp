@@ -63,9 +63,8 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   const auto t0 = std::chrono::steady_clock::now();
   if (policy == "grevit") {
     const auto model = grevit_model(flags);
-    if (bin.X > model->config().max_side || bin.Y > model->config().max_side)
-      throw bpp::InputError("grevit eval: bin " + bpp::to_string(bin) + " is larger than the model's training bin (" +
-                            std::to_string(model->config().max_side) + " cells per side)");
+    if (const std::string why = model->config().cannot_read(bin); !why.empty())
+      throw bpp::InputError("grevit eval: " + why);
     if (planner_config(flags).lookahead == 1 && !uses_rollout_planner(flags)) {
       // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
       // decision (threads go to the network's kernels instead of to separate episodes).

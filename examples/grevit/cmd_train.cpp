@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <cstdio>
 #include <csignal>
 #include <cstdlib>
@@ -107,6 +108,10 @@ int cmd_train(const std::vector<std::string>& args) {
            "1"},
           {"placement-features", "", "give the critic's tokens their placement's geometry (height, void, support)",
            false, ""},
+          {"reference-side", "R",
+           "an any-bin network: read every bin in units of max(X, Y) / R cells (patches, attention stencil, wall "
+           "distances), with placement features; it plays bins of any size",
+           false, ""},
           {"actor-every", "K", "update the actor on every K-th critic update", false, "1"},
           {"extraction", "P",
            "probability of an extraction (crop) augmentation (default 0.5 with td / mc targets, 0 with rollout)",
@@ -203,6 +208,22 @@ int cmd_train(const std::vector<std::string>& args) {
   o.agent.actor_update_every = static_cast<int>(flags.get_int("actor-every", 1, 1000));
   o.lr_final_fraction = flags.get_double("lr-final", 0, 1);
   c.placement_features = flags.has("placement-features");
+  if (flags.has("reference-side")) {
+    // The any-bin network reads the bin in units of s = max(X, Y) / R cells: its height scale is
+    // the bin's height in those units, and its patch (in samples) holds half the reference bin
+    // and the longest block of the distribution at the training bin's scale.
+    c.reference_side = static_cast<int>(flags.get_int("reference-side", 1, bpp::kMaxBinSide));
+    c.placement_features = true;
+    const int floor_side = std::max(o.bin.X, o.bin.Y);
+    c.height_scale = std::max(1, static_cast<int>(std::lround(static_cast<double>(c.reference_side) * o.bin.Z / floor_side)));
+    const float s = bpp::agent::patch_scale(o.bin, c.reference_side, c.height_scale);
+    const int longest = o.items ? o.items->largest_side(o.bin) : floor_side / 2;
+    c.patch_side = std::max({1, c.reference_side / 2, static_cast<int>(std::ceil(static_cast<float>(longest) / s))});
+    ac.reference_side = c.reference_side;
+    ac.placement_features = true;
+    ac.height_scale = c.height_scale;
+    ac.patch_side = c.patch_side;
+  }
   const std::string targets = flags.get("targets");
   if (targets != "td" && targets != "mc" && targets != "rollout")
     throw UsageError("grevit train: --targets '" + targets + "': expected td, mc or rollout");

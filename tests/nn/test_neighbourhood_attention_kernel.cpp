@@ -11,11 +11,13 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <limits>
 #include <memory>
 #include <ostream>
 #include <random>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #ifdef _OPENMP
@@ -92,10 +94,47 @@ TEST(GridNeighbourhood, KeysAscendingPaddedAndSymmetric) {
   }
 }
 
+TEST(GridNeighbourhood, SpacedStencilIsTheRoundedOffsets) {
+  // Offsets round(k * s), half away from zero: at s = 2.5, k = -2..2 gives -5, -3, 0, 3, 5.
+  EXPECT_EQ(grid_offset(1, 2.5f), 3);
+  EXPECT_EQ(grid_offset(-1, 2.5f), -3);
+  EXPECT_EQ(grid_offset(2, 2.5f), 5);
+  EXPECT_EQ(grid_offset(3, 1.0f), 3);
+  for (const float s : {1.0f, 1.6f, 2.5f, 4.0f}) {
+    const GridNeighbourhood g = make_grid_neighbourhood(9, 12, 2, s);
+    const int N = g.tokens(), K = g.max_keys;
+    EXPECT_EQ(K, 25);
+    std::vector<int> offsets;
+    for (int k = -2; k <= 2; ++k) offsets.push_back(grid_offset(k, s));
+    auto on_stencil = [&](int d) { return std::find(offsets.begin(), offsets.end(), d) != offsets.end(); };
+    for (int n = 0; n < N; ++n) {
+      const int c = g.counts[static_cast<size_t>(n)];
+      for (int i = 1; i < c; ++i)
+        EXPECT_LT(g.keys[static_cast<size_t>(n * K + i - 1)], g.keys[static_cast<size_t>(n * K + i)]);
+      int expected = 0;
+      for (int m = 0; m < N; ++m) expected += on_stencil(m / 12 - n / 12) && on_stencil(m % 12 - n % 12) ? 1 : 0;
+      EXPECT_EQ(c, expected) << "s " << s << " token " << n;
+      for (int i = 0; i < c; ++i) {
+        const int m = g.keys[static_cast<size_t>(n * K + i)];
+        EXPECT_TRUE(on_stencil(m / 12 - n / 12) && on_stencil(m % 12 - n % 12));
+        const int rs = g.reverse_slot[static_cast<size_t>(n * K + i)];
+        ASSERT_GE(rs, 0);
+        EXPECT_EQ(g.keys[static_cast<size_t>(m * K + rs)], n);  // symmetric: m sees n back
+      }
+    }
+  }
+  // Spacing 1 is the plain stencil.
+  const GridNeighbourhood plain = make_grid_neighbourhood(7, 5, 2), spaced = make_grid_neighbourhood(7, 5, 2, 1.0f);
+  EXPECT_EQ(plain.keys, spaced.keys);
+  EXPECT_EQ(plain.counts, spaced.counts);
+}
+
 TEST(GridNeighbourhood, RejectsBadArguments) {
   EXPECT_THROW(make_grid_neighbourhood(0, 3, 1), std::invalid_argument);
   EXPECT_THROW(make_grid_neighbourhood(3, 0, 1), std::invalid_argument);
   EXPECT_THROW(make_grid_neighbourhood(3, 3, -1), std::invalid_argument);
+  EXPECT_THROW(make_grid_neighbourhood(3, 3, 1, 0.5f), std::invalid_argument);
+  EXPECT_THROW(make_grid_neighbourhood(3, 3, 1, std::numeric_limits<float>::quiet_NaN()), std::invalid_argument);
 }
 
 TEST(GridNeighbourhood, AHugeRadiusIsTheWholeGrid) {
@@ -249,6 +288,22 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{4, 5, 2, 2, 5, 32, 4}, Case{10, 10, 1, 2, 6, 64, 0},
                       Case{9, 7, 1, 3, 4, 64, 1}),
     [](const ::testing::TestParamInfo<Case>& param_info) { return case_name(param_info.param); });
+
+// The fused kernels on spread-out stencils (any key table works; these are the any-bin network's).
+TEST(FusedVsDense, SpacedStencilsMatch) {
+  for (const auto& [c, s] : {std::pair{Case{12, 12, 2, 2, 4, 16, 0}, 2.5f}, std::pair{Case{9, 11, 1, 2, 3, 16, 1}, 1.6f},
+                             std::pair{Case{10, 10, 3, 2, 4, 16, 0}, 3.0f}}) {
+    const GridNeighbourhood g = make_grid_neighbourhood(c.X, c.Y, c.radius, s);
+    Buffers fused(c), dense(c);
+    fused.forward(g, false);
+    dense.forward(g, true);
+    const int64_t rows = static_cast<int64_t>(c.batch) * c.X * c.Y, w = fused.w();
+    expect_close(fused.out, dense.out, rows, fused.out_stride, 0, w, 1e-5f, "out");
+    fused.backward(g, false, BackwardSchedule::per_sample);
+    dense.backward(g, true);
+    expect_close(fused.dqkv, dense.dqkv, rows, fused.qkv_stride, 0, 3 * w, 1e-5f, "dqkv");
+  }
+}
 
 // Forward sanity with a closed form: equal keys give a uniform average of the neighbours' values.
 TEST(NeighbourhoodAttention, EqualKeysAverageValues) {

@@ -208,10 +208,8 @@ class BinSession {
       if (model) check_budget(flags, max_budget);
       policy_ = model ? cli::make_policy(policy_name_, flags, model->network, model->items)
                       : cli::make_policy(policy_name_, flags);
-      if (model && (bin_.X > model->network->config().max_side || bin_.Y > model->network->config().max_side))
-        throw RequestError(400, "bin " + bpp::to_string(bin_) + " is larger than the training bin of model " +
-                                    json_quoted(options_["model"].get<std::string>()) + " (" +
-                                    std::to_string(model->network->config().max_side) + " cells per side)");
+      if (const std::string why = model ? model->network->config().cannot_read(bin_) : ""; !why.empty())
+        throw RequestError(400, "model " + json_quoted(options_["model"].get<std::string>()) + ": " + why);
     } catch (const cli::UsageError& e) {
       throw RequestError(400, e.what());
     } catch (const bpp::InputError& e) {
