@@ -7,8 +7,9 @@
 //                            sampling, environment step), the data-collection side of training
 //   BM_GreedyDecision        one greedy critic decision (what `grevit eval --policy grevit` does)
 //   BM_AnyBinGreedyDecision/<side>  one greedy decision (the mask and the critic) of the any-bin
-//                            network (--reference-side 10, the default width) on a side^3 bin,
-//                            ten HM placements into a Random sequence: how it grows with the bin
+//                            network of models/README.md (--reference-side 8, 48 features, 3
+//                            heads, radius 2) on a side^3 bin, ten HM placements into a Random
+//                            sequence: how it grows with the bin
 //   BM_RolloutValues         the rollout targets of one state: every feasible action valued by an
 //                            hm-full rollout on the rest of the sequence (`--targets rollout`)
 //   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
@@ -225,9 +226,13 @@ void BM_AnyBinGreedyDecision(benchmark::State& state) {
   const int side = static_cast<int>(state.range(0));
   const Bin bin{side, side, side};
   agent::NetworkConfig config;
-  config.reference_side = 10;
-  config.height_scale = 10;
-  config.patch_side = 5;
+  config.features = 48;
+  config.heads = 3;
+  config.mlp_hidden = 96;
+  config.radius = 2;
+  config.reference_side = 8;
+  config.height_scale = 8;
+  config.patch_side = 4;
   config.placement_features = true;
   tensor::Rng rng(1);
   auto critic = std::make_shared<const agent::GREViTNetwork>(config, rng);
