@@ -9,6 +9,7 @@
 #include <queue>
 #include <nlohmann/json.hpp>
 #include <set>
+#include <sstream>
 #include <tuple>
 #include <string_view>
 
@@ -153,6 +154,20 @@ class Reader {
     return r;
   }
 
+  // "side_fractions": [lo, hi] with 0 < lo <= hi <= 1.
+  std::pair<double, double> fraction_range(const json& v, const Path& path) const {
+    const auto fraction = [&](const json& x, const Path& p) {
+      if (!x.is_number() || !std::isfinite(x.get<double>()) || !(x.get<double>() > 0) || !(x.get<double>() <= 1))
+        fail(p, "expected a fraction of the bin side in (0, 1], got " + shown(x));
+      return x.get<double>();
+    };
+    if (!v.is_array() || v.size() != 2)
+      fail(path, "expected [lo, hi], fractions of the bin side with 0 < lo <= hi <= 1, got " + shown(v));
+    const double lo = fraction(v[0], path.at(0)), hi = fraction(v[1], path.at(1));
+    if (lo > hi) fail(path, "lo " + shown(v[0]) + " is above hi " + shown(v[1]));
+    return {lo, hi};
+  }
+
   void only_keys(const json& v, const Path& path, const std::vector<std::string>& allowed) const {
     for (auto it = v.begin(); it != v.end(); ++it) {
       if (std::find(allowed.begin(), allowed.end(), it.key()) != allowed.end()) continue;
@@ -288,8 +303,13 @@ struct ItemDistributionParser {
     auto name_of = [](const json& x) { return clipped(x.is_string() ? x.get<std::string>() : shown(x)); };
     if (kind == "uniform") {
       d.kind_ = ItemDistribution::Kind::Uniform;
-      r.only_keys(v, path, {"kind", "name", "sides", "length", "density"});
+      r.only_keys(v, path, {"kind", "name", "sides", "side_fractions", "length", "density"});
       read_sides(true);
+      if (v.contains("side_fractions")) {
+        if (d.has_sides_) r.fail(path.field("side_fractions"), "give either 'sides' (cells) or 'side_fractions', not both");
+        d.has_fractions_ = true;
+        std::tie(d.fraction_lo_, d.fraction_hi_) = r.fraction_range(v["side_fractions"], path.field("side_fractions"));
+      }
       read_length();
       read_density();
     } else if (kind == "catalogue") {
@@ -391,6 +411,7 @@ struct ItemDistributionParser {
                       {"z", {d.sides_[2].lo, d.sides_[2].hi}}};
       }
     }
+    if (d.has_fractions_) j["side_fractions"] = {d.fraction_lo_, d.fraction_hi_};
     if (d.length_ > 0) j["length"] = d.length_;
     if (d.has_density_) j["density"] = {d.density_lo_, d.density_hi_};
     if (d.kind_ == ItemDistribution::Kind::Catalogue) {
@@ -465,6 +486,21 @@ std::string ItemDistribution::label() const { return name_.empty() ? kind_name(k
 
 SideRange ItemDistribution::range(int axis, const Bin& bin) const {
   if (has_sides_) return sides_[axis];
+  if (has_fractions_) {
+    // Within 1e-9 of an integer counts as it: 0.1 * 30 is 3.0000000000000004 in doubles.
+    constexpr double kSlack = 1e-9;
+    const int side = std::min(bin.X, bin.Y);
+    const SideRange r{std::max(1, static_cast<int>(std::ceil(fraction_lo_ * side - kSlack))),
+                      static_cast<int>(std::floor(fraction_hi_ * side + kSlack))};
+    if (r.lo > r.hi) {
+      std::ostringstream what;
+      what << "items '" << label() << "': 'side_fractions' [" << fraction_lo_ << ", " << fraction_hi_
+           << "] holds no whole side on bin " << to_string(bin) << " (smallest floor side " << side << ": sides "
+           << r.lo << ".." << r.hi << "); widen the range or use a larger bin";
+      throw InputError(what.str());
+    }
+    return r;
+  }
   return SideRange{2, max_block_side(bin)};
 }
 
@@ -892,7 +928,8 @@ void ItemDistribution::validate_for(const Bin& bin, int num_orientations) const 
   };
   switch (kind_) {
     case Kind::Uniform:
-      must_fit(Block{range(0, bin).hi, range(1, bin).hi, range(2, bin).hi}, "'sides': the largest block");
+      must_fit(Block{range(0, bin).hi, range(1, bin).hi, range(2, bin).hi},
+               has_fractions_ ? "'side_fractions': the largest block" : "'sides': the largest block");
       break;
     case Kind::Catalogue:
       for (size_t i = 0; i < boxes_.size(); ++i)

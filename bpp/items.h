@@ -4,6 +4,15 @@
 //
 //   {"kind": "uniform",   "sides": [lo, hi] | {"x": [lo, hi], "y": [..], "z": [..]}, "length": N}
 //       i.i.d. blocks, each side uniform in its range (x, then y, then z drawn).
+//   {"kind": "uniform",   "side_fractions": [lo, hi], "length": N}
+//       the same with every side's range a fraction of the bin (GOPT's protocol: [0.1, 0.5], items
+//       scaled with the bin), resolved against the bin each time sequences are drawn: sides in
+//       max(1, ceil(lo * B)) .. floor(hi * B), B the bin's smallest floor side, min(X, Y). The
+//       smallest floor side, so that the largest block fits the floor either way round (as the
+//       built-in range's floor(min side / 2)); the height plays no part, so a tall bin's items stay
+//       the floor's. 0 < lo <= hi <= 1; a range with no integer on a bin (0.3..0.35 of 2) is
+//       refused naming the field when the bin is met. Products within 1e-9 of an integer count as
+//       it (0.1 * 30 is 3.0000000000000004 in doubles, and is 3). Not with "sides".
 //   {"kind": "catalogue", "boxes": [{"size": [a, b, c], "weight": w}, ...], "length": N}
 //       i.i.d. blocks drawn from a list of box sizes (a warehouse's SKUs) with weights (default 1).
 //   {"kind": "perfect-fill", "sides": [lo, hi], "count": N, "order": "random" | "bottom-up" | "stacking",
@@ -93,7 +102,9 @@ class ItemDistribution {
   friend struct ItemDistributionParser;
 
  private:
-  SideRange range(int axis, const Bin& bin) const;  // sides_[axis], or the built-in range
+  // sides_[axis], side_fractions_ resolved on the bin, or the built-in range. Throws InputError
+  // (naming 'side_fractions') when the fractions hold no integer side on the bin.
+  SideRange range(int axis, const Bin& bin) const;
   std::vector<Block> sizes(const Bin& bin, uint64_t seed) const;  // a sequence before its densities
   int sequence_length(const Bin& bin) const;
   std::vector<CutPiece> perfect_fill(const Bin& bin, Rng& rng) const;
@@ -103,6 +114,9 @@ class ItemDistribution {
   std::string name_;
   bool has_sides_ = false;
   SideRange sides_[3];
+  // "side_fractions": the sides' range as fractions of the bin's smallest floor side.
+  bool has_fractions_ = false;
+  double fraction_lo_ = 0, fraction_hi_ = 0;
   int length_ = 0;      // 0: enough to fill the bin
   int count_ = 0;       // perfect fill: 0 = as the cutting gives
   FillOrder order_ = FillOrder::Random;

@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <chrono>
+#include <functional>
+#include <tuple>
 #include <map>
 #include <set>
 
@@ -376,5 +378,87 @@ TEST(Items, DensitiesAreDrawnInTheirRangeFromTheirOwnStream) {
     } catch (const InputError& e) {
       EXPECT_NE(std::string(e.what()).find(field), std::string::npos) << text << " -> " << e.what();
     }
+  }
+}
+
+TEST(Items, SideFractionsScaleTheSidesWithTheBinsSmallestFloorSide) {
+  const ItemDistribution d = parse(R"({"kind": "uniform", "side_fractions": [0.1, 0.5], "name": "scaled"})");
+  // Bin side B: sides max(1, ceil(0.1 B)) .. floor(0.5 B); 0.1 * 30 = 3.0000000000000004 still gives 3.
+  const std::vector<std::tuple<Bin, int, int>> cases{{Bin{10, 10, 10}, 1, 5},  {Bin{20, 20, 20}, 2, 10},
+                                                     {Bin{30, 30, 30}, 3, 15}, {Bin{100, 100, 100}, 10, 50},
+                                                     {Bin{7, 7, 7}, 1, 3},     {Bin{40, 30, 60}, 3, 15}};
+  for (const auto& [bin, lo, hi] : cases) {
+    std::set<int> sides;
+    for (const auto& seq : d.sequences(bin, 4, 11))
+      for (const auto& b : seq) sides.insert({b.x, b.y, b.z});
+    EXPECT_EQ(*sides.begin(), lo) << to_string(bin);
+    EXPECT_EQ(*sides.rbegin(), hi) << to_string(bin);
+    EXPECT_EQ(static_cast<int>(sides.size()), hi - lo + 1) << to_string(bin);  // every side drawn
+    EXPECT_EQ(d.largest_side(bin), hi);
+    EXPECT_TRUE(d.contains(Block{lo, hi, lo}, bin));
+    EXPECT_FALSE(d.contains(Block{hi + 1, lo, lo}, bin));
+    // The default length is ceil(volume / smallest block), resolved on this bin.
+    EXPECT_EQ(d.sequence(bin, 1).size(), static_cast<size_t>((bin.volume() + lo * lo * lo - 1) / (lo * lo * lo)));
+    EXPECT_NO_THROW(d.validate_for(bin, 6));
+  }
+  EXPECT_EQ(d.label(), "scaled");
+  // The same as the cell ranges they resolve to, sequence for sequence.
+  EXPECT_EQ(d.sequences(Bin{30, 30, 30}, 3, 5), parse(R"({"kind": "uniform", "sides": [3, 15]})").sequences(Bin{30, 30, 30}, 3, 5));
+  // A planner's futures after the preview are drawn at the bin's scale too.
+  for (const auto& b : d.future(Bin{50, 50, 50}, 9, 3)) {
+    EXPECT_GE(std::min({b.x, b.y, b.z}), 5);
+    EXPECT_LE(std::max({b.x, b.y, b.z}), 25);
+  }
+  const ItemDistribution again = ItemDistribution::parse(d.to_json(), "again");
+  EXPECT_EQ(again, d);
+  EXPECT_NE(d.to_json().find("side_fractions"), std::string::npos);
+  EXPECT_EQ(again.sequences(Bin{20, 20, 20}, 3, 2), d.sequences(Bin{20, 20, 20}, 3, 2));
+  const ItemDistribution odd = parse(R"({"kind": "mixture", "of": [{"kind": "uniform", "side_fractions": [0.123456789, 0.3], "length": 5}]})");
+  EXPECT_EQ(ItemDistribution::parse(odd.to_json(), "again"), odd);
+}
+
+TEST(Items, BadSideFractionsAreRefusedNamingTheField) {
+  const std::vector<std::pair<std::string, std::string>> cases{
+      {R"({"kind": "uniform", "side_fractions": [0, 0.5]})", "'side_fractions[0]': expected a fraction"},
+      {R"({"kind": "uniform", "side_fractions": [0.1, 1.5]})", "'side_fractions[1]': expected a fraction"},
+      {R"({"kind": "uniform", "side_fractions": [-0.1, 0.5]})", "'side_fractions[0]'"},
+      {R"({"kind": "uniform", "side_fractions": [0.1, "0.5"]})", "'side_fractions[1]'"},
+      {R"({"kind": "uniform", "side_fractions": [0.5, 0.1]})", "'side_fractions': lo 0.5 is above hi 0.1"},
+      {R"({"kind": "uniform", "side_fractions": [0.5]})", "'side_fractions': expected [lo, hi]"},
+      {R"({"kind": "uniform", "side_fractions": 0.5})", "'side_fractions': expected [lo, hi]"},
+      {R"({"kind": "uniform", "sides": [2, 3], "side_fractions": [0.1, 0.5]})", "'side_fractions': give either"},
+      {R"({"kind": "perfect-fill", "side_fractions": [0.1, 0.5]})", "'side_fractions': unknown field"},
+  };
+  for (const auto& [text, expected] : cases) {
+    const std::string msg = error_of([&] { (void)parse(text); });
+    EXPECT_NE(msg.find(expected), std::string::npos) << text << " -> " << msg;
+  }
+  // A range holding no whole side on the bin: refused when the bin is met, naming the field.
+  const ItemDistribution narrow = parse(R"({"kind": "uniform", "side_fractions": [0.3, 0.35]})");
+  for (const auto& f : std::vector<std::function<void()>>{[&] { narrow.validate_for(Bin{2, 2, 2}, 6); },
+                                                          [&] { (void)narrow.sequence(Bin{2, 5, 5}, 1); },
+                                                          [&] { (void)narrow.future(Bin{2, 2, 2}, 1, 0); }}) {
+    const std::string msg = error_of(f);
+    EXPECT_NE(msg.find("'side_fractions'"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("holds no whole side"), std::string::npos) << msg;
+  }
+  EXPECT_NO_THROW(narrow.validate_for(Bin{20, 20, 20}, 6));  // 6..7 on a side of 20
+  // A bin too low for the largest block, in the allowed orientations.
+  const ItemDistribution d = parse(R"({"kind": "uniform", "side_fractions": [0.1, 0.5]})");
+  const std::string low = error_of([&] { d.validate_for(Bin{40, 40, 10}, 2); });
+  EXPECT_NE(low.find("'side_fractions': the largest block 20x20x20 does not fit"), std::string::npos) << low;
+}
+
+TEST(Items, TheShippedAnyBinSetScalesWithTheBinAndCannotRunOut) {
+  const ItemDistribution d = ItemDistribution::read_file(kItems + "anybin.json");
+  EXPECT_EQ(d.label(), "anybin");
+  for (int side : {10, 20, 30, 50, 100}) {
+    const Bin bin{side, side, side};
+    d.validate_for(bin, 6);
+    const auto seq = d.sequence(bin, 3);
+    const int lo = std::max(1, (side + 9) / 10);
+    // Enough blocks of the smallest size to fill the bin: the sequence never ends first.
+    EXPECT_GE(static_cast<int64_t>(seq.size()) * lo * lo * lo, bin.volume()) << side;
+    EXPECT_EQ(d.largest_side(bin), side / 2);
   }
 }
