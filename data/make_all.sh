@@ -18,3 +18,7 @@ done
 "$GREVIT" gen --items items/pct.json --bin 10,10,10 --count 2000 --seed 4101 --out pct_s1_10x10x10.csv
 "$GREVIT" gen --items items/pct.json --bin 10,10,10 --count 2000 --seed 4102 --out pct_s2_10x10x10.csv
 "$GREVIT" gen --items items/pct-density.json --bin 10,10,10 --count 2000 --seed 4103 --out pct_s3_10x10x10.csv
+# Any-bin sets (items/anybin.json: sides 10%..50% of the bin side): 200 sequences per cube bin.
+for S in 10 20 30 50 100; do
+  "$GREVIT" gen --items items/anybin.json --bin $S,$S,$S --count 200 --seed $((5000 + S)) --out anybin_${S}x${S}x${S}.csv
+done
