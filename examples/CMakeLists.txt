@@ -1,7 +1,7 @@
 # The grevit command-line program: one file per subcommand under examples/grevit/.
 # grevit_cli: the flag parser and the policy-name mapping (policies.h) that `grevit eval`, the
 # service and the Python bindings share, so that a name means the same policy everywhere.
-add_library(grevit_cli STATIC grevit/flags.cpp grevit/policies.cpp grevit/data_dir.cpp)
+add_library(grevit_cli STATIC grevit/flags.cpp grevit/policies.cpp grevit/data_dir.cpp grevit/millimetres.cpp)
 target_include_directories(grevit_cli PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/grevit)
 target_link_libraries(grevit_cli PUBLIC grevit_agent PRIVATE grevit_build_flags)
 

@@ -521,3 +521,159 @@ TEST(BinService, StabilityRulesAndDensitiesAreAppliedAndJournalled) {
     EXPECT_EQ(a, b) << k;
   }
 }
+
+namespace {
+
+// The status and message of the RequestError a request throws (0 and "" when none).
+std::pair<int, std::string> refusal_of(const std::function<void()>& request) {
+  try {
+    request();
+  } catch (const RequestError& e) {
+    return {e.status(), e.what()};
+  }
+  return {0, ""};
+}
+
+// A box of `b`'s cells in millimetres at 25 mm per cell, each side a little short of whole cells
+// (b * 25 - 3.5 mm): rounded up, it is b again.
+json short_mm(const bpp::Block& b) { return json::array({b.x * 25 - 3.5, b.y * 25 - 3.5, b.z * 25 - 3.5}); }
+
+}  // namespace
+
+TEST(BinService, MillimetreBinsPlayTheirCellsAndAnswerInMillimetres) {
+  BinService service(ServiceConfig{});
+  // 260 x 250 x 251 mm at 25 mm: floor gives 10 x 10 x 10 cells, inside the real bin.
+  const json request = {{"bin", {260, 250, 251}}, {"resolution_mm", 25}, {"policy", "hm-full"}};
+  for (size_t s = 0; s < 10; ++s) {
+    const auto& seq = cut2()[s];
+    const std::string id = service.create(request)["id"];
+    double volume_mm = 0;
+    for (size_t i = 0; i < seq.size(); ++i) {
+      const json a = service.place(id, {{"block", short_mm(seq[i])}, {"step", i}});
+      if (!a["placed"].get<bool>()) break;
+      volume_mm += (seq[i].x * 25 - 3.5) * (seq[i].y * 25 - 3.5) * (seq[i].z * 25 - 3.5);
+      EXPECT_EQ(a["block"], short_mm(seq[i]));
+    }
+    auto policy = bpp::make_heuristic("hm-full");
+    const auto expected = bpp::run_episode(*policy, bpp::Bin{10, 10, 10}, seq);
+    const json d = service.describe(id);
+    ASSERT_EQ(d["placements"].size(), expected.placements.size());
+    for (size_t k = 0; k < expected.placements.size(); ++k) {
+      const json& p = d["placements"][k];
+      const bpp::Placement& e = expected.placements[k];
+      EXPECT_EQ(p["x"].get<double>(), e.x * 25.0);
+      EXPECT_EQ(p["y"].get<double>(), e.y * 25.0);
+      EXPECT_EQ(p["z"].get<double>(), e.z * 25.0);
+      EXPECT_EQ(p["extents"], json::array({e.dx * 25.0, e.dy * 25.0, e.dz * 25.0}));
+      EXPECT_EQ(p["cells"]["x"], e.x);
+      EXPECT_EQ(p["cells"]["extents"], json::array({e.dx, e.dy, e.dz}));
+    }
+    EXPECT_DOUBLE_EQ(d["ratio"].get<double>(), expected.ratio);
+    EXPECT_DOUBLE_EQ(d["ratio_mm"].get<double>(), volume_mm / (260.0 * 250 * 251));
+    EXPECT_EQ(d["bin_cells"], json::array({10, 10, 10}));
+    EXPECT_EQ(d["resolution_mm"], 25.0);
+  }
+  // Rounded up, never down: 25 mm is one cell, 25.5 mm two; 300 mm at 0.1 mm is 3000 cells
+  // (300 / 0.1 is 2999.9999999999995 in doubles), so the whole 300 mm bin side is 3 cells at 100.
+  const std::string id = service.create({{"bin", {100, 100, 250}}, {"resolution_mm", 25}, {"policy", "cp"}})["id"];
+  EXPECT_EQ(service.place(id, {{"block", {25, 25.5, 100}}})["cells"]["extents"], json::array({1, 2, 4}));
+  EXPECT_EQ(service.describe(service.create({{"bin", {0.3, 0.3, 0.3}}, {"resolution_mm", 0.1}})["id"])["bin_cells"],
+            json::array({3, 3, 3}));
+  // A retry is compared in millimetres: another size of the same cells is another box.
+  EXPECT_EQ(service.place(id, {{"block", {25, 25.5, 100}}, {"step", 0}})["x"], 0.0);
+  EXPECT_EQ(refusal_of([&] { service.place(id, {{"block", {24, 25.5, 100}}, {"step", 0}}); }).first, 409);
+}
+
+TEST(BinService, MillimetreSizesAndResolutionsOutsideTheLimitsAreRefusedNamingTheField) {
+  BinService service(ServiceConfig{});
+  struct Case {
+    json request;
+    std::vector<std::string> said;
+  };
+  const std::vector<Case> creates{
+      {{{"bin", {2600, 800, 1500}}, {"resolution_mm", 25}}, {"'bin[0]' 2600 mm", "104 cells", "kMaxBinSide", "at least 26"}},
+      {{{"bin", {1200, 2525, 1500}}, {"resolution_mm", 25}}, {"'bin[1]' 2525 mm", "101 cells", "kMaxBinSide"}},
+      {{{"bin", {1200, 800, 6400}}, {"resolution_mm", 25}}, {"'bin[2]'", "256 cells", "kMaxBinHeight"}},
+      {{{"bin", {1200, 800, 1500}}, {"resolution_mm", 1}}, {"'bin[0]'", "1200 cells", "kMaxBinSide"}},
+      {{{"bin", {20, 800, 1500}}, {"resolution_mm", 25}}, {"'bin[0]' 20 mm holds no whole cell"}},
+      {{{"bin", {-5, 800, 1500}}, {"resolution_mm", 25}}, {"'bin[0]' -5", "positive number of millimetres"}},
+      {{{"bin", {1200, 0, 1500}}, {"resolution_mm", 25}}, {"'bin[1]' 0", "positive number"}},
+      {{{"bin", {1200, "800", 1500}}, {"resolution_mm", 25}}, {"\"bin[1]\" must be a positive number"}},
+      {{{"bin", {1200, 800}}, {"resolution_mm", 25}}, {"\"bin\" must be an array of three numbers"}},
+      {{{"bin", {1200, 800, 1500}}, {"resolution_mm", 0}}, {"'resolution_mm' 0", "positive number of millimetres per cell"}},
+      {{{"bin", {1200, 800, 1500}}, {"resolution_mm", -2.5}}, {"'resolution_mm' -2.5"}},
+      {{{"bin", {1200, 800, 1500}}, {"resolution_mm", "25"}}, {"\"resolution_mm\" must be a positive number"}},
+  };
+  for (const auto& c : creates) {
+    const auto [status, message] = refusal_of([&] { service.create(c.request); });
+    EXPECT_EQ(status, 400) << c.request;
+    for (const auto& s : c.said) EXPECT_NE(message.find(s), std::string::npos) << c.request << " -> " << message;
+  }
+  // 2524.9 mm is 100.996 cells: floor 100, at the limit, accepted.
+  EXPECT_EQ(service.describe(service.create({{"bin", {1200, 2524.9, 1500}}, {"resolution_mm", 25}})["id"])["bin_cells"],
+            json::array({48, 100, 60}));
+  // 1200 x 800 x 1500 mm at 25 mm: 48 x 32 x 60 cells.
+  const std::string id = service.create({{"bin", {1200, 800, 1500}}, {"resolution_mm", 25}, {"orientations", 2}})["id"];
+  EXPECT_EQ(service.describe(id)["bin_cells"], json::array({48, 32, 60}));
+  const std::vector<Case> places{
+      {{{"block", {0, 100, 100}}}, {"'block[0]' 0", "positive number of millimetres"}},
+      {{{"block", {100, -1, 100}}}, {"'block[1]' -1"}},
+      {{{"block", {100, 100, "tall"}}}, {"\"block[2]\" must be a positive number"}},
+      {{{"block", {100, 100, 100, -1}}}, {"density"}},
+      {{{"block", {100, 100, 100}}, {"preview", {{100, 100, 0}}}}, {"'preview[0][2]' 0"}},
+  };
+  for (const auto& c : places) {
+    const auto [status, message] = refusal_of([&] { service.place(id, c.request); });
+    EXPECT_EQ(status, 400) << c.request;
+    for (const auto& s : c.said) EXPECT_NE(message.find(s), std::string::npos) << c.request << " -> " << message;
+  }
+  // Larger than the bin (1201 mm is 49 cells; two orientations keep the height): 422 naming it.
+  for (const json& big : {json::array({1201, 100, 100}), json::array({100, 100, 1501})}) {
+    const auto [status, message] = refusal_of([&] { service.place(id, {{"block", big}}); });
+    EXPECT_EQ(status, 422) << big;
+    EXPECT_NE(message.find("\"block\""), std::string::npos) << message;
+    EXPECT_NE(message.find("fits the empty bin 1200x800x1500 mm (48x32x60 cells)"), std::string::npos) << message;
+  }
+  // 1200 mm exactly still fits (48 cells), and nothing was placed by the refusals.
+  EXPECT_EQ(service.describe(id)["steps"], 0);
+  EXPECT_EQ(service.place(id, {{"block", {1200, 800, 100}}})["placed"], true);
+}
+
+TEST(BinService, AMillimetreBinIsJournalledAsGivenAndRestoredExactly) {
+  const fs::path dir = fresh_dir("millimetres");
+  ServiceConfig config;
+  config.journal_dir = dir.string();
+  const json request = {{"bin", {260.5, 250, 251}}, {"resolution_mm", 25}, {"policy", "ep"}};
+  const auto& seq = cut2()[3];
+  std::string id;
+  json before;
+  {
+    BinService service(config);
+    id = service.create(request)["id"];
+    for (size_t i = 0; i < 6; ++i) service.place(id, {{"block", short_mm(seq[i])}, {"step", i}});
+    before = service.describe(id);
+  }
+  // The journal holds the millimetres as given, not the cells.
+  std::ifstream in(dir / (id + ".journal"));
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("\"resolution_mm\":25.0"), std::string::npos) << text;
+  EXPECT_NE(text.find("260.5"), std::string::npos) << text;
+  EXPECT_NE(text.find(short_mm(seq[0]).dump()), std::string::npos) << text;
+  BinService restored(config);
+  EXPECT_EQ(restored.describe(id), before);
+  // A retry of a journalled step gets the recorded answer.
+  const json retried = restored.place(id, {{"block", short_mm(seq[5])}, {"step", 5}});
+  EXPECT_EQ(retried["x"], before["placements"][5]["x"]);
+  EXPECT_EQ(retried["action"], before["placements"][5]["action"]);
+  // It goes on as a bin that never restarted (EP keeps its points between decisions).
+  for (size_t i = 6; i < seq.size(); ++i)
+    if (!restored.place(id, {{"block", short_mm(seq[i])}, {"step", i}})["placed"].get<bool>()) break;
+  auto policy = bpp::make_heuristic("ep");
+  const auto expected = bpp::run_episode(*policy, bpp::Bin{10, 10, 10}, seq).placements;
+  const json played = restored.describe(id)["placements"];
+  ASSERT_EQ(played.size(), expected.size());
+  for (size_t k = 0; k < expected.size(); ++k) {
+    EXPECT_EQ(played[k]["action"], expected[k].action) << k;
+    EXPECT_EQ(played[k]["z"].get<double>(), expected[k].z * 25.0) << k;
+  }
+}

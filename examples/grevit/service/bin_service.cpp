@@ -23,6 +23,7 @@
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout_planner.h"
 #include "journal.h"
+#include "millimetres.h"
 #include "policies.h"
 #include "request_json.h"
 
@@ -36,7 +37,7 @@ namespace {
 const std::vector<std::string> kCreateFields = {"id",          "bin",         "orientations", "stability",
                                                 "policy",      "model",       "any_stability", "lookahead",
                                                 "futures",     "top_actions", "expansions",   "q_weight",
-                                                "exploration", "rollout_policy"};
+                                                "exploration", "rollout_policy", "resolution_mm"};
 const std::vector<std::string> kPlaceFields = {"block", "preview", "step"};
 
 std::string join(const std::vector<std::string>& items) {
@@ -113,6 +114,21 @@ bpp::Block block_of(const json& v, const std::string& name, const bpp::Bin& bin,
                               std::to_string(orientations) + " orientations");
 }
 
+// [x, y, z] in millimetres: three numbers (positive and finite: bin_cells and box_cells check).
+std::array<double, 3> mm_triple(const json& v, const std::string& name, size_t extra_allowed = 0) {
+  if (!v.is_array() || v.size() < 3 || v.size() > 3 + extra_allowed)
+    throw RequestError(400, "\"" + name + "\" must be an array of three numbers of millimetres [x, y, z]" +
+                                (extra_allowed ? std::string(" (and a density)") : std::string()) + ", got " + shown(v));
+  std::array<double, 3> t{};
+  for (size_t i = 0; i < 3; ++i) {
+    if (!v[i].is_number())
+      throw RequestError(400, "\"" + name + "[" + std::to_string(i) + "]\" must be a positive number of millimetres, got " +
+                                  shown(v[i]));
+    t[i] = v[i].get<double>();
+  }
+  return t;
+}
+
 json triple_json(int a, int b, int c) { return json::array({a, b, c}); }
 // A block as requests give it: [a, b, c], and its density when it is not 1.
 json block_json(const bpp::Block& b) {
@@ -134,8 +150,23 @@ class BinSession {
       : id_(std::move(id)), decision_timeout_(std::chrono::duration<double>(decision_timeout_s)) {
     require_object(request, kCreateFields, "POST /bins");
     if (!request.contains("bin")) throw RequestError(400, "POST /bins: missing field \"bin\": [X, Y, Z] (X and Y 1..100, Z 1..255)");
-    const auto b = triple(request["bin"], "bin");
-    bin_ = bpp::Bin{b[0], b[1], b[2]};
+    if (request.contains("resolution_mm")) {
+      // A bin and boxes in millimetres on a grid of resolution_mm (millimetres.h).
+      const json& r = request["resolution_mm"];
+      if (!r.is_number())
+        throw RequestError(400, "\"resolution_mm\" must be a positive number of millimetres per cell, got " + shown(r));
+      resolution_mm_ = r.get<double>();
+      try {
+        cli::check_resolution_mm(resolution_mm_, "resolution_mm");
+        bin_mm_ = mm_triple(request["bin"], "bin");
+        bin_ = cli::bin_cells(bin_mm_, resolution_mm_, "bin");
+      } catch (const bpp::InputError& e) {
+        throw RequestError(400, e.what());
+      }
+    } else {
+      const auto b = triple(request["bin"], "bin");
+      bin_ = bpp::Bin{b[0], b[1], b[2]};
+    }
     if (request.contains("stability")) {
       const json& r = request["stability"];
       if (!r.is_string()) throw RequestError(400, "\"stability\" must be a string (zhao, pct or none), got " + shown(r));
@@ -170,7 +201,7 @@ class BinSession {
     std::vector<std::pair<std::string, std::string>> flag_values;
     for (const auto& [key, value] : request.items()) {
       if (key == "id" || key == "bin" || key == "orientations" || key == "policy" || key == "stability" ||
-          key == "any_stability")
+          key == "any_stability" || key == "resolution_mm")
         continue;
       if (policy_name_ != "grevit")
         throw RequestError(400, json_quoted(key) + " is a setting of the grevit policy; heuristic " + json_quoted(policy_name_) +
@@ -233,6 +264,10 @@ class BinSession {
   json create_record() const {
     json r = {{"type", "create"}, {"id", id_}, {"bin", triple_json(bin_.X, bin_.Y, bin_.Z)},
               {"orientations", orientations_}, {"policy", policy_name_}};
+    if (millimetres()) {  // as given: the replay converts them again, to the same cells
+      r["bin"] = json::array({bin_mm_[0], bin_mm_[1], bin_mm_[2]});
+      r["resolution_mm"] = resolution_mm_;
+    }
     if (bin_.stability != bpp::Stability::Zhao) r["stability"] = bpp::stability_name(bin_.stability);  // absent: zhao
     for (const auto& [k, v] : options_.items()) r[k] = v;
     return r;
@@ -245,11 +280,12 @@ class BinSession {
     if (deleted_) throw RequestError(404, "no bin \"" + id_ + "\" (it was deleted)");
     require_object(request, kPlaceFields, "POST /bins/" + id_ + "/place");
     if (!request.contains("block")) throw RequestError(400, "missing field \"block\": [a, b, c]");
-    const bpp::Block block = block_of(request["block"], "block", bin_, orientations_);
+    const Box box = box_of(request["block"], "block");
+    const bpp::Block& block = box.cells;
     const size_t steps = placements_.size() + (closed_ ? 1 : 0);
     if (request.contains("step")) {
       const size_t step = static_cast<size_t>(integer(request["step"], "step", 0, 1L << 40));
-      if (step < steps) return repeat(step, block);
+      if (step < steps) return repeat(step, box);
       if (step > steps)
         throw RequestError(409, "\"step\" " + std::to_string(step) + " is ahead of bin \"" + id_ + "\", which has had " +
                                     std::to_string(steps) + " block(s): expected step " + std::to_string(steps));
@@ -263,7 +299,7 @@ class BinSession {
         throw RequestError(400, "\"preview\" has " + std::to_string(p.size()) + " blocks; at most " +
                                     std::to_string(max_preview_) + " are accepted");
       for (size_t i = 0; i < p.size(); ++i)
-        preview.push_back(block_of(p[i], "preview[" + std::to_string(i) + "]", bin_, orientations_));
+        preview.push_back(box_of(p[i], "preview[" + std::to_string(i) + "]").cells);
     }
 
     // Decide as bpp::run_episode does.
@@ -288,10 +324,10 @@ class BinSession {
     }
     json record = {{"type", action == bpp::kNoPlacement ? "close" : "place"},
                    {"step", steps},
-                   {"block", block_json(block)}};
+                   {"block", box_json(box)}};
     if (action != bpp::kNoPlacement) record["action"] = action;
     if (journal_) journal_->append(record);  // synced before anything is applied or answered
-    apply(block, action);
+    apply(box, action);
     return answer(steps);
   }
 
@@ -303,7 +339,8 @@ class BinSession {
       const std::string type = record.at("type").get<std::string>();
       if (closed_ || (type != "place" && type != "close") || record.at("step").get<size_t>() != steps)
         throw std::runtime_error("expected a place or close record of step " + std::to_string(steps));
-      const bpp::Block block = block_of(record.at("block"), "block", bin_, orientations_);
+      const Box box = box_of(record.at("block"), "block");
+      const bpp::Block& block = box.cells;
       int action = bpp::kNoPlacement;
       if (type == "place") {
         action = record.at("action").get<int>();
@@ -311,7 +348,7 @@ class BinSession {
         if (action < 0 || action >= bin_.num_actions() || !mask_[static_cast<size_t>(action)])
           throw std::runtime_error("action " + std::to_string(action) + " is not feasible here");
       }
-      apply(block, action);
+      apply(box, action);
     } catch (const std::exception& e) {
       throw bpp::InputError(where + ": journal record " + record.dump() + " cannot be replayed: " + e.what());
     }
@@ -333,6 +370,10 @@ class BinSession {
     d["heightmap"] = std::move(heightmap);
     d["placements"] = std::move(placements);
     d["ratio"] = ratio();
+    if (millimetres()) {
+      d["bin_cells"] = triple_json(bin_.X, bin_.Y, bin_.Z);
+      d["ratio_mm"] = ratio_mm();
+    }
     d["closed"] = closed_;
     d["steps"] = placements_.size() + (closed_ ? 1 : 0);
     return d;
@@ -393,27 +434,85 @@ class BinSession {
                                   " (--max-decision-budget)");
   }
 
-  double ratio() const { return static_cast<double>(placed_volume_) / bin_.volume(); }
+  // A block as a request gives it: its cells, and in a millimetre bin its sides in millimetres
+  // (what the journal records and a retry is compared by).
+  struct Box {
+    bpp::Block cells;
+    std::array<double, 3> mm{};
+    bool operator==(const Box&) const = default;
+  };
 
-  void apply(const bpp::Block& block, int action) {
+  bool millimetres() const { return resolution_mm_ > 0; }
+
+  // [a, b, c] or [a, b, c, density]: in cells, or in millimetres rounded up to cells
+  // (millimetres.h); either way it must fit the empty bin in an allowed orientation (422).
+  Box box_of(const json& v, const std::string& name) const {
+    if (!millimetres()) return Box{block_of(v, name, bin_, orientations_), {}};
+    Box box;
+    box.mm = mm_triple(v, name, 1);
+    std::array<int, 3> cells{};
+    try {
+      cells = cli::box_cells(box.mm, resolution_mm_, name);
+    } catch (const bpp::InputError& e) {
+      throw RequestError(400, e.what());
+    }
+    json in_cells = triple_json(cells[0], cells[1], cells[2]);
+    if (v.size() == 4) in_cells.push_back(v[3]);
+    try {
+      box.cells = block_of(in_cells, name, bin_, orientations_);
+    } catch (const RequestError& e) {
+      if (e.status() != 422) throw RequestError(e.status(), std::string(e.what()) + " (in millimetres)");
+      throw RequestError(422, "\"" + name + "\" " + cli::mm_text(box.mm) + " (" + std::to_string(cells[0]) + "x" +
+                                  std::to_string(cells[1]) + "x" + std::to_string(cells[2]) + " cells of " +
+                                  json(resolution_mm_).dump() + " mm, rounded up) fits the empty bin " +
+                                  cli::mm_text(bin_mm_) + " (" + bpp::to_string(bin_) + " cells) in none of its " +
+                                  std::to_string(orientations_) + " orientations");
+    }
+    return box;
+  }
+
+  json box_json(const Box& box) const {
+    if (!millimetres()) return block_json(box.cells);
+    json j = json::array({box.mm[0], box.mm[1], box.mm[2]});
+    if (box.cells.density != 1.0) j.push_back(box.cells.density);
+    return j;
+  }
+
+  double ratio() const { return static_cast<double>(placed_volume_) / bin_.volume(); }
+  // The boxes' own volume over the real bin's (below ratio(): the boxes' rounding and the strip
+  // of the bin beyond the grid are empty).
+  double ratio_mm() const { return placed_volume_mm_ / (bin_mm_[0] * bin_mm_[1] * bin_mm_[2]); }
+
+  void apply(const Box& box, int action) {
     if (action == bpp::kNoPlacement) {
       closed_ = true;
-      closing_block_ = block;
+      closing_box_ = box;
       return;
     }
-    const bpp::Placement p = bpp::apply_action(state_, block, action, orientations_);
+    const bpp::Placement p = bpp::apply_action(state_, box.cells, action, orientations_);
     placements_.push_back(p);
-    blocks_.push_back(block);
-    placed_volume_ += block.volume();
+    boxes_.push_back(box);
+    placed_volume_ += box.cells.volume();
+    placed_volume_mm_ += box.mm[0] * box.mm[1] * box.mm[2];
     policy_->observe(state_, p);
   }
 
+  // In a millimetre bin, positions and extents in millimetres (cell index * resolution_mm; the
+  // extents are the cells the box was given), and the same in cells under "cells".
   json placement_json(size_t step) const {
     const bpp::Placement& p = placements_[step];
-    const bpp::Block& b = blocks_[step];
-    return {{"step", step},          {"block", block_json(b)}, {"x", p.x},
-            {"y", p.y},              {"z", p.z},                            {"extents", triple_json(p.dx, p.dy, p.dz)},
-            {"orientation", p.orientation}, {"action", p.action}};
+    json j = {{"step", step},          {"block", box_json(boxes_[step])}, {"x", p.x},
+              {"y", p.y},              {"z", p.z},                            {"extents", triple_json(p.dx, p.dy, p.dz)},
+              {"orientation", p.orientation}, {"action", p.action}};
+    if (millimetres()) {
+      j["cells"] = {{"x", p.x}, {"y", p.y}, {"z", p.z}, {"extents", j["extents"]}};
+      const double r = resolution_mm_;
+      j["x"] = cli::cells_to_mm(p.x, r);
+      j["y"] = cli::cells_to_mm(p.y, r);
+      j["z"] = cli::cells_to_mm(p.z, r);
+      j["extents"] = json::array({cli::cells_to_mm(p.dx, r), cli::cells_to_mm(p.dy, r), cli::cells_to_mm(p.dz, r)});
+    }
+    return j;
   }
 
   // The answer to the request of `step` (already decided).
@@ -422,34 +521,40 @@ class BinSession {
       json a = placement_json(step);
       a["placed"] = true;
       a["ratio"] = ratio();
+      if (millimetres()) a["ratio_mm"] = ratio_mm();
       return a;
     }
-    return {{"placed", false}, {"closed", true}, {"step", step}, {"ratio", ratio()}};
+    json a = {{"placed", false}, {"closed", true}, {"step", step}, {"ratio", ratio()}};
+    if (millimetres()) a["ratio_mm"] = ratio_mm();
+    return a;
   }
 
   // A retried request: the recorded answer, when it is the same block.
-  json repeat(size_t step, const bpp::Block& block) const {
-    const bpp::Block& recorded = step < blocks_.size() ? blocks_[step] : closing_block_;
-    if (!(recorded == block))
+  json repeat(size_t step, const Box& box) const {
+    const Box& recorded = step < boxes_.size() ? boxes_[step] : closing_box_;
+    if (!(recorded == box))
       throw RequestError(409, "step " + std::to_string(step) + " of bin \"" + id_ + "\" was block " +
-                                  block_json(recorded).dump() + ", not " + block_json(block).dump());
+                                  box_json(recorded).dump() + ", not " + box_json(box).dump());
     return answer(step);
   }
 
   std::mutex mutex_;
   std::string id_;
   bpp::Bin bin_;
+  double resolution_mm_ = 0;       // > 0: the bin and boxes are in millimetres on this grid
+  std::array<double, 3> bin_mm_{};  // the bin as given, in millimetres
   int orientations_ = 6;
   std::string policy_name_;
   json options_ = json::object();
   std::unique_ptr<bpp::PlacementPolicy> policy_;
   bpp::State state_;
   std::vector<uint8_t> mask_;
-  std::vector<bpp::Block> blocks_;
+  std::vector<Box> boxes_;
   std::vector<bpp::Placement> placements_;
   long placed_volume_ = 0;
+  double placed_volume_mm_ = 0;
   bool closed_ = false;
-  bpp::Block closing_block_;
+  Box closing_box_;
   bool deleted_ = false;
   size_t max_preview_ = 64;
   std::unique_ptr<JournalWriter> journal_;
