@@ -11,6 +11,13 @@
 // looks ahead), the decision is journalled and synced, and only then applied and answered. A
 // block that fits nowhere closes the bin.
 //
+// Millimetres (millimetres.h, docs/millimetres.md): a create with "resolution_mm": R takes "bin" in
+// millimetres (numbers) and plays floor(side / R) cells per side; every block (and preview block)
+// is then in millimetres too, rounded up to whole cells. Answers give "x", "y", "z" and
+// "extents" in millimetres (cells * R) and the same in cells under "cells"; describe adds
+// "bin_cells" and "ratio_mm" (the boxes' own volume over the real bin's). The journal records the
+// millimetres as given, and a restart converts them again to the same cells.
+//
 // "step" (optional) makes a placement idempotent: it is the number of blocks this bin has been
 // given before. A retried request (the answer was lost, e.g. the service was killed after the
 // journal write) gets the recorded answer again instead of a second placement; a step ahead of the
