@@ -18,6 +18,7 @@
 #include "bpp/sequences.h"
 #include "commands.h"
 #include "flags.h"
+#include "millimetres.h"
 #include "policies.h"
 
 namespace grevit::cli {
@@ -117,7 +118,8 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   return r;
 }
 
-void write_placements(const std::string& path, const CellResult& r) {
+// resolution_mm > 0: coordinates and extents in millimetres (cells * resolution_mm).
+void write_placements(const std::string& path, const CellResult& r, double resolution_mm) {
   std::ofstream out(path);
   if (!out) throw bpp::InputError(path + ": cannot open the placements file for writing");
   out << "sequence,step,x,y,z,dx,dy,dz\n";
@@ -125,6 +127,12 @@ void write_placements(const std::string& path, const CellResult& r) {
     const auto& pl = r.episodes[s].placements;
     for (size_t k = 0; k < pl.size(); ++k) {
       const auto& p = pl[k];
+      if (resolution_mm > 0) {
+        out << s << ',' << k;
+        for (int v : {p.x, p.y, p.z, p.dx, p.dy, p.dz}) out << ',' << mm_field(v, resolution_mm);
+        out << '\n';
+        continue;
+      }
       out << s << ',' << k << ',' << p.x << ',' << p.y << ',' << p.z << ',' << p.dx << ',' << p.dy << ',' << p.dz
           << '\n';
     }
@@ -157,6 +165,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       {"bin", "X,Y,Z", "bin size", true, ""},
       {"orientations", "1|2|6", "allowed orientations", false, "6"},
       stability_flag_spec(),
+      resolution_mm_flag_spec(),
       {"count", "N", "evaluate only the first N sequences of each set", false, ""},
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
@@ -170,7 +179,8 @@ int cmd_eval(const std::vector<std::string>& args) {
               "<exe dir>/../data, <exe dir>/../../data, <exe dir>/../share/grevit/data.",
               specs);
   if (!flags.parse(args)) return 0;
-  const bpp::Bin bin = bin_flag(flags);
+  const Grid grid = grid_flags(flags);  // --bin in cells, or in millimetres with --resolution-mm
+  const bpp::Bin bin = grid.bin;
   const int orient = orientations_flag(flags);
   const int threads = static_cast<int>(flags.get_int("threads", 1, 256));
   omp_set_num_threads(threads);  // the learned policy's kernels; heuristics use worker threads
@@ -178,6 +188,8 @@ int cmd_eval(const std::vector<std::string>& args) {
   if (flags.has("sequences") == flags.has("data")) {
     throw UsageError("grevit eval: give exactly one of --sequences FILE or --data NAMES");
   }
+  if (grid.millimetres() && flags.has("data"))
+    throw UsageError("grevit eval: --resolution-mm reads --sequences FILE in millimetres; the shipped --data sets are in cells");
   std::vector<std::string> policy_list = flags.get_list("policy");
   if (policy_list.size() == 1 && policy_list[0] == "all") {
     // Every heuristic, and the learned policy when a model is given.
@@ -217,7 +229,7 @@ int cmd_eval(const std::vector<std::string>& args) {
     }
   }
   for (auto& s : sets) {
-    s.sequences = bpp::read_sequences_file(s.path, bin);
+    s.sequences = read_sequences_of(grid, s.path);
     if (count > 0 && static_cast<size_t>(count) < s.sequences.size()) s.sequences.resize(static_cast<size_t>(count));
   }
   // The planner assumes its futures come from this distribution: say so when the sequences do not.
@@ -250,6 +262,8 @@ int cmd_eval(const std::vector<std::string>& args) {
   table << " sequences | time (s) |\n|---|";
   for (size_t i = 0; i < sets.size(); ++i) table << "---|";
   table << "---|---|\n";
+  if (grid.millimetres())
+    std::cout << "bin " << flags.get("bin") << " mm at " << grid.resolution_mm << " mm per cell (blocks rounded up to whole cells): ";
   std::cout << "bin " << bpp::to_string(bin) << ", " << orient << " orientations, "
             << (bin.stability == bpp::Stability::Zhao ? "" : bpp::stability_name(bin.stability) + " stability, ") << threads
             << " thread(s); packing ratio mean ± std over sequences\n";
@@ -263,7 +277,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       seconds += r.seconds;
       if (!ns.empty()) ns += '/';
       ns += std::to_string(r.n);
-      if (want_placements) write_placements(flags.get("placements"), r);
+      if (want_placements) write_placements(flags.get("placements"), r, grid.resolution_mm);
     }
     table << ' ' << ns << " | " << fmt(seconds, 3) << " |\n";
   }

@@ -12,6 +12,7 @@
 #include "bpp/sequences.h"
 #include "commands.h"
 #include "flags.h"
+#include "millimetres.h"
 #include "packed_runs.h"
 
 namespace grevit::cli {
@@ -78,6 +79,7 @@ int cmd_render(const std::vector<std::string>& args) {
       {"labels", "A,B", "the runs' names in the captions (default: the files' names without .csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
       stability_flag_spec(),
+      resolution_mm_flag_spec(),
       {"sequence-ids", "I,J,...", "the sequences to draw (ids in the sequence file)", false, "0"},
       {"step", "K", "draw each bin after its first K placements, the next one outlined in red", false, ""},
       {"columns", "N", "pictures per row (default: the number of runs with --compare, else up to 3)", false, ""},
@@ -90,7 +92,8 @@ int cmd_render(const std::vector<std::string>& args) {
               "Every placement is replayed and checked (its block, inside the bin, resting where it says, stable).",
               specs);
   if (!flags.parse(args)) return 0;
-  const bpp::Bin bin = bin_flag(flags);  // placements are replayed and checked under its rule
+  const Grid grid = grid_flags(flags);  // --bin in cells, or in millimetres with --resolution-mm
+  const bpp::Bin bin = grid.bin;         // placements are replayed and checked under its rule
   const std::string out = flags.get("out");
   const std::string extension = std::filesystem::path(out).extension().string();
   if (extension != ".png" && extension != ".svg")
@@ -98,8 +101,8 @@ int cmd_render(const std::vector<std::string>& args) {
   const long step = flags.has("step") ? flags.get_int("step", 0, 100000) : -1;
 
   const std::string sequences_path = flags.get("sequences");
-  const bpp::SequenceSet sequences = bpp::read_sequences_file(sequences_path, bin);
-  const std::vector<PackedRun> runs = read_runs(flags, "render");
+  const bpp::SequenceSet sequences = read_sequences_of(grid, sequences_path);
+  const std::vector<PackedRun> runs = read_runs(flags, "render", grid.resolution_mm);
   const std::vector<long> ids = sequence_ids(flags, sequences, sequences_path, runs, "render");
   check_output_file(out, sequences_path, runs, "render");
 

@@ -7,6 +7,7 @@
 #include "bpp/sequences.h"
 #include "commands.h"
 #include "flags.h"
+#include "millimetres.h"
 #include "packed_runs.h"
 
 namespace grevit::cli {
@@ -19,6 +20,7 @@ int cmd_view(const std::vector<std::string>& args) {
       {"labels", "A,B", "the runs' names (default: the files' names without .csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
       stability_flag_spec(),
+      resolution_mm_flag_spec(),
       {"sequence-ids", "I,J,...|all", "the sequences to include", false, "all"},
       {"title", "TEXT", "the page's title", false, "grevit view"},
       {"out", "FILE.html", "the page to write", true, ""},
@@ -31,10 +33,11 @@ int cmd_view(const std::vector<std::string>& args) {
               "replayed and checked first, as in grevit render.",
               specs);
   if (!flags.parse(args)) return 0;
-  const bpp::Bin bin = bin_flag(flags);  // placements are replayed and checked under its rule
+  const Grid grid = grid_flags(flags);  // --bin in cells, or in millimetres with --resolution-mm
+  const bpp::Bin bin = grid.bin;         // placements are replayed and checked under its rule
   const std::string sequences_path = flags.get("sequences");
-  const bpp::SequenceSet sequences = bpp::read_sequences_file(sequences_path, bin);
-  const std::vector<PackedRun> runs = read_runs(flags, "view");
+  const bpp::SequenceSet sequences = read_sequences_of(grid, sequences_path);
+  const std::vector<PackedRun> runs = read_runs(flags, "view", grid.resolution_mm);
   const std::vector<long> ids = sequence_ids(flags, sequences, sequences_path, runs, "view");
   check_output_file(flags.get("out"), sequences_path, runs, "view");
 

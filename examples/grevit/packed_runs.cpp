@@ -6,9 +6,11 @@
 #include <filesystem>
 #include <set>
 
+#include "millimetres.h"
+
 namespace grevit::cli {
 
-std::vector<PackedRun> read_runs(const Flags& flags, const std::string& command) {
+std::vector<PackedRun> read_runs(const Flags& flags, const std::string& command, double resolution_mm) {
   if (flags.has("placements") == flags.has("compare"))
     throw UsageError("grevit " + command + ": give exactly one of --placements FILE or --compare A.csv,B.csv");
   const std::vector<std::string> paths =
@@ -28,7 +30,8 @@ std::vector<PackedRun> read_runs(const Flags& flags, const std::string& command)
     PackedRun run;
     run.path = paths[i];
     run.label = labels.empty() ? std::filesystem::path(paths[i]).stem().string() : labels[i];
-    run.placements = bpp::read_placements_file(paths[i]);
+    run.placements = resolution_mm > 0 ? read_placements_mm_file(paths[i], resolution_mm)
+                                         : bpp::read_placements_file(paths[i]);
     runs.push_back(std::move(run));
   }
   return runs;

@@ -20,7 +20,8 @@ struct PackedRun {
 
 // The runs of --placements FILE or --compare A,B,... (exactly one of the two; --compare needs two
 // files or more) with their --labels. Throws UsageError on bad flags, InputError on bad files.
-std::vector<PackedRun> read_runs(const Flags& flags, const std::string& command);
+// resolution_mm > 0: the files are in millimetres (millimetres.h, read_placements_mm).
+std::vector<PackedRun> read_runs(const Flags& flags, const std::string& command, double resolution_mm = 0);
 
 // The placements of `sequence` in `run` (none when its first block did not fit).
 const std::vector<bpp::Placement>& placements_of(const PackedRun& run, long sequence);

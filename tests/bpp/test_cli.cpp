@@ -731,3 +731,104 @@ TEST(Cli, SixtyHostileModelFilesEachEndWithinTwoSeconds) {
   std::cout << refused << " of " << files.size() << " hostile model files refused\n";
   EXPECT_GE(refused, 45);
 }
+
+TEST(Cli, ResolutionMmPlaysTheCellsOfABinAndBoxesInMillimetres) {
+  REQUIRE_GREVIT();
+  // The first 20 CUT-2 sequences of bin 10, each side as millimetres a little short of whole
+  // cells of 25 mm (b * 25 - 3.5): rounded up they are the cells again; the bin 260 x 250 x 251 mm
+  // is 10 x 10 x 10 cells.
+  const grevit::bpp::Bin bin10{10, 10, 10};
+  grevit::bpp::SequenceSet cells =
+      grevit::bpp::read_sequences_file(kSource + "/data/cut2_10x10x10.csv", bin10);
+  cells.resize(20);
+  const std::string cells_file = tmp("mm_cells.csv"), mm_file = tmp("mm_boxes.csv");
+  grevit::bpp::write_sequences_file(cells_file, cells);
+  {
+    std::ofstream out(mm_file);
+    out << "sequence,x,y,z\n";
+    for (size_t s = 0; s < cells.size(); ++s)
+      for (const auto& b : cells[s]) out << s << ',' << b.x * 25 - 3.5 << ',' << b.y * 25 - 3.5 << ',' << b.z * 25 - 3.5 << '\n';
+  }
+  const std::string pl_cells = tmp("mm_pl_cells.csv"), pl_mm = tmp("mm_pl_mm.csv");
+  CmdResult a = run(kGrevit + " eval --policy hm-full --sequences " + cells_file + " --bin 10,10,10 --placements " + pl_cells);
+  ASSERT_EQ(a.code, 0) << a.out;
+  CmdResult b = run(kGrevit + " eval --policy hm-full --sequences " + mm_file +
+                    " --bin 260,250,251 --resolution-mm 25 --placements " + pl_mm);
+  ASSERT_EQ(b.code, 0) << b.out;
+  EXPECT_NE(b.out.find("25 mm per cell"), std::string::npos) << b.out;
+  EXPECT_NE(b.out.find("bin 10x10x10"), std::string::npos) << b.out;
+  // The same packing ratio (of the grid) in the table...
+  const auto ratio_of = [](const std::string& out) { return out.substr(out.find("| hm-full |"), 30); };
+  EXPECT_EQ(ratio_of(a.out), ratio_of(b.out));
+  // ...and the same placements, in millimetres: every coordinate and extent times 25.
+  std::istringstream cells_rows(file_text(pl_cells)), mm_rows(file_text(pl_mm));
+  std::string c_line, m_line;
+  size_t rows = 0;
+  while (std::getline(cells_rows, c_line)) {
+    ASSERT_TRUE(std::getline(mm_rows, m_line));
+    if (rows++ == 0) {
+      EXPECT_EQ(c_line, m_line);  // the header
+      continue;
+    }
+    std::istringstream c(c_line), m(m_line);
+    std::string cv, mv;
+    for (int k = 0; std::getline(c, cv, ','); ++k) {
+      ASSERT_TRUE(std::getline(m, mv, ','));
+      EXPECT_EQ(std::stod(mv), k < 2 ? std::stod(cv) : std::stod(cv) * 25) << c_line << " / " << m_line;
+    }
+  }
+  EXPECT_GT(rows, 20u);
+  EXPECT_FALSE(std::getline(mm_rows, m_line));
+  // The checker passes the cells; render and view read the millimetre placements back.
+  CmdResult r = run(kChecker + " --sequences " + cells_file + " --placements " + pl_cells + " --bin 10,10,10");
+  EXPECT_EQ(r.code, 0) << r.out;
+  const std::string mm_flags = " --sequences " + mm_file + " --placements " + pl_mm + " --bin 260,250,251 --resolution-mm 25";
+  r = run(kGrevit + " render" + mm_flags + " --sequence-ids 0,1 --out " + tmp("mm.svg"));
+  EXPECT_EQ(r.code, 0) << r.out;
+  const std::string svg_mm = file_text(tmp("mm.svg"));
+  r = run(kGrevit + " render --sequences " + cells_file + " --placements " + pl_cells +
+          " --bin 10,10,10 --sequence-ids 0,1 --labels mm_pl_mm --out " + tmp("cells.svg"));
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(svg_mm, file_text(tmp("cells.svg")));  // the same picture: the same cells
+  r = run(kGrevit + " view" + mm_flags + " --out " + tmp("mm.html"));
+  EXPECT_EQ(r.code, 0) << r.out;
+  // Placements of another grid are not whole cells of this one.
+  r = run(kGrevit + " render --sequences " + mm_file + " --placements " + pl_mm +
+          " --bin 260,250,251 --resolution-mm 20 --out " + tmp("mm20.svg"));
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("is not a whole number of cells of 20 mm"), std::string::npos) << r.out;
+}
+
+TEST(Cli, ResolutionMmRefusesSizesAndGridsOutsideTheLimitsNamingTheFlagOrField) {
+  REQUIRE_GREVIT();
+  const std::string seqs = tmp("mm_refusals.csv");
+  std::ofstream(seqs) << "sequence,x,y,z\n0,300,200,240\n0,100,100,100\n";
+  const std::string eval = kGrevit + " eval --policy hm-full --sequences ";
+  const std::vector<std::tuple<std::string, int, std::vector<std::string>>> cases{
+      {eval + seqs + " --bin 2600,800,1500 --resolution-mm 25", 2, {"'--bin[0]' 2600 mm", "104 cells", "kMaxBinSide"}},
+      {eval + seqs + " --bin 1200,800,6400 --resolution-mm 25", 2, {"'--bin[2]'", "256 cells", "kMaxBinHeight"}},
+      {eval + seqs + " --bin 1200,800,1500 --resolution-mm 5", 2, {"'--bin[0]'", "240 cells", "at least 12 mm per cell"}},
+      {eval + seqs + " --bin 1200,800,1500 --resolution-mm 0", 2, {"'--resolution-mm' 0", "positive number"}},
+      {eval + seqs + " --bin 1200,800,1500 --resolution-mm -25", 2, {"'--resolution-mm' -25"}},
+      {eval + seqs + " --bin 1200,800,1500 --resolution-mm abc", 2, {"--resolution-mm 'abc'"}},
+      {eval + seqs + " --bin 1200,-800,1500 --resolution-mm 25", 2, {"'--bin[1]' -800", "positive number of millimetres"}},
+      {eval + seqs + " --bin 1200,800 --resolution-mm 25", 2, {"'--bin' '1200,800'", "X,Y,Z"}},
+      {kGrevit + " eval --policy hm-full --data random --bin 250,250,250 --resolution-mm 25", 2, {"--resolution-mm", "in cells"}},
+      // 300 x 200 x 240 mm is 12 x 8 x 10 cells: larger than a bin of 250 x 250 x 250 mm (10 cells) every way.
+      {eval + seqs + " --bin 250,250,250 --resolution-mm 25", 1, {"mm_refusals.csv:2", "rounded up to cells of 25 mm"}},
+  };
+  for (const auto& [cmd, code, said] : cases) {
+    const CmdResult r = run(cmd);
+    EXPECT_EQ(r.code, code) << cmd << "\n" << r.out;
+    for (const auto& s : said) EXPECT_NE(r.out.find(s), std::string::npos) << cmd << "\n" << r.out;
+  }
+  for (const std::string row : {"0,300,0,240", "0,300,-2,240", "0,300,abc,240", "0,300,nan,240"}) {
+    std::ofstream(seqs) << "sequence,x,y,z\n" << row << "\n";
+    const CmdResult r = run(eval + seqs + " --bin 1200,800,1500 --resolution-mm 25");
+    EXPECT_EQ(r.code, 1) << row << "\n" << r.out;
+    EXPECT_NE(r.out.find("mm_refusals.csv:2"), std::string::npos) << row << "\n" << r.out;
+    EXPECT_NE(r.out.find(row.find("abc") != std::string::npos || row.find("nan") != std::string::npos ? ": y '" : "'y'"),
+              std::string::npos)
+        << row << "\n" << r.out;
+  }
+}

@@ -591,7 +591,7 @@ TEST(BinService, MillimetreSizesAndResolutionsOutsideTheLimitsAreRefusedNamingTh
     std::vector<std::string> said;
   };
   const std::vector<Case> creates{
-      {{{"bin", {2600, 800, 1500}}, {"resolution_mm", 25}}, {"'bin[0]' 2600 mm", "104 cells", "kMaxBinSide", "at least 26"}},
+      {{{"bin", {2600, 800, 1500}}, {"resolution_mm", 25}}, {"'bin[0]' 2600 mm", "104 cells", "kMaxBinSide", "at least 26 mm per cell"}},
       {{{"bin", {1200, 2525, 1500}}, {"resolution_mm", 25}}, {"'bin[1]' 2525 mm", "101 cells", "kMaxBinSide"}},
       {{{"bin", {1200, 800, 6400}}, {"resolution_mm", 25}}, {"'bin[2]'", "256 cells", "kMaxBinHeight"}},
       {{{"bin", {1200, 800, 1500}}, {"resolution_mm", 1}}, {"'bin[0]'", "1200 cells", "kMaxBinSide"}},
