@@ -25,6 +25,7 @@
 #include "bpp/rng.h"
 #include "bpp/sequences.h"
 #include "flags.h"
+#include "millimetres.h"
 #include "policies.h"
 
 namespace py = pybind11;
@@ -1040,6 +1041,40 @@ PYBIND11_MODULE(_grevit, m) {
     return to_py(bpp::generate_sequences(bpp::parse_dataset(dataset), bin_of(bin), count, seed));
   }, py::arg("dataset"), py::arg("bin"), py::arg("count"), py::arg("seed"), "as grevit gen: sequence i from sequence_seed(seed, i); a list of lists of (a, b, c) tuples");
   m.def("sequence_seed", &bpp::sequence_seed, py::arg("seed"), py::arg("index"));
+  // Millimetres at the edges (examples/grevit/millimetres.h: the same grid and messages as
+  // grevit serve's "resolution_mm" and the CLI's --resolution-mm).
+  m.def("millimetre_bin", [](const std::array<double, 3>& bin_mm, double resolution_mm) {
+    cli::check_resolution_mm(resolution_mm, "resolution_mm");
+    const Bin b = cli::bin_cells(bin_mm, resolution_mm, "bin_mm");
+    return std::make_tuple(b.X, b.Y, b.Z);
+  }, py::arg("bin_mm"), py::arg("resolution_mm"),
+     "the cells (X, Y, Z) of a bin measured in millimetres on a grid of resolution_mm per cell: floor(side / "
+     "resolution_mm), so the grid lies inside the real bin; ValueError naming the side and the limit "
+     "(100 cells per floor side, 255 high) otherwise");
+  m.def("millimetre_box", [](const std::array<double, 3>& box_mm, double resolution_mm,
+                             std::optional<std::array<int, 3>> bin, int orientations, const std::string& field) {
+    cli::check_resolution_mm(resolution_mm, "resolution_mm");
+    const auto c = cli::box_cells(box_mm, resolution_mm, field);
+    if (bin) {
+      const Bin b = bin_of(*bin);
+      bpp::validate_orientations(orientations);
+      const Block block{c[0], c[1], c[2]};
+      bool fits = false;
+      for (int o = 0; o < orientations && !fits; ++o) {
+        const bpp::Dims d = bpp::oriented(block, o);
+        fits = d.w <= b.X && d.l <= b.Y && d.h <= b.Z;
+      }
+      if (!fits)
+        throw bpp::InputError("'" + field + "' " + cli::mm_text(box_mm) + " (" + block_text(block) + " cells, rounded up) "
+                              "fits the empty " + bpp::to_string(b) + " cell bin in none of its " +
+                              std::to_string(orientations) + " orientations");
+    }
+    return std::make_tuple(c[0], c[1], c[2]);
+  }, py::arg("box_mm"), py::arg("resolution_mm"), py::arg("bin") = py::none(), py::arg("orientations") = 6,
+     py::arg("field") = "box_mm",
+     "the cells (a, b, c) of a box measured in millimetres: ceil(side / resolution_mm), never rounded down, so a "
+     "placement in cells stays one in millimetres; with bin (in cells), ValueError unless it fits that bin in one "
+     "of its first `orientations` orientations; `field` names the box in messages");
   m.def("read_sequences", [](const std::string& path, std::optional<std::array<int, 3>> bin) {
     std::optional<Bin> b;
     if (bin) b = bin_of(*bin);

@@ -35,6 +35,8 @@ from ._grevit import (  # noqa: F401
     generate_sequences,
     heuristic_names,
     load_model,
+    millimetre_bin,
+    millimetre_box,
     policy,
     policy_names,
     read_sequences,
@@ -48,6 +50,7 @@ __all__ = [
     "PackingEnv", "VectorPackingEnv", "Model", "Policy", "policy", "heuristic", "greedy", "mcts_planner",
     "rollout_planner", "load_model", "heuristic_names", "policy_names", "generate_sequence",
     "generate_sequences", "read_sequences", "write_sequences", "sequence_seed", "spaces",
+    "millimetre_bin", "millimetre_box", "pack_millimetres",
 ]
 
 
@@ -129,3 +132,50 @@ def rollout_planner(model, futures=32, lookahead=1, top_actions=32, rollout_poli
     """The rollout planner (bpp/agent/rollout_planner.h): the critic's top actions scored by heuristic rollouts."""
     return policy("grevit", model=model, futures=futures, lookahead=lookahead, top_actions=top_actions,
                   rollout_policy=rollout_policy)
+
+
+def pack_millimetres(bin_mm, boxes_mm, resolution_mm, policy="hm-full", orientations=6, stability="zhao"):
+    """Packs boxes measured in millimetres, in arrival order, into a bin measured in millimetres,
+    on a grid of resolution_mm millimetres per cell (docs/millimetres.md; as grevit serve's
+    "resolution_mm" and the CLI's --resolution-mm): the bin is floor(side / resolution_mm) cells
+    per side (millimetre_bin), each box ceil(side / resolution_mm) cells (millimetre_box: never
+    rounded down, so every placement in cells is one in millimetres). A box is (a, b, c) or
+    (a, b, c, density). policy: a grevit eval policy name or a Policy.
+
+    Returns {"bin_cells": (X, Y, Z), "placements": [...], "ratio": the grid's packing ratio,
+    "ratio_mm": the boxes' own volume over the real bin's}, each placement {"box": the box as
+    given, "x", "y", "z": its min corner in millimetres (cell index * resolution_mm), "extents":
+    the cells it was given, in millimetres, "orientation", "cells": the same in cells}. Packing
+    stops at the first box that fits nowhere (as an episode does); the boxes after it are not
+    placed. ValueError, naming the field, for a size that is not a positive number, a grid beyond
+    the limits, or a box larger than the bin.
+    """
+    cells = millimetre_bin(bin_mm, resolution_mm)
+    blocks = []
+    for i, box in enumerate(boxes_mm):
+        box = tuple(box)
+        if len(box) not in (3, 4):
+            raise ValueError("'boxes_mm[%d]': expected (a, b, c) or (a, b, c, density) in millimetres, got %r" % (i, box))
+        sides = millimetre_box(box[:3], resolution_mm, cells, orientations, "boxes_mm[%d]" % i)
+        blocks.append(tuple(sides) + tuple(box[3:]))
+    chooser = _grevit.policy(policy) if isinstance(policy, str) else policy
+    placements = []
+    volume_mm = 0.0
+    if blocks:
+        env = PackingEnv(bin=cells, orientations=orientations, items=[blocks], stability=stability)
+        env.reset(seed=0)
+        while not env.done:
+            env.step(chooser.act(env))
+        r = float(resolution_mm)
+        for k, (x, y, z, dx, dy, dz, o, _action) in enumerate(env.placements):
+            box = tuple(boxes_mm[k])
+            volume_mm += float(box[0]) * float(box[1]) * float(box[2])
+            placements.append({
+                "box": box, "x": x * r, "y": y * r, "z": z * r, "extents": (dx * r, dy * r, dz * r),
+                "orientation": o, "cells": {"x": x, "y": y, "z": z, "extents": (dx, dy, dz)},
+            })
+        ratio = env.ratio
+    else:
+        ratio = 0.0
+    return {"bin_cells": tuple(cells), "placements": placements, "ratio": ratio,
+            "ratio_mm": volume_mm / (float(bin_mm[0]) * float(bin_mm[1]) * float(bin_mm[2]))}

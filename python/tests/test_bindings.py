@@ -654,3 +654,60 @@ def test_stability_rules_and_densities_reach_python(tmp_path):
     light.step(light.placement_action(0, 0, 2, 2, 1))
     light.step(light.placement_action(0, 0, 3, 2, 1))
     assert light.action_mask[light.placement_action(2, 0, 1, 2, 3)]
+
+
+def test_millimetre_bins_and_boxes_round_the_bin_down_and_the_boxes_up():
+    assert grevit.millimetre_bin((1200, 800, 1500), 25) == (48, 32, 60)
+    assert grevit.millimetre_bin((1224.9, 800, 1500), 25) == (48, 32, 60)  # inside the real bin
+    assert grevit.millimetre_bin((0.3, 0.3, 0.3), 0.1) == (3, 3, 3)  # 0.3 / 0.1 is 2.9999999999999996
+    assert grevit.millimetre_box((25, 25.01, 49.9), 25) == (1, 2, 2)  # never rounded down
+    for bin_mm, resolution, said in [
+        ((2600, 800, 1500), 25, ["'bin_mm[0]' 2600 mm", "104 cells", "kMaxBinSide", "at least 26 mm per cell"]),
+        ((1200, 800, 6400), 25, ["'bin_mm[2]'", "kMaxBinHeight"]),
+        ((1200, -1, 1500), 25, ["'bin_mm[1]' -1", "positive number of millimetres"]),
+        ((1200, 800, 1500), 0, ["'resolution_mm' 0"]),
+        ((1200, 800, 1500), float("nan"), ["'resolution_mm' nan"]),
+        ((10, 800, 1500), 25, ["'bin_mm[0]' 10 mm holds no whole cell"]),
+    ]:
+        with pytest.raises(ValueError) as e:
+            grevit.millimetre_bin(bin_mm, resolution)
+        for s in said:
+            assert s in str(e.value), (bin_mm, resolution, str(e.value))
+    with pytest.raises(ValueError, match=r"'box_mm\[2\]' 0"):
+        grevit.millimetre_box((10, 10, 0), 25)
+    with pytest.raises(ValueError, match=r"fits the empty 48x32x60 cell bin in none of its 2 orientations"):
+        grevit.millimetre_box((1300, 100, 100), 25, bin=(48, 32, 60), orientations=2)
+    assert grevit.millimetre_box((1300, 100, 100), 25, bin=(48, 32, 60), orientations=6) == (52, 4, 4)
+
+
+def test_pack_millimetres_plays_the_cells_and_answers_in_millimetres(cut2):
+    # Each CUT-2 side as millimetres a little short of whole 25 mm cells: rounded up, the same
+    # blocks; the bin 260 x 250 x 251 mm is 10 x 10 x 10 cells. The placements are hm-full's on the
+    # cells, times 25.
+    for seq in cut2[:5]:
+        boxes = [(b[0] * 25 - 3.5, b[1] * 25 - 3.5, b[2] * 25 - 3.5) for b in seq]
+        packed = grevit.pack_millimetres((260, 250, 251), boxes, 25, policy="hm-full")
+        env = grevit.PackingEnv(items=[seq])
+        env.reset(seed=0)
+        hm = grevit.policy("hm-full")
+        while not env.done:
+            env.step(hm.act(env))
+        assert packed["bin_cells"] == (10, 10, 10)
+        assert packed["ratio"] == env.ratio
+        assert len(packed["placements"]) == len(env.placements)
+        volume = 0.0
+        for p, (x, y, z, dx, dy, dz, o, _a) in zip(packed["placements"], env.placements):
+            assert (p["x"], p["y"], p["z"]) == (x * 25.0, y * 25.0, z * 25.0)
+            assert p["extents"] == (dx * 25.0, dy * 25.0, dz * 25.0)
+            assert p["cells"] == {"x": x, "y": y, "z": z, "extents": (dx, dy, dz)}
+            assert p["orientation"] == o
+            volume += p["box"][0] * p["box"][1] * p["box"][2]
+            # The box lies inside the cells it was given, and they inside the real bin.
+            assert all(s <= e for s, e in zip(sorted(p["box"]), sorted(p["extents"])))
+            assert p["x"] + p["extents"][0] <= 260 and p["y"] + p["extents"][1] <= 250 and p["z"] + p["extents"][2] <= 251
+        assert packed["ratio_mm"] == pytest.approx(volume / (260 * 250 * 251))
+    with pytest.raises(ValueError, match=r"'boxes_mm\[1\]\[0\]' -3"):
+        grevit.pack_millimetres((260, 250, 251), [(25, 25, 25), (-3, 25, 25)], 25)
+    with pytest.raises(ValueError, match=r"'boxes_mm\[0\]'.*fits the empty 10x10x10 cell bin in none"):
+        grevit.pack_millimetres((260, 250, 251), [(300, 25, 25)], 25)
+    assert grevit.pack_millimetres((260, 250, 251), [], 25)["placements"] == []
