@@ -1,6 +1,7 @@
 // Benchmarks of the bpp layer (one thread): the feasibility mask of a mid-episode 10x10x10 state
 // (600 actions), the first feasible action, a replay with the mask on demand, one HM decision, one
-// HM episode, and HM over the 500 shipped Random bin-10 sequences.
+// HM episode, and HM over the 500 shipped Random bin-10 sequences; the mask and hm-full per
+// decision on bins of 10, 32, 64 and 100 cells a side.
 #include <benchmark/benchmark.h>
 
 #include <cstdlib>
@@ -9,6 +10,8 @@
 
 #include "bpp/environment.h"
 #include "bpp/heuristics.h"
+#include "bpp/items.h"
+#include "bpp/policy.h"
 #include "bpp/rng.h"
 #include "bpp/sequences.h"
 
@@ -156,6 +159,32 @@ void BM_HMFullDecisionScaledBin(benchmark::State& st) {
   }
 }
 BENCHMARK(BM_HMFullDecisionScaledBin)->Arg(10)->Arg(32)->Arg(64)->Arg(100)->Unit(benchmark::kMicrosecond);
+
+// hm-full per decision over whole episodes of the shipped any-bin items (data/items/anybin.json:
+// sides 10% to 50% of the bin side, ceil(0.1 S)..floor(0.5 S)), each decision's mask included, on
+// cube bins of side S: the mean over every fill level, where the two benchmarks above measure one
+// state half-way. Four sequences per iteration; items/s is decisions per second.
+void BM_HMFullEpisodeAnyBinItems(benchmark::State& st) {
+  const int side = static_cast<int>(st.range(0));
+  const Bin bin{side, side, side};
+  const ItemDistribution items = ItemDistribution::read_file(shipped("items/anybin.json"));
+  const SequenceSet set = items.sequences(bin, 4, 5000 + static_cast<uint64_t>(side));
+  const auto hm = make_heuristic("hm-full");
+  int64_t decisions = 0;
+  double ratio = 0;
+  for (auto _ : st) {
+    ratio = 0;
+    for (const auto& seq : set) {
+      const EpisodeResult r = run_episode(*hm, bin, seq, 6);
+      decisions += static_cast<int64_t>(r.placements.size()) + 1;  // the closing block's mask too
+      ratio += r.ratio;
+    }
+  }
+  st.SetItemsProcessed(decisions);
+  st.counters["decisions_per_episode"] = static_cast<double>(decisions) / static_cast<double>(st.iterations() * 4);
+  st.counters["mean_ratio"] = ratio / 4;
+}
+BENCHMARK(BM_HMFullEpisodeAnyBinItems)->Arg(10)->Arg(32)->Arg(64)->Arg(100)->Unit(benchmark::kMillisecond);
 
 // PCT's setting 1 (bin 10, sides 1..5, two orientations, the pct rule): the mask of a mid-episode
 // state, whose every placement above the floor walks the stacking tree.
