@@ -651,3 +651,43 @@ TEST(Serve, APlannerDecisionStopsWhenItsClientDisconnects) {
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 5.0);
   EXPECT_EQ(d.body["placements"].size(), 0u);
 }
+
+TEST(Serve, AMillimetreBinAnswersInMillimetresThePlacementsOfItsCells) {
+  REQUIRE_SERVE();
+  ServeProcess server(0, {});
+  JsonClient client(server.port());
+  // 1200 x 800 x 1500 mm at 25 mm per cell is 48 x 32 x 60 cells; boxes a little short of whole
+  // cells (b * 25 - 0.5 mm) play as the cells b.
+  const auto& set = shipped("random");
+  for (size_t s = 0; s < 3; ++s) {
+    const std::string mm = client.post("/bins", json{{"bin", {1200, 800, 1500}}, {"resolution_mm", 25}}).body["id"];
+    const std::string cells = client.post("/bins", json{{"bin", {48, 32, 60}}}).body["id"];
+    for (size_t i = 0; i < set[s].size(); ++i) {
+      const bpp::Block& b = set[s][i];
+      const Reply a = client.post("/bins/" + mm + "/place",
+                                  json{{"block", {b.x * 25 - 0.5, b.y * 25 - 0.5, b.z * 25 - 0.5}}, {"step", i}});
+      const Reply c = client.post("/bins/" + cells + "/place", json{{"block", block_json(b)}, {"step", i}});
+      ASSERT_EQ(a.status, 200) << a.raw;
+      ASSERT_EQ(c.status, 200) << c.raw;
+      ASSERT_EQ(a.body["placed"], c.body["placed"]);
+      if (!c.body["placed"].get<bool>()) break;
+      EXPECT_EQ(a.body["x"].get<double>(), c.body["x"].get<int>() * 25.0) << a.raw;
+      EXPECT_EQ(a.body["z"].get<double>(), c.body["z"].get<int>() * 25.0) << a.raw;
+      EXPECT_EQ(a.body["cells"]["extents"], c.body["extents"]);
+      EXPECT_EQ(a.body["ratio"], c.body["ratio"]);
+    }
+  }
+  // Refusals name the field, and the service keeps serving.
+  const Reply big = client.post("/bins", json{{"bin", {3000, 800, 1500}}, {"resolution_mm", 25}});
+  EXPECT_EQ(big.status, 400) << big.raw;
+  EXPECT_NE(big.raw.find("bin[0]"), std::string::npos) << big.raw;
+  EXPECT_NE(big.raw.find("kMaxBinSide"), std::string::npos) << big.raw;
+  const std::string id = client.post("/bins", json{{"bin", {1200, 800, 1500}}, {"resolution_mm", 25}}).body["id"];
+  const Reply huge = client.post("/bins/" + id + "/place", json{{"block", {1300, 900, 1600}}});
+  EXPECT_EQ(huge.status, 422) << huge.raw;
+  EXPECT_NE(huge.raw.find("block"), std::string::npos) << huge.raw;
+  const Reply negative = client.post("/bins/" + id + "/place", json{{"block", {100, -100, 100}}});
+  EXPECT_EQ(negative.status, 400) << negative.raw;
+  EXPECT_NE(negative.raw.find("block[1]"), std::string::npos) << negative.raw;
+  EXPECT_EQ(client.post("/bins/" + id + "/place", json{{"block", {1200, 800, 1500}}}).body["x"], 0.0);
+}
