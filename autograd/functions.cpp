@@ -301,7 +301,9 @@ Variable transpose(const Variable& a, int d0, int d1) {
 Variable slice(const Variable& a, int dim, int64_t begin, int64_t end) {
   require("slice", {&a});
   const Shape s = a.shape();
-  return make_result(T::slice(a.value(), dim, begin, end), {a},
+  Tensor out = T::slice(a.value(), dim, begin, end);
+  if (begin < 0) begin += a.dim(dim);  // a negative begin counts from the end (valid: slice checked it)
+  return make_result(out, {a},
                      [s, dim, begin](const Tensor& g) {
                        Tensor full = Tensor::zeros(s);
                        T::copy_into_slice(full, dim, begin, g);

@@ -30,6 +30,15 @@ inline Variable operator-(const Variable& a, const Variable& b) { return sub(a, 
 inline Variable operator*(const Variable& a, const Variable& b) { return mul(a, b); }
 inline Variable operator/(const Variable& a, const Variable& b) { return div(a, b); }
 inline Variable operator-(const Variable& a) { return neg(a); }
+// With a float on either side: x * 0.5f, 0.5f * x, x + 1.0f, 1.0f - x, x / 2.0f, 1.0f / x.
+inline Variable operator+(const Variable& a, float s) { return add_scalar(a, s); }
+inline Variable operator+(float s, const Variable& a) { return add_scalar(a, s); }
+inline Variable operator-(const Variable& a, float s) { return add_scalar(a, -s); }
+inline Variable operator-(float s, const Variable& a) { return add_scalar(neg(a), s); }
+inline Variable operator*(const Variable& a, float s) { return mul_scalar(a, s); }
+inline Variable operator*(float s, const Variable& a) { return mul_scalar(a, s); }
+inline Variable operator/(const Variable& a, float s) { return div(a, Variable(Tensor::scalar(s))); }
+inline Variable operator/(float s, const Variable& a) { return div(Variable(Tensor::scalar(s)), a); }
 
 // Reductions.
 Variable sum(const Variable& a, int dim, bool keepdim = false);
@@ -52,6 +61,7 @@ Variable layer_norm(const Variable& x, const Variable& gamma, const Variable& be
 // Layout and indexing.
 Variable reshape(const Variable& a, const Shape& shape);
 Variable transpose(const Variable& a, int dim0, int dim1);
+// [begin, end) along dim; negative ends count from the end, as tensor::slice.
 Variable slice(const Variable& a, int dim, int64_t begin, int64_t end);
 Variable concat(const std::vector<Variable>& parts, int dim);
 Variable gather(const Variable& a, int dim, const std::vector<int64_t>& index, const Shape& index_shape);

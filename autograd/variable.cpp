@@ -1,5 +1,6 @@
 #include "autograd/variable.h"
 
+#include <ostream>
 #include <stdexcept>
 #include <unordered_map>
 
@@ -81,11 +82,13 @@ void check_saved_versions(const Node& node) {
 }
 }  // namespace
 
-void run_backward(const Variable& root, const Tensor& grad_output) {
+void run_backward(const Variable& root, const Tensor& grad_output, bool retain_graph) {
   using Impl = Variable::Impl;
   if (!root.defined()) throw std::logic_error("backward: undefined variable");
   if (root.impl_->consumed)
-    throw std::logic_error("backward: the graph of this result was already freed by an earlier backward");
+    throw std::logic_error(
+        "backward: the graph of this result was already freed by an earlier backward (pass "
+        "{.retain_graph = true} to that backward to run another through the same graph)");
   if (!root.requires_grad()) throw std::logic_error("backward: the result does not depend on any variable that requires a gradient");
   if (grad_output.shape() != root.shape())
     throw tensor::ShapeError("backward: gradient shape " + tensor::shape_string(grad_output.shape()) +
@@ -109,7 +112,8 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
       // and the variables behind it would silently get no gradient.
       if (child && child->requires_grad && child->consumed)
         throw std::logic_error(std::string("backward: an input of ") + impl->node->op +
-                               " comes from a graph that an earlier backward already freed");
+                               " comes from a graph that an earlier backward already freed (pass "
+                               "{.retain_graph = true} to that backward to keep it)");
       if (child && child->requires_grad && !visited[child.get()]) {
         visited[child.get()] = true;
         owner[child.get()] = child;
@@ -132,8 +136,10 @@ void run_backward(const Variable& root, const Tensor& grad_output) {
   for (auto it = order.rbegin(); it != order.rend(); ++it) {
     std::shared_ptr<Impl> impl = std::move(*it);  // dropped at the end of this iteration
     if (!impl->node) continue;  // a leaf: its gradient stays
-    std::shared_ptr<Node> node = std::move(impl->node);
-    impl->consumed = true;
+    // Retaining the graph keeps the node (a copy of the pointer); otherwise it is taken out and
+    // freed below, and the result marked so that a later backward is refused.
+    std::shared_ptr<Node> node = retain_graph ? impl->node : std::move(impl->node);
+    if (!retain_graph) impl->consumed = true;
     Tensor grad = std::move(impl->grad);  // intermediate gradients are not kept
     if (!grad.defined()) continue;        // no path from the root reached it
     std::vector<Tensor> grads = node->backward(grad);
@@ -162,9 +168,25 @@ void Variable::backward() const {
   if (!defined() || impl_->value.numel() != 1)
     throw tensor::ShapeError("backward(): needs a one-element result; pass the gradient for shape " +
                              (defined() ? tensor::shape_string(shape()) : std::string("(undefined)")));
-  run_backward(*this, Tensor::full(shape(), 1.0f));
+  run_backward(*this, Tensor::full(shape(), 1.0f), false);
 }
 
-void Variable::backward(const Tensor& grad_output) const { run_backward(*this, grad_output); }
+void Variable::backward(const Tensor& grad_output) const { run_backward(*this, grad_output, false); }
+
+void Variable::backward(const BackwardOptions& options) const {
+  if (!defined() || impl_->value.numel() != 1)
+    throw tensor::ShapeError("backward(): needs a one-element result; pass the gradient for shape " +
+                             (defined() ? tensor::shape_string(shape()) : std::string("(undefined)")));
+  run_backward(*this, Tensor::full(shape(), 1.0f), options.retain_graph);
+}
+
+void Variable::backward(const Tensor& grad_output, const BackwardOptions& options) const {
+  run_backward(*this, grad_output, options.retain_graph);
+}
+
+std::ostream& operator<<(std::ostream& os, const Variable& v) {
+  if (!v.defined()) return os << "Variable(undefined)";
+  return os << (v.requires_grad() ? "Variable(requires_grad) " : "Variable ") << v.value();
+}
 
 }  // namespace grevit::autograd

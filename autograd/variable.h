@@ -9,7 +9,9 @@
 // - backward() orders the nodes reachable from the root in reverse topological order, runs each
 //   backward once, and sums gradients where a value fans out.
 // - As each node runs it drops its inputs and its saved tensors, so the graph frees itself and
-//   a second backward through the same graph is refused with a clear error.
+//   a second backward through the same graph is refused with a clear error. A backward asked to
+//   retain the graph ({.retain_graph = true}) keeps it instead, so a later backward through it
+//   works (and adds to the leaves' gradients, as any second backward does).
 // - Saved tensors share storage with the values they came from, so a node also records the
 //   storage version (tensor/tensor.h) of each tensor its backward reads. backward() compares
 //   them all before it runs anything, and refuses, naming the op, if one was written since
@@ -38,6 +40,12 @@ using tensor::Shape;
 using tensor::Tensor;
 
 class Variable;
+
+struct BackwardOptions {
+  // Keep the graph (nodes, saved tensors) for another backward through it; without it the graph
+  // is freed as the backward runs and a second backward is refused.
+  bool retain_graph = false;
+};
 
 // Gradients of the inputs given the gradient of the result. An entry may be left undefined when
 // that input needs no gradient.
@@ -96,9 +104,15 @@ class Variable {
   Tensor& mutable_grad() const { return impl("mutable_grad()").grad; }
   void zero_grad() { impl("zero_grad()").grad = Tensor(); }
 
+  // The single value of a one-element Variable (ShapeError naming the shape otherwise).
+  float item() const { return impl("item()").value.item(); }
+
   // Backward from a one-element result (seeded with 1), or from any result with its gradient.
   void backward() const;
   void backward(const Tensor& grad_output) const;
+  // The same, retaining the graph when asked: loss.backward({.retain_graph = true}).
+  void backward(const BackwardOptions& options) const;
+  void backward(const Tensor& grad_output, const BackwardOptions& options) const;
 
   // The same value, cut off from the graph.
   Variable detach() const { return Variable(impl("detach()").value, false); }
@@ -123,8 +137,11 @@ class Variable {
   }
   [[noreturn]] static void throw_undefined(const char* accessor);
   std::shared_ptr<Impl> impl_;
-  friend void run_backward(const Variable& root, const Tensor& grad_output);
+  friend void run_backward(const Variable& root, const Tensor& grad_output, bool retain_graph);
 };
+
+// Prints "Variable(requires_grad) Tensor[...] {...}" (the value as tensor's operator<< does).
+std::ostream& operator<<(std::ostream& os, const Variable& v);
 
 // Grad mode: ops record graph nodes only while it is enabled (the default), per thread.
 bool grad_enabled();

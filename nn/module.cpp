@@ -15,6 +15,9 @@ void Module::check_new_name(const std::string& name, const char* caller) const {
   for (const auto& p : params_)
     if (p.first == name)
       throw std::invalid_argument(std::string(caller) + ": name '" + name + "' is already a parameter of this module");
+  for (const auto& b : buffers_)
+    if (b.first == name)
+      throw std::invalid_argument(std::string(caller) + ": name '" + name + "' is already a buffer of this module");
   for (const auto& c : children_)
     if (c.first == name)
       throw std::invalid_argument(std::string(caller) + ": name '" + name + "' is already a child module of this module");
@@ -26,6 +29,29 @@ Variable Module::register_parameter(const std::string& name, Tensor value) {
   Variable v(std::move(value), true);
   params_.emplace_back(name, v);
   return v;
+}
+
+Tensor Module::register_buffer(const std::string& name, Tensor value) {
+  check_new_name(name, "register_buffer");
+  if (!value.defined()) throw std::invalid_argument("register_buffer: the value of '" + name + "' is undefined");
+  buffers_.emplace_back(name, value);
+  return value;
+}
+
+void Module::collect_buffers(const std::string& prefix, NamedTensors& out,
+                             std::unordered_set<const void*>& seen) const {
+  // A shared module is visited once per name; its buffers are listed under the first, as its
+  // parameters are.
+  for (const auto& entry : buffers_)
+    if (seen.insert(&entry).second) out.emplace_back(prefix + entry.first, entry.second);
+  for (const auto& [name, child] : children_) child->collect_buffers(prefix + name + ".", out, seen);
+}
+
+NamedTensors Module::named_buffers() const {
+  NamedTensors out;
+  std::unordered_set<const void*> seen;
+  collect_buffers("", out, seen);
+  return out;
 }
 
 void Module::collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out,
@@ -66,17 +92,23 @@ void Module::train(bool on) {
 NamedTensors Module::state() const {
   NamedTensors out;
   for (const auto& [name, v] : named_parameters()) out.emplace_back(name, v.value());
+  for (auto& entry : named_buffers()) out.push_back(std::move(entry));
   return out;
 }
 
 void Module::load_state(const std::map<std::string, Tensor>& values, const std::string& origin) {
   const auto params = named_parameters();
-  for (const auto& [name, v] : params) {
+  NamedTensors buffers = named_buffers();
+  // Parameters and buffers are checked alike; every check passes before anything is written.
+  std::vector<std::pair<std::string, Shape>> expected;
+  for (const auto& [name, v] : params) expected.emplace_back(name, v.shape());
+  for (const auto& [name, t] : buffers) expected.emplace_back(name, t.shape());
+  for (const auto& [name, shape] : expected) {
     auto it = values.find(name);
     if (it == values.end()) throw std::runtime_error(origin + ": tensor '" + name + "' is missing");
-    if (it->second.shape() != v.shape())
+    if (it->second.shape() != shape)
       throw std::runtime_error(origin + ": tensor '" + name + "' has shape " + tensor::shape_string(it->second.shape()) +
-                               ", the model expects " + tensor::shape_string(v.shape()));
+                               ", the model expects " + tensor::shape_string(shape));
     // A NaN or infinite weight makes every output NaN (or every action tie) without a word: refuse
     // it where the file is read.
     const float* data = it->second.data();
@@ -87,12 +119,16 @@ void Module::load_state(const std::map<std::string, Tensor>& values, const std::
   }
   for (const auto& [name, t] : values) {
     bool known = false;
-    for (const auto& p : params) known = known || p.first == name;
+    for (const auto& e : expected) known = known || e.first == name;
     if (!known) throw std::runtime_error(origin + ": tensor '" + name + "' is not a parameter of this model");
   }
   for (auto [name, v] : params) {
     const Tensor& src = values.at(name);
     std::memcpy(v.update_in_place(), src.data(), static_cast<size_t>(src.numel()) * sizeof(float));
+  }
+  for (auto& [name, t] : buffers) {
+    const Tensor& src = values.at(name);
+    std::memcpy(t.data(), src.data(), static_cast<size_t>(src.numel()) * sizeof(float));
   }
 }
 

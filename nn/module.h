@@ -41,10 +41,14 @@ class Module {
   void eval() { train(false); }
   bool is_training() const { return training_; }
 
-  // Values of every parameter (shared buffers: clone to keep a snapshot).
+  // Buffers of this module and its children (see register_buffer), named as parameters are.
+  NamedTensors named_buffers() const;
+
+  // Values of every parameter, then of every buffer (shared storage: clone to keep a snapshot).
+  // What save_module writes.
   NamedTensors state() const;
-  // Copies values in by name. Every parameter must be present with its shape, and no extra
-  // names may appear; a mismatch throws std::runtime_error naming the tensor and `origin`
+  // Copies values in by name. Every parameter and buffer must be present with its shape, and no
+  // extra names may appear; a mismatch throws std::runtime_error naming the tensor and `origin`
   // (e.g. the file it came from).
   void load_state(const std::map<std::string, Tensor>& values, const std::string& origin);
   // Copies every parameter's value from a module of the same structure (target networks).
@@ -52,11 +56,20 @@ class Module {
   // target = (1 - tau) target + tau source, parameter by parameter (Polyak averaging).
   void polyak_update_from(const Module& source, float tau);
 
- protected:
-  // Names are one name space for parameters and children, non-empty and without '.' (the
-  // separator of full names); a repeated or malformed name, an undefined value or a null module
-  // throws std::invalid_argument naming it. The same module may be registered under two names.
+  // Registration, usually from a module's constructor (public, so a module can also be put
+  // together from outside). Names are one name space for parameters, buffers and children,
+  // non-empty and without '.' (the separator of full names); a repeated or malformed name, an
+  // undefined value or a null module throws std::invalid_argument naming it. The same module may
+  // be registered under two names.
+  //
+  // A parameter: a leaf Variable that requires a gradient, listed by parameters().
   Variable register_parameter(const std::string& name, Tensor value);
+  // A buffer: state that is saved and loaded with the module (state(), save_module,
+  // load_module) but is not a parameter: no gradient, not in parameters(), never stepped by an
+  // optimiser (running statistics, a fixed table, a step count). The returned tensor shares the
+  // module's storage, so load_state's values appear in it; change it in place, not by assigning
+  // a new tensor to it.
+  Tensor register_buffer(const std::string& name, Tensor value);
   template <typename M>
   std::shared_ptr<M> register_module(const std::string& name, std::shared_ptr<M> module) {
     check_new_name(name, "register_module");
@@ -69,7 +82,9 @@ class Module {
   void check_new_name(const std::string& name, const char* caller) const;
   void collect(const std::string& prefix, std::vector<std::pair<std::string, Variable>>& out,
                std::unordered_set<const void*>& seen) const;
+  void collect_buffers(const std::string& prefix, NamedTensors& out, std::unordered_set<const void*>& seen) const;
   std::vector<std::pair<std::string, Variable>> params_;
+  NamedTensors buffers_;
   std::vector<std::pair<std::string, std::shared_ptr<Module>>> children_;
   bool training_ = true;
 };

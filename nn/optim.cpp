@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <stdexcept>
+#include <string>
 
 namespace grevit::nn {
 
@@ -20,12 +21,54 @@ void check_parameters(const std::vector<Variable>& params, const char* who) {
 }
 }  // namespace
 
-Adam::Adam(std::vector<Variable> params, AdamOptions options) : params_(std::move(params)), options_(options) {
+namespace detail {
+FlatGroups flatten_groups(const std::vector<ParamGroup>& groups, const char* who) {
+  FlatGroups flat;
+  for (size_t g = 0; g < groups.size(); ++g)
+    for (const Variable& p : groups[g].params) {
+      flat.params.push_back(p);
+      flat.group_of.push_back(g);
+    }
+  check_parameters(flat.params, who);
+  return flat;
+}
+
+void check_group_index(size_t group, size_t count, const char* who) {
+  if (group >= count)
+    throw std::out_of_range(std::string(who) + ": parameter group " + std::to_string(group) + " does not exist (" +
+                            std::to_string(count) + " groups)");
+}
+}  // namespace detail
+
+Adam::Adam(std::vector<Variable> params, AdamOptions options)
+    : params_(std::move(params)), group_of_(params_.size(), 0), groups_(1), options_(options) {
   check_parameters(params_, "Adam");
+  init_moments();
+}
+
+Adam::Adam(const std::vector<ParamGroup>& groups, AdamOptions options) : options_(options) {
+  detail::FlatGroups flat = detail::flatten_groups(groups, "Adam");
+  params_ = std::move(flat.params);
+  group_of_ = std::move(flat.group_of);
+  for (const ParamGroup& g : groups) groups_.push_back({g.lr, g.weight_decay});
+  init_moments();
+}
+
+void Adam::init_moments() {
   for (const Variable& p : params_) {
     m_.push_back(Tensor::zeros(p.shape()));
     v_.push_back(Tensor::zeros(p.shape()));
   }
+}
+
+float Adam::group_lr(size_t group) const {
+  detail::check_group_index(group, groups_.size(), "Adam::group_lr");
+  return groups_[group].lr.value_or(options_.lr);
+}
+
+void Adam::set_group_lr(size_t group, float lr) {
+  detail::check_group_index(group, groups_.size(), "Adam::set_group_lr");
+  groups_[group].lr = lr;
 }
 
 void Adam::step() {
@@ -36,6 +79,9 @@ void Adam::step() {
   for (size_t i = 0; i < params_.size(); ++i) {
     Variable& p = params_[i];
     if (!p.has_grad()) continue;
+    const Group& group = groups_[group_of_[i]];
+    const float lr = group.lr.value_or(options_.lr);
+    const float weight_decay = group.weight_decay.value_or(options_.weight_decay);
     float* w = p.update_in_place();  // counts as a write: graphs that saved the old value refuse their backward
     const float* g = p.grad().data();
     float* m = m_[i].data();
@@ -43,11 +89,11 @@ void Adam::step() {
     const int64_t n = p.value().numel();
     for (int64_t j = 0; j < n; ++j) {
       float gj = g[j];
-      if (options_.weight_decay != 0.0f && !options_.decoupled) gj += options_.weight_decay * w[j];
+      if (weight_decay != 0.0f && !options_.decoupled) gj += weight_decay * w[j];
       m[j] = b1 * m[j] + (1.0f - b1) * gj;
       v[j] = b2 * v[j] + (1.0f - b2) * gj * gj;
-      if (options_.decoupled && options_.weight_decay != 0.0f) w[j] -= options_.lr * options_.weight_decay * w[j];
-      w[j] -= options_.lr * (m[j] / c1) / (std::sqrt(v[j] / c2) + options_.eps);
+      if (options_.decoupled && weight_decay != 0.0f) w[j] -= lr * weight_decay * w[j];
+      w[j] -= lr * (m[j] / c1) / (std::sqrt(v[j] / c2) + options_.eps);
     }
   }
 }

@@ -835,9 +835,13 @@ Tensor slice(const Tensor& a, int dim, int64_t begin, int64_t end) {
   check_cpu(a, "slice");
   const int d = normalise_dim(dim, a.ndim(), "slice");
   const Axis ax = split_axis(a.shape(), d);
+  // Negative ends count from the end of the dimension, as Python's a[-3:-1].
+  const int64_t given_begin = begin, given_end = end;
+  if (begin < 0) begin += ax.len;
+  if (end < 0) end += ax.len;
   if (begin < 0 || end < begin || end > ax.len)
-    throw ShapeError("slice: range [" + std::to_string(begin) + ", " + std::to_string(end) + ") out of range for " +
-                     "dimension " + std::to_string(dim) + " of " + shape_string(a.shape()));
+    throw ShapeError("slice: range [" + std::to_string(given_begin) + ", " + std::to_string(given_end) +
+                     ") out of range for dimension " + std::to_string(dim) + " of " + shape_string(a.shape()));
   Shape out_shape = a.shape();
   out_shape[static_cast<size_t>(d)] = end - begin;
   Tensor out = Tensor::empty(out_shape);

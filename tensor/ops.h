@@ -95,10 +95,26 @@ Tensor gather(const Tensor& a, int dim, const std::vector<int64_t>& index, const
 // The adjoint of gather: a zero tensor of `shape` with src added at the gathered places.
 Tensor scatter_add(const Shape& shape, int dim, const std::vector<int64_t>& index, const Tensor& src);
 Tensor transpose(const Tensor& a, int dim0, int dim1);
+// [begin, end) along dim; a negative begin or end counts from the end (Python's a[-3:-1]).
 Tensor slice(const Tensor& a, int dim, int64_t begin, int64_t end);
 Tensor concat(const std::vector<Tensor>& parts, int dim);
 // Copies `src` into the [begin, begin + src.dim(dim)) range of `dst` along `dim` (in place).
 void copy_into_slice(Tensor& dst, int dim, int64_t begin, const Tensor& src);
+
+// ---- Operators: the elementwise ops above, with a float on either side where it makes sense.
+inline Tensor operator+(const Tensor& a, const Tensor& b) { return add(a, b); }
+inline Tensor operator-(const Tensor& a, const Tensor& b) { return sub(a, b); }
+inline Tensor operator*(const Tensor& a, const Tensor& b) { return mul(a, b); }
+inline Tensor operator/(const Tensor& a, const Tensor& b) { return div(a, b); }
+inline Tensor operator-(const Tensor& a) { return neg(a); }
+inline Tensor operator+(const Tensor& a, float s) { return add_scalar(a, s); }
+inline Tensor operator+(float s, const Tensor& a) { return add_scalar(a, s); }
+inline Tensor operator-(const Tensor& a, float s) { return add_scalar(a, -s); }
+inline Tensor operator-(float s, const Tensor& a) { return add_scalar(neg(a), s); }
+inline Tensor operator*(const Tensor& a, float s) { return mul_scalar(a, s); }
+inline Tensor operator*(float s, const Tensor& a) { return mul_scalar(a, s); }
+inline Tensor operator/(const Tensor& a, float s) { return div(a, Tensor::scalar(s)); }
+inline Tensor operator/(float s, const Tensor& a) { return div(Tensor::scalar(s), a); }
 
 // ---- Comparisons for tests.
 bool allclose(const Tensor& a, const Tensor& b, float rtol = 1e-5f, float atol = 1e-6f);

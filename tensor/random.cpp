@@ -1,6 +1,7 @@
 #include "tensor/random.h"
 
 #include <cmath>
+#include <string>
 
 namespace grevit::tensor {
 
@@ -59,6 +60,53 @@ Tensor uniform(const Shape& shape, Rng& rng, float lo, float hi) {
   Tensor t = Tensor::empty(shape);
   for (int64_t i = 0; i < t.numel(); ++i) t.data()[i] = lo + (hi - lo) * rng.uniform();
   return t;
+}
+
+std::vector<int64_t> multinomial(const Tensor& weights, int64_t samples, Rng& rng, bool replacement) {
+  if (!weights.defined()) throw ShapeError("multinomial: undefined weights");
+  if (weights.ndim() != 1 && weights.ndim() != 2)
+    throw ShapeError("multinomial: weights must be [C] or [rows, C], got " + shape_string(weights.shape()));
+  if (samples < 0) throw ShapeError("multinomial: samples must be non-negative, got " + std::to_string(samples));
+  const int64_t C = weights.dim(-1), rows = weights.ndim() == 2 ? weights.dim(0) : 1;
+  const float* w = weights.data();
+  std::vector<int64_t> out;
+  out.reserve(static_cast<size_t>(rows * samples));
+  std::vector<double> row(static_cast<size_t>(C));
+  for (int64_t r = 0; r < rows; ++r) {
+    double total = 0.0;
+    int64_t positive = 0;
+    for (int64_t c = 0; c < C; ++c) {
+      const float v = w[r * C + c];
+      if (!std::isfinite(v) || v < 0.0f)
+        throw ShapeError("multinomial: weight " + std::to_string(v) + " at row " + std::to_string(r) + ", column " +
+                         std::to_string(c) + "; weights must be finite and non-negative");
+      row[static_cast<size_t>(c)] = v;
+      total += v;
+      positive += v > 0.0f ? 1 : 0;
+    }
+    if (!(total > 0.0)) throw ShapeError("multinomial: the weights of row " + std::to_string(r) + " sum to zero");
+    if (!replacement && samples > positive)
+      throw ShapeError("multinomial: " + std::to_string(samples) + " draws without replacement from row " +
+                       std::to_string(r) + ", which has only " + std::to_string(positive) + " positive weights");
+    for (int64_t s = 0; s < samples; ++s) {
+      // Inverse CDF in double; the last positive category takes any rounding remainder.
+      const double u = static_cast<double>(rng.next_u64() >> 11) * (1.0 / 9007199254740992.0) * total;
+      double acc = 0.0;
+      int64_t pick = -1;
+      for (int64_t c = 0; c < C; ++c) {
+        if (row[static_cast<size_t>(c)] <= 0.0) continue;
+        pick = c;
+        acc += row[static_cast<size_t>(c)];
+        if (u < acc) break;
+      }
+      out.push_back(pick);
+      if (!replacement) {
+        total -= row[static_cast<size_t>(pick)];
+        row[static_cast<size_t>(pick)] = 0.0;
+      }
+    }
+  }
+  return out;
 }
 
 }  // namespace grevit::tensor

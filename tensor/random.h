@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 #include "tensor/tensor.h"
 
@@ -33,5 +34,12 @@ class Rng {
 
 Tensor randn(const Shape& shape, Rng& rng, float stddev = 1.0f);
 Tensor uniform(const Shape& shape, Rng& rng, float lo, float hi);
+
+// Draws `samples` category indices per row of `weights` ([C], or [rows, C]: one draw set per
+// row), with probability proportional to the weights (they need not sum to one). Without
+// replacement each row's draws are distinct, so samples may not exceed the row's positive
+// weights. The result is row-major, rows * samples long. Weights must be finite and non-negative
+// with a positive sum per row, else ShapeError. The same Rng state gives the same draws.
+std::vector<int64_t> multinomial(const Tensor& weights, int64_t samples, Rng& rng, bool replacement = true);
 
 }  // namespace grevit::tensor

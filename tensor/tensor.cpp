@@ -5,6 +5,7 @@
 #include <cstring>
 #include <map>
 #include <mutex>
+#include <ostream>
 #include <sstream>
 
 namespace grevit::tensor {
@@ -216,6 +217,37 @@ Tensor Tensor::clone() const {
   Tensor t = empty(shape_, device());
   std::memcpy(t.data(), data(), static_cast<size_t>(numel_) * sizeof(float));
   return t;
+}
+
+namespace {
+constexpr int64_t kPrintEdge = 3;  // entries shown at each end of a long dimension
+
+void print_values(std::ostream& os, const float* data, const Shape& shape, size_t dim, int64_t stride) {
+  const int64_t len = shape[dim];
+  const int64_t inner = stride / std::max<int64_t>(len, 1);
+  os << '{';
+  for (int64_t i = 0; i < len; ++i) {
+    if (len > 2 * kPrintEdge && i == kPrintEdge) {
+      os << ", ...";
+      i = len - kPrintEdge - 1;
+      continue;
+    }
+    if (i > 0) os << ", ";
+    if (dim + 1 == shape.size())
+      os << data[i];
+    else
+      print_values(os, data + i * inner, shape, dim + 1, inner);
+  }
+  os << '}';
+}
+}  // namespace
+
+std::ostream& operator<<(std::ostream& os, const Tensor& t) {
+  if (!t.defined()) return os << "Tensor(undefined)";
+  os << "Tensor" << shape_string(t.shape()) << ' ';
+  if (t.ndim() == 0) return os << t.data()[0];
+  print_values(os, t.data(), t.shape(), 0, t.numel());
+  return os;
 }
 
 }  // namespace grevit::tensor

@@ -21,6 +21,7 @@
 #include <atomic>
 #include <cstdint>
 #include <initializer_list>
+#include <iosfwd>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -139,5 +140,10 @@ class Tensor {
   int64_t numel_ = 0;
   Shape shape_;
 };
+
+// Prints "Tensor[2, 3] {{1, 2, 3}, {4, 5, 6}}": the shape, then the values nested by dimension.
+// A dimension longer than 6 shows its first and last 3 entries around "...", so a large tensor
+// prints in a few lines; an undefined one prints "Tensor(undefined)".
+std::ostream& operator<<(std::ostream& os, const Tensor& t);
 
 }  // namespace grevit::tensor
