@@ -23,7 +23,7 @@ struct ClassLossOptions {
   Reduction reduction = Reduction::Mean;
   // Rows whose target equals this add nothing and do not count in the mean (padding in a
   // sequence batch). With every row ignored the mean is undefined: refused with an error.
-  std::optional<int64_t> ignore_index;
+  std::optional<int64_t> ignore_index = std::nullopt;
 };
 
 // -log_probs[row, target[row]], reduced. log_probs are log-probabilities ([..., C]); a target

@@ -13,10 +13,12 @@ namespace grevit::nn {
 // Parameters that share a learning rate and a weight decay; an unset field takes the
 // optimiser's option. E.g. no weight decay on biases and norms:
 //   Adam({{decayed}, {not_decayed, std::nullopt, 0.0f}}, {.lr = 3e-4f, .weight_decay = 0.1f})
+// (decayed and not_decayed being std::vector<Variable>; with single Variables in braces, spell
+// the type, std::vector<ParamGroup>{{{a}}, {{b}}}, which would otherwise read as a Variable list.)
 struct ParamGroup {
-  std::vector<Variable> params;
-  std::optional<float> lr;
-  std::optional<float> weight_decay;
+  std::vector<Variable> params = {};
+  std::optional<float> lr = std::nullopt;
+  std::optional<float> weight_decay = std::nullopt;
 };
 
 class Optimizer {
