@@ -74,8 +74,11 @@ Variable nll_loss(const Variable& log_probs, const std::vector<int64_t>& targets
   switch (options.reduction) {
     case Reduction::Mean:
       if (kept == 0)
-        throw std::invalid_argument("nll_loss: every target is the ignore index " +
-                                    std::to_string(*options.ignore_index) + ", so the mean loss is undefined");
+        throw std::invalid_argument(
+            options.ignore_index && rows > 0
+                ? "nll_loss: every target is the ignore index " + std::to_string(*options.ignore_index) +
+                      ", so the mean loss is undefined"
+                : std::string("nll_loss: no rows, so the mean loss is undefined"));
       return ag::mul_scalar(ag::sum_all(per_row), 1.0f / static_cast<float>(kept));
     case Reduction::Sum:
       return ag::sum_all(per_row);

@@ -263,4 +263,56 @@ TEST_F(Buffers, ChildrenAndSharedModulesListThemOnce) {
   EXPECT_EQ(state[2].first, "left.seen");
 }
 
+// The custom module of docs/library.md, trained with the pieces together: it must learn to tell
+// sequences by which token they hold.
+class Classifier : public nn::Module {
+ public:
+  Classifier(int64_t vocab, int64_t features, int64_t classes, Rng& rng)
+      : embed_(register_module("embed", std::make_shared<nn::Embedding>(vocab, features, rng))),
+        drop_(register_module("drop", std::make_shared<nn::Dropout>(0.1f, 7))),
+        head_(register_module("head", std::make_shared<nn::Linear>(features, classes, rng))) {}
+  Variable forward(const std::vector<int64_t>& ids, int64_t batch, int64_t length) const {
+    Variable x = embed_->forward(ids, {batch, length});  // [B, L, F]
+    return head_->forward(drop_->forward(ag::mean(x, 1)));  // [B, classes]
+  }
+
+ private:
+  std::shared_ptr<nn::Embedding> embed_;
+  std::shared_ptr<nn::Dropout> drop_;
+  std::shared_ptr<nn::Linear> head_;
+};
+
+TEST(LibraryTogether, ClassifierLearnsWithAdamAndASchedule) {
+  Rng rng(9);
+  Classifier model(6, 8, 2, rng);
+  // Class 1 sequences hold token 5 somewhere, class 0 ones never do; the rest is noise in 0..4.
+  const int64_t B = 16, L = 4;
+  std::vector<int64_t> ids, labels;
+  for (int64_t b = 0; b < B; ++b) {
+    const int64_t label = b % 2;
+    for (int64_t l = 0; l < L; ++l) ids.push_back(static_cast<int64_t>(rng.below(5)));
+    if (label == 1) ids[static_cast<size_t>(b * L + static_cast<int64_t>(rng.below(L)))] = 5;
+    labels.push_back(label);
+  }
+  nn::Adam opt(model.parameters(), {.lr = 5e-2f});
+  nn::LrScheduler schedule(opt, nn::linear_warmup(5, nn::cosine_decay(95)));
+  float first = 0.0f, last = 0.0f;
+  for (int step = 0; step < 100; ++step) {
+    Variable loss = nn::cross_entropy(model.forward(ids, B, L), labels);
+    if (step == 0) first = loss.item();
+    last = loss.item();
+    opt.zero_grad();
+    loss.backward();
+    opt.step();
+    schedule.step();
+  }
+  EXPECT_LT(last, 0.1f * first) << "first " << first << ", last " << last;
+  model.eval();
+  const Tensor logits = model.forward(ids, B, L).value();
+  int correct = 0;
+  for (int64_t b = 0; b < B; ++b)
+    correct += (logits.data()[b * 2 + 1] > logits.data()[b * 2]) == (labels[static_cast<size_t>(b)] == 1);
+  EXPECT_EQ(correct, B);
+}
+
 }  // namespace
