@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include "bpp/agent/agent.h"
+#include "bpp/agent/decision_seed.h"
 #include "bpp/agent/rollout.h"
 #include "bpp/rng.h"
 #include "bpp/sequences.h"
@@ -34,24 +35,6 @@ void RolloutPlanner::reset(const Bin&, int num_orientations) {
 }
 
 void RolloutPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
-
-namespace {
-
-// A seed determined by the decision alone (heightmap, current block, preview) and the planner's.
-uint64_t decision_seed(uint64_t seed, const State& state, const Block& block, const std::vector<Block>& preview) {
-  uint64_t h = seed ^ 0x6a09e667f3bcc908ULL;
-  auto mix = [&h](uint64_t v) {
-    h ^= v + 0x9E3779B97F4A7C15ULL + (h << 6) + (h >> 2);
-    splitmix64(h);
-  };
-  for (int i = 0; i < state.bin.cells(); ++i) mix(state.h[static_cast<size_t>(i)]);
-  mix(static_cast<uint64_t>(block.x) | static_cast<uint64_t>(block.y) << 8 | static_cast<uint64_t>(block.z) << 16);
-  for (const Block& b : preview)
-    mix(static_cast<uint64_t>(b.x) | static_cast<uint64_t>(b.y) << 8 | static_cast<uint64_t>(b.z) << 16);
-  return splitmix64(h);
-}
-
-}  // namespace
 
 int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t* mask) {
   const Bin& bin = state.bin;

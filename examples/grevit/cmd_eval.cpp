@@ -61,12 +61,12 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   r.n = set.size();
   r.episodes.resize(set.size());
   const auto t0 = std::chrono::steady_clock::now();
-  if (policy == "grevit") {
+  if (policy == "grevit" || policy == "grevit-plan") {
     const auto model = grevit_model(flags);
     if (bin.X > model->config().max_side || bin.Y > model->config().max_side)
       throw bpp::InputError("grevit eval: bin " + bpp::to_string(bin) + " is larger than the model's training bin (" +
                             std::to_string(model->config().max_side) + " cells per side)");
-    if (planner_config(flags).lookahead == 1 && !uses_rollout_planner(flags)) {
+    if (policy == "grevit" && planner_config(flags).lookahead == 1 && !uses_rollout_planner(flags)) {
       // The greedy learned policy plays the sequences in lock-step: one batched forward pass per
       // decision (threads go to the network's kernels instead of to separate episodes).
       greedy_episodes(*model, bin, set, orientations, keep_placements, r.episodes);
@@ -151,7 +151,8 @@ std::string fmt(double v, int prec) {
 
 int cmd_eval(const std::vector<std::string>& args) {
   std::vector<FlagSpec> specs{
-      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl,hm-full,dbl-full, and grevit with --model)", true, ""},
+      {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl,hm-full,dbl-full, and grevit with "
+       "--model); grevit-plan (--model: the critic planning over sampled next blocks) is not in all", true, ""},
       {"sequences", "FILE", "sequence file to evaluate on (or --data)", false, ""},
       {"data", "NAMES", "shipped set(s): random, cut1, cut2, a comma list, or all (data/NAME_XxYxZ.csv)", false, ""},
       {"bin", "X,Y,Z", "bin size", true, ""},
@@ -182,15 +183,19 @@ int cmd_eval(const std::vector<std::string>& args) {
   if (policy_list.size() == 1 && policy_list[0] == "all") {
     // Every heuristic, and the learned policy when a model is given.
     policy_list = policy_names();
+    std::erase(policy_list, std::string("grevit-plan"));  // a planner: seconds per sequence
     if (!flags.has("model")) std::erase(policy_list, std::string("grevit"));
   }
   for (const auto& p : policy_list) (void)make_policy(p, flags);  // validates every name up front
-  if (std::find(policy_list.begin(), policy_list.end(), "grevit") != policy_list.end()) check_model_stability(flags, bin);
-  const bool plans_by_rollouts =
-      std::find(policy_list.begin(), policy_list.end(), "grevit") != policy_list.end() && uses_rollout_planner(flags);
+  const auto listed = [&policy_list](const char* name) {
+    return std::find(policy_list.begin(), policy_list.end(), name) != policy_list.end();
+  };
+  if (listed("grevit") || listed("grevit-plan")) check_model_stability(flags, bin);
+  // The planners that draw futures: the rollout planner and grevit-plan.
+  const bool plans_by_rollouts = (listed("grevit") && uses_rollout_planner(flags)) || listed("grevit-plan");
   if (flags.has("items") && !plans_by_rollouts)
-    throw UsageError("grevit eval: --items sets the futures of the rollout planner (--policy grevit --futures F); "
-                     "the other policies do not use it");
+    throw UsageError("grevit eval: --items sets the futures of the rollout planner (--policy grevit --futures F) "
+                     "and of grevit-plan; the other policies do not use it");
 
   std::vector<SetToEval> sets;
   if (flags.has("sequences")) {

@@ -5,6 +5,7 @@
 #include <mutex>
 
 #include "bpp/agent/agent.h"
+#include "bpp/agent/expectimax_planner.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout_planner.h"
 #include "bpp/heuristics.h"
@@ -47,7 +48,8 @@ std::shared_ptr<const bpp::ItemDistribution> read_items_once(const std::string& 
 }  // namespace
 
 std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags) {
-  if (!flags.has("model")) throw UsageError("--policy grevit needs --model FILE (a model written by grevit train)");
+  if (!flags.has("model"))
+    throw UsageError("--policy grevit and grevit-plan need --model FILE (a model written by grevit train)");
   return load_model_once(flags.get("model")).network;
 }
 
@@ -85,6 +87,7 @@ std::shared_ptr<const bpp::ItemDistribution> planner_items(const Flags& flags) {
 std::vector<FlagSpec> policy_flag_specs() {
   const bpp::agent::PlannerConfig d;
   const bpp::agent::RolloutPlannerConfig r;
+  const bpp::agent::ExpectimaxPlannerConfig e;
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""},
           {"any-stability", "", "play --model under --stability even when it was trained under another rule", false, ""},
@@ -93,16 +96,22 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,
            std::to_string(d.expansions)},
           {"top-actions", "M", "MCTS children per node (default " + std::to_string(d.top_actions) +
-           "), or the rollout planner's candidates (default " + std::to_string(r.candidates) +
-           "): the M feasible actions of highest Q", false, ""},
+           "), the rollout planner's candidates (default " + std::to_string(r.candidates) +
+           ") or grevit-plan's (default " + std::to_string(e.candidates) + "): the M feasible actions of highest Q",
+           false, ""},
           {"q-weight", "W", "MCTS leaf value = placed volume + W * Q, W in [0, 1]", false, "1"},
           {"exploration", "C", "MCTS exploration weight, in packing-ratio units", false, "0.02"},
           {"futures", "F", "F > 0: plan by rollouts instead of MCTS: each of the top M actions is scored by the "
-           "volume a heuristic packs on F futures (the preview, then Random blocks); 32 is a good value", false, "0"},
+           "volume a heuristic packs on F futures (the preview, then Random blocks); 32 is a good value. With "
+           "--policy grevit-plan: the sampled next blocks per decision (default " + std::to_string(e.futures) + ")",
+           false, ""},
+          {"depth", "D", "grevit-plan: blocks per sampled future; the first D - 1 placed greedily by the critic, the "
+           "last one's best Q the leaf value", false, ""},
+          {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1]", false, ""},
           {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
            "dbl, cp)", false, "hm-full"},
           {"items", "FILE", "the item distribution the rollout planner draws its futures from (default: the "
-           "model's own, else Random blocks)", false, ""}};
+           "model's own, else Random blocks); also grevit-plan's sampled blocks", false, ""}};
 }
 
 Flags policy_options(const std::vector<std::pair<std::string, std::string>>& options, const std::string& context) {
@@ -132,7 +141,25 @@ bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
   return c;
 }
 
-bool uses_rollout_planner(const Flags& flags) { return flags.get_int("futures", 0, 100000) > 0; }
+bool uses_rollout_planner(const Flags& flags) {
+  return flags.has("futures") && flags.get_int("futures", 0, 100000) > 0;
+}
+
+bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags) {
+  for (const char* other : {"expansions", "q-weight", "exploration", "rollout-policy"})
+    if (flags.has(other))
+      throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
+                       "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --items");
+  bpp::agent::ExpectimaxPlannerConfig c;
+  c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
+  if (flags.has("top-actions")) c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
+  if (flags.has("futures")) c.futures = static_cast<int>(flags.get_int("futures", 1, 100000));
+  if (flags.has("depth")) c.depth = static_cast<int>(flags.get_int("depth", 1, 64));
+  if (flags.has("q-mix")) c.q_mix = static_cast<float>(flags.get_double("q-mix", 0.0, 1.0));
+  c.futures_from = planner_items(flags);
+  c.validate();
+  return c;
+}
 
 bpp::agent::PlannerConfig planner_config(const Flags& flags) {
   bpp::agent::PlannerConfig c;
@@ -147,6 +174,7 @@ bpp::agent::PlannerConfig planner_config(const Flags& flags) {
 std::vector<std::string> policy_names() {
   std::vector<std::string> names = bpp::heuristic_names();
   names.push_back("grevit");
+  names.push_back("grevit-plan");
   return names;
 }
 
@@ -165,7 +193,15 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
   for (const auto& h : bpp::heuristic_names()) {
     if (name == h) return bpp::make_heuristic(name);
   }
+  if (name == "grevit-plan") {
+    bpp::agent::ExpectimaxPlannerConfig c = expectimax_planner_config(flags);
+    if (model_items && !flags.has("items")) c.futures_from = std::move(model_items);
+    return std::make_unique<bpp::agent::ExpectimaxPlanner>(model ? model : grevit_model(flags), c);
+  }
   if (name == "grevit") {
+    for (const char* plan_only : {"depth", "q-mix"})
+      if (flags.has(plan_only))
+        throw UsageError(std::string("--") + plan_only + " is a setting of --policy grevit-plan, not of grevit");
     auto critic = [&] { return model ? model : grevit_model(flags); };
     if (uses_rollout_planner(flags)) {
       bpp::agent::RolloutPlannerConfig c = rollout_planner_config(flags);

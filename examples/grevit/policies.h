@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "bpp/agent/expectimax_planner.h"
 #include "bpp/agent/network.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout_planner.h"
@@ -47,6 +48,11 @@ bpp::agent::PlannerConfig planner_config(const Flags& flags);
 // --lookahead, --top-actions, --futures, --rollout-policy; the MCTS-only flags are refused.
 bool uses_rollout_planner(const Flags& flags);
 bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags);
+
+// --policy grevit-plan (bpp/agent/expectimax_planner.h) with the settings of --lookahead,
+// --top-actions, --futures, --depth, --q-mix and --items (their defaults: the chosen settings);
+// the other planners' flags are refused.
+bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags);
 
 // The critic named by --model (loaded once per file and shared). Throws UsageError without
 // --model and bpp::InputError for a bad file.

@@ -1,0 +1,215 @@
+#include "bpp/agent/expectimax_planner.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <cstdlib>
+#include <limits>
+#include <map>
+#include <stdexcept>
+
+#include "bpp/agent/agent.h"
+#include "bpp/agent/decision_seed.h"
+#include "bpp/rng.h"
+#include "bpp/sequences.h"
+
+namespace grevit::bpp::agent {
+
+void ExpectimaxPlannerConfig::validate() const {
+  auto bad = [](const std::string& what) { throw InputError("grevit-plan: " + what); };
+  if (lookahead < 1 || lookahead > 64) bad("lookahead " + std::to_string(lookahead) + " is not in 1..64");
+  if (candidates < 1) bad("candidates " + std::to_string(candidates) + " must be >= 1");
+  if (futures < 1) bad("futures " + std::to_string(futures) + " must be >= 1");
+  if (depth < 1 || depth > 64) bad("depth " + std::to_string(depth) + " is not in 1..64");
+  if (!(q_mix >= 0.0f && q_mix <= 1.0f)) bad("Q mix " + std::to_string(q_mix) + " is not in [0, 1]");
+}
+
+ExpectimaxPlanner::ExpectimaxPlanner(std::shared_ptr<const GREViTNetwork> critic, ExpectimaxPlannerConfig config)
+    : critic_(std::move(critic)), config_(std::move(config)) {
+  if (!critic_) throw std::invalid_argument("ExpectimaxPlanner: no critic");
+  config_.validate();
+}
+
+void ExpectimaxPlanner::reset(const Bin&, int num_orientations) {
+  num_orientations_ = num_orientations;
+  upcoming_.clear();
+  decisions_ = 0;
+}
+
+void ExpectimaxPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
+
+namespace {
+
+// The block's sides in one order shared by every block with the same offered orientations (all
+// six: sorted; two: x and y sorted; one: as it is): such blocks have the same feasible oriented
+// placements, so the critic values them the same.
+Block canonical(Block b, int num_orientations) {
+  if (num_orientations >= kNumOrientations) {
+    int s[3] = {b.x, b.y, b.z};
+    std::sort(s, s + 3);
+    b.x = s[0], b.y = s[1], b.z = s[2];
+  } else if (num_orientations == 2) {
+    if (b.x > b.y) std::swap(b.x, b.y);
+  }
+  return b;
+}
+
+// n i.i.d. blocks of the built-in Random distribution: the first n of generate_random(bin, seed).
+std::vector<Block> random_blocks(const Bin& bin, uint64_t seed, size_t n) {
+  const int smax = max_block_side(bin);
+  Rng rng(seed);
+  std::vector<Block> out(n);
+  for (auto& b : out) {
+    b.x = rng.uniform_int(2, smax);
+    b.y = rng.uniform_int(2, smax);
+    b.z = rng.uniform_int(2, smax);
+  }
+  return out;
+}
+
+}  // namespace
+
+std::vector<ExpectimaxPlanner::Future> ExpectimaxPlanner::futures_for(const State& state, const Block& block) const {
+  const Bin& bin = state.bin;
+  const size_t horizon = static_cast<size_t>(config_.depth);
+  const bool sequence_ends = upcoming_.size() < static_cast<size_t>(config_.lookahead - 1);
+  std::vector<Block> known(upcoming_.begin(), upcoming_.begin() + static_cast<std::ptrdiff_t>(
+                                                                        std::min(horizon, upcoming_.size())));
+  // A future known to its horizon (or to the sequence's end) is played once.
+  if (sequence_ends || known.size() == horizon) return {Future{known, 1.0}};
+  uint64_t stream = decision_seed(config_.seed, state, block, upcoming_);
+  const size_t seen = decisions_ + 1 + upcoming_.size();  // blocks of the sequence known so far
+  std::map<std::vector<std::tuple<int, int, int, double>>, size_t> index;  // canonical future -> slot
+  std::vector<Future> out;
+  for (int f = 0; f < config_.futures; ++f) {
+    const uint64_t s = splitmix64(stream);
+    std::vector<Block> blocks = known;
+    const size_t missing = horizon - known.size();
+    std::vector<Block> tail = config_.futures_from ? config_.futures_from->future(bin, s, seen) : random_blocks(bin, s, missing);
+    if (tail.size() > missing) tail.resize(missing);
+    blocks.insert(blocks.end(), tail.begin(), tail.end());
+    std::vector<std::tuple<int, int, int, double>> key;
+    for (Block& b : blocks) {
+      b = canonical(b, num_orientations_);
+      key.emplace_back(b.x, b.y, b.z, b.density);
+    }
+    const auto [it, inserted] = index.emplace(std::move(key), out.size());
+    if (inserted) out.push_back(Future{std::move(blocks), 1.0});
+    else out[it->second].weight += 1.0;
+  }
+  return out;
+}
+
+int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint8_t* mask) {
+  const Bin& bin = state.bin;
+  const int A = bin.num_actions();
+  const double bin_volume = bin.volume();
+  critic_calls_ = 0;
+  if (stop_ && stop_()) return kNoPlacement;
+  const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
+  ++critic_calls_;
+  std::vector<int> candidates = highest_q_actions(q.data(), mask, A, config_.candidates);
+  if (candidates.empty()) return kNoPlacement;
+  const std::vector<Future> futures = futures_for(state, block);
+
+  // One path per (candidate, future): the state it has reached, the volume placed on it after the
+  // candidate's block (a fraction of the bin) and whether it is still open.
+  struct Path {
+    State state;
+    double gained = 0.0;
+    bool open = true;
+  };
+  const size_t C = candidates.size(), F = futures.size();
+  std::vector<Path> paths;
+  paths.reserve(C * F);
+  for (int a : candidates) {
+    State after = state;
+    const Action act = decode_action(bin, a);
+    apply_placement(after, oriented(block, act.o), act.x, act.y);
+    for (size_t f = 0; f < F; ++f) paths.push_back({after, 0.0, true});
+  }
+  size_t horizon = 0;
+  for (const auto& f : futures) horizon = std::max(horizon, f.blocks.size());
+
+  // Level by level: every open path's next block in one batched critic call (in chunks, to keep
+  // the activations small); the last level adds the max Q, earlier ones place greedily.
+  constexpr size_t kChunk = 128;
+  std::vector<uint8_t> masks;
+  for (size_t t = 0; t < horizon; ++t) {
+    std::vector<size_t> live;
+    masks.assign(paths.size() * static_cast<size_t>(A), 0);
+    for (size_t p = 0; p < paths.size(); ++p) {
+      const Future& fut = futures[p % F];
+      if (!paths[p].open) continue;
+      if (t >= fut.blocks.size()) {  // this future ends here (the sequence's end)
+        paths[p].open = false;
+        continue;
+      }
+      uint8_t* m = masks.data() + p * static_cast<size_t>(A);
+      if (feasibility_mask(paths[p].state, fut.blocks[t], num_orientations_, m) == 0) {
+        paths[p].open = false;  // the block fits nowhere: the bin closes there
+        continue;
+      }
+      live.push_back(p);
+    }
+    for (size_t first = 0; first < live.size(); first += kChunk) {
+      if (stop_ && stop_()) return kNoPlacement;  // nothing has changed yet
+      const size_t n = std::min(kChunk, live.size() - first);
+      std::vector<const State*> states;
+      std::vector<Block> blocks;
+      std::vector<const uint8_t*> mask_ptrs;
+      for (size_t k = first; k < first + n; ++k) {
+        const size_t p = live[k];
+        states.push_back(&paths[p].state);
+        blocks.push_back(futures[p % F].blocks[t]);
+        mask_ptrs.push_back(masks.data() + p * static_cast<size_t>(A));
+      }
+      const std::vector<float> leaf_q =
+          evaluate_all_actions(*critic_, states, blocks, mask_ptrs, -std::numeric_limits<float>::infinity()).to_vector();
+      ++critic_calls_;
+      for (size_t k = 0; k < n; ++k) {
+        Path& path = paths[live[first + k]];
+        const Block& b = blocks[k];
+        const float* row = leaf_q.data() + k * static_cast<size_t>(A);
+        const int best = highest_q_actions(row, mask_ptrs[k], A, 1).front();
+        const bool last = t + 1 == futures[live[first + k] % F].blocks.size();
+        if (last) {
+          path.gained += row[best];
+          path.open = false;
+        } else {
+          path.gained += b.volume() / bin_volume;
+          const Action act = decode_action(bin, best);
+          apply_placement(path.state, oriented(b, act.o), act.x, act.y);
+        }
+      }
+    }
+  }
+
+  // Values, then the decision (ties: the earlier, higher-Q candidate).
+  double total_weight = 0.0;
+  for (const auto& f : futures) total_weight += f.weight;
+  const double reward = block.volume() / bin_volume;
+  std::vector<float> values(C), candidate_q(C);
+  size_t best = 0;
+  double best_score = -std::numeric_limits<double>::infinity();
+  for (size_t c = 0; c < C; ++c) {
+    double mean = 0.0;
+    for (size_t f = 0; f < F; ++f) mean += futures[f].weight * paths[c * F + f].gained;
+    values[c] = static_cast<float>(reward + mean / total_weight);
+    candidate_q[c] = q[static_cast<size_t>(candidates[c])];
+    const double score = config_.q_mix * candidate_q[c] + (1.0 - config_.q_mix) * values[c];
+    if (score > best_score) best_score = score, best = c;
+  }
+  if (std::getenv("PLAN_DEBUG")) {
+    std::fprintf(stderr, "decision %zu F=%zu reward %.3f\n", decisions_, F, reward);
+    for (size_t c = 0; c < C; ++c) std::fprintf(stderr, "  c%zu a=%d Q=%.3f V=%.3f\n", c, candidates[c], candidate_q[c], values[c]);
+  }
+  candidates_ = std::move(candidates);
+  candidate_q_ = std::move(candidate_q);
+  values_ = std::move(values);
+  last_futures_ = static_cast<int>(F);
+  upcoming_.clear();
+  ++decisions_;
+  return candidates_[best];
+}
+
+}  // namespace grevit::bpp::agent
