@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "bpp/agent/agent.h"
+#include "bpp/agent/augmentation.h"
 #include "bpp/agent/decision_seed.h"
 #include "bpp/rng.h"
 #include "bpp/sequences.h"
@@ -20,6 +21,8 @@ void ExpectimaxPlannerConfig::validate() const {
   if (candidates < 1) bad("candidates " + std::to_string(candidates) + " must be >= 1");
   if (futures < 1) bad("futures " + std::to_string(futures) + " must be >= 1");
   if (depth < 1 || depth > 64) bad("depth " + std::to_string(depth) + " is not in 1..64");
+  if (symmetries < 1 || symmetries > kNumSymmetries)
+    bad("symmetries " + std::to_string(symmetries) + " is not in 1.." + std::to_string(kNumSymmetries));
   if (!(q_mix >= 0.0f && q_mix <= 1.0f)) bad("Q mix " + std::to_string(q_mix) + " is not in [0, 1]");
 }
 
@@ -68,6 +71,75 @@ std::vector<Block> random_blocks(const Bin& bin, uint64_t seed, size_t n) {
 
 }  // namespace
 
+std::vector<float> ExpectimaxPlanner::evaluate(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                                               const std::vector<const uint8_t*>& masks) {
+  const Bin& bin = states.front()->bin;
+  const size_t A = static_cast<size_t>(bin.num_actions());
+  const std::vector<Symmetry> syms = averaged_symmetries(bin);
+  constexpr float kNone = -std::numeric_limits<float>::infinity();
+  std::vector<float> out(states.size() * A, 0.0f);
+  // Chunks keep a call's activations small; every sample's Q depends on that sample alone.
+  constexpr size_t kChunk = 128;
+  const size_t per_chunk = std::max<size_t>(1, kChunk / syms.size());
+  for (size_t first = 0; first < states.size(); first += per_chunk) {
+    const size_t n = std::min(per_chunk, states.size() - first);
+    std::vector<State> turned;  // the states seen in each symmetry other than the identity
+    turned.reserve(n * syms.size());
+    std::vector<std::vector<uint8_t>> turned_masks;
+    std::vector<const State*> sp;
+    std::vector<Block> bp;
+    std::vector<const uint8_t*> mp;
+    for (Symmetry sym : syms)
+      for (size_t k = first; k < first + n; ++k) {
+        if (sym == Symmetry::identity) {
+          sp.push_back(states[k]);
+          mp.push_back(masks[k]);
+        } else {
+          turned.push_back(transform_state(*states[k], sym));
+          turned_masks.push_back(feasibility_mask(turned.back(), blocks[k], num_orientations_));
+          sp.push_back(&turned.back());
+          mp.push_back(turned_masks.back().data());
+        }
+        bp.push_back(blocks[k]);
+      }
+    const std::vector<float> q = evaluate_all_actions(*critic_, sp, bp, mp, kNone).to_vector();
+    ++critic_calls_;
+    for (size_t j = 0; j < syms.size(); ++j)
+      for (size_t k = 0; k < n; ++k) {
+        const float* row = q.data() + (j * n + k) * A;
+        float* dst = out.data() + (first + k) * A;
+        const uint8_t* m = masks[first + k];
+        if (syms[j] == Symmetry::identity) {
+          for (size_t a = 0; a < A; ++a) dst[a] += row[a];
+        } else {
+          for (size_t a = 0; a < A; ++a)
+            if (m[a])
+              dst[a] += row[static_cast<size_t>(
+                  transform_action(bin, blocks[first + k], static_cast<int>(a), syms[j], num_orientations_))];
+        }
+      }
+  }
+  const float scale = 1.0f / static_cast<float>(syms.size());
+  for (size_t k = 0; k < states.size(); ++k)
+    for (size_t a = 0; a < A; ++a) {
+      float& v = out[k * A + a];
+      v = masks[k][a] ? v * scale : kNone;
+    }
+  return out;
+}
+
+std::vector<Symmetry> ExpectimaxPlanner::averaged_symmetries(const Bin& bin) const {
+  // Axis-keeping ones first: they are valid on every floor and keep every orientation offered.
+  static const Symmetry order[] = {Symmetry::identity, Symmetry::rot180, Symmetry::mirror_x, Symmetry::mirror_y,
+                                   Symmetry::rot90,    Symmetry::rot270, Symmetry::transpose, Symmetry::anti_transpose};
+  std::vector<Symmetry> out;
+  for (Symmetry s : order) {
+    if (static_cast<int>(out.size()) == config_.symmetries) break;
+    if (symmetry_valid(bin, s) && (!swaps_axes(s) || num_orientations_ >= 2)) out.push_back(s);
+  }
+  return out;
+}
+
 std::vector<ExpectimaxPlanner::Future> ExpectimaxPlanner::futures_for(const State& state, const Block& block) const {
   const Bin& bin = state.bin;
   const size_t horizon = static_cast<size_t>(config_.depth);
@@ -105,10 +177,19 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   const double bin_volume = bin.volume();
   critic_calls_ = 0;
   if (stop_ && stop_()) return kNoPlacement;
-  const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
-  ++critic_calls_;
+  const std::vector<float> q = evaluate({&state}, {block}, {mask});
   std::vector<int> candidates = highest_q_actions(q.data(), mask, A, config_.candidates);
   if (candidates.empty()) return kNoPlacement;
+  if (config_.q_mix >= 1.0f) {  // the critic alone decides: no futures to value
+    candidate_q_.clear();
+    for (int a : candidates) candidate_q_.push_back(q[static_cast<size_t>(a)]);
+    values_ = candidate_q_;
+    candidates_ = std::move(candidates);
+    last_futures_ = 0;
+    upcoming_.clear();
+    ++decisions_;
+    return candidates_.front();
+  }
   const std::vector<Future> futures = futures_for(state, block);
 
   // One path per (candidate, future): the state it has reached, the volume placed on it after the
@@ -130,9 +211,8 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   size_t horizon = 0;
   for (const auto& f : futures) horizon = std::max(horizon, f.blocks.size());
 
-  // Level by level: every open path's next block in one batched critic call (in chunks, to keep
-  // the activations small); the last level adds the max Q, earlier ones place greedily.
-  constexpr size_t kChunk = 128;
+  // Level by level: every open path's next block in one batched critic call; the last level adds
+  // the max Q, earlier ones place greedily.
   std::vector<uint8_t> masks;
   for (size_t t = 0; t < horizon; ++t) {
     std::vector<size_t> live;
@@ -151,35 +231,29 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
       }
       live.push_back(p);
     }
-    for (size_t first = 0; first < live.size(); first += kChunk) {
-      if (stop_ && stop_()) return kNoPlacement;  // nothing has changed yet
-      const size_t n = std::min(kChunk, live.size() - first);
-      std::vector<const State*> states;
-      std::vector<Block> blocks;
-      std::vector<const uint8_t*> mask_ptrs;
-      for (size_t k = first; k < first + n; ++k) {
-        const size_t p = live[k];
-        states.push_back(&paths[p].state);
-        blocks.push_back(futures[p % F].blocks[t]);
-        mask_ptrs.push_back(masks.data() + p * static_cast<size_t>(A));
-      }
-      const std::vector<float> leaf_q =
-          evaluate_all_actions(*critic_, states, blocks, mask_ptrs, -std::numeric_limits<float>::infinity()).to_vector();
-      ++critic_calls_;
-      for (size_t k = 0; k < n; ++k) {
-        Path& path = paths[live[first + k]];
-        const Block& b = blocks[k];
-        const float* row = leaf_q.data() + k * static_cast<size_t>(A);
-        const int best = highest_q_actions(row, mask_ptrs[k], A, 1).front();
-        const bool last = t + 1 == futures[live[first + k] % F].blocks.size();
-        if (last) {
-          path.gained += row[best];
-          path.open = false;
-        } else {
-          path.gained += b.volume() / bin_volume;
-          const Action act = decode_action(bin, best);
-          apply_placement(path.state, oriented(b, act.o), act.x, act.y);
-        }
+    if (live.empty()) break;
+    if (stop_ && stop_()) return kNoPlacement;  // nothing has changed yet
+    std::vector<const State*> states;
+    std::vector<Block> blocks;
+    std::vector<const uint8_t*> mask_ptrs;
+    for (size_t p : live) {
+      states.push_back(&paths[p].state);
+      blocks.push_back(futures[p % F].blocks[t]);
+      mask_ptrs.push_back(masks.data() + p * static_cast<size_t>(A));
+    }
+    const std::vector<float> leaf_q = evaluate(states, blocks, mask_ptrs);
+    for (size_t k = 0; k < live.size(); ++k) {
+      Path& path = paths[live[k]];
+      const Block& b = blocks[k];
+      const float* row = leaf_q.data() + k * static_cast<size_t>(A);
+      const int best = highest_q_actions(row, mask_ptrs[k], A, 1).front();
+      if (t + 1 == futures[live[k] % F].blocks.size()) {
+        path.gained += row[best];
+        path.open = false;
+      } else {
+        path.gained += b.volume() / bin_volume;
+        const Action act = decode_action(bin, best);
+        apply_placement(path.state, oriented(b, act.o), act.x, act.y);
       }
     }
   }

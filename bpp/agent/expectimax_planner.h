@@ -45,6 +45,7 @@
 #include <string>
 #include <vector>
 
+#include "bpp/agent/augmentation.h"
 #include "bpp/agent/network.h"
 #include "bpp/items.h"
 #include "bpp/policy.h"
@@ -57,6 +58,9 @@ struct ExpectimaxPlannerConfig {
   int futures = 16;      // F: sampled futures per decision, shared by the candidates
   int depth = 1;         // D: blocks per future; the last one's max Q is the leaf value
   float q_mix = 0.0f;    // weight of the critic's own Q(s, b, a) in the decision, in [0, 1]
+  // Every Q is the mean of the critic's over this many symmetries of the bin floor (augmentation.h:
+  // identity, rot180, mirror_x, mirror_y, then the four that swap the axes, where valid).
+  int symmetries = 1;
   uint64_t seed = 1;     // mixed into every decision's futures
   // Where sampled blocks come from; null: i.i.d. blocks of the built-in Random.
   std::shared_ptr<const ItemDistribution> futures_from;
@@ -92,6 +96,11 @@ class ExpectimaxPlanner : public PlacementPolicy {
     double weight = 1.0;
   };
   std::vector<Future> futures_for(const State& state, const Block& block) const;
+  // Q of every action of each (state, block) in the states' own frame, averaged over the
+  // symmetries; -inf where mask is 0. Rows of 6*X*Y.
+  std::vector<float> evaluate(const std::vector<const State*>& states, const std::vector<Block>& blocks,
+                              const std::vector<const uint8_t*>& masks);
+  std::vector<Symmetry> averaged_symmetries(const Bin& bin) const;
 
   std::shared_ptr<const GREViTNetwork> critic_;
   ExpectimaxPlannerConfig config_;

@@ -20,6 +20,7 @@
 #include "bpp/error.h"
 #include "bpp/policy.h"
 #include "bpp/agent/agent.h"
+#include "bpp/agent/expectimax_planner.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout_planner.h"
 #include "journal.h"
@@ -36,7 +37,10 @@ namespace {
 const std::vector<std::string> kCreateFields = {"id",          "bin",         "orientations", "stability",
                                                 "policy",      "model",       "any_stability", "lookahead",
                                                 "futures",     "top_actions", "expansions",   "q_weight",
-                                                "exploration", "rollout_policy"};
+                                                "exploration", "rollout_policy", "depth",     "q_mix"};
+
+// The policies that play a model: the critic greedily or in its planners, and grevit-plan.
+bool plays_a_model(const std::string& policy) { return policy == "grevit" || policy == "grevit-plan"; }
 const std::vector<std::string> kPlaceFields = {"block", "preview", "step"};
 
 std::string join(const std::vector<std::string>& items) {
@@ -172,9 +176,9 @@ class BinSession {
       if (key == "id" || key == "bin" || key == "orientations" || key == "policy" || key == "stability" ||
           key == "any_stability")
         continue;
-      if (policy_name_ != "grevit")
-        throw RequestError(400, json_quoted(key) + " is a setting of the grevit policy; heuristic " + json_quoted(policy_name_) +
-                                    " takes none");
+      if (!plays_a_model(policy_name_))
+        throw RequestError(400, json_quoted(key) + " is a setting of the grevit and grevit-plan policies; heuristic " +
+                                    json_quoted(policy_name_) + " takes none");
       const bool text = key == "model" || key == "rollout_policy";
       if (text != value.is_string() || (!text && !value.is_number()))
         throw RequestError(400, json_quoted(key) + " must be " + (text ? "a string" : "a number") + ", got " + shown(value));
@@ -183,11 +187,11 @@ class BinSession {
       if (key != "model") flag_values.emplace_back(key, value.is_string() ? value.get<std::string>() : value.dump());
     }
     const BinService::Model* model = nullptr;
-    if (policy_name_ == "grevit") {
+    if (plays_a_model(policy_name_)) {
       if (!options_.contains("model")) {
         if (default_model.empty())
-          throw RequestError(400, "policy \"grevit\" needs \"model\", the name of a model of this service, but it "
-                                  "was started without --model NAME=FILE");
+          throw RequestError(400, "policy " + json_quoted(policy_name_) + " needs \"model\", the name of a model of "
+                                  "this service, but it was started without --model NAME=FILE");
         options_["model"] = default_model;
       }
       const std::string name = options_["model"].get<std::string>();
@@ -205,7 +209,7 @@ class BinSession {
     }
     try {
       const cli::Flags flags = cli::policy_options(flag_values, "serve");
-      if (model) check_budget(flags, max_budget);
+      if (model) check_budget(policy_name_, flags, max_budget);
       policy_ = model ? cli::make_policy(policy_name_, flags, model->network, model->items)
                       : cli::make_policy(policy_name_, flags);
       if (model && (bin_.X > model->network->config().max_side || bin_.Y > model->network->config().max_side))
@@ -223,6 +227,7 @@ class BinSession {
     // The planners stop a decision on request; the session stays at one address (shared_ptr).
     if (auto* p = dynamic_cast<bpp::agent::RolloutPlanner*>(policy_.get())) p->set_stop([this] { return should_stop(); });
     if (auto* p = dynamic_cast<bpp::agent::MctsPlanner*>(policy_.get())) p->set_stop([this] { return should_stop(); });
+    if (auto* p = dynamic_cast<bpp::agent::ExpectimaxPlanner*>(policy_.get())) p->set_stop([this] { return should_stop(); });
   }
 
   std::mutex& mutex() { return mutex_; }
@@ -373,10 +378,15 @@ class BinSession {
 
   // The planner's work per decision is about the product of its settings (each range-checked
   // alone by the flags): refused above `max_budget`.
-  static void check_budget(const cli::Flags& flags, long max_budget) {
+  static void check_budget(const std::string& policy, const cli::Flags& flags, long max_budget) {
     long budget = 1;
     std::string what;
-    if (cli::uses_rollout_planner(flags)) {
+    if (policy == "grevit-plan") {
+      const auto c = cli::expectimax_planner_config(flags);
+      budget = static_cast<long>(c.candidates) * c.futures * c.depth;
+      what = "top_actions " + std::to_string(c.candidates) + " x futures " + std::to_string(c.futures) + " x depth " +
+             std::to_string(c.depth);
+    } else if (cli::uses_rollout_planner(flags)) {
       const auto c = cli::rollout_planner_config(flags);
       budget = static_cast<long>(c.lookahead) * c.candidates * c.futures;
       what = "lookahead " + std::to_string(c.lookahead) + " x top_actions " + std::to_string(c.candidates) +

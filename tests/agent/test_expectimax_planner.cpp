@@ -1,0 +1,246 @@
+// grevit-plan (bpp/agent/expectimax_planner.h): its values against the critic's Q computed here,
+// its choice on a situation where the next block's fit decides, and its determinism.
+#include <gtest/gtest.h>
+#include <omp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+
+#include "bpp/agent/agent.h"
+#include "bpp/agent/expectimax_planner.h"
+#include "bpp/items.h"
+#include "planning_situations.h"
+
+namespace {
+
+using namespace grevit;
+using namespace grevit::bpp;
+using namespace grevit::bpp::agent;
+using namespace grevit::bpp::agent::fixtures;
+
+// max_a Q(s, b, a) over the feasible actions, from the greedy policy's Q; nullopt-like -1 when
+// b fits nowhere.
+double best_q(const std::shared_ptr<const GREViTNetwork>& critic, const State& s, const Block& b, int orientations) {
+  const auto mask = feasibility_mask(s, b, orientations);
+  if (std::count(mask.begin(), mask.end(), 1) == 0) return -1.0;
+  const auto q = GREViTPolicy(critic).q_values(s, b, mask.data());
+  double best = -1e9;
+  for (size_t a = 0; a < mask.size(); ++a)
+    if (mask[a]) best = std::max(best, static_cast<double>(q[a]));
+  return best;
+}
+
+// A small critic whose every parameter is drawn at random (random_critic's head starts at zero,
+// so its Q is the same for every action): Q differs between actions and states.
+std::shared_ptr<const GREViTNetwork> varied_critic(uint64_t seed) {
+  tensor::Rng rng(seed);
+  const NetworkConfig c{.features = 8, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 16, .patch_side = 3,
+                        .max_side = 6};
+  auto net = std::make_shared<GREViTNetwork>(c, rng);
+  for (auto p : net->parameters()) {
+    const tensor::Tensor t = tensor::randn(p.shape(), rng, 0.5f);
+    std::copy(t.data(), t.data() + t.numel(), p.value().data());
+  }
+  return net;
+}
+
+State after(const State& s, const Block& b, int action) {
+  State out = s;
+  const Action act = decode_action(s.bin, action);
+  apply_placement(out, oriented(b, act.o), act.x, act.y);
+  return out;
+}
+
+// A 4x4x4 bin whose half x >= 2 stands at height 2, the other half empty; one orientation. The
+// block now is 2x2x2, the next one 2x2x4: it fits only on a 2x2 patch of the empty half. Placing
+// the 2x2x2 at (0, 1) leaves no such patch (the bin closes after it); every other placement
+// leaves one.
+struct NextBlockDecides {
+  State state{Bin{4, 4, 4}};
+  Block now{2, 2, 2};
+  Block next{2, 2, 4};
+  int blocking_action = 0;
+  NextBlockDecides() {
+    for (int x = 2; x < 4; ++x)
+      for (int y = 0; y < 4; ++y) state.set_height(x, y, 2);
+    blocking_action = encode_action(state.bin, 0, 0, 1);
+  }
+};
+
+TEST(ExpectimaxPlanner, APreviewedNextBlockIsValuedByTheCriticsBestQAfterEachCandidate) {
+  const NextBlockDecides sit;
+  const auto mask = feasibility_mask(sit.state, sit.now, 1);
+  ASSERT_EQ(mask[static_cast<size_t>(sit.blocking_action)], 1);
+  ASSERT_LT(best_q(varied_critic(1), after(sit.state, sit.now, sit.blocking_action), sit.next, 1), 0)
+      << "the situation must close the bin after the blocking action";
+  int greedy_blocked = 0;
+  for (uint64_t seed = 1; seed <= 40; ++seed) {
+    const auto critic = varied_critic(seed);
+    ExpectimaxPlannerConfig c;
+    c.lookahead = 2;
+    c.candidates = sit.state.bin.num_actions();  // every feasible action
+    ExpectimaxPlanner planner(critic, c);
+    planner.reset(sit.state.bin, 1);
+    planner.preview(&sit.next, 1);
+    const int chosen = planner.choose(sit.state, sit.now, mask.data());
+    EXPECT_EQ(planner.last_futures(), 1) << "a previewed next block is the one future";
+    const double reward = static_cast<double>(sit.now.volume()) / sit.state.bin.volume();
+    const auto& cands = planner.last_candidates();
+    ASSERT_EQ(cands.size(), static_cast<size_t>(std::count(mask.begin(), mask.end(), 1)));
+    for (size_t k = 0; k < cands.size(); ++k) {
+      const double leaf = best_q(critic, after(sit.state, sit.now, cands[k]), sit.next, 1);
+      const double expected = reward + std::max(leaf, 0.0);  // the bin closes: the reward alone
+      EXPECT_NEAR(planner.last_values()[k], expected, 1e-5) << "seed " << seed << " action " << cands[k];
+    }
+    EXPECT_NE(chosen, sit.blocking_action) << "seed " << seed;
+    const int greedy = GREViTPolicy(critic).choose(sit.state, sit.now, mask.data());
+    if (greedy == sit.blocking_action) {
+      ++greedy_blocked;
+      const size_t g = static_cast<size_t>(std::find(cands.begin(), cands.end(), greedy) - cands.begin());
+      const size_t p = static_cast<size_t>(std::find(cands.begin(), cands.end(), chosen) - cands.begin());
+      EXPECT_GT(planner.last_values()[p], planner.last_values()[g]) << "seed " << seed;
+    }
+  }
+  EXPECT_GE(greedy_blocked, 1) << "no critic made greedy close the bin: the check would not discriminate";
+}
+
+TEST(ExpectimaxPlanner, SampledNextBlocksFromAOneBoxCatalogueAreThatBox) {
+  // Every sampled future of a one-box catalogue is the box, so (no preview) each value is the
+  // reward plus the critic's best Q for the box after the candidate; the F draws merge into one.
+  const Bin bin{6, 6, 6};
+  const Situation sit = situation(bin, 3, 4);
+  const auto items = std::make_shared<const ItemDistribution>(ItemDistribution::parse(
+      R"({"kind": "catalogue", "boxes": [{"size": [3, 2, 2]}]})", "test catalogue"));
+  const auto critic = varied_critic(5);
+  ExpectimaxPlannerConfig c;
+  c.candidates = 6;
+  c.futures = 9;
+  c.futures_from = items;
+  ExpectimaxPlanner planner(critic, c);
+  planner.reset(bin, kNumOrientations);
+  const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+  (void)planner.choose(sit.state, sit.blocks[0], mask.data());
+  EXPECT_EQ(planner.last_futures(), 1);
+  const double reward = static_cast<double>(sit.blocks[0].volume()) / bin.volume();
+  const auto& cands = planner.last_candidates();
+  ASSERT_EQ(cands.size(), 6u);
+  for (size_t k = 0; k < cands.size(); ++k) {
+    const double leaf = best_q(critic, after(sit.state, sit.blocks[0], cands[k]), Block{3, 2, 2}, kNumOrientations);
+    EXPECT_NEAR(planner.last_values()[k], reward + std::max(leaf, 0.0), 1e-5);
+  }
+}
+
+TEST(ExpectimaxPlanner, QMixOneIsTheGreedyCritic) {
+  const Bin bin{6, 6, 6};
+  const auto critic = varied_critic(2);
+  ExpectimaxPlannerConfig c;
+  c.q_mix = 1.0f;
+  for (uint64_t seed : {1u, 2u, 3u}) {
+    const Situation sit = situation(bin, seed, 3);
+    ExpectimaxPlanner planner(critic, c);
+    planner.reset(bin, kNumOrientations);
+    const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+    EXPECT_EQ(planner.choose(sit.state, sit.blocks[0], mask.data()),
+              GREViTPolicy(critic).choose(sit.state, sit.blocks[0], mask.data()));
+  }
+}
+
+TEST(ExpectimaxPlanner, SymmetryAveragedQOfTheEmptyBinIsTheSameForMirroredPlacements) {
+  // On the empty square floor a placement and its image under a symmetry of the floor are the
+  // same situation: with all eight symmetries averaged their Q agree; the plain critic's do not.
+  const Bin bin{6, 6, 6};
+  const auto critic = varied_critic(4);
+  const State empty(bin);
+  const Block b{2, 3, 2};
+  const auto mask = feasibility_mask(empty, b, kNumOrientations);
+  auto q_of_every_action = [&](int symmetries) {
+    ExpectimaxPlannerConfig c;
+    c.q_mix = 1.0f;
+    c.symmetries = symmetries;
+    c.candidates = bin.num_actions();
+    ExpectimaxPlanner planner(critic, c);
+    planner.reset(bin, kNumOrientations);
+    (void)planner.choose(empty, b, mask.data());
+    std::vector<float> q(static_cast<size_t>(bin.num_actions()), -1.0f);
+    for (size_t k = 0; k < planner.last_candidates().size(); ++k)
+      q[static_cast<size_t>(planner.last_candidates()[k])] = planner.last_q()[k];
+    return q;
+  };
+  auto largest_gap = [&](const std::vector<float>& q) {
+    double gap = 0;
+    for (int a = 0; a < bin.num_actions(); ++a) {
+      if (!mask[static_cast<size_t>(a)]) continue;
+      for (Symmetry s : {Symmetry::mirror_x, Symmetry::rot90, Symmetry::anti_transpose}) {
+        const int image = transform_action(bin, b, a, s, kNumOrientations);
+        EXPECT_EQ(mask[static_cast<size_t>(image)], 1);
+        gap = std::max(gap, std::abs(static_cast<double>(q[static_cast<size_t>(a)] - q[static_cast<size_t>(image)])));
+      }
+    }
+    return gap;
+  };
+  EXPECT_LT(largest_gap(q_of_every_action(8)), 1e-5);
+  EXPECT_GT(largest_gap(q_of_every_action(1)), 1e-4);
+}
+
+TEST(ExpectimaxPlanner, DecisionsDoNotDependOnTheThreadCount) {
+  // A whole episode, once with one OpenMP thread and once with two: the same placements and the
+  // same values at every step (the futures are hashed from the decision, not drawn from a stream
+  // shared with the threads).
+  const Bin bin{6, 6, 6};
+  const auto critic = varied_critic(7);
+  auto seq = generate_sequence(Dataset::Random, bin, 11);
+  seq.resize(8);
+  auto play = [&](int threads) {
+    const int before = omp_get_max_threads();
+    omp_set_num_threads(threads);
+    ExpectimaxPlannerConfig c;
+    c.candidates = 4;
+    c.futures = 6;
+    c.depth = 2;
+    ExpectimaxPlanner planner(critic, c);
+    const EpisodeResult r = run_episode(planner, bin, seq);
+    omp_set_num_threads(before);
+    return r;
+  };
+  const EpisodeResult one = play(1), two = play(2);
+  ASSERT_EQ(one.placements.size(), two.placements.size());
+  ASSERT_GT(one.placements.size(), 4u);
+  for (size_t i = 0; i < one.placements.size(); ++i) EXPECT_EQ(one.placements[i].action, two.placements[i].action);
+  EXPECT_EQ(one.ratio, two.ratio);
+  EXPECT_EQ(play(1).ratio, one.ratio);  // and the same again
+}
+
+TEST(ExpectimaxPlanner, BadSettingsAreRefusedWithTheirName) {
+  const auto critic = varied_critic(1);
+  auto refused = [&](ExpectimaxPlannerConfig c, const std::string& expected) {
+    try {
+      ExpectimaxPlanner planner(critic, c);
+      ADD_FAILURE() << "accepted; expected an error with '" << expected << "'";
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(expected), std::string::npos) << e.what();
+    }
+  };
+  ExpectimaxPlannerConfig c;
+  c.futures = 0;
+  refused(c, "futures 0 must be >= 1");
+  c = {};
+  c.candidates = 0;
+  refused(c, "candidates 0 must be >= 1");
+  c = {};
+  c.depth = 0;
+  refused(c, "depth 0 is not in 1..64");
+  c = {};
+  c.lookahead = 65;
+  refused(c, "lookahead 65 is not in 1..64");
+  c = {};
+  c.q_mix = 1.5f;
+  refused(c, "Q mix");
+  c = {};
+  c.symmetries = 9;
+  refused(c, "symmetries 9 is not in 1..8");
+  EXPECT_THROW(ExpectimaxPlanner(nullptr, ExpectimaxPlannerConfig{}), std::invalid_argument);
+}
+
+}  // namespace
