@@ -25,6 +25,7 @@
 
 #include "bench/agent_fixtures.h"
 #include "bpp/agent/agent.h"
+#include "bpp/agent/expectimax_planner.h"
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout.h"
 #include "bpp/agent/rollout_planner.h"
@@ -326,8 +327,21 @@ void BM_RolloutPlannerDecision(benchmark::State& state) {
   time_decisions(state, planner, [](const agent::RolloutPlanner&) {});
 }
 
+// One grevit-plan decision with its defaults (the policy `grevit eval --policy grevit-plan`
+// plays), no preview, along CUT-2 episodes of the 10x10x10 bin; the greedy critic's decision is
+// BM_GreedyDecision, the symmetry-averaged greedy one range(0) = 0 here (q_mix 1).
+void BM_GrevitPlanDecision(benchmark::State& state) {
+  agent::ExpectimaxPlannerConfig c;
+  if (state.range(0) == 0) c.q_mix = 1.0f;
+  agent::ExpectimaxPlanner planner(shipped_critic(), c);
+  long calls = 0;
+  time_decisions(state, planner, [&calls](const agent::ExpectimaxPlanner& p) { calls += p.last_critic_calls(); });
+  state.counters["critic calls"] = benchmark::Counter(static_cast<double>(calls), benchmark::Counter::kAvgIterations);
+}
+
 }  // namespace
 
+BENCHMARK(BM_GrevitPlanDecision)->Arg(1)->Arg(0)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutPlannerDecision)->Arg(1)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_PlannerDecision)->Arg(3)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutValues)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -23,6 +23,8 @@ void ExpectimaxPlannerConfig::validate() const {
   if (depth < 1 || depth > 64) bad("depth " + std::to_string(depth) + " is not in 1..64");
   if (symmetries < 1 || symmetries > kNumSymmetries)
     bad("symmetries " + std::to_string(symmetries) + " is not in 1.." + std::to_string(kNumSymmetries));
+  if (leaf_symmetries < 1 || leaf_symmetries > kNumSymmetries)
+    bad("leaf symmetries " + std::to_string(leaf_symmetries) + " is not in 1.." + std::to_string(kNumSymmetries));
   if (!(q_mix >= 0.0f && q_mix <= 1.0f)) bad("Q mix " + std::to_string(q_mix) + " is not in [0, 1]");
 }
 
@@ -72,10 +74,10 @@ std::vector<Block> random_blocks(const Bin& bin, uint64_t seed, size_t n) {
 }  // namespace
 
 std::vector<float> ExpectimaxPlanner::evaluate(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                                               const std::vector<const uint8_t*>& masks) {
+                                               const std::vector<const uint8_t*>& masks, int symmetries) {
   const Bin& bin = states.front()->bin;
   const size_t A = static_cast<size_t>(bin.num_actions());
-  const std::vector<Symmetry> syms = averaged_symmetries(bin);
+  const std::vector<Symmetry> syms = averaged_symmetries(bin, symmetries);
   constexpr float kNone = -std::numeric_limits<float>::infinity();
   std::vector<float> out(states.size() * A, 0.0f);
   // Chunks keep a call's activations small; every sample's Q depends on that sample alone.
@@ -128,13 +130,13 @@ std::vector<float> ExpectimaxPlanner::evaluate(const std::vector<const State*>& 
   return out;
 }
 
-std::vector<Symmetry> ExpectimaxPlanner::averaged_symmetries(const Bin& bin) const {
+std::vector<Symmetry> ExpectimaxPlanner::averaged_symmetries(const Bin& bin, int count) const {
   // Axis-keeping ones first: they are valid on every floor and keep every orientation offered.
   static const Symmetry order[] = {Symmetry::identity, Symmetry::rot180, Symmetry::mirror_x, Symmetry::mirror_y,
                                    Symmetry::rot90,    Symmetry::rot270, Symmetry::transpose, Symmetry::anti_transpose};
   std::vector<Symmetry> out;
   for (Symmetry s : order) {
-    if (static_cast<int>(out.size()) == config_.symmetries) break;
+    if (static_cast<int>(out.size()) == count) break;
     if (symmetry_valid(bin, s) && (!swaps_axes(s) || num_orientations_ >= 2)) out.push_back(s);
   }
   return out;
@@ -177,7 +179,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   const double bin_volume = bin.volume();
   critic_calls_ = 0;
   if (stop_ && stop_()) return kNoPlacement;
-  const std::vector<float> q = evaluate({&state}, {block}, {mask});
+  const std::vector<float> q = evaluate({&state}, {block}, {mask}, config_.symmetries);
   std::vector<int> candidates = highest_q_actions(q.data(), mask, A, config_.candidates);
   if (candidates.empty()) return kNoPlacement;
   if (config_.q_mix >= 1.0f) {  // the critic alone decides: no futures to value
@@ -241,7 +243,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
       blocks.push_back(futures[p % F].blocks[t]);
       mask_ptrs.push_back(masks.data() + p * static_cast<size_t>(A));
     }
-    const std::vector<float> leaf_q = evaluate(states, blocks, mask_ptrs);
+    const std::vector<float> leaf_q = evaluate(states, blocks, mask_ptrs, config_.leaf_symmetries);
     for (size_t k = 0; k < live.size(); ++k) {
       Path& path = paths[live[k]];
       const Block& b = blocks[k];

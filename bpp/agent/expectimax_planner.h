@@ -54,13 +54,16 @@ namespace grevit::bpp::agent {
 
 struct ExpectimaxPlannerConfig {
   int lookahead = 1;     // k: blocks seen at each decision, the current one included
-  int candidates = 8;    // M: the feasible actions of highest Q that are valued
-  int futures = 16;      // F: sampled futures per decision, shared by the candidates
+  // The defaults are the settings chosen on validation sequences (docs/planning.md).
+  int candidates = 4;    // M: the feasible actions of highest Q that are valued
+  int futures = 8;       // F: sampled futures per decision, shared by the candidates
   int depth = 1;         // D: blocks per future; the last one's max Q is the leaf value
-  float q_mix = 0.0f;    // weight of the critic's own Q(s, b, a) in the decision, in [0, 1]
-  // Every Q is the mean of the critic's over this many symmetries of the bin floor (augmentation.h:
-  // identity, rot180, mirror_x, mirror_y, then the four that swap the axes, where valid).
-  int symmetries = 1;
+  float q_mix = 0.5f;    // weight of the critic's own Q(s, b, a) in the decision, in [0, 1]
+  // The decision's own Q (the candidates and q_mix) is the mean of the critic's over this many
+  // symmetries of the bin floor (augmentation.h: identity, rot180, mirror_x, mirror_y, then the
+  // four that swap the axes, where valid); the futures' Q over leaf_symmetries of them.
+  int symmetries = 8;
+  int leaf_symmetries = 1;
   uint64_t seed = 1;     // mixed into every decision's futures
   // Where sampled blocks come from; null: i.i.d. blocks of the built-in Random.
   std::shared_ptr<const ItemDistribution> futures_from;
@@ -99,8 +102,9 @@ class ExpectimaxPlanner : public PlacementPolicy {
   // Q of every action of each (state, block) in the states' own frame, averaged over the
   // symmetries; -inf where mask is 0. Rows of 6*X*Y.
   std::vector<float> evaluate(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                              const std::vector<const uint8_t*>& masks);
-  std::vector<Symmetry> averaged_symmetries(const Bin& bin) const;
+                              const std::vector<const uint8_t*>& masks, int symmetries);
+  // The first `count` of the symmetries valid for the bin and the allowed orientations.
+  std::vector<Symmetry> averaged_symmetries(const Bin& bin, int count) const;
 
   std::shared_ptr<const GREViTNetwork> critic_;
   ExpectimaxPlannerConfig config_;

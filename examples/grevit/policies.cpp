@@ -107,7 +107,9 @@ std::vector<FlagSpec> policy_flag_specs() {
            false, ""},
           {"depth", "D", "grevit-plan: blocks per sampled future; the first D - 1 placed greedily by the critic, the "
            "last one's best Q the leaf value", false, ""},
-          {"symmetries", "S", "grevit-plan: every Q the mean over S symmetries of the bin floor (1..8)", false, ""},
+          {"symmetries", "S", "grevit-plan: the decision's Q is the mean over S symmetries of the bin floor (1..8)",
+           false, ""},
+          {"leaf-symmetries", "S", "grevit-plan: the sampled futures' Q is the mean over S symmetries (1..8)", false, ""},
           {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1]", false, ""},
           {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
            "dbl, cp)", false, "hm-full"},
@@ -150,13 +152,14 @@ bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags
   for (const char* other : {"expansions", "q-weight", "exploration", "rollout-policy"})
     if (flags.has(other))
       throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
-                       "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --items");
+                       "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --items");
   bpp::agent::ExpectimaxPlannerConfig c;
   c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
   if (flags.has("top-actions")) c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   if (flags.has("futures")) c.futures = static_cast<int>(flags.get_int("futures", 1, 100000));
   if (flags.has("depth")) c.depth = static_cast<int>(flags.get_int("depth", 1, 64));
   if (flags.has("symmetries")) c.symmetries = static_cast<int>(flags.get_int("symmetries", 1, 8));
+  if (flags.has("leaf-symmetries")) c.leaf_symmetries = static_cast<int>(flags.get_int("leaf-symmetries", 1, 8));
   if (flags.has("q-mix")) c.q_mix = static_cast<float>(flags.get_double("q-mix", 0.0, 1.0));
   c.futures_from = planner_items(flags);
   c.validate();
@@ -201,7 +204,7 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
     return std::make_unique<bpp::agent::ExpectimaxPlanner>(model ? model : grevit_model(flags), c);
   }
   if (name == "grevit") {
-    for (const char* plan_only : {"depth", "q-mix", "symmetries"})
+    for (const char* plan_only : {"depth", "q-mix", "symmetries", "leaf-symmetries"})
       if (flags.has(plan_only))
         throw UsageError(std::string("--") + plan_only + " is a setting of --policy grevit-plan, not of grevit");
     auto critic = [&] { return model ? model : grevit_model(flags); };

@@ -81,6 +81,8 @@ TEST(ExpectimaxPlanner, APreviewedNextBlockIsValuedByTheCriticsBestQAfterEachCan
     ExpectimaxPlannerConfig c;
     c.lookahead = 2;
     c.candidates = sit.state.bin.num_actions();  // every feasible action
+    c.q_mix = 0.0f;                              // the planned value alone decides
+    c.symmetries = 1;                            // the candidates' Q is the greedy policy's
     ExpectimaxPlanner planner(critic, c);
     planner.reset(sit.state.bin, 1);
     planner.preview(&sit.next, 1);
@@ -137,6 +139,7 @@ TEST(ExpectimaxPlanner, QMixOneIsTheGreedyCritic) {
   const auto critic = varied_critic(2);
   ExpectimaxPlannerConfig c;
   c.q_mix = 1.0f;
+  c.symmetries = 1;
   for (uint64_t seed : {1u, 2u, 3u}) {
     const Situation sit = situation(bin, seed, 3);
     ExpectimaxPlanner planner(critic, c);
@@ -240,6 +243,9 @@ TEST(ExpectimaxPlanner, BadSettingsAreRefusedWithTheirName) {
   c = {};
   c.symmetries = 9;
   refused(c, "symmetries 9 is not in 1..8");
+  c = {};
+  c.leaf_symmetries = 0;
+  refused(c, "leaf symmetries 0 is not in 1..8");
   EXPECT_THROW(ExpectimaxPlanner(nullptr, ExpectimaxPlannerConfig{}), std::invalid_argument);
 }
 

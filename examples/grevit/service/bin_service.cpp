@@ -37,7 +37,8 @@ namespace {
 const std::vector<std::string> kCreateFields = {"id",          "bin",         "orientations", "stability",
                                                 "policy",      "model",       "any_stability", "lookahead",
                                                 "futures",     "top_actions", "expansions",   "q_weight",
-                                                "exploration", "rollout_policy", "depth",     "q_mix"};
+                                                "exploration", "rollout_policy", "depth",     "q_mix",
+                                                "symmetries",  "leaf_symmetries"};
 
 // The policies that play a model: the critic greedily or in its planners, and grevit-plan.
 bool plays_a_model(const std::string& policy) { return policy == "grevit" || policy == "grevit-plan"; }
@@ -383,9 +384,9 @@ class BinSession {
     std::string what;
     if (policy == "grevit-plan") {
       const auto c = cli::expectimax_planner_config(flags);
-      budget = static_cast<long>(c.candidates) * c.futures * c.depth;
+      budget = static_cast<long>(c.candidates) * c.futures * c.depth * c.leaf_symmetries;
       what = "top_actions " + std::to_string(c.candidates) + " x futures " + std::to_string(c.futures) + " x depth " +
-             std::to_string(c.depth);
+             std::to_string(c.depth) + " x leaf_symmetries " + std::to_string(c.leaf_symmetries);
     } else if (cli::uses_rollout_planner(flags)) {
       const auto c = cli::rollout_planner_config(flags);
       budget = static_cast<long>(c.lookahead) * c.candidates * c.futures;
