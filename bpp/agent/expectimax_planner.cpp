@@ -1,8 +1,6 @@
 #include "bpp/agent/expectimax_planner.h"
 
 #include <algorithm>
-#include <cstdio>
-#include <cstdlib>
 #include <limits>
 #include <map>
 #include <stdexcept>
@@ -274,10 +272,6 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
     candidate_q[c] = q[static_cast<size_t>(candidates[c])];
     const double score = config_.q_mix * candidate_q[c] + (1.0 - config_.q_mix) * values[c];
     if (score > best_score) best_score = score, best = c;
-  }
-  if (std::getenv("PLAN_DEBUG")) {
-    std::fprintf(stderr, "decision %zu F=%zu reward %.3f\n", decisions_, F, reward);
-    for (size_t c = 0; c < C; ++c) std::fprintf(stderr, "  c%zu a=%d Q=%.3f V=%.3f\n", c, candidates[c], candidate_q[c], values[c]);
   }
   candidates_ = std::move(candidates);
   candidate_q_ = std::move(candidate_q);
