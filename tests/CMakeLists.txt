@@ -9,6 +9,8 @@ set(layer_target_agent grevit_agent)
 set(layer_target_render grevit_render)
 # tests/service: the placement service (its logic alone, and the grevit serve program over HTTP).
 set(layer_target_service grevit_service PkgConfig::HTTPLIB)
+set(grevit_test_tmpdir ${PROJECT_BINARY_DIR}/test-tmp)
+file(MAKE_DIRECTORY ${grevit_test_tmpdir})
 foreach(layer tensor autograd nn rl bpp agent render service)
   file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${layer}/*.cpp)
   if(layer STREQUAL "service" AND NOT TARGET grevit_service)
@@ -20,8 +22,11 @@ foreach(layer tensor autograd nn rl bpp agent render service)
     target_compile_definitions(test_${layer} PRIVATE
       GREVIT_SOURCE_DIR="${PROJECT_SOURCE_DIR}" GREVIT_BINARY_DIR="${PROJECT_BINARY_DIR}")
     # One thread per test process: ctest runs two tests at once on this 2-core machine, and
-    # oversubscribed OpenMP threads spin against each other.
-    gtest_discover_tests(test_${layer} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900 ENVIRONMENT OMP_NUM_THREADS=1)
+    # oversubscribed OpenMP threads spin against each other. Scratch files (::testing::TempDir())
+    # go under this build's own folder: two checkouts testing at once on one machine wrote the
+    # same /tmp/grevit_* training runs and failed each other's resume tests.
+    gtest_discover_tests(test_${layer} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900
+                         ENVIRONMENT "OMP_NUM_THREADS=1;TEST_TMPDIR=${grevit_test_tmpdir}")
   endif()
 endforeach()
 add_subdirectory(package)
