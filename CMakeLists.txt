@@ -22,6 +22,18 @@ set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 find_package(nlohmann_json 3 REQUIRED)  # the safetensors header parser (nn/, private)
+# MPI (Debian libopenmpi-dev): data-parallel `grevit train` and sharded `grevit eval` under mpirun
+# (parallel/). Without it, or with GREVIT_MPI=OFF, parallel/ is a one-process job and the build is
+# otherwise the same.
+find_package(MPI COMPONENTS CXX QUIET)
+set(grevit_mpi_default OFF)
+if(MPI_CXX_FOUND)
+  set(grevit_mpi_default ON)
+endif()
+option(GREVIT_MPI "Build the MPI paths of grevit train and grevit eval (needs MPI, e.g. Open MPI)" ${grevit_mpi_default})
+if(GREVIT_MPI AND NOT MPI_CXX_FOUND)
+  message(FATAL_ERROR "GREVIT_MPI is ON but no MPI for C++ was found (bash scripts/install_deps.sh installs Open MPI)")
+endif()
 
 # Warnings and optimisation flags for the project's own targets only (not for consumers).
 add_library(grevit_build_flags INTERFACE)
@@ -55,6 +67,7 @@ add_subdirectory(tensor)
 add_subdirectory(autograd)
 add_subdirectory(nn)
 add_subdirectory(rl)
+add_subdirectory(parallel)
 add_subdirectory(bpp)
 
 if(GREVIT_BUILD_EXAMPLES)
@@ -100,12 +113,12 @@ endif()
 
 # --- Packaging: headers, libraries and a CMake package config for find_package(grevit).
 include(CMakePackageConfigHelpers)
-install(TARGETS grevit_tensor grevit_autograd grevit_nn grevit_rl grevit_bpp grevit_agent
+install(TARGETS grevit_tensor grevit_autograd grevit_nn grevit_rl grevit_parallel grevit_bpp grevit_agent
         EXPORT grevitTargets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
         INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-foreach(layer tensor autograd nn rl bpp)
+foreach(layer tensor autograd nn rl parallel bpp)
   install(DIRECTORY ${layer}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/grevit/${layer}
           FILES_MATCHING PATTERN "*.h")
 endforeach()

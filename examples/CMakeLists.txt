@@ -18,7 +18,8 @@ pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)  # GLOBAL
 
 file(GLOB grevit_commands CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/grevit/cmd_*.cpp)
 # packed_runs.cpp: the placements handling that grevit render and grevit view share.
-add_executable(grevit grevit/main.cpp grevit/packed_runs.cpp ${grevit_commands})
+# mpi_eval.cpp: what eval and train do as ranks of an MPI job (mpirun -np N grevit ...).
+add_executable(grevit grevit/main.cpp grevit/packed_runs.cpp grevit/mpi_eval.cpp ${grevit_commands})
 target_link_libraries(grevit PRIVATE grevit_cli grevit_service grevit_render PkgConfig::HTTPLIB grevit_build_flags)
 install(TARGETS grevit RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 

@@ -6,11 +6,12 @@ set -euo pipefail
 # chromium: the viewer's headless-browser test; python3-matplotlib: scripts/plot_log.py;
 # libcpp-httplib-dev, zlib1g-dev: grevit serve; python3-dev, python3-pybind11, python3-pytest: the
 # Python module and its tests; clang, libclang-rt-14-dev (libFuzzer), libomp-dev (OpenMP for
-# clang): the fuzzers and the sanitizer build (scripts/test-sanitizers.sh, scripts/fuzz.sh).
+# clang): the fuzzers and the sanitizer build (scripts/test-sanitizers.sh, scripts/fuzz.sh);
+# libopenmpi-dev, openmpi-bin: mpirun -np N grevit train / eval (docs/cluster.md).
 packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy
           libstb-dev libjs-three chromium python3-matplotlib
           libcpp-httplib-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest
-          clang libclang-rt-14-dev libomp-dev)
+          clang libclang-rt-14-dev libomp-dev libopenmpi-dev openmpi-bin)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -30,3 +30,6 @@ foreach(layer tensor autograd nn rl bpp agent render service)
   endif()
 endforeach()
 add_subdirectory(package)
+if(GREVIT_MPI)
+  add_subdirectory(mpi)  # tests that run as MPI jobs
+endif()

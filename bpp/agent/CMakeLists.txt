@@ -3,7 +3,7 @@ if(sources)
   add_library(grevit_agent STATIC ${sources})
   add_library(grevit::agent ALIAS grevit_agent)
   set_target_properties(grevit_agent PROPERTIES EXPORT_NAME agent)
-  target_link_libraries(grevit_agent PUBLIC grevit_bpp grevit_rl PRIVATE $<BUILD_INTERFACE:grevit_build_flags>)
+  target_link_libraries(grevit_agent PUBLIC grevit_bpp grevit_rl grevit_parallel PRIVATE $<BUILD_INTERFACE:grevit_build_flags>)
 else()
   # Until the agent has sources it is an interface target over the layers it will use.
   add_library(grevit_agent INTERFACE)

@@ -19,6 +19,8 @@
 #include "commands.h"
 #include "flags.h"
 #include "millimetres.h"
+#include "mpi_eval.h"
+#include "parallel/world.h"
 #include "policies.h"
 
 namespace grevit::cli {
@@ -56,8 +58,8 @@ void greedy_episodes(const bpp::agent::GREViTNetwork& model, const bpp::Bin& bin
   });
 }
 
-CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bin& bin, const bpp::SequenceSet& set,
-                    int orientations, int threads, bool keep_placements) {
+CellResult evaluate_here(const std::string& policy, const Flags& flags, const bpp::Bin& bin,
+                         const bpp::SequenceSet& set, int orientations, int threads, bool keep_placements) {
   CellResult r;
   r.n = set.size();
   r.episodes.resize(set.size());
@@ -117,6 +119,21 @@ CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bi
   return r;
 }
 
+// Under mpirun -np N each rank plays its contiguous share of the sequences and rank 0 gathers
+// every result (mpi_eval.h): every policy plays each sequence alone, so the table and the
+// placements are those of one process. The time is rank 0's, the gather included.
+CellResult evaluate(const std::string& policy, const Flags& flags, const bpp::Bin& bin, const bpp::SequenceSet& set,
+                    int orientations, int threads, bool keep_placements) {
+  if (parallel::world().size == 1) return evaluate_here(policy, flags, bin, set, orientations, threads, keep_placements);
+  const auto t0 = std::chrono::steady_clock::now();
+  CellResult r = evaluate_here(policy, flags, bin, this_ranks_share(set), orientations, threads, keep_placements);
+  r.episodes = gather_episodes(r.episodes, set.size());
+  r.n = set.size();
+  if (!r.episodes.empty()) summarise(r);
+  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return r;
+}
+
 // resolution_mm > 0: coordinates and extents in millimetres (cells * resolution_mm).
 void write_placements(const std::string& path, const CellResult& r, double resolution_mm) {
   std::ofstream out(path);
@@ -156,7 +173,7 @@ std::string fmt(double v, int prec) {
 
 }  // namespace
 
-int cmd_eval(const std::vector<std::string>& args) {
+int eval_on_this_rank(const std::vector<std::string>& args) {
   std::vector<FlagSpec> specs{
       {"policy", "NAMES", "policy, comma list of policies, or all (cp,ep,ems,hm,dbl,hm-full,dbl-full, and grevit with "
        "--model); grevit-plan (--model: the critic planning over sampled next blocks) is not in all", true, ""},
@@ -281,13 +298,19 @@ int cmd_eval(const std::vector<std::string>& args) {
       seconds += r.seconds;
       if (!ns.empty()) ns += '/';
       ns += std::to_string(r.n);
-      if (want_placements) write_placements(flags.get("placements"), r, grid.resolution_mm);
+      if (want_placements && parallel::world().rank == 0)
+        write_placements(flags.get("placements"), r, grid.resolution_mm);
     }
     table << ' ' << ns << " | " << fmt(seconds, 3) << " |\n";
   }
   std::cout << table.str();
   if (want_placements) std::cout << "placements written to " << flags.get("placements") << "\n";
   return 0;
+}
+
+// mpirun -np N grevit eval: every rank evaluates its share, rank 0 prints and writes (mpi_eval.h).
+int cmd_eval(const std::vector<std::string>& args) {
+  return run_on_every_rank([&] { return eval_on_this_rank(args); });
 }
 
 }  // namespace grevit::cli
