@@ -59,6 +59,7 @@ const World& world() {
       MPI_Init_thread(nullptr, nullptr, MPI_THREAD_FUNNELED, &provided);
       std::atexit(finalize_at_exit);
     }
+    out.launched = true;
     MPI_Comm_rank(MPI_COMM_WORLD, &out.rank);
     MPI_Comm_size(MPI_COMM_WORLD, &out.size);
 #endif

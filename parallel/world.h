@@ -16,6 +16,7 @@ namespace grevit::parallel {
 struct World {
   int rank = 0;
   int size = 1;
+  bool launched = false;  // started by an MPI launcher (mpirun -np 1 included) in a build with MPI
 };
 
 // This process's place in the job. The first call starts MPI when launched by an MPI launcher

@@ -339,9 +339,9 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
       }
   }
   UpdateStats stats;
-  if (samples_with_values == 0) return stats;
+  if (samples_with_values == 0 && !gradient_reducer_) return stats;
   critic_->zero_grad();
-  for (size_t g = 0; g < groups.size(); ++g) {
+  for (size_t g = 0; g < groups.size() && samples_with_values > 0; ++g) {
     const std::vector<size_t>& members = groups[g];
     const int B = static_cast<int>(members.size()), A = group_bins[g].num_actions();
     // per_sample: 1/count on a sample's valued actions (its mean); weights: that / samples (the batch mean).
@@ -383,6 +383,7 @@ UpdateStats GREViTAgent::fit_action_values(const std::vector<const State*>& stat
     stats.mean_q += tensor::sum_all(tensor::mul(q.value(), weights)).item();
     stats.mean_target += tensor::sum_all(tensor::mul(targets, weights)).item();
   }
+  if (gradient_reducer_ && !gradient_reducer_(critic_->parameters(), samples_with_values)) return stats;
   nn::clip_grad_norm(critic_->parameters(), config_.grad_clip);
   critic_opt_->step();
   return stats;

@@ -10,6 +10,7 @@
 // * V(s') is exact over the feasible set of s' (REFERENCE §5), from the target critic and the actor.
 #pragma once
 
+#include <functional>
 #include <map>
 #include <memory>
 #include <string>
@@ -104,6 +105,14 @@ class GREViTAgent {
   void init_from_checkpoint(const std::map<std::string, std::string>& metadata,
                             const std::map<std::string, tensor::Tensor>& tensors, const std::string& origin);
 
+  // Data-parallel training (data_parallel.h): fit_action_values calls the reducer after its
+  // backward passes and before clipping, with the critic's parameters and the number of samples
+  // this process fitted (0 included: every process must take part). It makes the gradients those
+  // of the whole batch of every process and returns false when no process had a sample (then no
+  // step is taken). Unset (one process): nothing changes.
+  using GradientReducer = std::function<bool(const std::vector<nn::Variable>& parameters, int local_samples)>;
+  void set_gradient_reducer(GradientReducer reducer) { gradient_reducer_ = std::move(reducer); }
+
   // Scales both optimisers' learning rates to `fraction` of the configured ones (schedules).
   void set_learning_rate_fraction(float fraction);
 
@@ -122,6 +131,7 @@ class GREViTAgent {
   std::unique_ptr<nn::Adam> critic_opt_, actor_opt_;
   std::unique_ptr<GREViTNetwork> critic2_, critic2_target_;  // with twin_critics
   std::unique_ptr<nn::Adam> critic2_opt_;
+  GradientReducer gradient_reducer_;
 };
 
 // Writes the critic and its configuration (the model `grevit eval --policy grevit` loads).

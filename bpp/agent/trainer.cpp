@@ -12,9 +12,11 @@
 #include <limits>
 #include <ostream>
 #include <random>
+#include <set>
 #include <sstream>
 #include <stdexcept>
 
+#include "bpp/agent/data_parallel.h"
 #include "bpp/agent/training_targets.h"
 #include "bpp/heuristics.h"
 #include "nn/durable_file.h"
@@ -239,13 +241,65 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o, const Trai
   return m;
 }
 
+// ---- Data-parallel runs (mpirun -np N grevit train, data_parallel.h). One process is rank 0 of
+// 1 and none of this changes what it does.
+
+// Rank 0 keeps the one-process random stream; every other rank its own, so that its environments
+// play other sequences.
+uint64_t rank_seed(uint64_t seed, int rank) {
+  uint64_t s = seed ^ 0x5eed5eedull;
+  if (rank > 0) s ^= static_cast<uint64_t>(rank) * 0x9E3779B97F4A7C15ull;
+  return s;
+}
+
+// This rank's share of a run over `ranks` processes: --envs and --batch are the whole job's, and
+// each rank runs envs / N environments, fits batch / N samples of every update and keeps its share
+// of the replay capacity.
+TrainOptions this_ranks_share(const TrainOptions& o, int ranks) {
+  if (ranks == 1) return o;
+  if (o.rollout_policy.empty())
+    throw InputError("train: data-parallel training (mpirun -np " + std::to_string(ranks) +
+                     ") runs the rollout targets (--targets rollout); TD targets train in one process");
+  if (o.envs % ranks != 0 || o.batch % ranks != 0)
+    throw InputError("train: --envs " + std::to_string(o.envs) + " and --batch " + std::to_string(o.batch) +
+                     " must both split evenly over the " + std::to_string(ranks) +
+                     " ranks of the job (mpirun -np): give multiples of " + std::to_string(ranks));
+  TrainOptions s = o;
+  s.envs = o.envs / ranks;
+  s.batch = o.batch / ranks;
+  s.replay_capacity = std::max<int64_t>((o.replay_capacity + ranks - 1) / ranks, s.batch);
+  return s;
+}
+
+// A rank's replay file: rank 0's has the one-process name.
+std::string replay_file_name(int64_t step, int rank) {
+  return "replay-" + std::to_string(step) + (rank == 0 ? std::string() : ".rank" + std::to_string(rank)) + ".bin";
+}
+
+// A small map as text (values hold no tab or newline: block lists, action lists, hex digits).
+std::string encode_fields(const std::map<std::string, std::string>& m) {
+  std::string out;
+  for (const auto& [k, v] : m) out += k + '\t' + v + '\n';
+  return out;
+}
+std::map<std::string, std::string> decode_fields(const std::string& text) {
+  std::map<std::string, std::string> m;
+  std::istringstream is(text);
+  std::string line;
+  while (std::getline(is, line)) {
+    const size_t tab = line.find('\t');
+    if (tab != std::string::npos) m[line.substr(0, tab)] = line.substr(tab + 1);
+  }
+  return m;
+}
+
 class Trainer {
  public:
   Trainer(const TrainOptions& o, std::ostream& progress)
       : o_(o),
         progress_(progress),
         agent_(o.agent, o.seed),
-        rng_(o.seed ^ 0x5eed5eedull) {
+        rng_(rank_seed(o.seed, parallel::world().rank)) {
     if (!(o.lr_final_fraction >= 0 && o.lr_final_fraction <= 1))
       throw std::invalid_argument("train: lr_final_fraction must be in [0, 1]");
     if (o.envs < 1 || o.batch < 1 || o.steps < 1 || o.updates_per_step < 0 || o.warmup_steps < 0 ||
@@ -274,7 +328,9 @@ class Trainer {
         throw InputError("train: episode bin " + to_string(b) + " does not fit inside the training bin " +
                          to_string(o.bin) + " (--episode-bins lists the training bin and smaller ones)");
     }
-    targets_ = make_training_targets(o);  // checks the options its kind cannot train with
+    shard_ = this_ranks_share(o, dp_.ranks());
+    targets_ = make_training_targets(shard_);  // checks the options its kind cannot train with
+    if (dp_.ranks() > 1) agent_.set_gradient_reducer(dp_.reducer());
     if (o.data != "items" && o.data != "random" && o.data != "cut1" && o.data != "cut2" && o.data != "mixed")
       throw InputError("train: --data must be random, cut1, cut2 or mixed, got '" + o.data + "'");
     if (o.data == "items" && !o.items) throw std::invalid_argument("train: data 'items' needs an item distribution");
@@ -315,13 +371,15 @@ class Trainer {
     const auto started = clock::now();
     auto elapsed = [&] { return elapsed_before + std::chrono::duration<double>(clock::now() - started).count(); };
     while (step_ < o_.steps) {
-      if (stop && stop->load()) {
+      if (stop_requested(stop)) {
         elapsed_s_ = elapsed();
         save_checkpoint();
         progress_ << "interrupted at step " << step_ << "; checkpoint written, resume with --resume\n";
         return;
       }
+      const auto act_started = clock::now();
       act();
+      act_seconds_ += std::chrono::duration<double>(clock::now() - act_started).count();
       learn();
       if (step_ >= next_log_) {
         elapsed_s_ = elapsed();
@@ -349,10 +407,37 @@ class Trainer {
     print_progress(elapsed(), elapsed_before);
     progress_ << "done: " << step_ << " steps, " << episodes_ << " episodes, " << updates_ << " updates, best validation "
               << std::fixed << std::setprecision(4) << best_validation_ << "\n";
+    if (parallel::world().launched) print_parallel_timing(elapsed() - elapsed_before);
   }
 
  private:
   using clock = std::chrono::steady_clock;
+
+  // Whether any rank was asked to stop (SIGINT, SIGTERM): all stop at the same step.
+  bool stop_requested(const std::atomic<bool>* stop) const {
+    const bool mine = stop && stop->load();
+    return dp_.ranks() == 1 ? mine : parallel::allreduce_max(mine ? 1 : 0) > 0;
+  }
+
+  // Under an MPI launcher: where this run's time went, for bench/mpi_scaling.sh (rank 0's view).
+  void print_parallel_timing(double run_seconds) {
+    const parallel::ReduceStats& r = dp_.reduce_stats();
+    const double updates = static_cast<double>(std::max<int64_t>(updates_in_run_, 1));
+    char buf[512];
+    std::snprintf(buf, sizeof buf,
+                  "parallel: %d rank(s); %.1f environment steps/s; acting %.3f s in all; %lld updates, %.3f ms "
+                  "each; all-reduce %.3f ms and %.0f bytes sent per update and rank\n",
+                  dp_.ranks(), run_seconds > 0 ? static_cast<double>(step_ - start_step_) / run_seconds : 0.0,
+                  act_seconds_, static_cast<long long>(updates_in_run_), 1000.0 * update_seconds_ / updates,
+                  1000.0 * r.seconds / updates, static_cast<double>(r.bytes_sent) / updates);
+    progress_ << buf << std::flush;
+  }
+
+  // This rank's own checkpoint fields: rank 0's under their one-process names, rank r's under
+  // "rank.<r>.".
+  std::string own_key(const std::string& key) const {
+    return dp_.rank() == 0 ? key : "rank." + std::to_string(dp_.rank()) + "." + key;
+  }
 
   std::string checkpoint_path() const { return (fs::path(o_.out_dir) / "checkpoint.safetensors").string(); }
   std::string log_path() const { return (fs::path(o_.out_dir) / "log.csv").string(); }
@@ -369,19 +454,21 @@ class Trainer {
 
   void start_fresh() {
     run_id_ = new_run_id();
-    remove_stale_files("");
+    if (dp_.rank() == 0) remove_stale_files({});
     if (!o_.init_from.empty()) init_from_file(o_.init_from);
     episodes_list_.clear();
-    for (int i = 0; i < o_.envs; ++i) {
-      Episode e = make_episode(slot_bin(o_, static_cast<size_t>(i)));
+    for (int i = 0; i < shard_.envs; ++i) {
+      Episode e = make_episode(slot_bin(shard_, static_cast<size_t>(i)));
       start_episode(e);
       episodes_list_.push_back(std::move(e));
     }
-    std::ofstream log(log_path(), std::ios::trunc);
-    if (!log) throw std::runtime_error(log_path() + ": cannot write the training log");
-    log << kLogHeader << "\n";
-    log.close();
-    nn::sync_file(log_path());
+    if (dp_.rank() == 0) {
+      std::ofstream log(log_path(), std::ios::trunc);
+      if (!log) throw std::runtime_error(log_path() + ": cannot write the training log");
+      log << kLogHeader << "\n";
+      log.close();
+      nn::sync_file(log_path());
+    }
     next_log_ = o_.log_every;
     next_validation_ = o_.validate_every;
     next_checkpoint_ = o_.checkpoint_every;
@@ -445,18 +532,35 @@ class Trainer {
     targets_->before_acting(agent_, d, rng_);
     const std::vector<int64_t> actions =
         step_ < o_.warmup_steps ? warmup_actions(d) : targets_->behaviour(agent_, d, rng_);
+    std::vector<double> finished;  // the ratios of the episodes that ended, in environment order
     for (size_t i = 0; i < episodes_list_.size(); ++i) {
       const bool done = step_episode(i, static_cast<int>(actions[i]));
-      ++step_;
+      step_ += dp_.ranks();  // the job's steps: every rank steps as many environments
       if (done) {
         Episode& e = episodes_list_[i];
         targets_->episode_ended(i);
-        recent_ratios_.push_back(e.env.ratio());
-        if (recent_ratios_.size() > 100) recent_ratios_.pop_front();
-        ++episodes_;
+        finished.push_back(e.env.ratio());
         start_episode(e);
       }
     }
+    for (double ratio : every_ranks_ratios(finished)) {
+      recent_ratios_.push_back(ratio);
+      if (recent_ratios_.size() > 100) recent_ratios_.pop_front();
+      ++episodes_;
+    }
+  }
+
+  // The ratios of the episodes every rank finished this step, in rank order (one process: its own).
+  std::vector<double> every_ranks_ratios(const std::vector<double>& mine) const {
+    if (dp_.ranks() == 1) return mine;
+    const std::string bytes(reinterpret_cast<const char*>(mine.data()), mine.size() * sizeof(double));
+    std::vector<double> all;
+    for (const std::string& part : parallel::all_gather(bytes)) {
+      const size_t at = all.size();
+      all.resize(at + part.size() / sizeof(double));
+      std::memcpy(all.data() + at, part.data(), part.size() / sizeof(double) * sizeof(double));
+    }
+    return all;
   }
 
   // The warm-up heuristic's actions, or uniformly random feasible ones.
@@ -473,11 +577,16 @@ class Trainer {
   void learn() {
     const double progress = std::min(1.0, static_cast<double>(step_) / static_cast<double>(o_.steps));
     agent_.set_learning_rate_fraction(static_cast<float>(1.0 - (1.0 - o_.lr_final_fraction) * progress));
-    if (step_ < o_.warmup_steps || step_ < learn_after_step_ || targets_->stored() < o_.batch) return;
+    if (step_ < o_.warmup_steps || step_ < learn_after_step_ || targets_->stored() < shard_.batch) return;
     update_credit_ += o_.updates_per_step * o_.envs;
     while (update_credit_ >= 1.0) {
       update_credit_ -= 1.0;
-      const UpdateStats s = targets_->learn(agent_, rng_);
+      const auto started = clock::now();
+      // Several ranks: this rank's share of the batch, its gradients summed with the others'
+      // before the step (data_parallel.h), the statistics those of the whole batch.
+      const UpdateStats s = dp_.ranks() == 1 ? targets_->learn(agent_, rng_) : dp_.combine(targets_->learn(agent_, rng_));
+      update_seconds_ += std::chrono::duration<double>(clock::now() - started).count();
+      ++updates_in_run_;
       ++updates_;
       sum_.critic_loss += s.critic_loss;
       sum_.actor_loss += s.actor_loss;
@@ -496,16 +605,18 @@ class Trainer {
   }
 
   void write_log_row() {
-    std::ofstream log(log_path(), std::ios::app);
-    if (!log) throw std::runtime_error(log_path() + ": cannot append to the training log");
-    const double n = std::max<int64_t>(sum_count_, 1);
-    log << step_ << ',' << episodes_ << ',' << updates_ << ',' << sum_.critic_loss / n << ',' << sum_.actor_loss / n
-        << ',' << sum_.entropy / n << ',' << o_.agent.alpha << ',' << sum_.mean_q / n << ',' << sum_.mean_target / n
-        << ',' << train_ratio() << ',' << last_validation_ << ',' << std::fixed << std::setprecision(1) << elapsed_s_
-        << ',' << std::defaultfloat << std::setprecision(6) << last_validation_q0_ << "\n";
-    log.close();
-    if (!log) throw std::runtime_error(log_path() + ": write failed");
-    nn::sync_file(log_path());
+    if (dp_.rank() == 0) {  // rank 0 writes the job's log
+      std::ofstream log(log_path(), std::ios::app);
+      if (!log) throw std::runtime_error(log_path() + ": cannot append to the training log");
+      const double n = std::max<int64_t>(sum_count_, 1);
+      log << step_ << ',' << episodes_ << ',' << updates_ << ',' << sum_.critic_loss / n << ',' << sum_.actor_loss / n
+          << ',' << sum_.entropy / n << ',' << o_.agent.alpha << ',' << sum_.mean_q / n << ',' << sum_.mean_target / n
+          << ',' << train_ratio() << ',' << last_validation_ << ',' << std::fixed << std::setprecision(1) << elapsed_s_
+          << ',' << std::defaultfloat << std::setprecision(6) << last_validation_q0_ << "\n";
+      log.close();
+      if (!log) throw std::runtime_error(log_path() + ": write failed");
+      nn::sync_file(log_path());
+    }
     sum_ = {};
     sum_count_ = 0;
     last_logged_step_ = step_;
@@ -513,6 +624,7 @@ class Trainer {
 
   void validate() {
     last_validated_step_ = step_;
+    if (dp_.rank() != 0) return;  // every rank holds the same critic: rank 0 validates it and writes the models
     // The mean over the played bins (one bin: its ratio).
     double sum = 0;
     std::string per_bin;
@@ -592,12 +704,34 @@ class Trainer {
   // ---- Checkpoints.
 
   void save_checkpoint() {
-    const std::string replay_name = "replay-" + std::to_string(step_) + ".bin";
+    const std::string replay_name = replay_file_name(step_, dp_.rank());
     const fs::path replay = fs::path(o_.out_dir) / replay_name;
     targets_->save_buffer(replay.string());
-    auto meta = fingerprint(o_, *targets_);
+    const std::string replay_checksum = file_checksum(replay, "the replay file just written");
+    // Several ranks: each writes its own replay file; rank 0 receives every other rank's random
+    // state, replay file and running episodes (after they were written) and keeps them in the one
+    // checkpoint, under "rank.<r>.".
+    std::vector<std::map<std::string, std::string>> other_ranks;
+    if (dp_.ranks() > 1) {
+      std::map<std::string, std::string> mine{{"replay_file", replay_name}, {"replay_checksum", replay_checksum}};
+      const auto st = rng_.state();
+      mine["rng"] = hex(st.s[0]) + hex(st.s[1]) + hex(st.s[2]) + hex(st.s[3]);
+      for (size_t i = 0; i < episodes_list_.size(); ++i) {
+        mine["episode." + std::to_string(i) + ".sequence"] = join_blocks(episodes_list_[i].env.sequence());
+        mine["episode." + std::to_string(i) + ".actions"] = join_ints(episodes_list_[i].actions);
+      }
+      const std::vector<std::string> parts = parallel::gather_to_root(encode_fields(mine));
+      if (dp_.rank() != 0) return;
+      for (size_t r = 1; r < parts.size(); ++r) other_ranks.push_back(decode_fields(parts[r]));
+    }
+    std::set<std::string> keep{replay_name};
+    auto meta = run_fingerprint();
+    for (size_t r = 0; r < other_ranks.size(); ++r) {
+      for (const auto& [k, v] : other_ranks[r]) meta["rank." + std::to_string(r + 1) + "." + k] = v;
+      keep.insert(other_ranks[r]["replay_file"]);
+    }
     meta["run_id"] = run_id_;
-    meta["replay_checksum"] = file_checksum(replay, "the replay file just written");
+    meta["replay_checksum"] = replay_checksum;
     if (fs::exists(log_path())) {  // a log removed during the run is not checked on resume
       meta["log_checksum"] = file_checksum(log_path(), "the training log");
       meta["log_bytes"] = std::to_string(fs::file_size(log_path()));
@@ -638,7 +772,7 @@ class Trainer {
     // Older replay files are no longer referenced.
     for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
       const std::string name = entry.path().filename().string();
-      if (name.rfind("replay-", 0) == 0 && name != replay_name && name.size() > 4 &&
+      if (name.rfind("replay-", 0) == 0 && !keep.count(name) && name.size() > 4 &&
           name.substr(name.size() - 4) == ".bin")
         fs::remove(entry.path());
     }
@@ -669,7 +803,10 @@ class Trainer {
       progress_ << path << " has no run identity (written by an older grevit): its replay file and log are "
                 << "taken unchecked; the run goes on as " << run_id_ << "\n";
     }
-    for (const auto& [key, value] : fingerprint(o_, *targets_)) {
+    if (f.metadata.count("ranks") && dp_.ranks() == 1)
+      throw InputError(path + ": checkpoint was made by a job of ranks = '" + f.metadata.at("ranks") +
+                       "' (mpirun -np), this run is one process; resume it with the same number of ranks");
+    for (const auto& [key, value] : run_fingerprint()) {
       auto it = f.metadata.find(key);
       if (it == f.metadata.end() || it->second != value)
         throw std::runtime_error(path + ": checkpoint was made with " + key + " = '" +
@@ -710,18 +847,23 @@ class Trainer {
       sum_.mean_q = static_cast<float>(number("log.mean_q"));
       sum_.mean_target = static_cast<float>(number("log.mean_target"));
     }
-    const std::string replay_name = get("replay_file");
+    const std::string replay_name = get(own_key("replay_file"));
     if (replay_name.rfind("replay-", 0) != 0 || replay_name.find('/') != std::string::npos)
       throw std::runtime_error(path + ": checkpoint metadata 'replay_file' = '" + replay_name +
                                "': expected a file name replay-<step>.bin");
-    remove_stale_files(replay_name);
+    if (dp_.rank() == 0) {
+      std::set<std::string> keep{replay_name};
+      for (int r = 1; r < dp_.ranks(); ++r) keep.insert(get("rank." + std::to_string(r) + ".replay_file"));
+      remove_stale_files(keep);
+    }
     const fs::path buffer = fs::path(o_.out_dir) / replay_name;
     require_regular_file(buffer, "the checkpoint's replay file");
-    if (fs::exists(buffer) && f.metadata.count("replay_checksum")) {
+    if (fs::exists(buffer) && f.metadata.count(own_key("replay_checksum"))) {
       const std::string computed = file_checksum(buffer, "the checkpoint's replay file");
-      if (computed != get("replay_checksum"))
+      if (computed != get(own_key("replay_checksum")))
         throw InputError(buffer.string() + ": not the replay file this checkpoint wrote (checksum " + computed +
-                         ", the checkpoint's " + get("replay_checksum") + "): another run's file or a damaged one");
+                         ", the checkpoint's " + get(own_key("replay_checksum")) +
+                         "): another run's file or a damaged one");
     }
     if (o_.refill_missing_replay && !fs::exists(buffer)) {
       learn_after_step_ = step_ + o_.warmup_steps;
@@ -730,7 +872,8 @@ class Trainer {
     } else {
       targets_->load_buffer(buffer.string());
     }
-    const std::string& r = get("rng");
+    if (dp_.ranks() > 1) learn_after_step_ = parallel::allreduce_max(learn_after_step_);  // one refill for all
+    const std::string& r = get(own_key("rng"));
     if (r.size() != 64 || r.find_first_not_of("0123456789abcdef") != std::string::npos)
       throw std::runtime_error(path + ": malformed rng state (expected 64 hex digits)");
     tensor::Rng::State st;
@@ -744,9 +887,9 @@ class Trainer {
         recent_ratios_.push_back(parse_double(item, path + ": checkpoint metadata 'recent_ratios'"));
     }
     episodes_list_.clear();
-    for (int i = 0; i < o_.envs; ++i) {
-      const std::string key = "episode." + std::to_string(i);
-      Episode e = make_episode(slot_bin(o_, static_cast<size_t>(i)));
+    for (int i = 0; i < shard_.envs; ++i) {
+      const std::string key = own_key("episode." + std::to_string(i));
+      Episode e = make_episode(slot_bin(shard_, static_cast<size_t>(i)));
       e.env.reset(split_blocks(get(key + ".sequence"), path + ": checkpoint metadata '" + key + ".sequence'"));
       if (e.warmup) e.warmup->reset(e.env.bin(), o_.agent.num_orientations);
       episodes_list_.push_back(std::move(e));
@@ -760,10 +903,12 @@ class Trainer {
         step_episode(episodes_list_.size() - 1, a);
       }
     }
-    if (f.metadata.count("log_checksum"))
-      keep_checkpoints_log(get("log_checksum"), integer("log_bytes"));
-    else
-      truncate_log();
+    if (dp_.rank() == 0) {  // rank 0 keeps the job's log
+      if (f.metadata.count("log_checksum"))
+        keep_checkpoints_log(get("log_checksum"), integer("log_bytes"));
+      else
+        truncate_log();
+    }
     progress_ << "resumed from " << path << " at step " << step_ << "\n";
   }
 
@@ -840,8 +985,8 @@ class Trainer {
 
   // What a crash can leave behind: temporary files of interrupted writes, and replay files no
   // checkpoint refers to (a kill between a replay write and its checkpoint's; ~100 MB each).
-  // `keep_replay` is the current checkpoint's replay file (empty: there is none).
-  void remove_stale_files(const std::string& keep_replay) {
+  // `keep_replay` holds the current checkpoint's replay files, one per rank (empty: there is none).
+  void remove_stale_files(const std::set<std::string>& keep_replay) {
     for (const auto& entry : fs::directory_iterator(o_.out_dir)) {
       const std::string name = entry.path().filename().string();
       auto ends_with = [&](const std::string& tail) {
@@ -850,7 +995,7 @@ class Trainer {
       const bool ours_tmp = ends_with(".tmp") && (name.rfind("replay-", 0) == 0 || name == "checkpoint.safetensors.tmp" ||
                                                   name == "model.safetensors.tmp" ||
                                                   name == "best_model.safetensors.tmp" || name == "log.csv.tmp");
-      const bool stale_replay = name.rfind("replay-", 0) == 0 && ends_with(".bin") && name != keep_replay;
+      const bool stale_replay = name.rfind("replay-", 0) == 0 && ends_with(".bin") && !keep_replay.count(name);
       if (ours_tmp || stale_replay) {
         progress_ << "removing " << entry.path().string() << " (left by an interrupted run)\n";
         fs::remove(entry.path());
@@ -858,7 +1003,19 @@ class Trainer {
     }
   }
 
+  // The settings a resume must keep; a job of several ranks adds their number (the environments'
+  // and the batch's split, and the random streams, depend on it).
+  std::map<std::string, std::string> run_fingerprint() const {
+    auto m = fingerprint(o_, *targets_);
+    if (dp_.ranks() > 1) m["ranks"] = std::to_string(dp_.ranks());
+    return m;
+  }
+
   TrainOptions o_;
+  DataParallel dp_;
+  TrainOptions shard_;  // this rank's share of o_ (the whole of it in one process)
+  double act_seconds_ = 0.0, update_seconds_ = 0.0;  // this process's, for print_parallel_timing
+  int64_t updates_in_run_ = 0;
   std::string run_id_;  // this run's identity, kept in its checkpoints
   std::ostream& progress_;
   GREViTAgent agent_;

@@ -15,6 +15,7 @@
 #include "bpp/agent/trainer.h"
 #include "commands.h"
 #include "flags.h"
+#include "mpi_eval.h"
 
 namespace grevit::cli {
 
@@ -54,7 +55,7 @@ std::vector<bpp::Bin> parse_bin_list(const std::string& text) {
 
 }  // namespace
 
-int cmd_train(const std::vector<std::string>& args) {
+int train_on_this_rank(const std::vector<std::string>& args) {
   const bpp::agent::TrainOptions d;
   const bpp::agent::AgentConfig a;
   Flags flags(
@@ -261,6 +262,12 @@ int cmd_train(const std::vector<std::string>& args) {
   std::signal(SIGTERM, on_interrupt);
   bpp::agent::train(o, std::cout, &g_stop);
   return 0;
+}
+
+// mpirun -np N grevit train: data-parallel over the ranks (bpp/agent/data_parallel.h); rank 0
+// prints, and writes the log, checkpoints and models.
+int cmd_train(const std::vector<std::string>& args) {
+  return run_on_every_rank([&] { return train_on_this_rank(args); });
 }
 
 }  // namespace grevit::cli
