@@ -8,7 +8,8 @@
 #
 # The recipe is the rollout-topk stage's (README "Training"): default network with placement
 # features, hm-full rollouts on 16 sampled futures of the critic's 16 best and 8 random actions,
-# 16 environments and batches of 32 over the whole job (8 and 16 per rank on two ranks).
+# 16 environments and batches of 32 over the whole job (8 and 16 per rank on two ranks); a short
+# warm-up (100 steps), so that the run is mostly in its steady state of acting and updating.
 # Wall-clock figures: run on a quiet machine (the load average is printed before and after).
 # Environment: MPIRUN (default mpirun), MPIRUN_FLAGS (default --oversubscribe --allow-run-as-root
 # --bind-to none for Open MPI), RANKS (default "1 2").
@@ -20,11 +21,11 @@ read -r -a mpiflags <<< "${MPIRUN_FLAGS:---oversubscribe --allow-run-as-root --b
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 recipe=(train --bin 10,10,10 --targets rollout --rollout-policy hm-full --rollout-futures 16 --rollout-top-actions 16
-        --rollout-random-actions 8 --placement-features --envs 16 --batch 32 --steps "$steps" --warmup 500
+        --rollout-random-actions 8 --placement-features --envs 16 --batch 32 --steps "$steps" --warmup 100
         --log-every 500 --validate-every 1000000 --checkpoint-every 1000000 --validation-sequences 4 --threads 1)
 echo "load average before: $(cat /proc/loadavg)"
-echo "| ranks | threads/rank | env steps/s | update (ms) | all-reduce (ms/update) | bytes sent/update/rank | speed-up |"
-echo "|---|---|---|---|---|---|---|"
+echo "| ranks | threads/rank | env steps/s | acting (ms/step/rank) | update (ms) | all-reduce (ms/update) | bytes sent/update/rank | speed-up |"
+echo "|---|---|---|---|---|---|---|---|"
 base=""
 for n in ${RANKS:-1 2}; do
   out="$work/np$n"
@@ -36,8 +37,11 @@ for n in ${RANKS:-1 2}; do
   update=$(sed -E 's/.* updates, ([0-9.]+) ms each.*/\1/' <<< "$line")
   reduce=$(sed -E 's/.*all-reduce ([0-9.]+) ms.*/\1/' <<< "$line")
   bytes=$(sed -E 's/.* ms and ([0-9]+) bytes.*/\1/' <<< "$line")
+  acting=$(sed -E 's/.*acting ([0-9.]+) s in all.*/\1/' <<< "$line")
+  # acting time per environment step this rank took (its share: steps / N of them)
+  acting=$(awk -v a="$acting" -v s="$steps" -v n="$n" 'BEGIN { printf "%.1f", 1000 * a / (s / n) }')
   [ -z "$base" ] && base=$rate
   speedup=$(awk -v r="$rate" -v b="$base" 'BEGIN { printf "%.2f", r / b }')
-  echo "| $n | 1 | $rate | $update | $reduce | $bytes | ${speedup}x |"
+  echo "| $n | 1 | $rate | $acting | $update | $reduce | $bytes | ${speedup}x |"
 done
 echo "load average after: $(cat /proc/loadavg)"
