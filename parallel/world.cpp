@@ -154,12 +154,17 @@ void allreduce_sum(float* data, size_t n, ReduceStats* stats, size_t bucket_floa
   }
 #else
   (void)t0;
+  (void)data;
+  (void)bucket_floats;
 #endif
 }
 
 void allreduce_sum(double* data, size_t n) {
   const World& w = world();
-  if (w.size == 1 || n == 0) return;
+  if (w.size == 1 || n == 0) {
+    (void)data;
+    return;
+  }
 #ifdef GREVIT_WITH_MPI
   // Every rank gathers every buffer and sums in rank order: the same bits everywhere.
   std::vector<double> all(n * static_cast<size_t>(w.size));
