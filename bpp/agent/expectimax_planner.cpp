@@ -96,7 +96,14 @@ std::vector<float> ExpectimaxPlanner::evaluate(const std::vector<const State*>& 
           mp.push_back(masks[k]);
         } else {
           turned.push_back(transform_state(*states[k], sym));
-          turned_masks.push_back(feasibility_mask(turned.back(), blocks[k], num_orientations_));
+          // The mask of the turned state is the turned mask: the stability rules are symmetric
+          // under the floor's symmetries, and a turned state has only a heightmap, which the pct
+          // rule cannot judge (it needs the placed boxes).
+          std::vector<uint8_t> tm(A, 0);
+          for (size_t a = 0; a < A; ++a)
+            if (masks[k][a])
+              tm[static_cast<size_t>(transform_action(bin, blocks[k], static_cast<int>(a), sym, num_orientations_))] = 1;
+          turned_masks.push_back(std::move(tm));
           sp.push_back(&turned.back());
           mp.push_back(turned_masks.back().data());
         }
