@@ -28,22 +28,28 @@ grep -q "^parallel: 2 rank(s)" a.txt || fail "no timing line: $(tail -2 a.txt)"
 # Kill rank 1 once the checkpoint at step 240 is there.
 np 2 "${args[@]}" --checkpoint-every 240 --out c > c.txt 2>&1 &
 launcher=$!
-for _ in $(seq 1 600); do
-  [ -f c/checkpoint.safetensors ] && break
-  kill -0 "$launcher" 2> /dev/null || break
-  sleep 0.2
-done
 # The ranks are the launcher's children, or its children's (a subshell runs the launcher).
 descendants() { local c; for c in $(pgrep -P "$1"); do echo "$c"; descendants "$c"; done; }
+# Poll often and freeze the job the moment the checkpoint is there: the tiny run's last 240 steps
+# take well under a second, and a job that finished before rank 1 was found failed this test.
+for _ in $(seq 1 12000); do
+  [ -f c/checkpoint.safetensors ] && break
+  kill -0 "$launcher" 2> /dev/null || break
+  sleep 0.01
+done
+frozen=$(descendants "$launcher")
+[ -n "$frozen" ] && kill -STOP $frozen 2> /dev/null
 rank1=""
-for child in $(descendants "$launcher"); do
+for child in $frozen; do
   tr '\0' '\n' < "/proc/$child/environ" 2>/dev/null | grep -qx "OMPI_COMM_WORLD_RANK=1\|PMIX_RANK=1" && rank1=$child
 done
 if [ -z "$rank1" ]; then
+  [ -n "$frozen" ] && kill -CONT $frozen 2> /dev/null
   fail "no rank 1 process under the launcher $launcher"
   wait "$launcher"
 else
   kill -9 "$rank1"
+  kill -CONT $frozen 2> /dev/null
   if wait "$launcher"; then fail "the job with a killed rank exited 0"; fi
   grep -qi "signal 9\|killed" c.txt || fail "the launcher did not say a rank was killed: $(tail -5 c.txt)"
   np 2 "${args[@]}" --checkpoint-every 240 --out c --resume > c2.txt 2>&1 || fail "the resume failed: $(tail -3 c2.txt)"
