@@ -429,7 +429,8 @@ TEST(Items, BadSideFractionsAreRefusedNamingTheField) {
       {R"({"kind": "uniform", "sides": [2, 3], "side_fractions": [0.1, 0.5]})", "'side_fractions': give either"},
       {R"({"kind": "perfect-fill", "side_fractions": [0.1, 0.5]})", "'side_fractions': unknown field"},
   };
-  for (const auto& [text, expected] : cases) {
+  for (const auto& c : cases) {
+    const std::string text = c.first, expected = c.second;  // named copies: clang 14 cannot capture a binding
     const std::string msg = error_of([&] { (void)parse(text); });
     EXPECT_NE(msg.find(expected), std::string::npos) << text << " -> " << msg;
   }
