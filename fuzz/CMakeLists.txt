@@ -40,6 +40,6 @@ find_package(ZLIB REQUIRED)
 set(grevit_examples ${PROJECT_SOURCE_DIR}/examples/grevit)
 grevit_add_fuzzer(service ${grevit_examples}/service/api.cpp ${grevit_examples}/service/bin_service.cpp
                   ${grevit_examples}/service/journal.cpp ${grevit_examples}/service/request_json.cpp
-                  ${grevit_examples}/policies.cpp ${grevit_examples}/flags.cpp)
+                  ${grevit_examples}/policies.cpp ${grevit_examples}/flags.cpp ${grevit_examples}/millimetres.cpp)
 target_include_directories(fuzz_service PRIVATE ${grevit_examples})
 target_link_libraries(fuzz_service PRIVATE grevit_agent nlohmann_json::nlohmann_json ZLIB::ZLIB)
