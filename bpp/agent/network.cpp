@@ -181,6 +181,51 @@ Tensor placement_features(const PatchBatch& batch) {
 
 namespace {
 
+// The gradients shared by both token assemblies: of the state embedding (ds), of the block
+// embedding (db) and of each cell's position row (the sum over pairs, total). Every sum runs over
+// the pairs in pair order and the cells in cell order, whatever the thread count; each loop writes
+// contiguous feature rows (a loop over features outermost walked the gradient with a stride of d).
+struct TokenGradients {
+  Tensor ds, db, total;
+};
+
+TokenGradients token_gradients(const Tensor& g, const std::vector<OrientationPair>& pairs,
+                               const tensor::Shape& s_shape, const tensor::Shape& b_shape, int64_t N, int64_t d) {
+  const int64_t P = static_cast<int64_t>(pairs.size());
+  TokenGradients out{Tensor::zeros(s_shape), Tensor::zeros(b_shape), Tensor::zeros({N, d})};
+  Tensor per_pair = Tensor::zeros({P, d});
+  const float* pg = g.data();
+  // ds[sample, n] and total[n]: parallel over cells.
+#pragma omp parallel for schedule(static)
+  for (int64_t n = 0; n < N; ++n) {
+    float* t = out.total.data() + n * d;
+    for (int64_t p = 0; p < P; ++p) {
+      const float* row = pg + (p * N + n) * d;
+      float* srow = out.ds.data() + (int64_t{pairs[static_cast<size_t>(p)].sample} * N + n) * d;
+      for (int64_t k = 0; k < d; ++k) {
+        srow[k] += row[k];
+        t[k] += row[k];
+      }
+    }
+  }
+  // The block embedding of a pair gets the sum over its cells: parallel over pairs, then added
+  // into its (sample, orientation) row in pair order.
+#pragma omp parallel for schedule(static)
+  for (int64_t p = 0; p < P; ++p) {
+    float* acc = per_pair.data() + p * d;
+    for (int64_t n = 0; n < N; ++n) {
+      const float* row = pg + (p * N + n) * d;
+      for (int64_t k = 0; k < d; ++k) acc[k] += row[k];
+    }
+  }
+  for (int64_t p = 0; p < P; ++p) {
+    const auto& pr = pairs[static_cast<size_t>(p)];
+    float* brow = out.db.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
+    for (int64_t k = 0; k < d; ++k) brow[k] += per_pair.data()[p * d + k];
+  }
+  return out;
+}
+
 // token[p, n] = state[s_p, n] + block[s_p * 6 + o_p] + pos_x[n / Y] + pos_y[n % Y]: the embedding
 // of a [state patch | block patch] token plus its position, for every evaluated pair, in one pass.
 Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, const Variable& pos_x,
@@ -208,49 +253,16 @@ Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, c
                       y_shape = pos_y.shape();
   return ag::make_result(
       out, {state_emb, block_emb, pos_x, pos_y},
-      [pairs, s_shape, b_shape, x_shape, y_shape, N, d, Y, P](const Tensor& g) {
-        Tensor ds = Tensor::zeros(s_shape), db = Tensor::zeros(b_shape), dx = Tensor::zeros(x_shape),
-               dy = Tensor::zeros(y_shape), total = Tensor::zeros({N, d}), per_pair = Tensor::zeros({
-                                                                             static_cast<int64_t>(pairs.size()), d});
-        const float* pg = g.data();
-        // Every sum runs over the pairs in pair order and the cells in cell order, whatever the
-        // thread count; each loop writes contiguous feature rows (a loop over features outermost
-        // walked the gradient with a stride of d).
-        // ds[sample, n] and total[n] (= the gradient of both positional rows of cell n): parallel
-        // over cells.
-#pragma omp parallel for schedule(static)
-        for (int64_t n = 0; n < N; ++n) {
-          float* t = total.data() + n * d;
-          for (int64_t p = 0; p < P; ++p) {
-            const float* row = pg + (p * N + n) * d;
-            float* srow = ds.data() + (int64_t{pairs[static_cast<size_t>(p)].sample} * N + n) * d;
-            for (int64_t k = 0; k < d; ++k) {
-              srow[k] += row[k];
-              t[k] += row[k];
-            }
-          }
-        }
-        // The block embedding of a pair gets the sum over its cells: parallel over pairs, then
-        // added into its (sample, orientation) row in pair order.
-#pragma omp parallel for schedule(static)
-        for (int64_t p = 0; p < P; ++p) {
-          float* acc = per_pair.data() + p * d;
-          for (int64_t n = 0; n < N; ++n) {
-            const float* row = pg + (p * N + n) * d;
-            for (int64_t k = 0; k < d; ++k) acc[k] += row[k];
-          }
-        }
-        for (int64_t p = 0; p < P; ++p) {
-          const auto& pr = pairs[static_cast<size_t>(p)];
-          float* brow = db.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
-          for (int64_t k = 0; k < d; ++k) brow[k] += per_pair.data()[p * d + k];
-        }
+      [pairs, s_shape, b_shape, x_shape, y_shape, N, d, Y](const Tensor& g) {
+        TokenGradients t = token_gradients(g, pairs, s_shape, b_shape, N, d);
+        // total[n] is the gradient of both positional rows of cell n.
+        Tensor dx = Tensor::zeros(x_shape), dy = Tensor::zeros(y_shape);
         for (int64_t n = 0; n < N; ++n)
           for (int64_t k = 0; k < d; ++k) {
-            dx.data()[(n / Y) * d + k] += total.data()[n * d + k];
-            dy.data()[(n % Y) * d + k] += total.data()[n * d + k];
+            dx.data()[(n / Y) * d + k] += t.total.data()[n * d + k];
+            dy.data()[(n % Y) * d + k] += t.total.data()[n * d + k];
           }
-        return std::vector<Tensor>{ds, db, dx, dy};
+        return std::vector<Tensor>{t.ds, t.db, dx, dy};
       },
       "assemble_tokens");
 }
@@ -279,37 +291,9 @@ Variable assemble_tokens_at(const Variable& state_emb, const Variable& block_emb
   const tensor::Shape s_shape = state_emb.shape(), b_shape = block_emb.shape();
   return ag::make_result(
       out, {state_emb, block_emb, position},
-      [pairs, s_shape, b_shape, N, d, P](const Tensor& g) {
-        Tensor ds = Tensor::zeros(s_shape), db = Tensor::zeros(b_shape), dpos = Tensor::zeros({N, d}),
-               per_pair = Tensor::zeros({P, d});
-        const float* pg = g.data();
-        // As assemble_tokens: sums in pair order and cell order whatever the thread count.
-#pragma omp parallel for schedule(static)
-        for (int64_t n = 0; n < N; ++n) {
-          float* t = dpos.data() + n * d;
-          for (int64_t p = 0; p < P; ++p) {
-            const float* row = pg + (p * N + n) * d;
-            float* srow = ds.data() + (int64_t{pairs[static_cast<size_t>(p)].sample} * N + n) * d;
-            for (int64_t k = 0; k < d; ++k) {
-              srow[k] += row[k];
-              t[k] += row[k];
-            }
-          }
-        }
-#pragma omp parallel for schedule(static)
-        for (int64_t p = 0; p < P; ++p) {
-          float* acc = per_pair.data() + p * d;
-          for (int64_t n = 0; n < N; ++n) {
-            const float* row = pg + (p * N + n) * d;
-            for (int64_t k = 0; k < d; ++k) acc[k] += row[k];
-          }
-        }
-        for (int64_t p = 0; p < P; ++p) {
-          const auto& pr = pairs[static_cast<size_t>(p)];
-          float* brow = db.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
-          for (int64_t k = 0; k < d; ++k) brow[k] += per_pair.data()[p * d + k];
-        }
-        return std::vector<Tensor>{ds, db, dpos};
+      [pairs, s_shape, b_shape, N, d](const Tensor& g) {
+        TokenGradients t = token_gradients(g, pairs, s_shape, b_shape, N, d);
+        return std::vector<Tensor>{t.ds, t.db, t.total};
       },
       "assemble_tokens_at");
 }
