@@ -6,7 +6,7 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
-option(GREVIT_NATIVE "Compile for the host CPU (-march=native)" ON)
+option(GREVIT_NATIVE "Compile the programs, tests and bin-packing layers for the host CPU (-march=native); the library layers stay portable" ON)
 option(GREVIT_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(GREVIT_BUILD_BENCH "Build the Google Benchmark programs" ON)
 option(GREVIT_BUILD_EXAMPLES "Build the example programs (grevit CLI, demos)" ON)
@@ -35,12 +35,17 @@ if(GREVIT_MPI AND NOT MPI_CXX_FOUND)
   message(FATAL_ERROR "GREVIT_MPI is ON but no MPI for C++ was found (bash scripts/install_deps.sh installs Open MPI)")
 endif()
 
-# Warnings and optimisation flags for the project's own targets only (not for consumers).
-add_library(grevit_build_flags INTERFACE)
+# Warnings for the project's own targets only (not for consumers).
+add_library(grevit_warnings INTERFACE)
 # -Wno-maybe-uninitialized: GCC 12 reports false positives inside its own AVX-512 intrinsics
 # headers when Eigen inlines them (GCC bug 105593); every other warning stays on.
-target_compile_options(grevit_build_flags INTERFACE -Wall -Wextra -Wpedantic -Wshadow
+target_compile_options(grevit_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow
                        $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)
+# The project's programs, tests, benchmarks and the bin-packing layers: the warnings, and with
+# GREVIT_NATIVE code for the build machine's CPU. The library layers (tensor, autograd, nn, rl)
+# stay portable: baseline code with run-time dispatched kernels (cmake/GrevitIsa.cmake).
+add_library(grevit_build_flags INTERFACE)
+target_link_libraries(grevit_build_flags INTERFACE grevit_warnings)
 if(GREVIT_NATIVE)
   target_compile_options(grevit_build_flags INTERFACE -march=native)
 endif()
@@ -61,6 +66,7 @@ if(GREVIT_SANITIZE)
 endif()
 
 include(GNUInstallDirs)
+include(cmake/GrevitIsa.cmake)
 include(cmake/GrevitLayer.cmake)
 
 add_subdirectory(tensor)

@@ -1,1 +1,1 @@
-grevit_add_layer(autograd DEPS grevit_tensor)
+grevit_add_layer(autograd PORTABLE DEPS grevit_tensor)

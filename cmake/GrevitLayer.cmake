@@ -1,10 +1,16 @@
-# grevit_add_layer(<layer> [DEPS <targets>...]): one static library per top-level folder,
-# built from every .cpp in it. Headers are included as "<layer>/<file>.h" both in the tree and
-# after installation (include/grevit/<layer>/<file>.h).
+# grevit_add_layer(<layer> [PORTABLE] [DEPS <targets>...] [ISA_SOURCES <files>...]): one static
+# library per top-level folder, built from every .cpp in it. Headers are included as
+# "<layer>/<file>.h" both in the tree and after installation (include/grevit/<layer>/<file>.h).
+# PORTABLE: compiled for the baseline instruction set even with GREVIT_NATIVE (the library layers
+# a package user links); ISA_SOURCES are compiled once per instruction set and dispatched at run
+# time (cmake/GrevitIsa.cmake).
 function(grevit_add_layer layer)
-  cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "PORTABLE" "" "DEPS;ISA_SOURCES" ${ARGN})
   file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
-  if(NOT sources)  # a layer still without code: an interface target over its dependencies
+  foreach(isa_source IN LISTS ARG_ISA_SOURCES)
+    list(REMOVE_ITEM sources ${CMAKE_CURRENT_SOURCE_DIR}/${isa_source})
+  endforeach()
+  if(NOT sources AND NOT ARG_ISA_SOURCES)  # a layer still without code: an interface target over its dependencies
     add_library(grevit_${layer} INTERFACE)
     target_link_libraries(grevit_${layer} INTERFACE ${ARG_DEPS})
     return()
@@ -15,5 +21,13 @@ function(grevit_add_layer layer)
   target_include_directories(grevit_${layer} PUBLIC
     $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
     $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/grevit>)
-  target_link_libraries(grevit_${layer} PUBLIC ${ARG_DEPS} PRIVATE $<BUILD_INTERFACE:grevit_build_flags>)
+  if(ARG_PORTABLE)
+    set(flags grevit_warnings)
+  else()
+    set(flags grevit_build_flags)
+  endif()
+  target_link_libraries(grevit_${layer} PUBLIC ${ARG_DEPS} PRIVATE $<BUILD_INTERFACE:${flags}>)
+  if(ARG_ISA_SOURCES)
+    grevit_add_isa_sources(grevit_${layer} ${ARG_ISA_SOURCES})
+  endif()
 endfunction()

@@ -1,4 +1,5 @@
-grevit_add_layer(nn DEPS grevit_autograd)
+# The fused attention kernel: compiled once per instruction set, chosen at run time.
+grevit_add_layer(nn PORTABLE DEPS grevit_autograd ISA_SOURCES neighbourhood_attention_kernel.cpp)
 # The safetensors header is parsed with nlohmann-json, header-only and used only inside nn's own
 # sources: BUILD_INTERFACE keeps it out of the installed package, so consumers need not have it.
 target_link_libraries(grevit_nn PRIVATE $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)

@@ -1,1 +1,1 @@
-grevit_add_layer(rl DEPS grevit_nn)
+grevit_add_layer(rl PORTABLE DEPS grevit_nn)

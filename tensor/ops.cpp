@@ -1,4 +1,12 @@
-#include "tensor/ops.h"
+// The tensor ops, compiled once per instruction set (tensor/cpu_isa.h): the build system defines
+// GREVIT_ISA_NS (isa_baseline, isa_avx2, isa_avx512), the namespace of this build's functions,
+// and renames Eigen's namespace to match, so no inline function of Eigen compiled for one
+// instruction set can be linked into another build's code. tensor/ops_dispatch.cpp defines the
+// public functions of ops.h on top. This file does not include ops.h: with its declarations in
+// view, an unqualified call here would find both this build's function and the public one.
+#ifndef GREVIT_ISA_NS
+#error "tensor/ops.cpp is compiled once per instruction set by grevit_add_isa_sources (cmake/GrevitIsa.cmake)"
+#endif
 
 #include <omp.h>
 
@@ -9,7 +17,14 @@
 #include <cstring>
 #include <limits>
 
-namespace grevit::tensor {
+#include "tensor/op_results.h"
+#include "tensor/tensor.h"
+
+namespace grevit::tensor::GREVIT_ISA_NS {
+
+#define GREVIT_TENSOR_OP(R, N, P, A) R N P;
+#include "tensor/ops_list.h"
+#undef GREVIT_TENSOR_OP
 
 namespace {
 
@@ -915,4 +930,4 @@ float max_abs_diff(const Tensor& a, const Tensor& b) {
   return m;
 }
 
-}  // namespace grevit::tensor
+}  // namespace grevit::tensor::GREVIT_ISA_NS

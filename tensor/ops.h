@@ -1,4 +1,5 @@
-// grevit::tensor ops — the CPU kernels, on Eigen maps and OpenMP.
+// grevit::tensor ops — the CPU kernels, on Eigen maps and OpenMP, each run with the widest
+// instruction set the CPU has (tensor/cpu_isa.h).
 //
 // Every op returns a new contiguous tensor (views are only Tensor::reshape and Tensor::rows).
 // Shapes are checked and a mismatch throws ShapeError naming the op and the shapes.
@@ -7,6 +8,7 @@
 
 #include <vector>
 
+#include "tensor/op_results.h"
 #include "tensor/tensor.h"
 
 namespace grevit::tensor {
@@ -44,10 +46,6 @@ Tensor sum(const Tensor& a, int dim, bool keepdim = false);
 Tensor mean(const Tensor& a, int dim, bool keepdim = false);
 Tensor sum_all(const Tensor& a);   // shape []
 Tensor mean_all(const Tensor& a);  // shape []
-struct MaxResult {
-  Tensor values;
-  std::vector<int64_t> indices;  // first index of the maximum, one per reduced row
-};
 MaxResult max(const Tensor& a, int dim, bool keepdim = false);
 
 // ---- Softmax along the last dimension, optionally masked.
@@ -72,20 +70,11 @@ Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a = false, bool trans
 // residual r (the output's shape, or undefined) y = r + x W^T + b: the block starts from r + b
 // and the GEMM accumulates onto it, so a transformer's residual add costs no pass of its own.
 Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const Tensor& residual = Tensor());
-struct LinearGrads {
-  Tensor dx, dweight, dbias;
-};
 // Gradients of linear given dy; dx is skipped when need_dx is false, dbias when has_bias is false.
 LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor& dy, bool need_dx, bool has_bias);
 
 // ---- LayerNorm over the last dimension.
-struct LayerNormResult {
-  Tensor y, mean, rstd;  // mean and rstd have a's shape without the last dimension
-};
 LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& beta, float eps);
-struct LayerNormGrads {
-  Tensor dx, dgamma, dbeta;
-};
 LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const Tensor& mean, const Tensor& rstd,
                                    const Tensor& dy);
 

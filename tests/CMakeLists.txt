@@ -29,6 +29,23 @@ foreach(layer tensor autograd nn rl bpp agent render service)
                          ENVIRONMENT "OMP_NUM_THREADS=1;TEST_TMPDIR=${grevit_test_tmpdir}")
   endif()
 endforeach()
+if(avx512 IN_LIST GREVIT_ISAS)  # tests/tensor/test_cpu_isa.cpp compares the builds of tensor/ops.cpp
+  target_compile_definitions(test_tensor PRIVATE GREVIT_TEST_X86_ISA_VARIANTS=1)
+endif()
+# The same library-layer suites once more with each narrower build of the dispatched kernels
+# forced (tensor/cpu_isa.h): what a CPU without AVX-512, or without AVX2, runs. One test per
+# program and instruction set; test_agent's critic covers the kernels end to end.
+foreach(layer tensor autograd nn rl agent)
+  foreach(isa avx2 baseline)
+    if(NOT isa IN_LIST GREVIT_ISAS OR NOT TARGET test_${layer} OR (layer STREQUAL "agent" AND isa STREQUAL "avx2"))
+      continue()  # test_agent takes minutes: its run on the baseline build covers the critic
+    endif()
+    add_test(NAME test_${layer}_isa_${isa} COMMAND test_${layer})
+    set_tests_properties(test_${layer}_isa_${isa} PROPERTIES TIMEOUT 900
+      ENVIRONMENT "GREVIT_CPU_ISA=${isa};OMP_NUM_THREADS=1;TEST_TMPDIR=${grevit_test_tmpdir}/isa_${isa}")
+    file(MAKE_DIRECTORY ${grevit_test_tmpdir}/isa_${isa})
+  endforeach()
+endforeach()
 add_subdirectory(package)
 if(GREVIT_MPI)
   add_subdirectory(mpi)  # tests that run as MPI jobs

@@ -199,7 +199,7 @@ class Counter : public nn::Module {
 class Buffers : public ::testing::Test {
  protected:
   void SetUp() override {
-    dir_ = fs::path(GREVIT_BINARY_DIR) / "test_nn_buffers" / ::testing::UnitTest::GetInstance()->current_test_info()->name();
+    dir_ = fs::path(::testing::TempDir()) / "test_nn_buffers" / ::testing::UnitTest::GetInstance()->current_test_info()->name();
     fs::remove_all(dir_);
     fs::create_directories(dir_);
   }

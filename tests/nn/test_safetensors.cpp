@@ -32,11 +32,12 @@ using grevit::tensor::Rng;
 using grevit::tensor::Shape;
 using grevit::tensor::Tensor;
 
-// A fresh directory per test under the build tree.
+// A fresh directory per test under the test scratch folder (TEST_TMPDIR, one per ctest entry,
+// so two runs of this program at once do not share files).
 class Safetensors : public ::testing::Test {
  protected:
   void SetUp() override {
-    dir_ = fs::path(GREVIT_BINARY_DIR) / "test_nn_safetensors" /
+    dir_ = fs::path(::testing::TempDir()) / "test_nn_safetensors" /
            ::testing::UnitTest::GetInstance()->current_test_info()->name();
     fs::remove_all(dir_);
     fs::create_directories(dir_);
