@@ -62,6 +62,8 @@ endif()
 
 include(GNUInstallDirs)
 include(cmake/GrevitLayer.cmake)
+# grevit/version.h, on every layer's include path (build/include) and installed with the core.
+configure_file(cmake/version.h.in ${PROJECT_BINARY_DIR}/include/grevit/version.h @ONLY)
 
 add_subdirectory(tensor)
 add_subdirectory(autograd)
@@ -111,22 +113,38 @@ if(GREVIT_BUILD_PYTHON)
   add_subdirectory(python)
 endif()
 
-# --- Packaging: headers, libraries and a CMake package config for find_package(grevit).
+# --- Packaging: find_package(grevit [COMPONENTS core bpp]).
+#   core: tensor, autograd, nn, rl (libraries and headers), grevit/version.h and the CMake files;
+#   bpp: parallel, bpp, agent (needs core); programs: the grevit executable (examples/).
+# `cmake --install build --component core` installs the core alone; each component exports its
+# own target set, so grevitConfig.cmake loads only what is installed. Headers install under
+# include/grevit/ (cmake/GrevitHeaders.cmake), included as <grevit/<layer>/<file>.h>.
 include(CMakePackageConfigHelpers)
-install(TARGETS grevit_tensor grevit_autograd grevit_nn grevit_rl grevit_parallel grevit_bpp grevit_agent
-        EXPORT grevitTargets
-        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
-        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
-        INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-foreach(layer tensor autograd nn rl parallel bpp)
-  install(DIRECTORY ${layer}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/grevit/${layer}
-          FILES_MATCHING PATTERN "*.h")
+include(cmake/GrevitHeaders.cmake)
+set(grevit_cmake_dir ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)
+install(TARGETS grevit_tensor grevit_autograd grevit_nn grevit_rl
+        EXPORT grevitCoreTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT core
+        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT core)
+install(TARGETS grevit_parallel grevit_bpp grevit_agent
+        EXPORT grevitBppTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT bpp
+        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT bpp)
+foreach(layer tensor autograd nn rl)
+  grevit_install_headers(${layer} TARGET grevit_${layer} COMPONENT core RECURSE)
 endforeach()
-install(EXPORT grevitTargets NAMESPACE grevit:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)
+grevit_install_headers(parallel TARGET grevit_parallel COMPONENT bpp RECURSE)
+# bpp/'s own headers and the agent's; bpp/render/ is not installed (nor is its library).
+grevit_install_headers(bpp TARGET grevit_bpp COMPONENT bpp)
+grevit_install_headers(bpp/agent TARGET grevit_agent COMPONENT bpp)
+install(FILES ${PROJECT_BINARY_DIR}/include/grevit/version.h
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/grevit COMPONENT core)
+install(EXPORT grevitCoreTargets NAMESPACE grevit:: DESTINATION ${grevit_cmake_dir} COMPONENT core)
+install(EXPORT grevitBppTargets NAMESPACE grevit:: DESTINATION ${grevit_cmake_dir} COMPONENT bpp)
 configure_package_config_file(cmake/grevitConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/grevitConfig.cmake
-  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)
+  INSTALL_DESTINATION ${grevit_cmake_dir})
 write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/grevitConfigVersion.cmake
   COMPATIBILITY SameMajorVersion)
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/grevitConfig.cmake ${CMAKE_CURRENT_BINARY_DIR}/grevitConfigVersion.cmake
-        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/grevit)
+        DESTINATION ${grevit_cmake_dir} COMPONENT core)

@@ -1,12 +1,15 @@
 # grevit_add_layer(<layer> [DEPS <targets>...]): one static library per top-level folder,
-# built from every .cpp in it. Headers are included as "<layer>/<file>.h" both in the tree and
-# after installation (include/grevit/<layer>/<file>.h).
+# built from every .cpp in it. In the tree its headers are included as "<layer>/<file>.h";
+# installed they are include/grevit/<layer>/<file>.h, included as <grevit/<layer>/<file>.h>
+# (cmake/GrevitHeaders.cmake rewrites the installed copies' includes). The build's include/
+# holds generated headers (grevit/version.h) for both.
 function(grevit_add_layer layer)
   cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
   file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
   if(NOT sources)  # a layer still without code: an interface target over its dependencies
     add_library(grevit_${layer} INTERFACE)
     target_link_libraries(grevit_${layer} INTERFACE ${ARG_DEPS})
+    target_compile_features(grevit_${layer} INTERFACE cxx_std_20)
     return()
   endif()
   add_library(grevit_${layer} STATIC ${sources})
@@ -14,6 +17,9 @@ function(grevit_add_layer layer)
   set_target_properties(grevit_${layer} PROPERTIES EXPORT_NAME ${layer})
   target_include_directories(grevit_${layer} PUBLIC
     $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
-    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/grevit>)
+    $<BUILD_INTERFACE:${PROJECT_BINARY_DIR}/include>
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+  # The headers need C++20: a consumer that sets no standard gets it from the target.
+  target_compile_features(grevit_${layer} PUBLIC cxx_std_20)
   target_link_libraries(grevit_${layer} PUBLIC ${ARG_DEPS} PRIVATE $<BUILD_INTERFACE:grevit_build_flags>)
 endfunction()

@@ -21,7 +21,7 @@ file(GLOB grevit_commands CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/grevit/c
 # mpi_eval.cpp: what eval and train do as ranks of an MPI job (mpirun -np N grevit ...).
 add_executable(grevit grevit/main.cpp grevit/packed_runs.cpp grevit/mpi_eval.cpp ${grevit_commands})
 target_link_libraries(grevit PRIVATE grevit_cli grevit_service grevit_render PkgConfig::HTTPLIB grevit_build_flags)
-install(TARGETS grevit RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(TARGETS grevit RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR} COMPONENT programs)
 
 # Small API demos: one program per examples/*.cpp.
 file(GLOB demo_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)

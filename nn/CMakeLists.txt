@@ -1,4 +1,6 @@
 grevit_add_layer(nn DEPS grevit_autograd)
 # The safetensors header is parsed with nlohmann-json, header-only and used only inside nn's own
 # sources: BUILD_INTERFACE keeps it out of the installed package, so consumers need not have it.
-target_link_libraries(grevit_nn PRIVATE $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)
+# Eigen (the attention kernel's products) likewise.
+target_link_libraries(grevit_nn PRIVATE $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>
+                      $<BUILD_INTERFACE:Eigen3::Eigen>)

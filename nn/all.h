@@ -1,7 +1,8 @@
 // Everything of the tensor, autograd and nn layers in one include, for programs that use grevit
-// as a library:  #include "nn/all.h"  (installed as include/grevit/nn/all.h, found through the
-// grevit::nn target's include directory). It lives in nn/, the top of these three layers, so it
-// installs with the nn headers and includes nothing above them (rl and bpp have their own).
+// as a library:  #include <grevit/nn/all.h>  (installed as include/grevit/nn/all.h, found through
+// the grevit::nn target's include directory; inside this tree it is "nn/all.h"). It lives in nn/,
+// the top of these three layers, so it installs with the nn headers and includes nothing above
+// them (rl and bpp have their own).
 #pragma once
 
 #include "tensor/indexing.h"

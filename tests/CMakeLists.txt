@@ -29,6 +29,10 @@ foreach(layer tensor autograd nn rl bpp agent render service)
                          ENVIRONMENT "OMP_NUM_THREADS=1;TEST_TMPDIR=${grevit_test_tmpdir}")
   endif()
 endforeach()
+# Eigen is private to the layers; test_linalg checks a product against it directly.
+if(TARGET test_tensor)
+  target_link_libraries(test_tensor PRIVATE Eigen3::Eigen)
+endif()
 add_subdirectory(package)
 if(GREVIT_MPI)
   add_subdirectory(mpi)  # tests that run as MPI jobs

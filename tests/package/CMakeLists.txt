@@ -1,9 +1,14 @@
-# Installs this build into a scratch prefix, then configures, builds and runs a tiny outside
-# project that finds it with find_package(grevit) and links grevit::nn.
+# Installs this build's core component into a scratch prefix, checks what was installed (no bpp,
+# no Eigen or nlohmann-json, only grevit/... includes), then configures, builds and runs a tiny
+# outside project that finds it with find_package(grevit 0.1 REQUIRED COMPONENTS core), and
+# checks that asking for grevit 99 or for the bpp component fails.
 add_test(NAME package_consumer
   COMMAND ${CMAKE_COMMAND}
     -DBUILD_DIR=${PROJECT_BINARY_DIR}
     -DCONSUMER_SOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
     -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/package_test
+    -DCOMPONENT=core
+    -DREFUSED_VERSION=99
+    -DREFUSED_COMPONENTS=bpp
     -P ${CMAKE_CURRENT_SOURCE_DIR}/run_consumer.cmake)
 set_tests_properties(package_consumer PROPERTIES TIMEOUT 600)
