@@ -46,6 +46,10 @@ foreach(layer tensor autograd nn rl agent)
     file(MAKE_DIRECTORY ${grevit_test_tmpdir}/isa_${isa})
   endforeach()
 endforeach()
+# Eigen is private to the layers; test_linalg checks a product against it directly.
+if(TARGET test_tensor)
+  target_link_libraries(test_tensor PRIVATE Eigen3::Eigen)
+endif()
 add_subdirectory(package)
 if(GREVIT_MPI)
   add_subdirectory(mpi)  # tests that run as MPI jobs
