@@ -14,6 +14,7 @@ function(grevit_add_layer layer)
   set_target_properties(grevit_${layer} PROPERTIES EXPORT_NAME ${layer})
   target_include_directories(grevit_${layer} PUBLIC
     $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
-    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/grevit>)
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/grevit>
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
   target_link_libraries(grevit_${layer} PUBLIC ${ARG_DEPS} PRIVATE $<BUILD_INTERFACE:grevit_build_flags>)
 endfunction()
