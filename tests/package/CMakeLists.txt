@@ -7,3 +7,14 @@ add_test(NAME package_consumer
     -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/package_test
     -P ${CMAKE_CURRENT_SOURCE_DIR}/run_consumer.cmake)
 set_tests_properties(package_consumer PROPERTIES TIMEOUT 600)
+
+# The same install, then examples/library (an MLP classifier, a character-level transformer and
+# CartPole actor-critic) built against it and run: each program fails unless it learned.
+add_test(NAME library_examples
+  COMMAND ${CMAKE_COMMAND}
+    -DBUILD_DIR=${PROJECT_BINARY_DIR}
+    -DEXAMPLES_SOURCE=${PROJECT_SOURCE_DIR}/examples/library
+    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/library_examples_test
+    -DCXX_COMPILER=${CMAKE_CXX_COMPILER}
+    -P ${CMAKE_CURRENT_SOURCE_DIR}/run_library_examples.cmake)
+set_tests_properties(library_examples PROPERTIES TIMEOUT 600)

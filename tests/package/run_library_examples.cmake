@@ -1,0 +1,21 @@
+# Script mode: cmake -DBUILD_DIR=... -DEXAMPLES_SOURCE=... -DWORK_DIR=... -DCXX_COMPILER=... -P run_library_examples.cmake
+# Installs this build into a scratch prefix, builds examples/library against it as an outside
+# project would, and runs the three programs; each exits non-zero if it did not learn.
+file(REMOVE_RECURSE ${WORK_DIR})
+set(prefix ${WORK_DIR}/prefix)
+function(run)
+  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "command failed (${rc}): ${ARGN}\n${out}\n${err}")
+  endif()
+  message(STATUS "${out}")
+endfunction()
+run(${CMAKE_COMMAND} --install ${BUILD_DIR} --prefix ${prefix})
+# The libraries' compiler, so the examples link against code of the same ABI.
+run(${CMAKE_COMMAND} -S ${EXAMPLES_SOURCE} -B ${WORK_DIR}/build -DCMAKE_PREFIX_PATH=${prefix}
+    -DCMAKE_BUILD_TYPE=Release -DCMAKE_CXX_COMPILER=${CXX_COMPILER})
+run(${CMAKE_COMMAND} --build ${WORK_DIR}/build -j2)
+# One thread each: the training runs are sized for it, and ctest runs other tests beside them.
+foreach(program mlp_classifier char_transformer cartpole)
+  run(${WORK_DIR}/build/${program} --threads 1)
+endforeach()
