@@ -3,7 +3,8 @@
 #   cmake --build build-library && build-library/mlp_classifier
 cmake_minimum_required(VERSION 3.20)
 project(grevit_library_examples LANGUAGES CXX)
-find_package(grevit 0.1 REQUIRED)
+# The core component (tensor, autograd, nn, rl) is all these need; C++20 comes with its targets.
+find_package(grevit 0.1 REQUIRED COMPONENTS core)
 
 add_executable(mlp_classifier mlp_classifier.cpp)
 target_link_libraries(mlp_classifier PRIVATE grevit::nn)
@@ -16,8 +17,3 @@ target_compile_definitions(char_transformer PRIVATE
 
 add_executable(cartpole cartpole.cpp)
 target_link_libraries(cartpole PRIVATE grevit::rl)
-
-# Until the exported targets carry C++20 themselves.
-foreach(program mlp_classifier char_transformer cartpole)
-  target_compile_features(${program} PRIVATE cxx_std_20)
-endforeach()

@@ -74,6 +74,20 @@ endif()
 run(${CMAKE_COMMAND} -S ${CONSUMER_SOURCE} -B ${WORK_DIR}/build -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release)
 run(${CMAKE_COMMAND} --build ${WORK_DIR}/build -j2)
 run(${WORK_DIR}/build/consumer)
+# The consumer prints the instruction set its kernels ran with; on an emulated older CPU it must
+# run, and with the build that CPU allows.
+if(QEMU)
+  foreach(cpu_and_isa "Haswell;avx2" "Nehalem;baseline")
+    list(GET cpu_and_isa 0 cpu)
+    list(GET cpu_and_isa 1 isa)
+    execute_process(COMMAND ${QEMU} -cpu ${cpu} ${WORK_DIR}/build/consumer
+                    RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+    if(NOT rc EQUAL 0 OR NOT out MATCHES "kernels: ${isa}\n")
+      message(FATAL_ERROR "the consumer on an emulated ${cpu} CPU (expected the ${isa} kernels) failed (${rc}):\n${out}\n${err}")
+    endif()
+    message(STATUS "emulated ${cpu}: ${out}")
+  endforeach()
+endif()
 
 # What the package must refuse: a configure of find_probe/ that has to fail, with `expected`
 # in its output (its spaces match any white space: CMake wraps long messages).

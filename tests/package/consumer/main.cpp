@@ -1,9 +1,15 @@
 // Fits one linear layer to y = 2x + 1 with the installed autograd/nn, fills an rl replay buffer,
-// and checks the installed version header against the package version CMake found.
+// checks the fused grid attention against its dense reference (both dispatched kernels), and
+// checks the installed version header against the package version CMake found. It prints the
+// instruction set the kernels ran with ("kernels: avx512"), which the package test checks on
+// emulated older CPUs.
 #include <grevit/autograd/functions.h>
 #include <grevit/nn/layers.h>
+#include <grevit/nn/neighbourhood_attention_kernel.h>
 #include <grevit/nn/optim.h>
 #include <grevit/rl/replay_buffer.h>
+#include <grevit/tensor/cpu_isa.h>
+#include <grevit/tensor/random.h>
 #include <grevit/version.h>
 
 #include <cmath>
@@ -51,5 +57,23 @@ int main() {
   for (int i = 0; i < 3; ++i) buffer.add(obs, mask, i % 3, 1.0f, obs, mask, i == 2);
   std::printf("consumer: replay buffer size=%lld added=%lld\n", static_cast<long long>(buffer.size()),
               static_cast<long long>(buffer.total_added()));
-  return buffer.size() == 2 && buffer.total_added() == 3 ? 0 : 1;
+  if (buffer.size() != 2 || buffer.total_added() != 3) return 1;
+
+  // A 5 x 5 grid, radius 1, 4 heads of 16: the head size the AVX-512 build has a vector path for.
+  const nn::kernels::GridNeighbourhood grid = nn::kernels::make_grid_neighbourhood(5, 5, 1);
+  const nn::kernels::AttentionShape shape{.batch = 2, .tokens = 25, .heads = 4, .head_dim = 16};
+  const int64_t width = shape.heads * shape.head_dim, rows = int64_t{shape.batch} * shape.tokens;
+  const tensor::Tensor qkv = tensor::randn({rows, 3 * width}, rng);
+  std::vector<float> fused(static_cast<size_t>(rows * width)), dense(fused.size());
+  std::vector<float> fused_lse(static_cast<size_t>(rows * shape.heads)), dense_lse(fused_lse.size());
+  const float* p = qkv.data();
+  nn::kernels::neighbourhood_attention_forward(grid, shape, 0.25f, p, p + width, p + 2 * width, 3 * width, fused.data(),
+                                               width, fused_lse.data());
+  nn::kernels::dense_masked_attention_forward(grid, shape, 0.25f, p, p + width, p + 2 * width, 3 * width, dense.data(),
+                                              width, dense_lse.data());
+  float worst = 0.0f;
+  for (size_t i = 0; i < fused.size(); ++i) worst = std::fmax(worst, std::fabs(fused[i] - dense[i]));
+  std::printf("consumer: fused attention within %.1e of the dense reference\n", static_cast<double>(worst));
+  std::printf("consumer: kernels: %s\n", tensor::cpu_isa_name(tensor::active_cpu_isa()));
+  return worst < 1e-4f ? 0 : 1;
 }
