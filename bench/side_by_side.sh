@@ -20,19 +20,23 @@ for spec in "$@"; do
   for round in $(seq "$rounds"); do
     for side in old new; do
       dir=$old; [ "$side" = new ] && dir=$new
+      # JSON, not CSV: the CSV reporter aborts when benchmarks have different counters.
+      n=$(ls "$out" | wc -l)
       "$dir/$program" --benchmark_filter="$filter" --benchmark_min_time="$min_time" \
-        --benchmark_format=csv 2>/dev/null | grep '^"' >> "$out/$side.csv" || true
+        --benchmark_out="$out/$side.$n.json" --benchmark_out_format=json > /dev/null 2>&1
     done
   done
 done
 /usr/bin/python3 - "$out" <<'PY'
-import csv, statistics, sys
+import glob, json, statistics, sys
 d = sys.argv[1]
 def read(side):
     times = {}
-    for row in csv.reader(open(f"{d}/{side}.csv")):
-        if row[0] == "name" or len(row) < 4: continue
-        times.setdefault(row[0], []).append(float(row[2]) * {"ns": 1e-6, "us": 1e-3, "ms": 1.0, "s": 1e3}[row[4]])
+    for path in sorted(glob.glob(f"{d}/{side}.*.json")):
+        for b in json.load(open(path))["benchmarks"]:
+            if b.get("run_type", "iteration") != "iteration": continue
+            scale = {"ns": 1e-6, "us": 1e-3, "ms": 1.0, "s": 1e3}[b["time_unit"]]
+            times.setdefault(b["name"], []).append(b["real_time"] * scale)
     return times
 old, new = read("old"), read("new")
 print("| benchmark | old (ms) | new (ms) | new / old |")
