@@ -19,9 +19,12 @@ CpuIsa detect_cpu_isa() {
       __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
       __builtin_cpu_supports("bmi2"))
     return CpuIsa::avx512;
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("bmi") &&
-      __builtin_cpu_supports("bmi2") && __builtin_cpu_supports("f16c") && __builtin_cpu_supports("movbe"))
-    return CpuIsa::avx2;
+  bool v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("bmi") &&
+            __builtin_cpu_supports("bmi2");
+#if !defined(__clang__)  // clang 14's builtin does not know these two names (every AVX2 CPU has them)
+  v3 = v3 && __builtin_cpu_supports("f16c") && __builtin_cpu_supports("movbe");
+#endif
+  if (v3) return CpuIsa::avx2;
 #endif
   return CpuIsa::baseline;
 }
