@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job: installs what is missing, builds, and packs the shipped 500-sequence bin-10 test
-# sets with the trained GREViT model (greedy, and with the rollout planner on the first 100
-# sequences of each set) and with the heuristics (the paper's five, HM and DBL as PCT's
+# sets with the trained GREViT models (greedy; and with MCTS over 8 previewed blocks on the first
+# 20 sequences of each set) and with the heuristics (the paper's five, HM and DBL as PCT's
 # released code reads them, and the all-positions readings hm-full / dbl-full).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,9 +17,11 @@ if [ -f "$model" ]; then
     echo "== GREViT trained by the paper's discrete TAC ($tac), greedy, 2 threads"
     "$grevit" eval --policy grevit --model "$tac" --data all --bin 10,10,10 --threads 2
   fi
-  echo "== GREViT with the rollout planner (the critic's top 32 actions, 32 HM rollouts each, no preview),"
-  echo "   first 100 sequences of each set, 2 threads (all 500 and 8 previewed blocks: README, Results)"
-  "$grevit" eval --policy grevit --model "$model" --data all --bin 10,10,10 --threads 2 --futures 32 --count 100
+  # With no preview no planner beats the greedy critic by enough to be worth its time here
+  # (grevit-plan adds 0 to 0.013 at about 3.6 s a sequence: docs/planning.md), so the planner
+  # shown is MCTS with a preview, on the first 20 sequences of each set (docs/results.md has 100).
+  echo "== GREViT with 8 blocks previewed (MCTS on the critic), first 20 sequences of each set, 2 threads"
+  "$grevit" eval --policy grevit --model "$model" --data all --bin 10,10,10 --threads 2 --lookahead 8 --count 20
 fi
 echo "== heuristics"
 "$grevit" eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --data all --bin 10,10,10
