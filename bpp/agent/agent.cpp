@@ -279,6 +279,13 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
     stats.mean_q += tensor::sum_all(tensor::gather(q.value(), 1, cells, {B, 1})).item() / total;
     stats.mean_target += tensor::sum_all(targets).item() / total;
   }
+  // Data-parallel (set_gradient_reducer): the losses above are means over this rank's batch; the
+  // reducer makes each gradient the mean over every rank's, so every rank takes the same step.
+  const int local_samples = static_cast<int>(batch.size());
+  if (gradient_reducer_) {
+    gradient_reducer_(critic_->parameters(), local_samples);
+    if (critic2_) gradient_reducer_(critic2_->parameters(), local_samples);
+  }
   nn::clip_grad_norm(critic_->parameters(), config_.grad_clip);
   critic_opt_->step();
   if (critic2_) {
@@ -303,6 +310,7 @@ UpdateStats GREViTAgent::update(const std::vector<Transition>& batch) {
       stats.actor_loss += loss.value().item();
       stats.entropy += a.mean_entropy * static_cast<float>(B) / total;
     }
+    if (gradient_reducer_) gradient_reducer_(actor_->parameters(), local_samples);
     nn::clip_grad_norm(actor_->parameters(), config_.grad_clip);
     actor_opt_->step();
   }

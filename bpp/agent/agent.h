@@ -109,7 +109,9 @@ class GREViTAgent {
   // backward passes and before clipping, with the critic's parameters and the number of samples
   // this process fitted (0 included: every process must take part). It makes the gradients those
   // of the whole batch of every process and returns false when no process had a sample (then no
-  // step is taken). Unset (one process): nothing changes.
+  // step is taken). update (TD targets) calls it the same way for the critic (and the twin) and,
+  // when it steps the actor, for the actor, in that order on every process (the actor's schedule
+  // follows the optimiser's step count, the same everywhere). Unset (one process): nothing changes.
   using GradientReducer = std::function<bool(const std::vector<nn::Variable>& parameters, int local_samples)>;
   void set_gradient_reducer(GradientReducer reducer) { gradient_reducer_ = std::move(reducer); }
 

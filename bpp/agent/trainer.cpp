@@ -257,9 +257,6 @@ uint64_t rank_seed(uint64_t seed, int rank) {
 // of the replay capacity.
 TrainOptions this_ranks_share(const TrainOptions& o, int ranks) {
   if (ranks == 1) return o;
-  if (o.rollout_policy.empty())
-    throw InputError("train: data-parallel training (mpirun -np " + std::to_string(ranks) +
-                     ") runs the rollout targets (--targets rollout); TD targets train in one process");
   if (o.envs % ranks != 0 || o.batch % ranks != 0)
     throw InputError("train: --envs " + std::to_string(o.envs) + " and --batch " + std::to_string(o.batch) +
                      " must both split evenly over the " + std::to_string(ranks) +
@@ -291,6 +288,47 @@ std::map<std::string, std::string> decode_fields(const std::string& text) {
     if (tab != std::string::npos) m[line.substr(0, tab)] = line.substr(tab + 1);
   }
   return m;
+}
+
+// A rank's own checkpoint tensors (the TD kind's replay returns) as bytes for the gather to rank 0:
+// per tensor its name's length and name, its rank, its dimensions and its floats (this machine's
+// byte order: the ranks of one job run the same build).
+std::string encode_tensors(const nn::NamedTensors& tensors) {
+  std::string out;
+  auto put = [&out](const void* p, size_t n) { out.append(static_cast<const char*>(p), n); };
+  for (const auto& [name, t] : tensors) {
+    const uint64_t name_size = name.size(), ndim = t.shape().size();
+    put(&name_size, sizeof name_size);
+    put(name.data(), name.size());
+    put(&ndim, sizeof ndim);
+    for (const int64_t d : t.shape()) put(&d, sizeof d);
+    put(t.data(), static_cast<size_t>(t.numel()) * sizeof(float));
+  }
+  return out;
+}
+nn::NamedTensors decode_tensors(const std::string& bytes) {
+  nn::NamedTensors out;
+  size_t at = 0;
+  auto get = [&](void* p, size_t n) {
+    if (bytes.size() - at < n) throw std::runtime_error("train: a rank sent a truncated checkpoint tensor");
+    std::memcpy(p, bytes.data() + at, n);
+    at += n;
+  };
+  while (at < bytes.size()) {
+    uint64_t name_size = 0, ndim = 0;
+    get(&name_size, sizeof name_size);
+    if (name_size > bytes.size() - at) throw std::runtime_error("train: a rank sent a truncated checkpoint tensor");
+    std::string name(bytes.data() + at, name_size);
+    at += name_size;
+    get(&ndim, sizeof ndim);
+    if (ndim > 8) throw std::runtime_error("train: a rank sent a checkpoint tensor of rank " + std::to_string(ndim));
+    tensor::Shape shape(ndim);
+    for (auto& d : shape) get(&d, sizeof d);
+    Tensor t = Tensor::empty(shape);
+    get(t.data(), static_cast<size_t>(t.numel()) * sizeof(float));
+    out.emplace_back(std::move(name), std::move(t));
+  }
+  return out;
 }
 
 class Trainer {
@@ -712,6 +750,7 @@ class Trainer {
     // state, replay file and running episodes (after they were written) and keeps them in the one
     // checkpoint, under "rank.<r>.".
     std::vector<std::map<std::string, std::string>> other_ranks;
+    nn::NamedTensors other_rank_tensors;
     if (dp_.ranks() > 1) {
       std::map<std::string, std::string> mine{{"replay_file", replay_name}, {"replay_checksum", replay_checksum}};
       const auto st = rng_.state();
@@ -721,8 +760,15 @@ class Trainer {
         mine["episode." + std::to_string(i) + ".actions"] = join_ints(episodes_list_[i].actions);
       }
       const std::vector<std::string> parts = parallel::gather_to_root(encode_fields(mine));
+      // The training targets' own tensors differ by rank too (each rank's replay returns).
+      nn::NamedTensors own_tensors;
+      targets_->add_checkpoint_tensors(own_tensors);
+      const std::vector<std::string> tensor_parts = parallel::gather_to_root(encode_tensors(own_tensors));
       if (dp_.rank() != 0) return;
       for (size_t r = 1; r < parts.size(); ++r) other_ranks.push_back(decode_fields(parts[r]));
+      for (size_t r = 1; r < tensor_parts.size(); ++r)
+        for (auto& [name, t] : decode_tensors(tensor_parts[r]))
+          other_rank_tensors.emplace_back("rank." + std::to_string(r) + "." + name, std::move(t));
     }
     std::set<std::string> keep{replay_name};
     auto meta = run_fingerprint();
@@ -767,6 +813,7 @@ class Trainer {
     }
     auto tensors = agent_.state();
     targets_->add_checkpoint_tensors(tensors);
+    for (auto& named : other_rank_tensors) tensors.push_back(std::move(named));
     meta["checksum"] = checkpoint_checksum(meta, tensors);
     nn::save_safetensors(checkpoint_path(), tensors, meta);
     // Older replay files are no longer referenced.
@@ -813,6 +860,17 @@ class Trainer {
                                  (it == f.metadata.end() ? std::string("(absent)") : it->second) + "', this run has '" +
                                  value + "'; use the same settings or another --out folder");
     }
+    // Rank r's own training-target tensors are kept as "rank.<r>.<name>": each rank takes its own
+    // under the plain names, and no rank passes another's on.
+    if (dp_.rank() > 0) {
+      const std::string prefix = "rank." + std::to_string(dp_.rank()) + ".";
+      std::vector<std::pair<std::string, Tensor>> own;
+      for (const auto& [name, t] : f.tensors)
+        if (name.rfind(prefix, 0) == 0) own.emplace_back(name.substr(prefix.size()), t);
+      for (auto& [name, t] : own) f.tensors[name] = t;
+    }
+    for (auto it = f.tensors.begin(); it != f.tensors.end();)
+      it = it->first.rfind("rank.", 0) == 0 ? f.tensors.erase(it) : std::next(it);
     targets_->take_checkpoint_tensors(f.tensors, path);
     agent_.load_state(f.tensors, path);
     auto integer = [&](const std::string& key, int64_t lo = 0, int64_t hi = kMaxCheckpointCount) {

@@ -32,4 +32,9 @@ if(TARGET grevit)
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_ranks.sh $<TARGET_FILE:grevit> ${CMAKE_CURRENT_BINARY_DIR}/train_ranks
                    ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} ${grevit_mpiexec_flags})
   set_tests_properties(mpi_train_ranks PROPERTIES TIMEOUT 900 PROCESSORS 2 ENVIRONMENT OMP_NUM_THREADS=1)
+  # The same with TD targets (the paper's TAC): each rank's replay returns travel in the checkpoint.
+  add_test(NAME mpi_train_ranks_td
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/train_ranks.sh $<TARGET_FILE:grevit> ${CMAKE_CURRENT_BINARY_DIR}/train_ranks_td
+                   ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} ${grevit_mpiexec_flags})
+  set_tests_properties(mpi_train_ranks_td PROPERTIES TIMEOUT 900 PROCESSORS 2 ENVIRONMENT "OMP_NUM_THREADS=1;TARGETS=td")
 endif()

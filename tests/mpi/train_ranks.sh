@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# usage: train_ranks.sh GREVIT WORK_DIR MPIEXEC NPFLAG LAUNCHER_FLAGS...
+# usage: [TARGETS=rollout|td] train_ranks.sh GREVIT WORK_DIR MPIEXEC NPFLAG LAUNCHER_FLAGS...
 # Data-parallel grevit train on 2 ranks: two runs of the same settings write the same model and log
 # (but the time column); a run whose rank 1 is killed fails, names the lost rank, and --resume from
 # its last checkpoint ends with the uninterrupted run's model; a resume with another number of
@@ -10,7 +10,8 @@ shift 4
 flags=("$@")
 np() { local n=$1; shift; "$mpiexec" "$npflag" "$n" "${flags[@]}" "$grevit" "$@"; }
 rm -rf "$work" && mkdir -p "$work" && cd "$work" || exit 1
-args=(train --bin 6,6,6 --features 8 --heads 2 --layers 1 --mlp 16 --actor-features 8 --targets rollout --steps 480
+args=(train --bin 6,6,6 --features 8 --heads 2 --layers 1 --mlp 16 --actor-features 8 --targets "${TARGETS:-rollout}" --steps 480
+      $([ "${TARGETS:-rollout}" = td ] && echo --return-weight 0.5)
       --envs 4 --batch 8 --warmup 60 --log-every 40 --validate-every 240 --validation-sequences 6
       --threads 1)
 failed=0
