@@ -950,6 +950,8 @@ PYBIND11_MODULE(_grevit, m) {
   using namespace grevit;
   using namespace grevit::python;
   m.doc() = "grevit: online 3D bin packing (the C++ environment, heuristics and GREViT planners)";
+  // The version of the C++ project (project(grevit VERSION ...)), passed in by python/CMakeLists.txt.
+  m.attr("__version__") = GREVIT_PYTHON_VERSION;
   py::register_exception_translator([](std::exception_ptr p) {
     if (p) set_python_error(p);
   });
@@ -958,21 +960,41 @@ PYBIND11_MODULE(_grevit, m) {
   packing_env
       .def(py::init<const std::array<int, 3>&, int, py::handle, uint64_t, bool, const std::string&>(),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
-           py::arg("seed") = 0, py::arg("action_mask") = true, py::arg("stability") = "zhao")
-      .def("reset", method<&PackingEnv::reset>, py::arg("seed") = py::none(), py::arg("options") = py::none())
-      .def_property_readonly("heightmap", method<&PackingEnv::heightmap>)
-      .def_property_readonly("action_mask", method<&PackingEnv::action_mask>)
-      .def_property_readonly("mask_in_info", method<&PackingEnv::with_mask>)
-      .def_property_readonly("observation", method<&PackingEnv::observation>)
-      .def_property_readonly("bin", method<&PackingEnv::bin>)
-      .def_property_readonly("orientations", method<&PackingEnv::orientations>)
+           py::arg("seed") = 0, py::arg("action_mask") = true, py::arg("stability") = "zhao",
+           "bin: (X, Y, Z) in cells; orientations: 1, 2 or 6 allowed rotations of a block; items: a generator name "
+           "(random, cut1, cut2), an items file (*.json), a list of blocks or a list of sequences; seed: the "
+           "generator's seed; action_mask: whether info carries the mask; stability: zhao, pct or none. ValueError "
+           "naming the argument for any that is out of range")
+      .def("reset", method<&PackingEnv::reset>, py::arg("seed") = py::none(), py::arg("options") = py::none(),
+           "starts the next episode and returns (obs, info): with seed, the first episode of that seed; with "
+           "options={'sequence': [...]}, those blocks")
+      .def_property_readonly("heightmap", method<&PackingEnv::heightmap>,
+                             "the bin's heightmap, a read-only uint8 (X, Y) view that every step updates")
+      .def_property_readonly("action_mask", method<&PackingEnv::action_mask>,
+                             "the 0/1 feasibility of every action for the current block, a read-only uint8 "
+                             "(6*X*Y,) view (computed now when the environment was made with action_mask=False)")
+      .def_property_readonly("mask_in_info", method<&PackingEnv::with_mask>,
+                             "whether info['action_mask'] is given (the constructor's action_mask)")
+      .def_property_readonly("observation", method<&PackingEnv::observation>,
+                             "the current observation, {'heightmap': (X, Y) uint8, 'block': (3,) int32}, as step "
+                             "returns it")
+      .def_property_readonly("bin", method<&PackingEnv::bin>, "the bin's size (X, Y, Z) in cells")
+      .def_property_readonly("orientations", method<&PackingEnv::orientations>,
+                             "how many orientations of a block are allowed (1, 2 or 6)")
       .def_property_readonly("stability", method<&PackingEnv::stability>, "the stability rule: zhao, pct or none")
-      .def_property_readonly("num_actions", method<&PackingEnv::num_actions>)
-      .def_property_readonly("done", method<&PackingEnv::done>)
-      .def_property_readonly("ratio", method<&PackingEnv::ratio>)
-      .def_property_readonly("items", method<&PackingEnv::items>)
+      .def_property_readonly("num_actions", method<&PackingEnv::num_actions>,
+                             "the size of the action space, 6*X*Y (action o*X*Y + x*Y + y)")
+      .def_property_readonly("done", method<&PackingEnv::done>,
+                             "whether the episode is over (its sequence is exhausted or the next block fits nowhere)")
+      .def_property_readonly("ratio", method<&PackingEnv::ratio>,
+                             "the packing ratio so far: the placed blocks' volume over the bin's")
+      .def_property_readonly("items", method<&PackingEnv::items>,
+                             "where the episodes come from, in words (a generator's name or how many sequences "
+                             "were given)")
       .def_property_readonly("sequence", method<&PackingEnv::sequence>, "the episode's blocks, a list of (a, b, c) tuples")
-      .def_property_readonly("placements", method<&PackingEnv::placements>);
+      .def_property_readonly("placements", method<&PackingEnv::placements>,
+                             "the episode's placements so far, one (x, y, z, dx, dy, dz, orientation, action) per "
+                             "block");
   add_fast_method(packing_env, step_method);
   add_fast_method(packing_env, placement_action_method);
   // CPython specialises a call of a method descriptor only for instances of exactly the
@@ -983,26 +1005,36 @@ PYBIND11_MODULE(_grevit, m) {
       throw bpp::InputError("_add_fast_methods: expected a subclass of PackingEnv");
     add_fast_method(cls, step_method);
     add_fast_method(cls, placement_action_method);
-  }, py::arg("cls"));
+  }, py::arg("cls"), "gives a Python subclass of PackingEnv its own step and placement_action descriptors");
 
-  py::class_<VectorPackingEnv>(m, "VectorPackingEnv", "n environments stepped together in C++")
+  py::class_<VectorPackingEnv>(m, "VectorPackingEnv",
+                               "n environments stepped together in C++ (see grevit.VectorPackingEnv)")
       .def(py::init<int, const std::array<int, 3>&, int, py::handle, uint64_t, const std::string&>(), py::arg("num_envs"),
            py::arg("bin") = std::array<int, 3>{10, 10, 10}, py::arg("orientations") = 6, py::arg("items") = "random",
-           py::arg("seed") = 0, py::arg("stability") = "zhao")
-      .def("reset", method<&VectorPackingEnv::reset>, py::arg("seed") = py::none())
+           py::arg("seed") = 0, py::arg("stability") = "zhao",
+           "num_envs: 1..65536 environments; the other arguments as PackingEnv's (environment i plays the episodes "
+           "of seed sequence_seed(seed, i))")
+      .def("reset", method<&VectorPackingEnv::reset>, py::arg("seed") = py::none(),
+           "starts every environment's first episode (of seed, when given) and returns the batched (obs, info)")
       .def("step", method<&VectorPackingEnv::step>, py::arg("actions"),
-           "actions: one integer action per environment (an integer array or a sequence of ints)")
-      .def_property_readonly("num_envs", method<&VectorPackingEnv::num_envs>)
-      .def_property_readonly("bin", method<&VectorPackingEnv::bin>)
-      .def_property_readonly("orientations", method<&VectorPackingEnv::orientations>)
+           "places every environment's current block and returns the batched (obs, rewards, terminated, truncated, "
+           "info); actions: one integer action per environment (an integer array or a sequence of ints). An "
+           "environment whose episode ends is reset at once (info['final_ratio'] holds its ratio)")
+      .def_property_readonly("num_envs", method<&VectorPackingEnv::num_envs>, "how many environments step together")
+      .def_property_readonly("bin", method<&VectorPackingEnv::bin>, "the bin's size (X, Y, Z) in cells")
+      .def_property_readonly("orientations", method<&VectorPackingEnv::orientations>,
+                             "how many orientations of a block are allowed (1, 2 or 6)")
       .def_property_readonly("stability", method<&VectorPackingEnv::stability>, "the stability rule: zhao, pct or none")
-      .def_property_readonly("num_actions", method<&VectorPackingEnv::num_actions>)
-      .def_property_readonly("ratios", method<&VectorPackingEnv::ratios>);
+      .def_property_readonly("num_actions", method<&VectorPackingEnv::num_actions>,
+                             "the size of one environment's action space, 6*X*Y")
+      .def_property_readonly("ratios", method<&VectorPackingEnv::ratios>,
+                             "each environment's packing ratio so far in its current episode");
 
-  py::class_<bpp::agent::GREViTNetwork, std::shared_ptr<bpp::agent::GREViTNetwork>>(m, "Model", "a GREViT critic")
+  py::class_<bpp::agent::GREViTNetwork, std::shared_ptr<bpp::agent::GREViTNetwork>>(
+      m, "Model", "a GREViT critic, loaded by load_model(path); played by greedy, mcts_planner and rollout_planner")
       .def_property_readonly("max_side", [](py::handle self) {
         return checked_object<bpp::agent::GREViTNetwork>(self, "Model").config().max_side;
-      })
+      }, "the largest bin side its positional tables cover (the training bin's)")
       .def("q_values", [](py::handle self, py::handle env) {
         bpp::agent::GREViTPolicy greedy(model_of(self, "Model"));
         const auto core = checked_object<PackingEnv>(env, "Model.q_values: env").core();
@@ -1027,20 +1059,26 @@ PYBIND11_MODULE(_grevit, m) {
 
   py::class_<Policy>(m, "Policy", "a placement policy: act(env) -> action index, or -1 when it closes the bin")
       .def("act", method<&Policy::act>, py::arg("env"), "env: a PackingEnv; the action it chooses for its current block")
-      .def_property_readonly("name", method<&Policy::name>)
-      .def_property_readonly("lookahead", method<&Policy::lookahead>);
+      .def_property_readonly("name", method<&Policy::name>, "the policy's name, as grevit eval prints it")
+      .def_property_readonly("lookahead", method<&Policy::lookahead>,
+                             "how many blocks it looks at, the current one included (1: no preview)");
   m.def("policy", &make_policy, py::arg("name"), py::arg("model") = py::none(),
         "a policy by its grevit eval name; settings as keyword arguments named as eval's flags (top_actions=8)");
-  m.def("heuristic_names", [] { return bpp::heuristic_names(); });
-  m.def("policy_names", [] { return cli::policy_names(); });
+  m.def("heuristic_names", [] { return bpp::heuristic_names(); },
+        "the heuristics' names, as grevit eval --policy takes them");
+  m.def("policy_names", [] { return cli::policy_names(); },
+        "every policy name policy() takes: the heuristics and the learned ones (grevit, grevit-plan)");
 
   m.def("generate_sequence", [](const std::string& dataset, const std::array<int, 3>& bin, uint64_t seed) {
     return to_py(bpp::generate_sequence(bpp::parse_dataset(dataset), bin_of(bin), seed));
-  }, py::arg("dataset"), py::arg("bin"), py::arg("seed"));
+  }, py::arg("dataset"), py::arg("bin"), py::arg("seed"),
+     "one sequence of the generator `dataset` (random, cut1, cut2) for bin (X, Y, Z) from seed: a list of (a, b, c) "
+     "tuples");
   m.def("generate_sequences", [](const std::string& dataset, const std::array<int, 3>& bin, int count, uint64_t seed) {
     return to_py(bpp::generate_sequences(bpp::parse_dataset(dataset), bin_of(bin), count, seed));
   }, py::arg("dataset"), py::arg("bin"), py::arg("count"), py::arg("seed"), "as grevit gen: sequence i from sequence_seed(seed, i); a list of lists of (a, b, c) tuples");
-  m.def("sequence_seed", &bpp::sequence_seed, py::arg("seed"), py::arg("index"));
+  m.def("sequence_seed", &bpp::sequence_seed, py::arg("seed"), py::arg("index"),
+        "the seed of sequence `index` of a set generated from `seed` (as grevit gen derives it)");
   // Millimetres at the edges (examples/grevit/millimetres.h: the same grid and messages as
   // grevit serve's "resolution_mm" and the CLI's --resolution-mm).
   m.def("millimetre_bin", [](const std::array<double, 3>& bin_mm, double resolution_mm) {
@@ -1102,5 +1140,7 @@ PYBIND11_MODULE(_grevit, m) {
       }
     }
     bpp::write_sequences_file(path, s);
-  }, py::arg("path"), py::arg("sequences"));
+  }, py::arg("path"), py::arg("sequences"),
+     "writes sequences (a list of lists of (a, b, c) or (a, b, c, density)) as a sequence file that "
+     "read_sequences and grevit eval --sequences read");
 }

@@ -8,11 +8,15 @@ set -euo pipefail
 # Python module and its tests; clang, libclang-rt-14-dev (libFuzzer), libomp-dev (OpenMP for
 # clang): the fuzzers and the sanitizer build (scripts/test-sanitizers.sh, scripts/fuzz.sh);
 # libopenmpi-dev, openmpi-bin: mpirun -np N grevit train / eval (docs/cluster.md); qemu-user: the
-# package test runs a library example on emulated CPUs without AVX-512 and without AVX.
+# package test runs a library example on emulated CPUs without AVX-512 and without AVX;
+# python3-setuptools, python3-wheel, python3-build, python3-pip, python3-venv: the offline wheel of
+# the Python package (pyproject.toml: python3 -m build --no-isolation --wheel, pip install into a
+# venv; docs/python.md).
 packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy
           libstb-dev libjs-three chromium python3-matplotlib
           libcpp-httplib-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest
-          clang libclang-rt-14-dev libomp-dev libopenmpi-dev openmpi-bin qemu-user)
+          clang libclang-rt-14-dev libomp-dev libopenmpi-dev openmpi-bin qemu-user
+          python3-setuptools python3-wheel python3-build python3-pip python3-venv)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -44,6 +44,7 @@ from ._grevit import (  # noqa: F401
     write_sequences,
 )
 from ._grevit import PackingEnv as _PackingEnv
+from ._grevit import __version__  # noqa: F401 (project(grevit VERSION ...) of CMakeLists.txt)
 from ._grevit import VectorPackingEnv as _VectorPackingEnv
 
 __all__ = [
@@ -55,6 +56,7 @@ __all__ = [
 
 
 def _observation_space(bin):
+    """The observation space of one environment of bin (X, Y, Z)."""
     X, Y, Z = bin
     return spaces.Dict({
         "heightmap": spaces.Box(0, Z, (X, Y), "uint8"),
@@ -84,12 +86,14 @@ class PackingEnv(_PackingEnv):
     render_mode = None
 
     def __init__(self, bin=(10, 10, 10), orientations=6, items="random", seed=0, action_mask=True, stability="zhao"):
+        """bin: (X, Y, Z) in cells; orientations: 1, 2 or 6; items, stability, action_mask: as the class says;
+        seed: the seed of the episodes' sequences. ValueError, naming the argument, for a bad one."""
         super().__init__(tuple(bin), orientations, items, seed, action_mask, stability)
         self.observation_space = _observation_space(self.bin)
         self.action_space = spaces.Discrete(self.num_actions)
 
     def close(self):
-        pass
+        """Gymnasium's close(): nothing to release (the environment holds no outside resource)."""
 
 
 _grevit._add_fast_methods(PackingEnv)
@@ -105,6 +109,8 @@ class VectorPackingEnv(_VectorPackingEnv):
     """
 
     def __init__(self, num_envs, bin=(10, 10, 10), orientations=6, items="random", seed=0, stability="zhao"):
+        """num_envs: 1..65536 environments, each of bin (X, Y, Z), orientations, items and stability as
+        PackingEnv's; environment i plays the episodes of seed sequence_seed(seed, i)."""
         super().__init__(num_envs, tuple(bin), orientations, items, seed, stability)
         self.single_observation_space = _observation_space(self.bin)
         self.single_action_space = spaces.Discrete(self.num_actions)

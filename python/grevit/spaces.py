@@ -16,6 +16,7 @@ except ImportError:
         """Values in [low, high] of a fixed shape and dtype."""
 
         def __init__(self, low, high, shape, dtype):
+            """low, high: the bounds (inclusive) of every value; shape: a tuple; dtype: a numpy dtype."""
             self.shape = tuple(shape)
             self.dtype = np.dtype(dtype)
             self.low = np.full(self.shape, low, dtype=self.dtype)
@@ -23,14 +24,17 @@ except ImportError:
             self._rng = None  # made at the first sample() unless seeded, as Gymnasium's np_random
 
         def seed(self, seed=None):
+            """Seeds sample()'s random generator (None: fresh entropy)."""
             self._rng = np.random.default_rng(seed)
 
         def sample(self):
+            """A uniform array of the space's shape and dtype, each value in [low, high]."""
             if self._rng is None:
                 self.seed()
             return self._rng.integers(self.low, self.high, endpoint=True, dtype=self.dtype)
 
         def contains(self, x):
+            """Whether x has the space's shape and every value lies in [low, high]."""
             x = np.asarray(x)
             return x.shape == self.shape and bool(np.all(x >= self.low) and np.all(x <= self.high))
 
@@ -41,12 +45,14 @@ except ImportError:
         """The integers 0 .. n-1."""
 
         def __init__(self, n):
+            """n: how many actions (0 .. n-1)."""
             self.n = int(n)
             self.shape = ()
             self.dtype = np.dtype(np.int64)
             self._rng = None  # made at the first sample() unless seeded, as Gymnasium's np_random
 
         def seed(self, seed=None):
+            """Seeds sample()'s random generator (None: fresh entropy)."""
             self._rng = np.random.default_rng(seed)
 
         def sample(self, mask=None):
@@ -61,6 +67,7 @@ except ImportError:
             return int(self._rng.choice(allowed))
 
         def contains(self, x):
+            """Whether x is an integer in 0 .. n-1."""
             return isinstance(x, (int, np.integer)) and 0 <= int(x) < self.n
 
         def __repr__(self):
@@ -70,19 +77,23 @@ except ImportError:
         """A dictionary of named spaces."""
 
         def __init__(self, spaces):
+            """spaces: a mapping from names to spaces."""
             self.spaces = dict(spaces)
 
         def __getitem__(self, key):
             return self.spaces[key]
 
         def seed(self, seed=None):
+            """Seeds every member space (the i-th with seed + i, so they draw different streams)."""
             for i, s in enumerate(self.spaces.values()):
                 s.seed(None if seed is None else seed + i)
 
         def sample(self):
+            """A dictionary of one sample of every member space."""
             return {k: s.sample() for k, s in self.spaces.items()}
 
         def contains(self, x):
+            """Whether x has exactly the space's keys and each member space contains its value."""
             return set(x) == set(self.spaces) and all(s.contains(x[k]) for k, s in self.spaces.items())
 
         def __repr__(self):
