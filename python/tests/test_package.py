@@ -114,8 +114,11 @@ def test_cmake_install_component_python(tmp_path):
     if os.path.isabs(install_dir):
         pytest.skip("GREVIT_PYTHON_INSTALL_DIR is absolute: --prefix does not move it")
     prefix = tmp_path / "prefix"
-    subprocess.run([CMAKE, "--install", BINARY, "--component", "python", "--prefix", str(prefix)], check=True,
-                   stdout=subprocess.DEVNULL)
+    # The install rules of `cmake --install BINARY --component python --prefix PREFIX`, run from
+    # python/'s own script: the same rules, without the top-level script's rewrite of
+    # BINARY/install_manifest_python.txt (the list of a real install's files).
+    subprocess.run([CMAKE, "-DCMAKE_INSTALL_PREFIX=%s" % prefix, "-DCMAKE_INSTALL_COMPONENT=python",
+                    "-P", os.path.join(BINARY, "python", "cmake_install.cmake")], check=True, stdout=subprocess.DEVNULL)
     installed = sorted(str(p.relative_to(prefix)) for p in prefix.rglob("*") if p.is_file())
     package_dir = os.path.join(install_dir, "grevit")
     assert [p for p in installed if not p.startswith(package_dir + os.sep)] == []
