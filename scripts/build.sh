@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Configures and builds grevit (Release, -O3 -march=native) into build/, then installs the Python
+# Configures and builds grevit (Release, -O3; the programs for this CPU, the library layers for any
+# x86-64 with run-time dispatched kernels) into build/, then installs the Python
 # package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
