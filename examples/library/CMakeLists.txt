@@ -5,6 +5,8 @@ cmake_minimum_required(VERSION 3.20)
 project(grevit_library_examples LANGUAGES CXX)
 # The core component (tensor, autograd, nn, rl) is all these need; C++20 comes with its targets.
 find_package(grevit 0.1 REQUIRED COMPONENTS core)
+# ISO C++20 without GNU extensions: the standard comes from the targets (cxx_std_20), nothing else.
+set(CMAKE_CXX_EXTENSIONS OFF)
 
 add_executable(mlp_classifier mlp_classifier.cpp)
 target_link_libraries(mlp_classifier PRIVATE grevit::nn)
