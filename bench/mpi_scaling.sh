@@ -6,7 +6,7 @@
 #
 #   bash bench/mpi_scaling.sh [GREVIT] [STEPS]      (defaults: build/examples/grevit, 1500)
 #
-# The recipe is the rollout-topk stage's (README "Training"): default network with placement
+# The recipe is the rollout-topk stage's (docs/training.md): default network with placement
 # features, hm-full rollouts on 16 sampled futures of the critic's 16 best and 8 random actions,
 # 16 environments and batches of 32 over the whole job (8 and 16 per rank on two ranks); a short
 # warm-up (100 steps), so that the run is mostly in its steady state of acting and updating.

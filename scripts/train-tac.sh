@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The shipped discrete-TAC recipe (models/README.md, grevit-tac-bin10): the paper's algorithm on
+# The shipped discrete-TAC recipe (docs/training.md, grevit-tac-bin10): the paper's algorithm on
 # a 10x10x10 bin, the GRE critic that covers the bin, V(s') with its entropy term, Q in (0, 1),
 # one critic and its target network, rotation and extraction augmentation, the paper's patch
 # inputs only, no rollouts. Two stages of the same algorithm on the same bin:
