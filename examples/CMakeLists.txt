@@ -1,9 +1,11 @@
 # The grevit command-line program: one file per subcommand under examples/grevit/.
 # grevit_cli: the flag parser and the policy-name mapping (policies.h) that `grevit eval`, the
 # service and the Python bindings share, so that a name means the same policy everywhere.
+# The flags are parsed by CLI11 (Debian libcli11-dev, header-only; used by flags.cpp alone).
+find_package(CLI11 2.1 CONFIG REQUIRED)
 add_library(grevit_cli STATIC grevit/flags.cpp grevit/policies.cpp grevit/data_dir.cpp grevit/millimetres.cpp)
 target_include_directories(grevit_cli PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/grevit)
-target_link_libraries(grevit_cli PUBLIC grevit_agent PRIVATE grevit_build_flags)
+target_link_libraries(grevit_cli PUBLIC grevit_agent PRIVATE CLI11::CLI11 grevit_build_flags)
 
 # grevit_service: the placement service's bins and journal, without HTTP (unit-tested alone).
 find_package(nlohmann_json 3.2 REQUIRED)

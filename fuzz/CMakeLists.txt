@@ -21,9 +21,11 @@ target_link_libraries(fuzz_sequences PRIVATE grevit_bpp)
 grevit_add_fuzzer(safetensors)
 target_link_libraries(fuzz_safetensors PRIVATE grevit_nn)
 
+# flags.cpp parses with CLI11 (header-only), so the harnesses that compile it need its headers.
+find_package(CLI11 2.1 CONFIG REQUIRED)
 grevit_add_fuzzer(flags ${PROJECT_SOURCE_DIR}/examples/grevit/flags.cpp)
 target_include_directories(fuzz_flags PRIVATE ${PROJECT_SOURCE_DIR}/examples/grevit)
-target_link_libraries(fuzz_flags PRIVATE grevit_bpp)
+target_link_libraries(fuzz_flags PRIVATE grevit_bpp CLI11::CLI11)
 
 # Only the agent sources the metadata path uses (configs, the network, its patches), not the
 # whole agent layer: the sanitizer build in CI then compiles no more of bpp/agent than this.
@@ -42,4 +44,4 @@ grevit_add_fuzzer(service ${grevit_examples}/service/api.cpp ${grevit_examples}/
                   ${grevit_examples}/service/journal.cpp ${grevit_examples}/service/request_json.cpp
                   ${grevit_examples}/policies.cpp ${grevit_examples}/flags.cpp ${grevit_examples}/millimetres.cpp)
 target_include_directories(fuzz_service PRIVATE ${grevit_examples})
-target_link_libraries(fuzz_service PRIVATE grevit_agent nlohmann_json::nlohmann_json ZLIB::ZLIB)
+target_link_libraries(fuzz_service PRIVATE grevit_agent nlohmann_json::nlohmann_json ZLIB::ZLIB CLI11::CLI11)

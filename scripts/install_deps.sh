@@ -9,10 +9,11 @@ set -euo pipefail
 # clang): the fuzzers and the sanitizer build (scripts/test-sanitizers.sh, scripts/fuzz.sh);
 # libopenmpi-dev, openmpi-bin: mpirun -np N grevit train / eval (docs/cluster.md); qemu-user: the
 # package test runs a library example on emulated CPUs without AVX-512 and without AVX.
+# libcli11-dev: the grevit program's flag parser (examples/grevit/flags.cpp; header-only).
 packages=(g++ cmake make pkg-config libeigen3-dev libgtest-dev libbenchmark-dev nlohmann-json3-dev python3 python3-numpy
           libstb-dev libjs-three chromium python3-matplotlib
           libcpp-httplib-dev zlib1g-dev python3-dev python3-pybind11 python3-pytest
-          clang libclang-rt-14-dev libomp-dev libopenmpi-dev openmpi-bin qemu-user)
+          clang libclang-rt-14-dev libomp-dev libopenmpi-dev openmpi-bin qemu-user libcli11-dev)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -6,6 +6,8 @@
 #include <new>
 #include <sstream>
 
+#include <CLI/CLI.hpp>
+
 namespace grevit::cli {
 
 Flags::Flags(std::string command, std::string summary, std::vector<FlagSpec> specs)
@@ -42,46 +44,86 @@ std::string Flags::help() const {
   return o.str();
 }
 
+namespace {
+
+// CLI11 reads "--name=" (an empty inline value) as "--name" and takes the next argument as its
+// value; the flags here give such a flag the empty value instead (which the typed getters then
+// refuse by name). An argument never holds a NUL byte, so a trailing NUL marks the empty value
+// through CLI11's parsing and is taken off again in the values it returns.
+constexpr char kEmptyValueMark = '\0';
+
+std::string mark_empty_inline_value(const std::string& arg) {
+  const bool empty_inline = arg.size() > 3 && arg.rfind("--", 0) == 0 && arg.find('=') == arg.size() - 1;
+  return empty_inline ? arg + kEmptyValueMark : arg;
+}
+
+std::string unmark_empty_inline_value(std::string value) {
+  if (!value.empty() && value.back() == kEmptyValueMark) value.pop_back();
+  return value;
+}
+
+}  // namespace
+
 bool Flags::parse(const std::vector<std::string>& args) {
   values_.clear();
-  for (size_t i = 0; i < args.size(); ++i) {
-    const std::string& a = args[i];
-    if (a == "--help" || a == "-h") {
-      std::cout << help();
-      return false;
+  const std::string context = "grevit " + command_;
+  CLI::App app(summary_, context);
+  app.set_help_flag("-h,--help", "show this help");
+  // Every option is kept as its text (the getters check and convert it). Each may be given once,
+  // and required flags must be given: both are checked below, after CLI11 has found the unknown
+  // and incomplete ones, so that the messages name the flag as the project's other errors do.
+  // Defaults are not CLI11's: get() falls back to the spec's, and has() says "given".
+  std::vector<std::pair<const FlagSpec*, CLI::Option*>> options;
+  for (const auto& s : specs_) {
+    CLI::Option* option = s.value_name.empty() ? app.add_flag("--" + s.name, s.help)
+                                               : app.add_option("--" + s.name, s.help)->type_name(s.value_name);
+    option->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+    options.emplace_back(&s, option);
+  }
+  // CLI11 parses a vector of arguments given last first.
+  std::vector<std::string> reversed;
+  reversed.reserve(args.size());
+  for (auto it = args.rbegin(); it != args.rend(); ++it) reversed.push_back(mark_empty_inline_value(*it));
+  try {
+    app.parse(std::move(reversed));
+  } catch (const CLI::CallForHelp&) {  // -h or --help: wins over unknown, repeated and missing flags
+    std::cout << help();
+    return false;
+  } catch (const CLI::ArgumentMismatch& e) {
+    // An option of one value is short of it only when it is the last argument.
+    const std::string last = args.empty() ? std::string() : args.back();
+    if (last.rfind("--", 0) == 0) {
+      if (const FlagSpec* spec = find(last.substr(2)); spec && !spec->value_name.empty())
+        throw UsageError(context + ": flag --" + spec->name + " needs a value (" + spec->value_name + ")");
     }
-    if (a.rfind("--", 0) != 0 || a.size() == 2) {
-      throw UsageError("grevit " + command_ + ": unexpected argument '" + a + "' (flags look like --name value)");
-    }
-    std::string name = a.substr(2), value;
-    bool inline_value = false;
-    if (const size_t eq = name.find('='); eq != std::string::npos) {
-      value = name.substr(eq + 1);
-      name = name.substr(0, eq);
-      inline_value = true;
-    }
-    const FlagSpec* spec = find(name);
-    if (!spec) {
-      std::string valid;
-      for (const auto& s : specs_) valid += (valid.empty() ? "--" : ", --") + s.name;
-      throw UsageError("grevit " + command_ + ": unknown flag --" + name + "; valid flags: " + valid + ", --help");
-    }
-    if (values_.count(name)) throw UsageError("grevit " + command_ + ": flag --" + name + " given twice");
+    throw UsageError(context + ": " + e.what());
+  } catch (const CLI::ExtrasError&) {
+    const std::string extra = unmark_empty_inline_value(app.remaining().empty() ? std::string() : app.remaining().front());
+    if (extra.rfind("--", 0) != 0 || extra.size() == 2)
+      throw UsageError(context + ": unexpected argument '" + extra + "' (flags look like --name value)");
+    std::string valid;
+    for (const auto& s : specs_) valid += (valid.empty() ? "--" : ", --") + s.name;
+    throw UsageError(context + ": unknown flag " + extra.substr(0, extra.find('=')) + "; valid flags: " + valid +
+                     ", --help");
+  } catch (const CLI::ParseError& e) {
+    throw UsageError(context + ": " + e.what());
+  }
+  for (const auto& [spec, option] : options) {
+    if (option->count() == 0) continue;
+    if (option->count() > 1) throw UsageError(context + ": flag --" + spec->name + " given twice");
+    const std::string value = unmark_empty_inline_value(option->results().front());
     if (spec->value_name.empty()) {
-      if (inline_value) throw UsageError("grevit " + command_ + ": flag --" + name + " takes no value");
-      value.assign(1, '1');
-    } else if (!inline_value) {
-      if (i + 1 >= args.size()) {
-        throw UsageError("grevit " + command_ + ": flag --" + name + " needs a value (" + spec->value_name + ")");
-      }
-      value = args[++i];
+      // CLI11 records a bare switch as "true" and "--name=text" as the text.
+      if (value != "true") throw UsageError(context + ": flag --" + spec->name + " takes no value");
+      values_[spec->name] = "1";
+    } else {
+      values_[spec->name] = value;
     }
-    values_[name] = value;
   }
   for (const auto& s : specs_) {
     if (s.required && !values_.count(s.name)) {
-      throw UsageError("grevit " + command_ + ": missing required flag --" + s.name + " " + s.value_name +
-                       " (see grevit " + command_ + " --help)");
+      throw UsageError(context + ": missing required flag --" + s.name + " " + s.value_name + " (see " + context +
+                       " --help)");
     }
   }
   return true;

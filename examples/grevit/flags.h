@@ -1,6 +1,7 @@
-// A small flag parser shared by the grevit subcommands: "--name value" or "--name=value",
-// switches without a value, --help. Unknown flags, missing required flags and malformed values
-// throw UsageError (exit code 2) with a message naming the flag, the value and what was expected.
+// The flags of the grevit subcommands, declared as FlagSpec lists and parsed by CLI11:
+// "--name value" or "--name=value", switches without a value, --help. Unknown flags, missing
+// required flags and malformed values throw UsageError (exit code 2) with a message naming the
+// flag, the value and what was expected.
 #pragma once
 
 #include <cstdint>

@@ -3,6 +3,7 @@
 
 #include "commands.h"
 #include "flags.h"
+#include "grevit/version.h"
 
 namespace grevit::cli {
 
@@ -27,7 +28,8 @@ void print_usage(std::ostream& o) {
     n.resize(10, ' ');
     o << "  " << n << c.summary << "\n";
   }
-  o << "\nexit codes: 0 success, 1 bad input (e.g. a malformed file), 2 usage error\n";
+  o << "\ngrevit --version prints the version.\n";
+  o << "exit codes: 0 success, 1 bad input (e.g. a malformed file), 2 usage error\n";
 }
 
 }  // namespace
@@ -42,6 +44,11 @@ int main(int argc, char** argv) {
   const std::string name = argv[1];
   if (name == "--help" || name == "-h" || name == "help") {
     cli::print_usage(std::cout);
+    return 0;
+  }
+  if (name == "--version" || name == "version") {
+    // From project(grevit VERSION ...) through the generated grevit/version.h.
+    std::cout << "grevit " << GREVIT_VERSION_STRING << "\n";
     return 0;
   }
   const std::vector<std::string> args(argv + 2, argv + argc);

@@ -11,6 +11,7 @@
 #include <fstream>
 #include <iterator>
 #include <map>
+#include <regex>
 #include <tuple>
 #include <sstream>
 #include <vector>
@@ -168,6 +169,69 @@ TEST(Cli, UsageAndInputErrors) {
   r = run("GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy hm --data random --bin 6,6,6");
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.out.find("no shipped random set for bin 6x6x6"), std::string::npos) << r.out;
+}
+
+// The flag parser (CLI11 under grevit::cli::Flags): "--name value" and "--name=value" read the
+// same, and every misuse is refused with exit 2 and a message naming the flag.
+TEST(Cli, FlagsReadBothSpellingsAndRefuseMisuseNamingTheFlag) {
+  REQUIRE_GREVIT();
+  const std::string spaced = tmp("flags_spaced.csv"), inline_values = tmp("flags_inline.csv");
+  CmdResult r = run(kGrevit + " gen --data random --bin 8,8,8 --count 3 --seed 5 --out " + spaced);
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run(kGrevit + " gen --data=random --bin=8,8,8 --count=3 --seed=5 --out=" + inline_values);
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto text = [](const std::string& path) {
+    std::ifstream in(path);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  EXPECT_FALSE(text(spaced).empty());
+  EXPECT_EQ(text(spaced), text(inline_values));
+  // A value may start with "-"; an empty inline value is the flag's value, not the next argument.
+  const std::string gen = kGrevit + " gen --data random --bin 8,8,8 --out /dev/null ";
+  const std::vector<std::pair<std::string, std::string>> refused{
+      {gen + "--count 3 --seed 1 --seed 2", "flag --seed given twice"},
+      {gen + "--count 3 --seed", "flag --seed needs a value (S)"},
+      {gen + "--count= --seed 1", "--count '': expected an integer"},
+      {gen + "--count -3 --seed 1", "--count '-3'"},
+      {gen + "--count 3 --seed 1 stray", "unexpected argument 'stray' (flags look like --name value)"},
+      {gen + "--count 3 --seed 1 -x", "unexpected argument '-x'"},
+      {gen + "--count 3 --seed 1 --colour=red", "unknown flag --colour; valid flags: --data, --items, --bin"},
+      {gen + "--count 3", "missing required flag --seed S (see grevit gen --help)"},
+      {kGrevit + " eval --policy hm --data random --bin 10,10,10 --any-stability=yes",
+       "flag --any-stability takes no value"},
+  };
+  for (const auto& [cmd, message] : refused) {
+    r = run(cmd);
+    EXPECT_EQ(r.code, 2) << cmd << "\n" << r.out;
+    EXPECT_NE(r.out.find("error: grevit "), std::string::npos) << cmd << "\n" << r.out;
+    EXPECT_NE(r.out.find(message), std::string::npos) << cmd << "\n" << r.out;
+  }
+  // --help, even after an unknown flag, prints each flag with its value name, its default or
+  // "(required)" and its help text.
+  for (const std::string cmd : {" gen --help", " gen --count 3 --colour red -h"}) {
+    r = run(kGrevit + cmd);
+    EXPECT_EQ(r.code, 0) << r.out;
+    EXPECT_EQ(r.out.rfind("usage: grevit gen --bin X,Y,Z --count N --seed S --out FILE [options]", 0), 0u) << r.out;
+    EXPECT_NE(r.out.find("--orientations 1|2|6"), std::string::npos) << r.out;
+    EXPECT_NE(r.out.find("every block must fit the bin in these orientations (default 6)"), std::string::npos) << r.out;
+    EXPECT_NE(r.out.find("seed (non-negative integer) (required)"), std::string::npos) << r.out;
+    EXPECT_NE(r.out.find("--help"), std::string::npos) << r.out;
+  }
+}
+
+// grevit --version prints the version that project(grevit VERSION ...) in CMakeLists.txt sets.
+TEST(Cli, VersionIsTheProjectVersion) {
+  REQUIRE_GREVIT();
+  std::ifstream in(kSource + "/CMakeLists.txt");
+  const std::string cmake_lists(std::istreambuf_iterator<char>(in), {});
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(cmake_lists, m, std::regex(R"(project\(grevit VERSION ([0-9]+\.[0-9]+\.[0-9]+))")));
+  for (const std::string cmd : {" --version", " version"}) {
+    const CmdResult r = run(kGrevit + cmd);
+    EXPECT_EQ(r.code, 0) << r.out;
+    EXPECT_EQ(r.out, "grevit " + m[1].str() + "\n");
+  }
+  EXPECT_NE(run(kGrevit + " --help").out.find("--version"), std::string::npos);
 }
 
 TEST(Cli, LookaheadPlannerRunsAndRefusesBadSettings) {
