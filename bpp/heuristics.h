@@ -14,7 +14,7 @@
 //     then smaller x, then orientations in the order o0, o1, o4, o5, o2, o3. When nothing in that
 //     range is feasible PCT ends the episode; here the full reading decides instead.
 //   "hm-full", "dbl-full" — every feasible (o, x, y); ties: smaller x + y, then lower action index.
-//   Measured on the shipped bin-10 sets (README), the PCT reading lands within 0.01 of the paper's
+//   Measured on the shipped bin-10 sets (docs/results.md), the PCT reading lands within 0.01 of the paper's
 //   HM and 0.03 of its DBL; the full reading packs better (HM +0.02).
 // CP  (corner points, Martello, Pisinger & Vigo 2000): recomputed from the heightmap at every step.
 //     For each level z in {0} u {heights present}, the packed envelope is the staircase

@@ -1,5 +1,5 @@
 // Item distributions as data: what boxes a user's sequences are made of, read from a JSON file
-// (README, "Item distributions"; examples in data/items/). One format for `grevit gen`, `grevit
+// (docs/cli.md, "Item distributions"; examples in data/items/). One format for `grevit gen`, `grevit
 // train`, the planners' futures and a model's metadata.
 //
 //   {"kind": "uniform",   "sides": [lo, hi] | {"x": [lo, hi], "y": [..], "z": [..]}, "length": N}

@@ -13,7 +13,7 @@
 //   equations, shares summing to one), each support's centre of mass moves with the new load and
 //   must pass the same test, recursively down to the floor. So a placement can be refused because a
 //   box lower down would tip. Mass = volume x density (Block::density).
-//   Two readings of PCT's code are kept exactly (README says why): a placement is tested along each
+//   Two readings of PCT's code are kept exactly (docs/stability.md says why): a placement is tested along each
 //   chain of supports separately — a box reached through a chain sees the new loads of that chain's
 //   boxes and the committed loads of every other box above it (PCT's drop_box_virtual); and the
 //   lever equations of three or more supports carry PCT's signs. Once placed, every box's load is the

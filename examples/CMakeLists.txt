@@ -32,5 +32,5 @@ foreach(src ${demo_sources})
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE grevit_nn grevit_build_flags)
 endforeach()
-# offline_ceiling (the exhaustive upper bound of a sequence set, README "Any boxes") reads flags.
+# offline_ceiling (the exhaustive upper bound of a sequence set, docs/results.md "Any boxes") reads flags.
 target_link_libraries(offline_ceiling PRIVATE grevit_cli)

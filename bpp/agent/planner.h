@@ -23,7 +23,7 @@
 // children.
 //
 // rollout_planner.h plans with the same critic by heuristic rollouts instead; on the shipped test
-// sets it packs more, in less time (README, Results).
+// sets it packs more, in less time (docs/results.md).
 #pragma once
 
 #include <cstddef>

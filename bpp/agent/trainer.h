@@ -76,7 +76,7 @@ struct TrainOptions {
   // future); M > 0 = the mean over M futures of i.i.d. Random blocks drawn for the step (shared by
   // the step's environments), whatever the dataset (with `items`: that distribution's futures). One rollout's value has a noise of about 0.08
   // against gaps of about 0.03 between the best actions; M futures divide it by sqrt(M). Rollouts
-  // on Random futures rank placements well on CUT sequences too (README, "Training").
+  // on Random futures rank placements well on CUT sequences too (docs/training.md).
   int rollout_futures = 0;
   // Rollout mode: 0 = value every feasible action of a visited state; K > 0 = only the critic's K
   // highest-Q feasible actions, plus rollout_random_actions others drawn uniformly (the rest stay

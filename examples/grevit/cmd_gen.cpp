@@ -31,7 +31,7 @@ int cmd_gen(const std::vector<std::string>& args) {
               "stream sequence_seed(seed, i), so the result depends only on the flags (and the items file).\n"
               "At most " + std::to_string(kMaxGenBlocks) + " blocks in all (--count times the longest sequence).",
               {{"data", "random|cut1|cut2", "built-in dataset to generate (or --items)", false, ""},
-               {"items", "FILE", "item distribution to generate from, a JSON file (README, \"Item distributions\")",
+               {"items", "FILE", "item distribution to generate from, a JSON file (docs/cli.md, \"Item distributions\")",
                 false, ""},
                {"bin", "X,Y,Z", "bin size; built-in block sides are 2..floor(min side / 2)", true, ""},
                {"orientations", "1|2|6", "with --items: every block must fit the bin in these orientations", false,

@@ -326,7 +326,7 @@ int cmd_serve(const std::vector<std::string>& args) {
               "GET /health. With --journal every decision is synced to DIR before it is answered, and a\n"
               "restart on the same DIR restores every open bin. Requests choose models by the names given\n"
               "here and name no files. POST bodies must be Content-Type application/json; the Host header\n"
-              "must name the bound address. README.md, \"The placement service\".",
+              "must name the bound address. docs/service.md.",
               {{"port", "P", "TCP port (0: any free port; the one taken is printed)", true, ""},
                {"host", "ADDR", "address to listen on (beyond loopback: use --token-file)", false, "127.0.0.1"},
                {"journal", "DIR", "journal folder (one file per bin); without it bins live in memory only", false, ""},

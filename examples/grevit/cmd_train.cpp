@@ -69,7 +69,7 @@ int train_on_this_rank(const std::vector<std::string>& args) {
           stability_flag_spec(),
           {"data", "NAME", "random, cut1, cut2 or mixed", false, "random"},
           {"items", "FILE",
-           "train on sequences of this item distribution (a JSON file, README \"Item distributions\") instead\n"
+           "train on sequences of this item distribution (a JSON file, docs/cli.md \"Item distributions\") instead\n"
            "of --data; the model keeps it for its planners' futures", false, ""},
           {"steps", "N", "environment steps (placed blocks) in total", true, ""},
           {"out", "DIR", "output folder", true, ""},
