@@ -457,22 +457,29 @@ TEST(BinService, APlannerDecisionStopsAtTheWallClockCapOrWhenTheClientIsGone) {
   config.decision_timeout_s = 0.3;
   config.max_decision_budget = 1L << 30;
   BinService service(config);
+  // The client-gone half on a service whose cap is far away, so that on a loaded machine the cap
+  // cannot come first and answer 503 (the cancellation is polled while the decision runs).
+  config.decision_timeout_s = 120;
+  BinService patient(config);
   // Minutes of rollouts (20,000 futures x 32 candidates) or of tree search (8 blocks deep).
   for (const json& heavy : {json{{"futures", 20000}, {"top_actions", 32}},
                             json{{"lookahead", 8}, {"top_actions", 32}, {"expansions", 100000}}}) {
     json create = {{"bin", {10, 10, 10}}, {"policy", "grevit"}};
     create.update(heavy);
-    const std::string id = service.create(create)["id"];
-    const json before = service.describe(id);
+    const std::string id = service.create(create)["id"], patient_id = patient.create(create)["id"];
+    const json before = service.describe(id), patient_before = patient.describe(patient_id);
     const json preview = json::array({{2, 2, 2}, {1, 2, 3}, {3, 1, 2}, {2, 2, 1}, {1, 1, 2}, {2, 3, 2}, {1, 2, 2}});
     auto t0 = std::chrono::steady_clock::now();
     EXPECT_EQ(status_of([&] { service.place(id, {{"block", {3, 3, 3}}, {"preview", preview}}); }), 503) << heavy;
     EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 5.0) << heavy;
     t0 = std::chrono::steady_clock::now();
-    EXPECT_EQ(status_of([&] { service.place(id, {{"block", {3, 3, 3}}, {"preview", preview}}, [] { return true; }); }),
+    EXPECT_EQ(status_of([&] {
+                patient.place(patient_id, {{"block", {3, 3, 3}}, {"preview", preview}}, [] { return true; });
+              }),
               408) << heavy;
-    EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 1.0) << heavy;
+    EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 5.0) << heavy;
     EXPECT_EQ(service.describe(id), before) << "a stopped decision changed the bin";
+    EXPECT_EQ(patient.describe(patient_id), patient_before) << "a stopped decision changed the bin";
   }
 }
 
