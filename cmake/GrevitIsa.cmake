@@ -27,13 +27,11 @@ function(grevit_add_isa_sources target)
                            $<$<CXX_COMPILER_ID:GNU>:-fno-gnu-unique>)
     target_include_directories(${objects} PRIVATE ${PROJECT_SOURCE_DIR})
     target_link_libraries(${objects} PRIVATE Eigen3::Eigen OpenMP::OpenMP_CXX grevit_warnings)
-    if(GREVIT_SANITIZE)  # instrumented builds run on the build machine only: no localizing
-      target_sources(${target} PRIVATE $<TARGET_OBJECTS:${objects}>)
-      continue()
-    endif()
     # Every inline function and template a build instantiates (std::string's, Eigen's) is a weak
     # symbol the linker would merge with another build's copy of it, compiled for another
-    # instruction set: an AVX-512 copy could then run on a CPU without it. Only the symbols of the
+    # instruction set: an AVX-512 copy could then run on a CPU without it, and Eigen's aligned
+    # allocation of one build (its own aligned malloc at 64-byte alignment) could be freed by
+    # another's (plain free), which AddressSanitizer caught as a heap overflow. Only the symbols of the
     # build's own namespace stay global; the rest become local to the object, one copy per build.
     set(localized_objects "")
     foreach(source IN LISTS ARGN)
