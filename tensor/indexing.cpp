@@ -1,10 +1,11 @@
 #include "tensor/indexing.h"
 
-#include <Eigen/Core>
 #include <algorithm>
 #include <array>
 #include <cstring>
 #include <string>
+
+#include "tensor/batched_gemm.h"
 
 namespace grevit::tensor {
 
@@ -255,28 +256,7 @@ Tensor broadcast_matmul(const Tensor& a, const Tensor& b, bool trans_a, bool tra
                       offset_a[static_cast<size_t>(i)] = at[0];
                       offset_b[static_cast<size_t>(i)] = at[1];
                     });
-  using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  using ConstMap = Eigen::Map<const RowMatrix>;
-  const float* pa = a.data();
-  const float* pb = b.data();
-  float* po = out.data();
-  const int64_t size_a = M * Ka, size_b = Kb * N;
-  // One matrix product per batch, each on one thread (Eigen is single-threaded inside our
-  // OpenMP region): every output matrix is computed the same way on any thread count.
-#pragma omp parallel for schedule(static) if (batches > 1 && M * N * Ka * batches > (int64_t{1} << 18))
-  for (int64_t i = 0; i < batches; ++i) {
-    const float* A = pa + offset_a[static_cast<size_t>(i)] * size_a;
-    const float* B = pb + offset_b[static_cast<size_t>(i)] * size_b;
-    Eigen::Map<RowMatrix> C(po + i * M * N, M, N);
-    if (!trans_a && !trans_b)
-      C.noalias() = ConstMap(A, M, Ka) * ConstMap(B, Kb, N);
-    else if (!trans_a && trans_b)
-      C.noalias() = ConstMap(A, M, Ka) * ConstMap(B, N, Kb).transpose();
-    else if (trans_a && !trans_b)
-      C.noalias() = ConstMap(A, Ka, M).transpose() * ConstMap(B, Kb, N);
-    else
-      C.noalias() = ConstMap(A, Ka, M).transpose() * ConstMap(B, N, Kb).transpose();
-  }
+  batched_gemm(a.data(), b.data(), out.data(), offset_a.data(), offset_b.data(), batches, M, N, Ka, trans_a, trans_b);
   return out;
 }
 

@@ -552,6 +552,14 @@ Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
   return out;
 }
 
+void batched_gemm(const float* a, const float* b, float* out, const int64_t* offset_a, const int64_t* offset_b,
+                  int64_t batches, int64_t M, int64_t N, int64_t K, bool trans_a, bool trans_b) {
+  const int64_t size_a = M * K, size_b = K * N;
+#pragma omp parallel for schedule(static) if (batches > 1 && M * N * K * batches > (int64_t{1} << 18))
+  for (int64_t i = 0; i < batches; ++i)
+    gemm(a + offset_a[i] * size_a, b + offset_b[i] * size_b, out + i * M * N, M, N, K, trans_a, trans_b);
+}
+
 namespace {
 
 // Rows per block in linear(): a block's input and output (about 512 KiB) stay in L2, and the

@@ -1,6 +1,7 @@
 // The public ops of tensor/ops.h, each forwarding to the build of tensor/ops.cpp for the
 // instruction set chosen at run time (tensor/cpu_isa.h). The calls are qualified, so overload
 // resolution never sees two builds at once.
+#include "tensor/batched_gemm.h"
 #include "tensor/cpu_isa.h"
 #include "tensor/ops.h"
 

@@ -1,4 +1,5 @@
-// The ops of tensor/ops.h that tensor/ops.cpp defines, as one X-macro list: ops.cpp is compiled
+// The ops of tensor/ops.h (and the kernel of tensor/batched_gemm.h) that tensor/ops.cpp defines,
+// as one X-macro list: ops.cpp is compiled
 // once per instruction set (tensor/cpu_isa.h), and this list declares each build's functions and
 // the dispatching definitions of the public ones (tensor/ops_dispatch.cpp). An entry is
 //   GREVIT_TENSOR_OP(return type, name, (parameters), (arguments))
@@ -59,3 +60,8 @@ GREVIT_TENSOR_OP(Tensor, concat, (const std::vector<Tensor>& parts, int dim), (p
 GREVIT_TENSOR_OP(void, copy_into_slice, (Tensor& dst, int dim, int64_t begin, const Tensor& src), (dst, dim, begin, src))
 GREVIT_TENSOR_OP(bool, allclose, (const Tensor& a, const Tensor& b, float rtol, float atol), (a, b, rtol, atol))
 GREVIT_TENSOR_OP(float, max_abs_diff, (const Tensor& a, const Tensor& b), (a, b))
+// tensor/batched_gemm.h
+GREVIT_TENSOR_OP(void, batched_gemm,
+                 (const float* a, const float* b, float* out, const int64_t* offset_a, const int64_t* offset_b,
+                  int64_t batches, int64_t M, int64_t N, int64_t K, bool trans_a, bool trans_b),
+                 (a, b, out, offset_a, offset_b, batches, M, N, K, trans_a, trans_b))

@@ -51,6 +51,23 @@ foreach(f IN LISTS installed_headers)
     endif()
   endforeach()
 endforeach()
+# Nor may the static libraries define Eigen's (or any std::) inline functions as global symbols:
+# a consumer's own Eigen, compiled with other flags, would be merged with them by the linker (the
+# kernels' copies are local to their objects, cmake/GrevitIsa.cmake, and no other library file
+# uses Eigen).
+find_program(NM nm)
+if(NM)
+  file(GLOB_RECURSE installed_libraries ${prefix}/*.a)
+  foreach(library IN LISTS installed_libraries)
+    execute_process(COMMAND ${NM} -C -g --defined-only ${library} OUTPUT_VARIABLE symbols RESULT_VARIABLE rc)
+    if(NOT rc EQUAL 0)
+      message(FATAL_ERROR "nm failed on ${library}")
+    endif()
+    if(symbols MATCHES "[^\n]*Eigen::[^\n]*")
+      message(FATAL_ERROR "${library} defines a global Eigen symbol: ${CMAKE_MATCH_0}")
+    endif()
+  endforeach()
+endif()
 if(NOT EXISTS ${prefix}/include/grevit/version.h)
   message(FATAL_ERROR "grevit/version.h was not installed")
 endif()
