@@ -12,7 +12,8 @@
 # warm-up (100 steps), so that the run is mostly in its steady state of acting and updating.
 # Wall-clock figures: run on a quiet machine (the load average is printed before and after).
 # Environment: MPIRUN (default mpirun), MPIRUN_FLAGS (default --oversubscribe --allow-run-as-root
-# --bind-to none for Open MPI), RANKS (default "1 2").
+# --bind-to none for Open MPI), RANKS (default "1 2"), RECIPE (rollout, the default, or tac: the
+# TAC recipe of scripts/train-tac.sh, TD targets, with a 500-step warm-up).
 set -euo pipefail
 grevit=$(realpath "${1:-build/examples/grevit}")
 steps=${2:-1500}
@@ -20,9 +21,18 @@ mpirun=${MPIRUN:-mpirun}
 read -r -a mpiflags <<< "${MPIRUN_FLAGS:---oversubscribe --allow-run-as-root --bind-to none}"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-recipe=(train --bin 10,10,10 --targets rollout --rollout-policy hm-full --rollout-futures 16 --rollout-top-actions 16
-        --rollout-random-actions 8 --placement-features --envs 16 --batch 32 --steps "$steps" --warmup 100
-        --log-every 500 --validate-every 1000000 --checkpoint-every 1000000 --validation-sequences 4 --threads 1)
+case "${RECIPE:-rollout}" in
+  rollout)
+    recipe=(train --bin 10,10,10 --targets rollout --rollout-policy hm-full --rollout-futures 16 --rollout-top-actions 16
+            --rollout-random-actions 8 --placement-features --envs 16 --batch 32 --steps "$steps" --warmup 100
+            --log-every 500 --validate-every 1000000 --checkpoint-every 1000000 --validation-sequences 4 --threads 1) ;;
+  tac)  # scripts/train-tac.sh's stage 1 (the paper's TAC, TD targets), with a short warm-up
+    recipe=(train --bin 10,10,10 --data mixed --seed 1 --targets td --alpha 0.002 --q 2 --lr 0.0003 --actor-lr 0.0003
+            --tau 0.005 --batch 32 --updates-per-step 0.25 --warmup 500 --warmup-policy hm-full --extraction 0.5
+            --replay 100000 --steps "$steps" --log-every 1000 --validate-every 1000000 --checkpoint-every 1000000
+            --validation-sequences 4 --threads 1) ;;
+  *) echo "mpi_scaling.sh: RECIPE must be rollout or tac, got '$RECIPE'" >&2; exit 2 ;;
+esac
 echo "load average before: $(cat /proc/loadavg)"
 echo "| ranks | threads/rank | env steps/s | acting (ms/step/rank) | update (ms) | all-reduce (ms/update) | bytes sent/update/rank | speed-up |"
 echo "|---|---|---|---|---|---|---|---|"
