@@ -235,7 +235,7 @@ run_table() {  # run_table NAME OUTDIR
   local tmp; tmp=$(mktemp -d)
   local out="$outdir/$name.md" part="$tmp/page.md"
   local commit; commit=$(git -C "$root" rev-parse --short HEAD 2>/dev/null || echo unknown)
-  if [[ -n "$(git -C "$root" status --porcelain -- . ':!docs/results' ':!docs/results.md' 2>/dev/null)" ]]; then
+  if [[ -n "$(git -C "$root" status --porcelain --untracked-files=no -- . ':!docs/results' ':!docs/results.md' 2>/dev/null)" ]]; then
     commit="$commit with uncommitted changes"
   fi
   {
