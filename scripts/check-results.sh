@@ -58,16 +58,17 @@ page_is_assembled() {
 
 mapfile -t checked < <(bash scripts/reproduce.sh --checked)
 
-# Writes FILE with one digit changed: the first digit of the second cell of the first row of
-# the first compared table (the first figure a reader sees).
+# Writes FILE with one digit changed: the last digit of the first figure (the second cell of the
+# first row) of the first compared table.
 change_one_digit() {
   awk '
     /^<!-- compared: begin -->$/ { inside = 1 }
     inside && !done && /^\| / && !/^\|---/ && ++rows == 2 {
       n = split($0, c, "|")
-      if (match(c[3], /[0-9]/)) {
-        d = substr(c[3], RSTART, 1)
-        c[3] = substr(c[3], 1, RSTART - 1) ((d + 1) % 10) substr(c[3], RSTART + 1)
+      if (match(c[3], /[0-9]+\.[0-9]+/)) {
+        at = RSTART + RLENGTH - 1
+        d = substr(c[3], at, 1)
+        c[3] = substr(c[3], 1, at - 1) ((d + 1) % 10) substr(c[3], at + 1)
         line = c[1]; for (i = 2; i <= n; i++) line = line "|" c[i]
         $0 = line; done = 1
       }
@@ -84,10 +85,12 @@ self_test() {
   expect() {  # expect pass|fail WHAT COMMAND...
     local want=$1 what=$2; shift 2
     if "$@" > "$scratch/out" 2>&1; then got=pass; else got=fail; fi
+    local -A says=([pass]=passes [fail]=fails)
     if [[ $got == "$want" ]]; then
-      echo "check-results self-test: ok: $what: the comparison ${want}s"
+      echo "check-results self-test: ok: $what: the comparison ${says[$want]}"
+      [[ $want == pass ]] || sed 's/^/  | /' "$scratch/out" | head -12
     else
-      echo "check-results self-test: FAILED: $what: the comparison should ${want} but ${got}s"
+      echo "check-results self-test: FAILED: $what: the comparison should ${want} but ${says[$got]}"
       sed 's/^/  /' "$scratch/out"
       failures=$((failures + 1))
     fi
@@ -133,7 +136,7 @@ self_test() {
 case ${1:-} in
   --self-test) self_test; exit $? ;;
   "") ;;
-  -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+  -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
   *) echo "check-results: unknown option '$1' (--self-test, --help)" >&2; exit 2 ;;
 esac
 

@@ -4,7 +4,8 @@
 # the table as `grevit eval` prints it. The part between the "compared" markers is what
 # scripts/check-results.sh diffs; the seconds per policy (noise from run to run) are kept out of it.
 #
-#   scripts/reproduce.sh NAME...          rerun these tables into docs/results/
+#   scripts/reproduce.sh NAME...          rerun these tables into docs/results/ (and reassemble
+#                                         docs/results.md)
 #   scripts/reproduce.sh --out DIR NAME   write DIR/NAME.md instead
 #   scripts/reproduce.sh --list           the names, a rough time each on 2 cores, what they are
 #   scripts/reproduce.sh --checked        the names scripts/check-results.sh reruns
@@ -18,7 +19,7 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
 # --- The tables -------------------------------------------------------------------------------
-# One entry per table: its name, a rough time on this project's 2-core machine, where the table
+# One entry per table: its name, a rough time on an idle 2-core machine, where the table
 # is, and its commands (one per line, as the document writes them; a loop in the document is
 # written out one command per value).
 NAMES=()
@@ -177,11 +178,11 @@ EOF
 
 # --- Running a table --------------------------------------------------------------------------
 usage() {
-  sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//' >&2
+  awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0" >&2
 }
 
 list_tables() {
-  printf '%-26s %-8s %s\n' NAME TIME TABLE
+  printf '%-26s %-8s %s\n' NAME TIME "TABLE (times: rough, on an idle 2-core machine)"
   local n mark
   for n in "${NAMES[@]}"; do
     mark=""; [[ " ${CHECKED[*]} " == *" $n "* ]] && mark=" [checked in CI]"
@@ -390,3 +391,5 @@ for n in "${names[@]}"; do
   fi
 done
 for n in "${names[@]}"; do run_table "$n" "$outdir"; done
+# docs/results.md follows the folder it is assembled from.
+if [[ "$(realpath -m "$outdir")" == "$(realpath -m "$results")" ]]; then assemble "$results" "$page"; fi
