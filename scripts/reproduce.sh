@@ -262,6 +262,8 @@ run_table() {  # run_table NAME OUTDIR
       exit 1
     fi
     end=$(date +%s.%N)
+    # The progress lines (every 10 s of a long evaluation) are timing, not a message.
+    grep -Ev '^grevit eval: .*: [0-9]+/[0-9]+ sequences, [0-9]+ s$' "$tmp/stderr" > "$tmp/messages" || true
     : > "$tmp/times"
     {
       echo
@@ -276,12 +278,12 @@ run_table() {  # run_table NAME OUTDIR
       printf 'Seconds (not compared: they vary from run to run): '
       awk '{ printf "%s%s %s", (NR > 1 ? ", " : ""), $1, $2 }' "$tmp/times"
       awk -v s="$start" -v e="$end" 'BEGIN { printf "; the command %.1f s in all.\n", e - s }'
-      if [[ -s "$tmp/stderr" ]]; then
+      if [[ -s "$tmp/messages" ]]; then
         echo
         echo "Its messages on stderr:"
         echo
         echo '```'
-        cat "$tmp/stderr"
+        cat "$tmp/messages"
         echo '```'
       fi
     } >> "$part"
