@@ -83,7 +83,7 @@ table rollout-smaller-bins "13 min" \
        echo "$G eval --policy grevit --model $M10 --data all --bin $S,$S,$S --threads 2 --futures 32"
      done)"
 
-table orientations "2 min" \
+table orientations "20 s" \
   "One and two orientations on the bin-10 sets: HM and the greedy critic" \
   "README.md, \"Any boxes\", \"One and two orientations\"" \
   "$(for N in 1 2; do
@@ -93,7 +93,7 @@ table orientations "2 min" \
 
 table orientations-rollout "15 min" \
   "One and two orientations on the bin-10 sets: the rollout planner (--futures 32)" \
-  "README.md, \"Any boxes\", \"One and two orientations\" (its rollout planner rows)" \
+  "README.md, \"Any boxes\", \"One and two orientations\" (its rollout planner rows, which README.md says were measured with an earlier critic: these commands play the shipped one)" \
   "$(for N in 1 2; do
        echo "$G eval --policy grevit --model $M10 --data all --bin 10,10,10 --orientations $N --futures 32"
      done)"
@@ -105,18 +105,18 @@ table robot "5 s" \
 $G eval --policy grevit --model $MROBOT --bin 8,8,8 --orientations 2 --sequences data/robot_8x8x8.csv
 $G eval --policy grevit --model $MROBOT --bin 8,8,8 --orientations 2 --futures 32 --sequences data/robot_8x8x8.csv"
 
-table warehouse "1 min" \
+table warehouse "30 s" \
   "A warehouse catalogue, 12x12x12: the heuristics and grevit-warehouse12 greedy" \
   "README.md, \"Any boxes\", \"A warehouse\"" \
   "$G eval --policy all --sequences data/warehouse_12x12x12.csv --bin 12,12,12
 $G eval --policy grevit --model $MWARE --sequences data/warehouse_12x12x12.csv --bin 12,12,12 --threads 2"
 
-table warehouse-rollout "6 min" \
+table warehouse-rollout "1 min" \
   "A warehouse catalogue, 12x12x12: grevit-warehouse12 in the rollout planner, first 50 sequences" \
   "README.md, \"Any boxes\", \"A warehouse\"" \
   "$G eval --policy grevit --model $MWARE --sequences data/warehouse_12x12x12.csv --bin 12,12,12 --threads 2 --futures 32 --count 50"
 
-table pct-heuristics "1 min" \
+table pct-heuristics "30 s" \
   "PCT's three settings: the heuristics on the 2,000 test sequences of each" \
   "docs/stability.md, \"PCT's three settings\"" \
   "$G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s1_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct
@@ -134,14 +134,14 @@ table grevit-plan-bin10 "18 min" \
   "docs/planning.md, \"Test sets\" (its greedy column: greedy-bin10-first100)" \
   "$G eval --policy grevit-plan --model $M10 --data all --bin 10,10,10 --count 100 --threads 2"
 
-table grevit-plan-smaller-bins "4 min" \
+table grevit-plan-smaller-bins "1 min" \
   "grevit-plan and the greedy critic on the smaller bins' Random sets, first 40 sequences" \
   "docs/planning.md, \"Test sets\"" \
   "$(for S in 9 8 7; do
        echo "$G eval --policy grevit,grevit-plan --model $M10 --data random --bin $S,$S,$S --count 40 --threads 2"
      done)"
 
-table grevit-plan-robot "1 min" \
+table grevit-plan-robot "15 s" \
   "grevit-plan and the greedy critic on the robot setting (grevit-robot8)" \
   "docs/planning.md, \"Test sets\"" \
   "$G eval --policy grevit,grevit-plan --model $MROBOT --bin 8,8,8 --orientations 2 --sequences data/robot_8x8x8.csv --threads 2"
@@ -169,8 +169,8 @@ not_regenerated() {
   validation sequences): two of its rows are checkpoints that are not committed (stage 2's steps
   40,000 and 200,000); the others: `build/examples/grevit gen --data D --bin B,B,B --count 200 --seed 900 /
   901 / 902 --out val.csv`, then `build/examples/grevit eval --policy grevit --model M --sequences val.csv --bin B,B,B`.
-* **models/README.md, the session-2 rollout critic and the TAC pilots**: the former's model is in
-  the git history only; the latter are training runs (`grevit train`), not evaluations.
+* **models/README.md, the earlier radius-1 rollout critic and the TAC pilots**: the former's model
+  is in the git history only; the latter are training runs (`grevit train`), not evaluations.
 * **The any-bin critic** has no results table: no `grevit-anybin.safetensors` is shipped yet.
 * **README.md, "Speed"**: benchmark timings (`bench/`), machine-dependent by nature.
 EOF
