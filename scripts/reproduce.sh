@@ -19,7 +19,8 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
 # --- The tables -------------------------------------------------------------------------------
-# One entry per table: its name, a rough time on an idle 2-core machine, where the table
+# One entry per table: its name, a rough time on 2 cores (the longer figure: shared with other
+# work), where the table
 # is, and its commands (one per line, as the document writes them; a loop in the document is
 # written out one command per value).
 NAMES=()
@@ -46,7 +47,7 @@ table greedy-bin10-first100 "10 s" \
   "docs/planning.md, \"Test sets\" (the greedy column); README.md, \"GREViT with lookahead\" (the note under its table)" \
   "$G eval --policy grevit --model $M10 --data all --bin 10,10,10 --count 100"
 
-table greedy-bins "2 min" \
+table greedy-bins "2 to 10 min" \
   "grevit-bin10 greedy on every shipped bin, with hm and hm-full (the paper's Tables I and II)" \
   "README.md, Results, \"GREViT\"; models/README.md, \"grevit-bin10\"" \
   "$(for S in 10 9 8 7; do
@@ -54,7 +55,7 @@ table greedy-bins "2 min" \
        echo "$G eval --policy hm,hm-full --data all --bin $S,$S,$S"
      done)"
 
-table tac-bins "2 min" \
+table tac-bins "2 to 6 min" \
   "The paper's TAC (grevit-tac-bin10) greedy on every shipped bin" \
   "README.md, Results, \"The paper's TAC\"; models/README.md, \"grevit-tac-bin10\"" \
   "$(for S in 10 9 8 7; do
@@ -68,7 +69,7 @@ table mcts-lookahead "26 min" \
        echo "$G eval --policy grevit --model $M10 --data all --bin 10,10,10 --threads 2 --lookahead $K --count 100"
      done)"
 
-table rollout-lookahead "10 min" \
+table rollout-lookahead "15 min" \
   "The rollout planner (--futures 32) with K blocks previewed, bin 10" \
   "README.md, Results, \"GREViT with the rollout planner\"" \
   "$G eval --policy grevit --model $M10 --data all --bin 10,10,10 --threads 2 --futures 32 --lookahead 1
@@ -76,7 +77,7 @@ $G eval --policy grevit --model $M10 --data all --bin 10,10,10 --threads 2 --fut
 $G eval --policy grevit --model $M10 --data all --bin 10,10,10 --threads 2 --futures 32 --lookahead 5 --count 200
 $G eval --policy grevit --model $M10 --data all --bin 10,10,10 --threads 2 --futures 32 --lookahead 8"
 
-table rollout-smaller-bins "13 min" \
+table rollout-smaller-bins "10 min" \
   "The rollout planner (--futures 32, no preview) on the smaller bins (the paper's Table II setting)" \
   "README.md, Results, \"Smaller bins with the bin-10 critic\" (its greedy columns: greedy-bins)" \
   "$(for S in 9 8 7; do
@@ -91,7 +92,7 @@ table orientations "20 s" \
        echo "$G eval --policy grevit --model $M10 --data all --bin 10,10,10 --orientations $N"
      done)"
 
-table orientations-rollout "15 min" \
+table orientations-rollout "3 min" \
   "One and two orientations on the bin-10 sets: the rollout planner (--futures 32)" \
   "README.md, \"Any boxes\", \"One and two orientations\" (its rollout planner rows, which README.md says were measured with an earlier critic: these commands play the shipped one)" \
   "$(for N in 1 2; do
@@ -123,13 +124,13 @@ table pct-heuristics "30 s" \
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s3_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct"
 
-table pct-models "5 min" \
+table pct-models "4 min" \
   "PCT's settings 1 and 2: grevit-pct-s1 and grevit-pct-s2 greedy on the 2,000 test sequences" \
   "README.md, \"PCT's three settings\"; docs/stability.md; models/README.md, \"PCT's settings\"" \
   "$G eval --policy grevit --model models/grevit-pct-s1.safetensors --sequences data/pct_s1_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct --threads 2
 $G eval --policy grevit --model models/grevit-pct-s2.safetensors --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none"
 
-table grevit-plan-bin10 "18 min" \
+table grevit-plan-bin10 "4 min" \
   "grevit-plan (expectimax over the next block), first 100 sequences of each bin-10 set" \
   "docs/planning.md, \"Test sets\" (its greedy column: greedy-bin10-first100)" \
   "$G eval --policy grevit-plan --model $M10 --data all --bin 10,10,10 --count 100 --threads 2"
@@ -182,7 +183,7 @@ usage() {
 }
 
 list_tables() {
-  printf '%-26s %-8s %s\n' NAME TIME "TABLE (times: rough, on an idle 2-core machine)"
+  printf '%-26s %-8s %s\n' NAME TIME "TABLE (times: rough, on 2 cores)"
   local n mark
   for n in "${NAMES[@]}"; do
     mark=""; [[ " ${CHECKED[*]} " == *" $n "* ]] && mark=" [checked in CI]"
