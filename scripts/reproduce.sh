@@ -183,11 +183,11 @@ usage() {
 }
 
 list_tables() {
-  printf '%-26s %-8s %s\n' NAME TIME "TABLE (times: rough, on 2 cores)"
+  printf '%-26s %-12s %s\n' NAME TIME "TABLE (times: rough, on 2 cores)"
   local n mark
   for n in "${NAMES[@]}"; do
     mark=""; [[ " ${CHECKED[*]} " == *" $n "* ]] && mark=" [checked in CI]"
-    printf '%-26s %-8s %s%s\n' "$n" "${TIME[$n]}" "${TITLE[$n]}" "$mark"
+    printf '%-26s %-12s %s%s\n' "$n" "${TIME[$n]}" "${TITLE[$n]}" "$mark"
   done
 }
 
