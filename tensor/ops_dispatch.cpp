@@ -4,22 +4,9 @@
 #include "tensor/batched_gemm.h"
 #include "tensor/cpu_isa.h"
 #include "tensor/ops.h"
+#include "tensor/ops_builds.h"
 
 namespace grevit::tensor {
-
-#define GREVIT_TENSOR_OP(R, N, P, A) R N P;
-namespace isa_baseline {
-#include "tensor/ops_list.h"
-}  // namespace isa_baseline
-#if defined(GREVIT_X86_ISA_VARIANTS)
-namespace isa_avx2 {
-#include "tensor/ops_list.h"
-}  // namespace isa_avx2
-namespace isa_avx512 {
-#include "tensor/ops_list.h"
-}  // namespace isa_avx512
-#endif
-#undef GREVIT_TENSOR_OP
 
 #if defined(GREVIT_X86_ISA_VARIANTS)
 #define GREVIT_TENSOR_OP(R, N, P, A)                   \

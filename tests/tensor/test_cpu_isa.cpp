@@ -7,24 +7,13 @@
 
 #include "tensor/cpu_isa.h"
 #include "tensor/ops.h"
+// The builds' own functions (tensor/ops_builds.h declares the wider ones under this macro).
+#if defined(GREVIT_TEST_X86_ISA_VARIANTS)
+#define GREVIT_X86_ISA_VARIANTS 1
+#endif
+#include "tensor/ops_builds.h"
 #include "tensor/random.h"
 
-// The builds' own functions, declared as tensor/ops_dispatch.cpp declares them.
-namespace grevit::tensor {
-#define GREVIT_TENSOR_OP(R, N, P, A) R N P;
-namespace isa_baseline {
-#include "tensor/ops_list.h"
-}  // namespace isa_baseline
-#if defined(GREVIT_TEST_X86_ISA_VARIANTS)
-namespace isa_avx2 {
-#include "tensor/ops_list.h"
-}  // namespace isa_avx2
-namespace isa_avx512 {
-#include "tensor/ops_list.h"
-}  // namespace isa_avx512
-#endif
-#undef GREVIT_TENSOR_OP
-}  // namespace grevit::tensor
 
 namespace {
 
