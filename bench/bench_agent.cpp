@@ -6,10 +6,10 @@
 //   BM_ActingStep/<envs>     one acting step of <envs> environments in lock-step (actor forward,
 //                            sampling, environment step), the data-collection side of training
 //   BM_GreedyDecision        one greedy critic decision (what `grevit eval --policy grevit` does)
-//   BM_AnyBinGreedyDecision/<side>  one greedy decision (the mask and the critic) of the any-bin
-//                            network of models/README.md (--reference-side 8, 48 features, 3
-//                            heads, radius 2) on a side^3 bin, ten HM placements into a Random
-//                            sequence: how it grows with the bin
+//   BM_AnyBinGreedyDecision/<side>  one greedy decision (the mask, the flush placements and the
+//                            critic) of models/grevit-anybin.safetensors on a side^3 bin, ten HM
+//                            placements into a sequence of its scaled items
+//                            (data/items/anybin-scaled.json): how it grows with the bin
 //   BM_RolloutValues         the rollout targets of one state: every feasible action valued by an
 //                            hm-full rollout on the rest of the sequence (`--targets rollout`)
 //   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
@@ -35,6 +35,7 @@
 #include "bpp/agent/rollout_planner.h"
 #include "bpp/agent/trainer.h"
 #include "bpp/heuristics.h"
+#include "bpp/items.h"
 #include "bpp/sequences.h"
 #include "autograd/functions.h"
 #include "rl/tsallis.h"
@@ -226,21 +227,15 @@ void BM_GreedyDecision(benchmark::State& state) {
 void BM_AnyBinGreedyDecision(benchmark::State& state) {
   const int side = static_cast<int>(state.range(0));
   const Bin bin{side, side, side};
-  agent::NetworkConfig config;
-  config.features = 48;
-  config.heads = 3;
-  config.mlp_hidden = 96;
-  config.radius = 2;
-  config.reference_side = 8;
-  config.height_scale = 8;
-  config.patch_side = 4;
-  config.placement_features = true;
-  tensor::Rng rng(1);
-  auto critic = std::make_shared<const agent::GREViTNetwork>(config, rng);
+  // The shipped model as `grevit eval` plays it (its flush placements included), on its scaled
+  // items, ten HM placements into a sequence (about a quarter of the bin filled).
+  const std::shared_ptr<const agent::GREViTNetwork> critic =
+      agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-anybin.safetensors");
   agent::GREViTPolicy policy(critic);
   policy.reset(bin, kNumOrientations);
+  const ItemDistribution items = ItemDistribution::read_file(GREVIT_SOURCE_DIR "/data/items/anybin-scaled.json");
   Environment env(bin);
-  env.reset(generate_sequence(Dataset::Random, bin, 3));
+  env.reset(items.sequence(bin, 3));
   auto hm = make_heuristic("hm");
   hm->reset(bin, kNumOrientations);
   for (int i = 0; i < 10 && !env.done(); ++i) {
@@ -252,6 +247,7 @@ void BM_AnyBinGreedyDecision(benchmark::State& state) {
     benchmark::DoNotOptimize(policy.choose(env.state(), env.current_block(), mask.data()));
   }
   state.counters["cells"] = static_cast<double>(bin.cells());
+  state.counters["flush"] = critic->config().flush_placements ? 1 : 0;
 }
 
 // States of HM episodes with their sequences' remaining blocks, at every step of the episode.

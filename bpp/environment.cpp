@@ -461,6 +461,52 @@ bool any_feasible_action(const State& state, const Block& block, int num_orienta
   return first_feasible_action(state, block, num_orientations) >= 0;
 }
 
+int keep_flush_actions(const State& state, const Block& block, uint8_t* mask) {
+  const int X = state.bin.X, Y = state.bin.Y, xy = X * Y;
+  std::vector<int> flush;
+  // along_y[x * Y + y]: the max of the heights h(x, y .. y + l - 1) (a window along y), along_x the
+  // same along x; the resting height of a footprint is the max of along_y over its columns. Both
+  // are made once per orientation, so a whole 100 x 100 floor costs O(X * Y * (w + l)).
+  std::vector<uint8_t> along_y(static_cast<size_t>(xy)), along_x(static_cast<size_t>(xy));
+  int feasible = 0;
+  for (int o = 0; o < kNumOrientations; ++o) {
+    const uint8_t* row = mask + static_cast<ptrdiff_t>(o) * xy;
+    if (std::find(row, row + xy, uint8_t{1}) == row + xy) continue;
+    const Dims d = oriented(block, o);
+    for (int x = 0; x < X; ++x)
+      for (int y = 0; y + d.l <= Y; ++y) {
+        int m = 0;
+        for (int j = y; j < y + d.l; ++j) m = std::max(m, state.height(x, j));
+        along_y[static_cast<size_t>(x * Y + y)] = static_cast<uint8_t>(m);
+      }
+    for (int x = 0; x + d.w <= X; ++x)
+      for (int y = 0; y < Y; ++y) {
+        int m = 0;
+        for (int i = x; i < x + d.w; ++i) m = std::max(m, state.height(i, y));
+        along_x[static_cast<size_t>(x * Y + y)] = static_cast<uint8_t>(m);
+      }
+    for (int x = 0; x + d.w <= X; ++x) {
+      for (int y = 0; y + d.l <= Y; ++y) {
+        const int a = (o * X + x) * Y + y;
+        if (!mask[a]) continue;
+        ++feasible;
+        int z = 0;
+        for (int i = x; i < x + d.w; ++i) z = std::max(z, static_cast<int>(along_y[static_cast<size_t>(i * Y + y)]));
+        // A wall, or a column next to the footprint rising above its resting height z.
+        const bool along_x_side = x == 0 || x + d.w == X || along_y[static_cast<size_t>((x - 1) * Y + y)] > z ||
+                                  along_y[static_cast<size_t>((x + d.w) * Y + y)] > z;
+        const bool along_y_side = y == 0 || y + d.l == Y || along_x[static_cast<size_t>(x * Y + y - 1)] > z ||
+                                  along_x[static_cast<size_t>(x * Y + y + d.l)] > z;
+        if (along_x_side && along_y_side) flush.push_back(a);
+      }
+    }
+  }
+  if (flush.empty()) return feasible;
+  std::fill(mask, mask + static_cast<ptrdiff_t>(kNumOrientations) * xy, uint8_t{0});
+  for (int a : flush) mask[a] = 1;
+  return static_cast<int>(flush.size());
+}
+
 std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations) {
   std::vector<uint8_t> m(static_cast<size_t>(state.bin.num_actions()));
   feasibility_mask(state, block, num_orientations, m.data());

@@ -189,6 +189,13 @@ bool support_rule(int supported, int cells, int corners);
 // Returns the number of feasible actions. No allocation; a few microseconds for a 10x10 bin.
 int feasibility_mask(const State& state, const Block& block, int num_orientations, uint8_t* mask,
                      uint8_t* z_out = nullptr);
+// Clears, in a feasibility mask of `block`, every action whose placement touches nothing along x
+// or nothing along y: kept are the placements with a wall or a column above their resting height
+// next to the footprint on the -x or +x side, and on the -y or +y side (the block pushed into a
+// corner, as a person packs). Returns how many are kept; when none would be, the mask is left as it
+// was (and its count returned). On a large floor most feasible actions float between others,
+// leaving gaps narrower than any block.
+int keep_flush_actions(const State& state, const Block& block, uint8_t* mask);
 // Convenience wrapper returning a vector.
 std::vector<uint8_t> feasibility_mask(const State& state, const Block& block, int num_orientations);
 // A feasible action of `block` (-1 when there is none): the same rule as the mask, stopping at

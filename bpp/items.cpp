@@ -303,12 +303,20 @@ struct ItemDistributionParser {
     auto name_of = [](const json& x) { return clipped(x.is_string() ? x.get<std::string>() : shown(x)); };
     if (kind == "uniform") {
       d.kind_ = ItemDistribution::Kind::Uniform;
-      r.only_keys(v, path, {"kind", "name", "sides", "side_fractions", "length", "density"});
+      r.only_keys(v, path, {"kind", "name", "sides", "side_fractions", "side_step", "length", "density"});
       read_sides(true);
       if (v.contains("side_fractions")) {
         if (d.has_sides_) r.fail(path.field("side_fractions"), "give either 'sides' (cells) or 'side_fractions', not both");
         d.has_fractions_ = true;
         std::tie(d.fraction_lo_, d.fraction_hi_) = r.fraction_range(v["side_fractions"], path.field("side_fractions"));
+      }
+      if (v.contains("side_step")) {
+        const Path sp = path.field("side_step");
+        if (!d.has_fractions_) r.fail(sp, "needs 'side_fractions' (a step is a fraction of the bin side)");
+        const json& x = v["side_step"];
+        if (!x.is_number() || !std::isfinite(x.get<double>()) || !(x.get<double>() > 0) || !(x.get<double>() <= 1))
+          r.fail(sp, "expected a fraction of the bin side in (0, 1], got " + shown(x));
+        d.step_fraction_ = x.get<double>();
       }
       read_length();
       read_density();
@@ -412,6 +420,7 @@ struct ItemDistributionParser {
       }
     }
     if (d.has_fractions_) j["side_fractions"] = {d.fraction_lo_, d.fraction_hi_};
+    if (d.step_fraction_ > 0) j["side_step"] = d.step_fraction_;
     if (d.length_ > 0) j["length"] = d.length_;
     if (d.has_density_) j["density"] = {d.density_lo_, d.density_hi_};
     if (d.kind_ == ItemDistribution::Kind::Catalogue) {
@@ -490,18 +499,29 @@ SideRange ItemDistribution::range(int axis, const Bin& bin) const {
     // Within 1e-9 of an integer counts as it: 0.1 * 30 is 3.0000000000000004 in doubles.
     constexpr double kSlack = 1e-9;
     const int side = std::min(bin.X, bin.Y);
-    const SideRange r{std::max(1, static_cast<int>(std::ceil(fraction_lo_ * side - kSlack))),
-                      static_cast<int>(std::floor(fraction_hi_ * side + kSlack))};
+    SideRange r{std::max(1, static_cast<int>(std::ceil(fraction_lo_ * side - kSlack))),
+                static_cast<int>(std::floor(fraction_hi_ * side + kSlack))};
+    const int step = side_step(bin);
+    const SideRange cells = r;
+    r = SideRange{(r.lo + step - 1) / step * step, r.hi / step * step};  // the multiples of the step in it
     if (r.lo > r.hi) {
       std::ostringstream what;
-      what << "items '" << label() << "': 'side_fractions' [" << fraction_lo_ << ", " << fraction_hi_
-           << "] holds no whole side on bin " << to_string(bin) << " (smallest floor side " << side << ": sides "
-           << r.lo << ".." << r.hi << "); widen the range or use a larger bin";
+      what << "items '" << label() << "': 'side_fractions' [" << fraction_lo_ << ", " << fraction_hi_ << "]";
+      if (step > 1) what << " with 'side_step' " << step_fraction_;
+      what << " holds no whole side on bin " << to_string(bin) << " (smallest floor side " << side << ": sides "
+           << cells.lo << ".." << cells.hi;
+      if (step > 1) what << ", multiples of " << step;
+      what << "); widen the range or use a larger bin";
       throw InputError(what.str());
     }
     return r;
   }
   return SideRange{2, max_block_side(bin)};
+}
+
+int ItemDistribution::side_step(const Bin& bin) const {
+  if (step_fraction_ <= 0) return 1;
+  return std::max(1, static_cast<int>(std::lround(step_fraction_ * std::min(bin.X, bin.Y))));
 }
 
 int ItemDistribution::sequence_length(const Bin& bin) const {
@@ -783,11 +803,12 @@ std::vector<Block> ItemDistribution::sizes(const Bin& bin, uint64_t seed) const 
   switch (kind_) {
     case Kind::Uniform: {
       const SideRange rx = range(0, bin), ry = range(1, bin), rz = range(2, bin);
+      const int step = side_step(bin);  // 1: the draws are exactly those without a step
       seq.resize(static_cast<size_t>(sequence_length(bin)));
       for (auto& b : seq) {
-        b.x = rng.uniform_int(rx.lo, rx.hi);
-        b.y = rng.uniform_int(ry.lo, ry.hi);
-        b.z = rng.uniform_int(rz.lo, rz.hi);
+        b.x = step * rng.uniform_int(rx.lo / step, rx.hi / step);
+        b.y = step * rng.uniform_int(ry.lo / step, ry.hi / step);
+        b.z = step * rng.uniform_int(rz.lo / step, rz.hi / step);
       }
       return seq;
     }
@@ -859,6 +880,8 @@ bool ItemDistribution::contains(const Block& block, const Bin& bin) const {
   switch (kind_) {
     case Kind::Uniform: {
       const SideRange rx = range(0, bin), ry = range(1, bin), rz = range(2, bin);
+      const int step = side_step(bin);
+      if (block.x % step != 0 || block.y % step != 0 || block.z % step != 0) return false;
       return in(block.z, rz) && ((in(block.x, rx) && in(block.y, ry)) || (in(block.y, rx) && in(block.x, ry)));
     }
     case Kind::Catalogue:

@@ -13,6 +13,11 @@
 //       the floor's. 0 < lo <= hi <= 1; a range with no integer on a bin (0.3..0.35 of 2) is
 //       refused naming the field when the bin is met. Products within 1e-9 of an integer count as
 //       it (0.1 * 30 is 3.0000000000000004 in doubles, and is 3). Not with "sides".
+//       "side_step": f (0 < f <= 1) makes every side a multiple of max(1, round(f * B)) cells: the
+//       small bin's items scaled whole ([0.1, 0.5] with step 0.1 is sides 1..5 on bin 10 and
+//       10, 20, .. 50 on bin 100), so a bin k times larger holds the same packing k times larger.
+//       Without it a large bin's sides are every integer in the range, whose smallest block
+//       cannot fill the small gaps that the others leave. With step 1 the draws are the same.
 //   {"kind": "catalogue", "boxes": [{"size": [a, b, c], "weight": w}, ...], "length": N}
 //       i.i.d. blocks drawn from a list of box sizes (a warehouse's SKUs) with weights (default 1).
 //   {"kind": "perfect-fill", "sides": [lo, hi], "count": N, "order": "random" | "bottom-up" | "stacking",
@@ -117,6 +122,9 @@ class ItemDistribution {
   // "side_fractions": the sides' range as fractions of the bin's smallest floor side.
   bool has_fractions_ = false;
   double fraction_lo_ = 0, fraction_hi_ = 0;
+  double step_fraction_ = 0;  // "side_step": 0 = every integer side
+  // The cells every side is a multiple of on `bin` (1 without "side_step").
+  int side_step(const Bin& bin) const;
   int length_ = 0;      // 0: enough to fill the bin
   int count_ = 0;       // perfect fill: 0 = as the cutting gives
   FillOrder order_ = FillOrder::Random;

@@ -22,3 +22,8 @@ done
 for S in 10 20 30 50 100; do
   "$GREVIT" gen --items items/anybin.json --bin $S,$S,$S --count 200 --seed $((5000 + S)) --out anybin_${S}x${S}x${S}.csv
 done
+# The same items scaled whole (items/anybin-scaled.json: sides multiples of a tenth of the bin
+# side, so bin S holds bin 10's blocks times S / 10): 200 sequences per cube bin.
+for S in 10 20 30 50 100; do
+  "$GREVIT" gen --items items/anybin-scaled.json --bin $S,$S,$S --count 200 --seed $((6000 + S)) --out anybin-scaled_${S}x${S}x${S}.csv
+done

@@ -488,12 +488,24 @@ std::vector<int> highest_q_actions(const float* q, const uint8_t* mask, int num_
   return order;
 }
 
-std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block, const uint8_t* mask) const {
+const uint8_t* decision_mask(const GREViTNetwork& critic, const State& state, const Block& block,
+                             const uint8_t* mask, std::vector<uint8_t>& storage) {
+  if (!critic.config().flush_placements) return mask;
+  storage.assign(mask, mask + state.bin.num_actions());
+  keep_flush_actions(state, block, storage.data());
+  return storage.data();
+}
+
+std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block, const uint8_t* feasible) const {
+  std::vector<uint8_t> storage;
+  const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
   return evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity())
       .to_vector();
 }
 
-int GREViTPolicy::choose(const State& state, const Block& block, const uint8_t* mask) {
+int GREViTPolicy::choose(const State& state, const Block& block, const uint8_t* feasible) {
+  std::vector<uint8_t> storage;
+  const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
   const Tensor q = evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity());
   const int64_t best = rl::greedy_actions(q, mask_tensor({mask}, state.bin.num_actions()))[0];
   if (best < 0) throw std::logic_error("GREViTPolicy: no feasible action");

@@ -157,6 +157,11 @@ class GREViTPolicy : public PlacementPolicy {
   std::shared_ptr<const GREViTNetwork> critic_;
 };
 
+// The actions a decision of `critic` chooses among: `mask` (the feasible ones) itself, or, for a
+// model with flush_placements, a copy in `storage` holding only the flush ones.
+const uint8_t* decision_mask(const GREViTNetwork& critic, const State& state, const Block& block,
+                             const uint8_t* mask, std::vector<uint8_t>& storage);
+
 // Feasibility masks (one 6*X*Y byte row per state) as a 0/1 tensor [states, actions].
 tensor::Tensor mask_tensor(const std::vector<const uint8_t*>& masks, int actions);
 

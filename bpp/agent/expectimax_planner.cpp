@@ -178,7 +178,9 @@ std::vector<ExpectimaxPlanner::Future> ExpectimaxPlanner::futures_for(const Stat
   return out;
 }
 
-int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint8_t* mask) {
+int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint8_t* feasible) {
+  std::vector<uint8_t> storage;
+  const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
   const Bin& bin = state.bin;
   const int A = bin.num_actions();
   const double bin_volume = bin.volume();

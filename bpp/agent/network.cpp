@@ -22,6 +22,7 @@ std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string&
           {prefix + "height_scale", std::to_string(height_scale)}};
   // Written only when set: the metadata of every other model stays what it was.
   if (reference_side > 0) m[prefix + "reference_side"] = std::to_string(reference_side);
+  if (flush_placements) m[prefix + "flush_placements"] = "1";
   return m;
 }
 
@@ -67,6 +68,7 @@ NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::stri
   c.placement_features = m.count(prefix + "placement_features") ? get("placement_features", 0, 1) != 0 : false;
   c.height_scale = m.count(prefix + "height_scale") ? get("height_scale", 0, b.side) : 0;
   c.reference_side = m.count(prefix + "reference_side") ? get("reference_side", 1, b.side) : 0;
+  c.flush_placements = m.count(prefix + "flush_placements") ? get("flush_placements", 0, 1) != 0 : false;
   if (c.reference_side > 0 && (c.height_scale < 1 || !c.placement_features))
     throw std::runtime_error(origin + ": metadata '" + prefix + "reference_side' = " + std::to_string(c.reference_side) +
                              " needs '" + prefix + "height_scale' >= 1 and '" + prefix + "placement_features' = 1");

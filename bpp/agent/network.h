@@ -50,6 +50,12 @@ struct NetworkConfig {
   // with items scaled to it reads as the R-cell bin, whatever s, and no table limits the bin.
   // Placement features are always on in this mode (the coarse samples alone cannot place exactly).
   int reference_side = 0;
+  // How the model is played, not what it computes: its decisions (the greedy policy's, and the
+  // planners' candidates at the decision) choose only among the flush placements
+  // (bpp::keep_flush_actions: the block against a wall or a taller column along x and along y).
+  // On a floor much finer than the blocks, the greedy argmax otherwise lands on placements
+  // between others whose gaps no later block can fill. Off (all feasible actions) unless set.
+  bool flush_placements = false;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
   // Whether the network can read `bin`; when not, why (an empty string when it can).

@@ -36,7 +36,9 @@ void RolloutPlanner::reset(const Bin&, int num_orientations) {
 
 void RolloutPlanner::preview(const Block* upcoming, size_t count) { upcoming_.assign(upcoming, upcoming + count); }
 
-int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t* mask) {
+int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t* feasible) {
+  std::vector<uint8_t> storage;
+  const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
   const Bin& bin = state.bin;
   const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
   candidates_ = highest_q_actions(q.data(), mask, bin.num_actions(), config_.candidates);

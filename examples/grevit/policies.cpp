@@ -9,6 +9,7 @@
 #include "bpp/agent/planner.h"
 #include "bpp/agent/rollout_planner.h"
 #include "bpp/heuristics.h"
+#include "nn/safetensors.h"
 
 namespace grevit::cli {
 
@@ -19,20 +20,33 @@ struct LoadedModel {
   std::map<std::string, std::string> metadata;
 };
 
-// One loaded model per file, shared read-only by every thread's policy.
-const LoadedModel& load_model_once(const std::string& path) {
+// One loaded model per file (and --flush-placements override), shared read-only by every
+// thread's policy. flush: "" keeps the model's own setting, "on" / "off" replaces it.
+const LoadedModel& load_model_once(const std::string& path, const std::string& flush = "") {
   static std::mutex mutex;
   static std::map<std::string, LoadedModel> cache;
   std::lock_guard<std::mutex> lock(mutex);
-  auto& entry = cache[path];
+  auto& entry = cache[path + '\n' + flush];
   if (!entry.network) {
     try {
-      entry.network = bpp::agent::load_model(path, &entry.metadata);
+      nn::SafetensorsFile f = nn::load_safetensors(path);
+      if (!flush.empty()) f.metadata["critic.flush_placements"] = flush == "on" ? "1" : "0";
+      entry.network = bpp::agent::load_model(f.tensors, f.metadata, path);
+      entry.metadata = std::move(f.metadata);
     } catch (const std::runtime_error& e) {
       throw bpp::InputError(e.what());
     }
   }
   return entry;
+}
+
+// --flush-placements as load_model_once takes it.
+std::string flush_override(const Flags& flags) {
+  if (!flags.has("flush-placements")) return "";
+  const std::string v = flags.get("flush-placements");
+  if (v != "on" && v != "off")
+    throw UsageError("--flush-placements: expected on or off, got '" + v + "'");
+  return v;
 }
 
 // One parsed items file per path.
@@ -50,7 +64,7 @@ std::shared_ptr<const bpp::ItemDistribution> read_items_once(const std::string& 
 std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags) {
   if (!flags.has("model"))
     throw UsageError("--policy grevit and grevit-plan need --model FILE (a model written by grevit train)");
-  return load_model_once(flags.get("model")).network;
+  return load_model_once(flags.get("model"), flush_override(flags)).network;
 }
 
 bpp::Stability model_stability(const std::map<std::string, std::string>& metadata, const std::string& origin) {
@@ -91,6 +105,9 @@ std::vector<FlagSpec> policy_flag_specs() {
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""},
           {"any-stability", "", "play --model under --stability even when it was trained under another rule", false, ""},
+          {"flush-placements", "on|off", "decide only among flush placements (the block against a wall or a taller "
+           "column along x and along y), or among all feasible ones; default: the model's own setting (on for "
+           "models/grevit-anybin.safetensors)", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,

@@ -6,10 +6,12 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "autograd/functions.h"
+#include "bpp/agent/agent.h"
 #include "bpp/agent/network.h"
 #include "bpp/agent/patches.h"
 
@@ -217,6 +219,41 @@ TEST(AnyBinNetwork, GradientsReachTheWallEmbedding) {
       for (int64_t i = 0; i < p.grad().numel(); ++i) total += std::abs(p.grad().data()[i]);
       EXPECT_GT(total, 0.0f) << name;
     }
+}
+
+}  // namespace
+
+namespace {
+
+TEST(AnyBinNetwork, FlushPlacementsTravelInTheMetadataAndNarrowTheDecision) {
+  NetworkConfig c = anybin_config();
+  EXPECT_EQ(c.to_metadata("critic.").count("critic.flush_placements"), 0u);  // written only when set
+  c.flush_placements = true;
+  const auto m = c.to_metadata("critic.");
+  EXPECT_EQ(m.at("critic.flush_placements"), "1");
+  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), c);
+  auto bad = m;
+  bad["critic.flush_placements"] = "2";
+  EXPECT_THROW(NetworkConfig::from_metadata(bad, "critic.", "test"), std::runtime_error);
+  tensor::Rng rng(2);
+  const auto flush = std::make_shared<const GREViTNetwork>(c, rng);
+  c.flush_placements = false;
+  const GREViTNetwork all(c, rng);
+  const State s(Bin{12, 12, 12});
+  const Block b{2, 3, 2};
+  const std::vector<uint8_t> feasible = feasibility_mask(s, b, 6);
+  std::vector<uint8_t> storage;
+  EXPECT_EQ(decision_mask(all, s, b, feasible.data(), storage), feasible.data());
+  const uint8_t* narrowed = decision_mask(*flush, s, b, feasible.data(), storage);
+  std::vector<uint8_t> expected = feasible;
+  keep_flush_actions(s, b, expected.data());
+  EXPECT_TRUE(std::equal(expected.begin(), expected.end(), narrowed));
+  // The greedy policy of the flush model picks a flush action on the empty floor: a corner.
+  GREViTPolicy policy(flush);
+  const Action a = decode_action(s.bin, policy.choose(s, b, feasible.data()));
+  const Dims d = oriented(b, a.o);
+  EXPECT_TRUE(a.x == 0 || a.x + d.w == 12);
+  EXPECT_TRUE(a.y == 0 || a.y + d.l == 12);
 }
 
 }  // namespace

@@ -896,3 +896,27 @@ TEST(Cli, ResolutionMmRefusesSizesAndGridsOutsideTheLimitsNamingTheFlagOrField) 
         << row << "\n" << r.out;
   }
 }
+
+TEST(Cli, TheAnyBinModelPlaysFlushPlacementsOnALargeBinAndTheOverrideIsChecked) {
+  REQUIRE_GREVIT();
+  const std::string model = kSource + "/models/grevit-anybin.safetensors";
+  const std::string seqs = tmp("anybin30.csv");
+  CmdResult r = run(kGrevit + " gen --items " + kSource + "/data/items/anybin-scaled.json --bin 30,30,30 --count 2 --seed 7 --out " + seqs);
+  ASSERT_EQ(r.code, 0) << r.out;
+  std::map<std::string, std::string> placed;
+  for (const std::string flush : {"", "on", "off"}) {
+    const std::string pl = tmp("anybin30_" + flush + ".csv");
+    r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + seqs + " --bin 30,30,30 --placements " +
+            pl + (flush.empty() ? "" : " --flush-placements " + flush));
+    ASSERT_EQ(r.code, 0) << r.out;
+    r = run(kChecker + " --sequences " + seqs + " --placements " + pl + " --bin 30,30,30");
+    EXPECT_EQ(r.code, 0) << flush << ": " << r.out;
+    std::ifstream in(pl);
+    placed[flush] = std::string(std::istreambuf_iterator<char>(in), {});
+  }
+  EXPECT_EQ(placed[""], placed["on"]);   // the model's own setting is on
+  EXPECT_NE(placed["on"], placed["off"]);  // and it changes the decisions
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + seqs + " --bin 30,30,30 --flush-placements yes");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--flush-placements: expected on or off, got 'yes'"), std::string::npos) << r.out;
+}

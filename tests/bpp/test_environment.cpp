@@ -467,3 +467,76 @@ TEST(EnvironmentTest, BadBinsAreRejected) {
   }
   EXPECT_THROW(Environment(Bin{10, 10, 10}, 3), InputError);
 }
+
+// keep_flush_actions keeps a placement exactly when the block touches a wall or a taller column
+// along x and along y; compared here with a direct reading of that rule on random heightmaps.
+TEST(FlushActions, KeepsThePlacementsTouchingSomethingAlongXAndAlongY) {
+  const Bin bin{12, 9, 12};
+  std::mt19937 gen(5);
+  int flush_cases = 0;
+  for (int trial = 0; trial < 20; ++trial) {
+    State s(bin);
+    for (int x = 0; x < bin.X; ++x)
+      for (int y = 0; y < bin.Y; ++y) s.set_height(x, y, static_cast<int>(gen() % 4) * (trial % 2 == 0 ? 1 : 2));
+    const Block block{2 + static_cast<int>(gen() % 3), 1 + static_cast<int>(gen() % 4), 2};
+    std::vector<uint8_t> mask = feasibility_mask(s, block, 6);
+    const std::vector<uint8_t> feasible = mask;
+    const int kept = keep_flush_actions(s, block, mask.data());
+    std::vector<uint8_t> expected(feasible.size(), 0);
+    int expected_kept = 0, feasible_count = 0;
+    for (int a = 0; a < bin.num_actions(); ++a) {
+      if (!feasible[static_cast<size_t>(a)]) continue;
+      ++feasible_count;
+      const Action act = decode_action(bin, a);
+      const Dims d = oriented(block, act.o);
+      int z = 0;
+      for (int i = act.x; i < act.x + d.w; ++i)
+        for (int j = act.y; j < act.y + d.l; ++j) z = std::max(z, s.height(i, j));
+      const auto above = [&](int i, int j) { return i >= 0 && i < bin.X && j >= 0 && j < bin.Y && s.height(i, j) > z; };
+      bool x_side = act.x == 0 || act.x + d.w == bin.X, y_side = act.y == 0 || act.y + d.l == bin.Y;
+      for (int j = act.y; j < act.y + d.l; ++j) x_side = x_side || above(act.x - 1, j) || above(act.x + d.w, j);
+      for (int i = act.x; i < act.x + d.w; ++i) y_side = y_side || above(i, act.y - 1) || above(i, act.y + d.l);
+      if (x_side && y_side) {
+        expected[static_cast<size_t>(a)] = 1;
+        ++expected_kept;
+      }
+    }
+    if (expected_kept == 0) {  // nothing flush: the feasible mask as it was
+      EXPECT_EQ(mask, feasible) << "trial " << trial;
+      EXPECT_EQ(kept, feasible_count);
+    } else {
+      EXPECT_EQ(mask, expected) << "trial " << trial;
+      EXPECT_EQ(kept, expected_kept);
+    }
+    flush_cases += expected_kept > 0 ? 1 : 0;
+  }
+  EXPECT_GE(flush_cases, 8);  // the rule was exercised, not only the fallback (11 of 20 here)
+}
+
+TEST(FlushActions, AnEmptyFloorKeepsItsCornersAndWallsOnly) {
+  const Bin bin{10, 10, 10};
+  const State s(bin);
+  const Block block{2, 3, 2};
+  std::vector<uint8_t> mask = feasibility_mask(s, block, 1);  // o0 only: 2 x 3 footprint
+  keep_flush_actions(s, block, mask.data());
+  // Flush along x: x = 0 or x = 8; along y: y = 0 or y = 7. So the four corners.
+  int kept = 0;
+  for (int a = 0; a < bin.num_actions(); ++a) kept += mask[static_cast<size_t>(a)];
+  EXPECT_EQ(kept, 4);
+  for (const auto& [x, y] : std::vector<std::pair<int, int>>{{0, 0}, {0, 7}, {8, 0}, {8, 7}})
+    EXPECT_EQ(mask[static_cast<size_t>(encode_action(bin, 0, x, y))], 1) << x << "," << y;
+  // A block beside a tall column is flush against it along x (and against the wall along y).
+  State tower(bin);
+  tower.set_height(5, 0, 6);
+  std::vector<uint8_t> m2 = feasibility_mask(tower, block, 1);
+  keep_flush_actions(tower, block, m2.data());
+  EXPECT_EQ(m2[static_cast<size_t>(encode_action(bin, 0, 3, 0))], 1);  // x 3..4, touching x = 5
+  EXPECT_EQ(m2[static_cast<size_t>(encode_action(bin, 0, 6, 0))], 1);  // x 6..7, touching x = 5
+  EXPECT_EQ(m2[static_cast<size_t>(encode_action(bin, 0, 2, 0))], 0);  // a cell away from it
+  // Nothing flush (an impossible case for a feasible mask on a real floor, made by hand): the
+  // mask stays as it was.
+  std::vector<uint8_t> only_middle(static_cast<size_t>(bin.num_actions()), 0);
+  only_middle[static_cast<size_t>(encode_action(bin, 0, 4, 3))] = 1;
+  EXPECT_EQ(keep_flush_actions(s, block, only_middle.data()), 1);
+  EXPECT_EQ(only_middle[static_cast<size_t>(encode_action(bin, 0, 4, 3))], 1);
+}

@@ -417,6 +417,48 @@ TEST(Items, SideFractionsScaleTheSidesWithTheBinsSmallestFloorSide) {
   EXPECT_EQ(ItemDistribution::parse(odd.to_json(), "again"), odd);
 }
 
+TEST(Items, ASideStepScalesTheSmallBinsItemsWhole) {
+  const ItemDistribution stepped = parse(R"({"kind": "uniform", "side_fractions": [0.1, 0.5], "side_step": 0.1})");
+  const ItemDistribution plain = parse(R"({"kind": "uniform", "side_fractions": [0.1, 0.5]})");
+  // Step 1 (bin 10): the very same sequences as without a step.
+  EXPECT_EQ(stepped.sequences(Bin{10, 10, 10}, 5, 3), plain.sequences(Bin{10, 10, 10}, 5, 3));
+  // Bin k * 10: every side is k times a side of bin 10's, and in the same order of draws.
+  for (int k : {2, 3, 5, 10}) {
+    const Bin bin{10 * k, 10 * k, 10 * k};
+    const auto big = stepped.sequence(bin, 7);
+    const auto small = plain.sequence(Bin{10, 10, 10}, 7);
+    ASSERT_EQ(big.size(), small.size()) << k;  // ceil(volume / smallest) is the same count
+    for (size_t i = 0; i < big.size(); ++i) {
+      EXPECT_EQ(big[i].x, k * small[i].x);
+      EXPECT_EQ(big[i].y, k * small[i].y);
+      EXPECT_EQ(big[i].z, k * small[i].z);
+    }
+    EXPECT_EQ(stepped.largest_side(bin), 5 * k);
+    EXPECT_TRUE(stepped.contains(Block{k, 5 * k, 2 * k}, bin));
+    EXPECT_EQ(stepped.contains(Block{k + 1, 5 * k, 2 * k}, bin), false) << k;  // not a multiple of the step
+  }
+  // A step that does not divide the range's ends: the multiples inside it (bin 16: step 2, 1.6..8 -> 2..8).
+  std::set<int> sides;
+  for (const auto& seq : stepped.sequences(Bin{16, 16, 16}, 3, 1))
+    for (const auto& b : seq) sides.insert({b.x, b.y, b.z});
+  EXPECT_EQ(sides, (std::set<int>{2, 4, 6, 8}));
+  EXPECT_EQ(ItemDistribution::parse(stepped.to_json(), "again"), stepped);
+  // Refused: no fractions, not a fraction, or no multiple in the range.
+  const std::vector<std::pair<std::string, std::string>> bad{
+      {R"({"kind": "uniform", "sides": [1, 5], "side_step": 0.1})", "'side_step': needs 'side_fractions'"},
+      {R"({"kind": "uniform", "side_fractions": [0.1, 0.5], "side_step": 0})", "'side_step': expected a fraction"},
+      {R"({"kind": "uniform", "side_fractions": [0.1, 0.5], "side_step": "0.1"})", "'side_step': expected a fraction"},
+  };
+  for (const auto& c : bad) {
+    const std::string text = c.first, expected = c.second;
+    const std::string msg = error_of([&] { (void)parse(text); });
+    EXPECT_NE(msg.find(expected), std::string::npos) << text << " -> " << msg;
+  }
+  const ItemDistribution coarse = parse(R"({"kind": "uniform", "side_fractions": [0.1, 0.3], "side_step": 0.4})");
+  const std::string msg = error_of([&] { coarse.validate_for(Bin{10, 10, 10}, 6); });
+  EXPECT_NE(msg.find("multiples of 4"), std::string::npos) << msg;
+}
+
 TEST(Items, BadSideFractionsAreRefusedNamingTheField) {
   const std::vector<std::pair<std::string, std::string>> cases{
       {R"({"kind": "uniform", "side_fractions": [0, 0.5]})", "'side_fractions[0]': expected a fraction"},
