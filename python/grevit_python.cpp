@@ -1048,7 +1048,7 @@ PYBIND11_MODULE(_grevit, m) {
           q = greedy.q_values(e.state(), e.current_block(), mask);
         }
         return py::array_t<float>(static_cast<py::ssize_t>(q.size()), q.data());
-      }, py::arg("env"), "Q of every action of the environment's current block (-inf where not evaluated)");
+      }, py::arg("env"), "Q of every action of the environment's current block (-inf where not evaluated: infeasible, or, for a model with flush placements, not flush)");
   m.def("load_model", [](const std::string& path) {
     try {
       return std::shared_ptr<bpp::agent::GREViTNetwork>(bpp::agent::load_model(path));

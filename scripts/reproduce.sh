@@ -172,7 +172,9 @@ not_regenerated() {
   901 / 902 --out val.csv`, then `build/examples/grevit eval --policy grevit --model M --sequences val.csv --bin B,B,B`.
 * **models/README.md, the earlier radius-1 rollout critic and the TAC pilots**: the former's model
   is in the git history only; the latter are training runs (`grevit train`), not evaluations.
-* **The any-bin critic** has no results table: no `grevit-anybin.safetensors` is shipped yet.
+* **docs/training.md, "grevit-anybin"** and **README.md, "Bins of any size"** (the any-bin critic
+  and `hm-full` on the any-bin and scaled any-bin sets): about three hours on one thread, most of it
+  the 100-cell bin (about 20 s per sequence); the commands are written beside the tables.
 * **README.md, "Speed"**: benchmark timings (`bench/`), machine-dependent by nature.
 EOF
 }
