@@ -15,8 +15,12 @@
 //   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
 //                            trainer's gradient update: every feasible orientation of every sample)
 //   BM_PlannerDecision/<k>   one MCTS decision of `grevit eval --policy grevit --lookahead k` with
-//                            the shipped model, default budget (32 expansions of the top 8), in
-//                            an episode, so the kept subtree is reused as in evaluation
+//                            the shipped model, default budget (32 expansions of the top 8, one
+//                            leaf per critic call), in an episode, so the kept subtree and the
+//                            transposition table are reused as in evaluation; per decision: the
+//                            critic calls, the states they evaluated, the table's hits
+//   BM_LazyPlannerDecision/<k>  the same with the lazy search (--lazy-nodes 160 --leaves-per-call 8
+//                            --exploration 0.04)
 //   BM_RolloutPlannerDecision/<k>  one decision of `grevit eval --policy grevit --futures 32
 //                            --lookahead k`: the shipped critic's top 32 actions, each rolled out
 //                            by HM on 32 futures, in CUT-2 episodes
@@ -346,13 +350,38 @@ std::shared_ptr<const agent::GREViTNetwork> shipped_critic() {
   return agent::load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
 }
 
+void time_planner(benchmark::State& state, const agent::PlannerConfig& c) {
+  agent::MctsPlanner planner(shipped_critic(), c);
+  long nodes = 0, calls = 0, evaluated = 0, hits = 0;
+  time_decisions(state, planner, [&](const agent::MctsPlanner& p) {
+    nodes += p.last_stats().nodes;
+    calls += p.last_stats().critic_calls;
+    evaluated += p.last_stats().evaluated_states;
+    hits += p.last_stats().transposition_hits;
+  });
+  auto per_decision = [&state](long n) {
+    return benchmark::Counter(static_cast<double>(n), benchmark::Counter::kAvgIterations);
+  };
+  state.counters["tree nodes"] = per_decision(nodes);
+  state.counters["critic calls"] = per_decision(calls);
+  state.counters["states evaluated"] = per_decision(evaluated);
+  state.counters["table hits"] = per_decision(hits);
+}
+
 void BM_PlannerDecision(benchmark::State& state) {
   agent::PlannerConfig c;
   c.lookahead = static_cast<int>(state.range(0));
-  agent::MctsPlanner planner(shipped_critic(), c);
-  long nodes = 0;
-  time_decisions(state, planner, [&nodes](const agent::MctsPlanner& p) { nodes += p.last_stats().nodes; });
-  state.counters["tree nodes"] = benchmark::Counter(static_cast<double>(nodes), benchmark::Counter::kAvgIterations);
+  time_planner(state, c);
+}
+
+// The lazy search at the setting chosen on validation sequences (planner.h).
+void BM_LazyPlannerDecision(benchmark::State& state) {
+  agent::PlannerConfig c;
+  c.lookahead = static_cast<int>(state.range(0));
+  c.lazy_nodes = 160;
+  c.leaves_per_call = 8;
+  c.exploration = 0.04f;
+  time_planner(state, c);
 }
 
 void BM_RolloutPlannerDecision(benchmark::State& state) {
@@ -378,7 +407,8 @@ void BM_GrevitPlanDecision(benchmark::State& state) {
 
 BENCHMARK(BM_GrevitPlanDecision)->Arg(1)->Arg(0)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutPlannerDecision)->Arg(1)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(BM_PlannerDecision)->Arg(3)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_PlannerDecision)->Arg(3)->Arg(5)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_LazyPlannerDecision)->Arg(3)->Arg(5)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutValues)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_FitActionValues)->Arg(32)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_AgentUpdate)->Arg(16)->Arg(32)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();

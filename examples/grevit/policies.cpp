@@ -93,8 +93,14 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"any-stability", "", "play --model under --stability even when it was trained under another rule", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
-          {"expansions", "N", "MCTS node expansions per decision (one batched critic call each)", false,
+          {"expansions", "N", "MCTS node expansions per decision, each evaluating the node's M children", false,
            std::to_string(d.expansions)},
+          {"lazy-nodes", "N", "N > 0: the lazy MCTS instead, N new nodes per decision, each child evaluated only when "
+           "the search first reaches it (scored by its parent's Q until then)", false, std::to_string(d.lazy_nodes)},
+          {"lazy-group", "G", "the lazy MCTS evaluates a child it reaches with up to G - 1 of its unreached siblings "
+           "of highest Q", false, std::to_string(d.lazy_group)},
+          {"leaves-per-call", "B", "MCTS leaves selected per iteration, all their new nodes evaluated in one critic "
+           "call", false, std::to_string(d.leaves_per_call)},
           {"top-actions", "M", "MCTS children per node (default " + std::to_string(d.top_actions) +
            "), the rollout planner's candidates (default " + std::to_string(r.candidates) +
            ") or grevit-plan's (default " + std::to_string(e.candidates) + "): the M feasible actions of highest Q",
@@ -130,7 +136,7 @@ Flags policy_options(const std::vector<std::pair<std::string, std::string>>& opt
 }
 
 bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
-  for (const char* mcts_only : {"expansions", "q-weight", "exploration"})
+  for (const char* mcts_only : {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration"})
     if (flags.has(mcts_only))
       throw UsageError(std::string("--") + mcts_only + " sets the MCTS planner; with --futures the rollout planner "
                        "decides (its settings: --lookahead, --top-actions, --futures, --rollout-policy)");
@@ -149,7 +155,8 @@ bool uses_rollout_planner(const Flags& flags) {
 }
 
 bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags) {
-  for (const char* other : {"expansions", "q-weight", "exploration", "rollout-policy"})
+  for (const char* other :
+       {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration", "rollout-policy"})
     if (flags.has(other))
       throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
                        "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --items");
@@ -170,6 +177,9 @@ bpp::agent::PlannerConfig planner_config(const Flags& flags) {
   bpp::agent::PlannerConfig c;
   c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
   c.expansions = static_cast<int>(flags.get_int("expansions", 0, 100000));
+  c.lazy_nodes = static_cast<int>(flags.get_int("lazy-nodes", 0, 1000000));
+  c.lazy_group = static_cast<int>(flags.get_int("lazy-group", 1, 6 * 32 * 32));
+  c.leaves_per_call = static_cast<int>(flags.get_int("leaves-per-call", 1, 256));
   if (flags.has("top-actions")) c.top_actions = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   c.q_weight = static_cast<float>(flags.get_double("q-weight", 0.0, 1.0));
   c.exploration = static_cast<float>(flags.get_double("exploration", 0.0, 100.0));

@@ -211,8 +211,10 @@ TEST(Planner, ReusingTheChosenSubtreeKeepsFullSearchDecisionsAndSavesCriticCalls
   c.lookahead = 3;
   c.top_actions = 3;
   c.expansions = 1000;
+  c.leaves_per_call = 1;  // one call per expansion, as the counts below assume
   PlannerConfig fresh_config = c;
   fresh_config.reuse_tree = false;
+  fresh_config.transpositions = false;  // from scratch: the table would answer for the tree it dropped
   MctsPlanner reusing(critic, c), fresh(critic, fresh_config);
   const auto seq = generate_sequence(Dataset::Cut2, bin, 21);
   Environment env(bin);
