@@ -20,6 +20,10 @@
 // paper's U without its exploration term; the parent's leaf value is the best of these), and
 // evaluates only the child reached (with lazy_group - 1 of its unreached siblings of highest Q):
 // `lazy_nodes` new nodes a decision, about M times fewer critic evaluations per node reached.
+// lazy_nodes = 160, leaves_per_call = 8, exploration = 0.04 (chosen on validation sequences,
+// seeds 900-902, never the shipped test sets) packs as the eager default does at K = 8 (60
+// sequences of each bin-10 distribution: 0.873 / 0.875 / 0.880 against 0.873 / 0.872 / 0.882)
+// in about half its time per decision (bench_agent, BM_LazyPlannerDecision/8).
 //
 // Batched across the tree: an iteration descends up to B times (leaves_per_call) before
 // evaluating anything. A descent counts a visit on every node it passes at once (so the next

@@ -96,7 +96,8 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"expansions", "N", "MCTS node expansions per decision, each evaluating the node's M children", false,
            std::to_string(d.expansions)},
           {"lazy-nodes", "N", "N > 0: the lazy MCTS instead, N new nodes per decision, each child evaluated only when "
-           "the search first reaches it (scored by its parent's Q until then)", false, std::to_string(d.lazy_nodes)},
+           "the search first reaches it (scored by its parent's Q until then); --lazy-nodes 160 --leaves-per-call 8 "
+           "--exploration 0.04 packs about as well as the default in about half its time", false, std::to_string(d.lazy_nodes)},
           {"lazy-group", "G", "the lazy MCTS evaluates a child it reaches with up to G - 1 of its unreached siblings "
            "of highest Q", false, std::to_string(d.lazy_group)},
           {"leaves-per-call", "B", "MCTS leaves selected per iteration, all their new nodes evaluated in one critic "
