@@ -160,6 +160,8 @@ void MctsPlanner::evaluate_new_nodes(size_t first) {
       if (!key.empty()) transpositions_.emplace(std::move(key), Evaluation{});
       continue;
     }
+    // A model that decides among flush placements does so at every node of its search.
+    if (critic_->config().flush_placements) keep_flush_actions(n.state, blocks_[static_cast<size_t>(n.depth)], m.data());
     if (!key.empty()) in_batch.emplace(key, live.size());
     live.push_back(i);
     live_keys.push_back(std::move(key));
