@@ -21,7 +21,7 @@ struct NetworkConfig {
   // layers token (i, j) sees the cells [i - rL, i + L_p - 1 + rL] (its own patch reaches L_p - 1
   // cells towards +x, +y). Radius 3 x 3 layers covers a 10 x 10 bin from every token (rL >= 9),
   // the cheapest such network here (bench_agent BM_Critic*: cheaper than radius 1 x 9 layers or
-  // radius 2 x 5 layers); the shipped bin-10 model of session 2 had radius 1 x 3 layers.
+  // radius 2 x 5 layers); an earlier shipped bin-10 model had radius 1 x 3 layers.
   int layers = 3;
   int radius = 3;
   int mlp_hidden = 128;
