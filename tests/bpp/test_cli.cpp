@@ -919,4 +919,26 @@ TEST(Cli, TheAnyBinModelPlaysFlushPlacementsOnALargeBinAndTheOverrideIsChecked) 
   r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + seqs + " --bin 30,30,30 --flush-placements yes");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.out.find("--flush-placements: expected on or off, got 'yes'"), std::string::npos) << r.out;
+  // tools/model_metadata.py: a copy with the setting off plays as --flush-placements off; a bad
+  // value written into the file is refused by the loader, naming the key.
+  const std::string copy = tmp("anybin_off.safetensors"), pl = tmp("anybin30_copy.csv");
+  fs::copy_file(model, copy, fs::copy_options::overwrite_existing);
+  r = run("python3 " + kSource + "/tools/model_metadata.py " + copy + " --set critic.flush_placements=0");
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run("python3 " + kSource + "/tools/model_metadata.py " + copy);
+  EXPECT_NE(r.out.find("critic.flush_placements=0"), std::string::npos) << r.out;
+  r = run(kGrevit + " eval --policy grevit --model " + copy + " --sequences " + seqs + " --bin 30,30,30 --placements " + pl);
+  ASSERT_EQ(r.code, 0) << r.out;
+  {
+    std::ifstream in(pl);
+    EXPECT_EQ(std::string(std::istreambuf_iterator<char>(in), {}), placed["off"]);
+  }
+  r = run("python3 " + kSource + "/tools/model_metadata.py " + copy + " --set critic.flush_placements=2");
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run(kGrevit + " eval --policy grevit --model " + copy + " --sequences " + seqs + " --bin 30,30,30");
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("flush_placements"), std::string::npos) << r.out;
+  r = run("python3 " + kSource + "/tools/model_metadata.py " + copy + " --set novalue");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("expected KEY=VALUE"), std::string::npos) << r.out;
 }
