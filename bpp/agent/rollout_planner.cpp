@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <limits>
 #include <stdexcept>
 
 #include "bpp/agent/agent.h"
@@ -40,7 +41,8 @@ int RolloutPlanner::choose(const State& state, const Block& block, const uint8_t
   std::vector<uint8_t> storage;
   const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
   const Bin& bin = state.bin;
-  const std::vector<float> q = GREViTPolicy(critic_).q_values(state, block, mask);
+  const std::vector<float> q =
+      evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity()).to_vector();
   candidates_ = highest_q_actions(q.data(), mask, bin.num_actions(), config_.candidates);
 
   // The futures: the preview, then Random blocks (or the distribution's) unless the preview shows

@@ -40,13 +40,16 @@ const LoadedModel& load_model_once(const std::string& path, const std::string& f
   return entry;
 }
 
-// --flush-placements as load_model_once takes it.
-std::string flush_override(const Flags& flags) {
-  if (!flags.has("flush-placements")) return "";
-  const std::string v = flags.get("flush-placements");
-  if (v != "on" && v != "off")
-    throw UsageError("--flush-placements: expected on or off, got '" + v + "'");
-  return v;
+// --model as loaded with --flush-placements: one load serves the policies, the stability check
+// and the planners' items.
+const LoadedModel& model_of(const Flags& flags) {
+  std::string flush;
+  if (flags.has("flush-placements")) {
+    flush = flags.get("flush-placements");
+    if (flush != "on" && flush != "off")
+      throw UsageError("--flush-placements: expected on or off, got '" + flush + "'");
+  }
+  return load_model_once(flags.get("model"), flush);
 }
 
 // One parsed items file per path.
@@ -64,7 +67,7 @@ std::shared_ptr<const bpp::ItemDistribution> read_items_once(const std::string& 
 std::shared_ptr<const bpp::agent::GREViTNetwork> grevit_model(const Flags& flags) {
   if (!flags.has("model"))
     throw UsageError("--policy grevit and grevit-plan need --model FILE (a model written by grevit train)");
-  return load_model_once(flags.get("model"), flush_override(flags)).network;
+  return model_of(flags).network;
 }
 
 bpp::Stability model_stability(const std::map<std::string, std::string>& metadata, const std::string& origin) {
@@ -80,7 +83,7 @@ bpp::Stability model_stability(const std::map<std::string, std::string>& metadat
 void check_model_stability(const Flags& flags, const bpp::Bin& bin) {
   if (!flags.has("model") || flags.has("any-stability")) return;
   const std::string path = flags.get("model");
-  const bpp::Stability trained = model_stability(load_model_once(path).metadata, path);
+  const bpp::Stability trained = model_stability(model_of(flags).metadata, path);
   if (trained != bin.stability)
     throw UsageError("grevit " + flags.command() + ": the model " + path + " was trained under the " +
                      bpp::stability_name(trained) + " stability rule, not " + bpp::stability_name(bin.stability) +
@@ -91,7 +94,7 @@ void check_model_stability(const Flags& flags, const bpp::Bin& bin) {
 std::shared_ptr<const bpp::ItemDistribution> planner_items(const Flags& flags) {
   if (flags.has("items")) return read_items_once(flags.get("items"));
   if (!flags.has("model")) return nullptr;
-  const LoadedModel& m = load_model_once(flags.get("model"));
+  const LoadedModel& m = model_of(flags);
   auto it = m.metadata.find("items");
   if (it == m.metadata.end()) return nullptr;
   return std::make_shared<const bpp::ItemDistribution>(
