@@ -118,7 +118,9 @@ TEST(Adam, StateRoundTripContinuesIdentically) {
     a.step();
   }
   // Save parameters and optimiser state through a safetensors file, load into fresh objects.
-  const std::string path = std::string(GREVIT_BINARY_DIR) + "/test_nn_adam_state.safetensors";
+  // Under the test scratch folder (one per ctest entry): the forced-ISA runs of this program
+  // run beside it and would rename over the same file.
+  const std::string path = ::testing::TempDir() + "test_nn_adam_state.safetensors";
   nn::NamedTensors st = a.state();
   st.emplace_back("param.p", p1.value());
   st.emplace_back("param.q", q1.value());
