@@ -10,11 +10,19 @@ namespace grevit::autograd {
 
 namespace {
 thread_local bool g_grad_enabled = true;
+thread_local LeafGradients* g_leaf_capture = nullptr;
+thread_local bool g_backward_retains = false;
 }
 
 bool grad_enabled() { return g_grad_enabled; }
+GradModeGuard::GradModeGuard(bool enabled) : previous_(g_grad_enabled) { g_grad_enabled = enabled; }
+GradModeGuard::~GradModeGuard() { g_grad_enabled = previous_; }
 NoGradGuard::NoGradGuard() : previous_(g_grad_enabled) { g_grad_enabled = false; }
 NoGradGuard::~NoGradGuard() { g_grad_enabled = previous_; }
+
+LeafGradientCapture::LeafGradientCapture(LeafGradients* into) : previous_(g_leaf_capture) { g_leaf_capture = into; }
+LeafGradientCapture::~LeafGradientCapture() { g_leaf_capture = previous_; }
+bool backward_retains_graph() { return g_backward_retains; }
 
 Variable::Variable(Tensor value, bool requires_grad) : impl_(std::make_shared<Impl>()) {
   impl_->value = std::move(value);
@@ -41,8 +49,10 @@ Variable Variable::from_op(Tensor value, std::shared_ptr<Node> node) {
   return v;
 }
 
-Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
-                     std::initializer_list<SavedTensor> saved) {
+namespace {
+template <class Saved>
+Variable make_result_with(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                          const Saved& saved) {
   bool needs = false;
   if (grad_enabled())
     for (const Variable& in : inputs) needs = needs || in.requires_grad();
@@ -61,8 +71,30 @@ Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn back
   }
   return Variable::from_op(std::move(value), std::move(node));
 }
+}  // namespace
+
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                     std::initializer_list<SavedTensor> saved) {
+  return make_result_with(std::move(value), std::move(inputs), std::move(backward), op, saved);
+}
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                     const std::vector<SavedTensor>& saved) {
+  return make_result_with(std::move(value), std::move(inputs), std::move(backward), op, saved);
+}
 
 namespace {
+// Adds g into a leaf's gradient, or into the thread's capture while one is active.
+void accumulate_leaf(const void* id, Tensor& leaf_grad, const Tensor& g) {
+  if (g_leaf_capture) {
+    Tensor& slot = (*g_leaf_capture)[id];
+    slot = slot.defined() ? tensor::add(slot, g) : g.clone();
+    return;
+  }
+  // A leaf keeps a private buffer: an op may hand the same tensor to several inputs, and
+  // optimisers or clipping later change leaf gradients in place.
+  leaf_grad = leaf_grad.defined() ? tensor::add(leaf_grad, g) : g.clone();
+}
+
 // Every node is checked before any backward runs, so a refused backward leaves every gradient
 // and the graph as they were.
 void check_saved_versions(const Node& node) {
@@ -128,10 +160,14 @@ void run_backward(const Variable& root, const Tensor& grad_output, bool retain_g
   owner.clear();
 
   if (!root.impl_->node) {  // a leaf root: it accumulates into a private buffer like any leaf
-    root.impl_->grad =
-        root.impl_->grad.defined() ? tensor::add(root.impl_->grad, grad_output) : grad_output.clone();
+    accumulate_leaf(root.impl_.get(), root.impl_->grad, grad_output);
     return;
   }
+  struct RetainScope {
+    bool previous = g_backward_retains;
+    explicit RetainScope(bool retain) { g_backward_retains = retain; }
+    ~RetainScope() { g_backward_retains = previous; }
+  } retain_scope(retain_graph);
   root.impl_->grad = grad_output;
   for (auto it = order.rbegin(); it != order.rend(); ++it) {
     std::shared_ptr<Impl> impl = std::move(*it);  // dropped at the end of this iteration
@@ -152,13 +188,10 @@ void run_backward(const Variable& root, const Tensor& grad_output, bool retain_g
         throw std::logic_error(std::string("backward of ") + node->op + " gave gradient " +
                                tensor::shape_string(grads[i].shape()) + " for input " +
                                tensor::shape_string(in->value.shape()));
-      if (!in->grad.defined()) {
-        // A leaf keeps a private buffer: an op may hand the same tensor to several inputs, and
-        // optimisers or clipping later change leaf gradients in place.
-        in->grad = in->node ? std::move(grads[i]) : grads[i].clone();
-      } else {
-        in->grad = tensor::add(in->grad, grads[i]);
-      }
+      if (!in->node)
+        accumulate_leaf(in, in->grad, grads[i]);
+      else
+        in->grad = in->grad.defined() ? tensor::add(in->grad, grads[i]) : std::move(grads[i]);
     }
     // node goes out of scope here: its inputs and saved tensors are released.
   }

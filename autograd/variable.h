@@ -30,6 +30,7 @@
 #include <initializer_list>
 #include <memory>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "tensor/tensor.h"
@@ -145,6 +146,18 @@ std::ostream& operator<<(std::ostream& os, const Variable& v);
 
 // Grad mode: ops record graph nodes only while it is enabled (the default), per thread.
 bool grad_enabled();
+// Sets this thread's grad mode for its lifetime, then restores the previous one (a worker thread
+// that runs part of a caller's computation takes the caller's mode with it).
+class GradModeGuard {
+ public:
+  explicit GradModeGuard(bool enabled);
+  ~GradModeGuard();
+  GradModeGuard(const GradModeGuard&) = delete;
+  GradModeGuard& operator=(const GradModeGuard&) = delete;
+
+ private:
+  bool previous_;
+};
 class NoGradGuard {
  public:
   NoGradGuard();
@@ -164,5 +177,28 @@ class NoGradGuard {
 // save_for_backward; one it leaves out is not checked.
 Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
                      std::initializer_list<SavedTensor> saved = {});
+// The same with the saved tensors in a vector (an op whose count of them is known at run time).
+Variable make_result(Tensor value, std::vector<Variable> inputs, BackwardFn backward, const char* op,
+                     const std::vector<SavedTensor>& saved);
+
+// For ops that run backward passes of their own inside their backward (batch_parallel):
+// - while a LeafGradientCapture lives, a backward on its thread adds the gradients of leaves
+//   (Variables no op made, parameters above all) into `into`, keyed by Variable::id(), and leaves
+//   the leaves' own gradients alone, so several threads can run backward passes that share
+//   parameters and add up their gradients afterwards in an order of their choosing;
+// - backward_retains_graph() tells a backward function whether the backward running it on this
+//   thread keeps the graph, so the inner passes can do the same.
+using LeafGradients = std::unordered_map<const void*, Tensor>;
+class LeafGradientCapture {
+ public:
+  explicit LeafGradientCapture(LeafGradients* into);
+  ~LeafGradientCapture();
+  LeafGradientCapture(const LeafGradientCapture&) = delete;
+  LeafGradientCapture& operator=(const LeafGradientCapture&) = delete;
+
+ private:
+  LeafGradients* previous_;
+};
+bool backward_retains_graph();
 
 }  // namespace grevit::autograd

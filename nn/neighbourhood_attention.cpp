@@ -1,11 +1,13 @@
 #include "nn/neighbourhood_attention.h"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <mutex>
 #include <stdexcept>
 #include <tuple>
 
+#include "autograd/batch_parallel.h"
 #include "autograd/functions.h"
 
 namespace grevit::nn {
@@ -13,12 +15,18 @@ namespace grevit::nn {
 namespace ag = grevit::autograd;
 
 std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius, float spacing) {
+  // A copy per thread in front of the shared table: every attention layer of every chunk of
+  // batch_parallel asks for its tables, and one lock for all of them made the threads queue.
+  static thread_local std::map<std::tuple<int, int, int, float>, std::shared_ptr<const kernels::GridNeighbourhood>> local;
+  auto& mine = local[{X, Y, radius, spacing}];
+  if (mine) return mine;
   static std::mutex mutex;
   static std::map<std::tuple<int, int, int, float>, std::shared_ptr<const kernels::GridNeighbourhood>> cache;
   std::lock_guard<std::mutex> lock(mutex);
   auto& entry = cache[{X, Y, radius, spacing}];
   if (!entry)
     entry = std::make_shared<const kernels::GridNeighbourhood>(kernels::make_grid_neighbourhood(X, Y, radius, spacing));
+  mine = entry;
   return entry;
 }
 
@@ -84,9 +92,14 @@ GridTransformerBlock::GridTransformerBlock(int64_t features, int64_t heads, int6
 }
 
 Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y, float spacing) const {
-  // The residual adds ride on the output projections (no pass of their own).
-  Variable h = attention_->forward_residual(norm1_->forward(x), grid_x, grid_y, x, spacing);
-  return mlp_->forward_residual(norm2_->forward(h), h);
+  auto block = [&](const Variable& in) {
+    // The residual adds ride on the output projections (no pass of their own).
+    Variable h = attention_->forward_residual(norm1_->forward(in), grid_x, grid_y, in, spacing);
+    return mlp_->forward_residual(norm2_->forward(h), h);
+  };
+  const int64_t cells = std::max<int64_t>(int64_t{grid_x} * grid_y, 1);
+  if (x.value().ndim() != 3) return block(x);
+  return ag::batch_parallel(x, parameters(), std::max<int64_t>(1, kChunkTokens / cells), block);
 }
 
 }  // namespace grevit::nn

@@ -39,8 +39,14 @@ class NeighbourhoodAttention : public Module {
 
 // x + attn(LN(x)), then + MLP(LN(x)) with GELU: the pre-LN block of PyTorch's
 // TransformerEncoderLayer(norm_first=True), with grid-neighbourhood attention.
+// A batch [B, grid_x * grid_y, features] runs through autograd::batch_parallel in chunks of
+// about kChunkTokens tokens (whole grids), so a pass has one parallel region, not one per op.
 class GridTransformerBlock : public Module {
  public:
+  // Measured on the block's forward+backward at 64 x 6 grids of 10 x 10 (bench_attention), 2
+  // threads: 512 and 1,024 tokens within a few per cent quiet, 1,024 slightly better beside a
+  // busy process; much smaller chunks lose to per-op overheads, larger ones to the last chunk.
+  static constexpr int64_t kChunkTokens = 1024;
   GridTransformerBlock(int64_t features, int64_t heads, int64_t mlp_hidden, int radius, Rng& rng);
   Variable forward(const Variable& x, int grid_x, int grid_y, float spacing = 1.0f) const;
 

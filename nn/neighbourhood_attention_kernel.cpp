@@ -23,6 +23,7 @@
 #error "nn/neighbourhood_attention_kernel.cpp is compiled once per instruction set (cmake/GrevitIsa.cmake)"
 #endif
 #include "nn/neighbourhood_attention_kernel.h"
+#include "tensor/parallel.h"
 
 // GCC 12 reports false (maybe-)uninitialized warnings inside its own AVX-512 intrinsic headers
 // (the _mm512_undefined_ps() idiom) once inlined, from Eigen's packet code and ours; the
@@ -32,6 +33,11 @@
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
 #pragma GCC diagnostic ignored "-Wuninitialized"
+// Eigen never threads a product itself: every product here runs inside a parallel region of
+// ours (or a chunk of autograd::batch_parallel), which decides the threads. Left to itself,
+// Eigen would open its own region wherever ours is inactive (a nested one, or one whose `if`
+// clause is false) and switch to its parallel GEMM there.
+#define EIGEN_DONT_PARALLELIZE
 #include <Eigen/Core>
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -891,14 +897,20 @@ void forward_all(const Problem& p, int64_t B) {
   const Kernel kern(p);
   const int64_t U = kern.units_per_sample();
   const int64_t total = B * U;
+  const auto unit = [&](int64_t i, typename Kernel::Scratch& w) {
+    const int64_t b = i / U;
+    kern.forward_unit(p, b, i - b * U, w);
+  };
+  if (!tensor::open_parallel_region(total > 1)) {  // one thread, or a chunk of batch_parallel
+    typename Kernel::Scratch w(p);
+    for (int64_t i = 0; i < total; ++i) unit(i, w);
+    return;
+  }
 #pragma omp parallel
   {
     typename Kernel::Scratch w(p);
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < total; ++i) {
-      const int64_t b = i / U;
-      kern.forward_unit(p, b, i - b * U, w);
-    }
+    for (int64_t i = 0; i < total; ++i) unit(i, w);
   }
 }
 
@@ -908,15 +920,23 @@ void backward_per_sample(const Problem& p, int64_t B) {
   const Kernel kern(p);
   const int64_t U = kern.units_per_sample();
   const size_t per_sample = kern.scratch_per_sample();
+  const auto sample = [&](int64_t b, std::vector<float>& sp, std::vector<float>& sd, typename Kernel::Scratch& w) {
+    for (int64_t u = 0; u < U; ++u) kern.backward_query_unit(p, b, u, sp.data(), sd.data(), w);
+    for (int m = 0; m < p.N; ++m) kern.backward_key(p, b, m, sp.data(), sd.data(), w);
+  };
+  if (!tensor::open_parallel_region(B > 1)) {
+    std::vector<float> sp(per_sample), sd(per_sample);
+    typename Kernel::Scratch w(p);
+    for (int64_t b = 0; b < B; ++b) sample(b, sp, sd, w);
+    Kernel::finish_thread(p);
+    return;
+  }
 #pragma omp parallel
   {
     std::vector<float> sp(per_sample), sd(per_sample);
     typename Kernel::Scratch w(p);
 #pragma omp for schedule(static)
-    for (int64_t b = 0; b < B; ++b) {
-      for (int64_t u = 0; u < U; ++u) kern.backward_query_unit(p, b, u, sp.data(), sd.data(), w);
-      for (int m = 0; m < p.N; ++m) kern.backward_key(p, b, m, sp.data(), sd.data(), w);
-    }
+    for (int64_t b = 0; b < B; ++b) sample(b, sp, sd, w);
     Kernel::finish_thread(p);
   }
 }
@@ -930,29 +950,36 @@ void backward_flat(const Problem& p, int64_t B) {
   std::vector<float> sp(per_sample * static_cast<size_t>(B));
   std::vector<float> sd(per_sample * static_cast<size_t>(B));
   const int64_t total1 = B * U, total2 = B * p.N;
+  const auto query_unit = [&](int64_t i, typename Kernel::Scratch& w) {
+    const int64_t b = i / U;
+    kern.backward_query_unit(p, b, i - b * U, sp.data() + b * per_sample, sd.data() + b * per_sample, w);
+  };
+  const auto key = [&](int64_t i, typename Kernel::Scratch& w) {
+    const int64_t b = i / p.N;
+    kern.backward_key(p, b, static_cast<int>(i - b * p.N), sp.data() + b * per_sample, sd.data() + b * per_sample, w);
+  };
+  if (!tensor::open_parallel_region(true)) {
+    typename Kernel::Scratch w(p);
+    for (int64_t i = 0; i < total1; ++i) query_unit(i, w);
+    for (int64_t i = 0; i < total2; ++i) key(i, w);
+    Kernel::finish_thread(p);
+    return;
+  }
 #pragma omp parallel
   {
     typename Kernel::Scratch w(p);
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < total1; ++i) {
-      const int64_t b = i / U;
-      kern.backward_query_unit(p, b, i - b * U, sp.data() + b * per_sample,
-                               sd.data() + b * per_sample, w);
-    }
+    for (int64_t i = 0; i < total1; ++i) query_unit(i, w);
     // implicit barrier: every p / dS of phase 1 is written before phase 2 reads it
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < total2; ++i) {
-      const int64_t b = i / p.N;
-      kern.backward_key(p, b, static_cast<int>(i - b * p.N), sp.data() + b * per_sample,
-                        sd.data() + b * per_sample, w);
-    }
+    for (int64_t i = 0; i < total2; ++i) key(i, w);
     Kernel::finish_thread(p);
   }
 }
 
 int max_threads() {
 #ifdef _OPENMP
-  return omp_get_max_threads();
+  return omp_in_parallel() ? 1 : omp_get_max_threads();  // inside a region: this thread alone
 #else
   return 1;
 #endif

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "autograd/functions.h"
+#include "tensor/parallel.h"
 #include "tensor/ops.h"
 
 namespace grevit::rl {
@@ -20,7 +21,7 @@ namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 // Below this many elements a kernel runs on one thread (thread start-up would dominate).
-constexpr int64_t kParallelGrain = 16384;
+constexpr int64_t kParallelGrain = int64_t{1} << 17;  // as tensor/ops.cpp's
 
 bool log_form(double q) { return std::fabs(q - 1.0) < static_cast<double>(kLogFormThreshold); }
 
@@ -122,8 +123,7 @@ ActorLoss tsallis_actor_loss_full(const Variable& logits, const Tensor& q_values
   float* P = probs.data();
   float* D = need_grad ? dz.data() : nullptr;
 
-#pragma omp parallel for schedule(static) if (B * A > kParallelGrain)
-  for (int64_t b = 0; b < B; ++b) {
+  tensor::parallel_for(B, B * A > kParallelGrain, [&](int64_t b) {
     const float* zr = z + b * A;
     const float* Qr = Q + b * A;
     const float* mr = M ? M + b * A : nullptr;
@@ -163,7 +163,7 @@ ActorLoss tsallis_actor_loss_full(const Variable& logits, const Tensor& q_values
                         : 0.0f;
       }
     }
-  }
+  });
 
   double total = 0.0, total_entropy = 0.0;
   for (int64_t b = 0; b < B; ++b) {

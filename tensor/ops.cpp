@@ -10,6 +10,11 @@
 
 #include <omp.h>
 
+// Eigen never threads a product itself: every product here runs inside a parallel region of
+// ours (or a chunk of autograd::batch_parallel), which decides the threads. Left to itself,
+// Eigen would open its own region wherever ours is inactive (a nested one, or one whose `if`
+// clause is false) and switch to its parallel GEMM there.
+#define EIGEN_DONT_PARALLELIZE
 #include <Eigen/Core>
 #include <unsupported/Eigen/SpecialFunctions>
 #include <algorithm>
@@ -17,6 +22,7 @@
 #include <cstring>
 #include <limits>
 
+#include "tensor/parallel.h"
 #include "tensor/op_results.h"
 #include "tensor/tensor.h"
 
@@ -32,8 +38,10 @@ using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::Ro
 using ConstMapMatrix = Eigen::Map<const RowMatrix>;
 using MutMapMatrix = Eigen::Map<RowMatrix>;
 
-// Below this many elements a loop runs on one thread: forking costs more than it saves.
-constexpr int64_t kParallelGrain = int64_t{1} << 15;
+// Below this many elements a loop runs on one thread: forking costs more than it saves, and on a
+// shared machine each region's closing barrier can wait a whole time slice for a descheduled
+// thread (a loop this size takes tens of microseconds on one core).
+constexpr int64_t kParallelGrain = int64_t{1} << 17;
 
 // The device seam: every kernel below is a CPU kernel; a tensor on another device must not reach it.
 void check_cpu(const Tensor& t, const char* op) {
@@ -56,8 +64,9 @@ Tensor unary(const Tensor& a, const char* op, F f) {
   const float* x = a.data();
   float* y = out.data();
   const int64_t n = a.numel();
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-  for (int64_t i = 0; i < n; ++i) y[i] = f(x[i]);
+  parallel_for(n, n > kParallelGrain, [&](int64_t i) {
+    y[i] = f(x[i]);
+  });
   return out;
 }
 
@@ -97,27 +106,30 @@ Tensor binary(const Tensor& a, const Tensor& b, const char* op, F f) {
   float* z = out.data();
   const int64_t n = out.numel();
   if (a.shape() == b.shape()) {
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-    for (int64_t i = 0; i < n; ++i) z[i] = f(x[i], y[i]);
+    parallel_for(n, n > kParallelGrain, [&](int64_t i) {
+      z[i] = f(x[i], y[i]);
+    });
   } else if (b.numel() == 1 && a.shape() == out_shape) {
     const float s = y[0];
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-    for (int64_t i = 0; i < n; ++i) z[i] = f(x[i], s);
+    parallel_for(n, n > kParallelGrain, [&](int64_t i) {
+      z[i] = f(x[i], s);
+    });
   } else if (a.numel() == 1 && b.shape() == out_shape) {
     const float s = x[0];
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-    for (int64_t i = 0; i < n; ++i) z[i] = f(s, y[i]);
+    parallel_for(n, n > kParallelGrain, [&](int64_t i) {
+      z[i] = f(s, y[i]);
+    });
   } else if (a.shape() == out_shape && is_suffix(b.shape(), out_shape)) {
     // b repeats over the leading dimensions of a (bias-like).
     const int64_t inner = b.numel(), outer = n / std::max<int64_t>(inner, 1);
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-    for (int64_t r = 0; r < outer; ++r)
+    parallel_for(outer, n > kParallelGrain, [&](int64_t r) {
       for (int64_t i = 0; i < inner; ++i) z[r * inner + i] = f(x[r * inner + i], y[i]);
+    });
   } else if (b.shape() == out_shape && is_suffix(a.shape(), out_shape)) {
     const int64_t inner = a.numel(), outer = n / std::max<int64_t>(inner, 1);
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-    for (int64_t r = 0; r < outer; ++r)
+    parallel_for(outer, n > kParallelGrain, [&](int64_t r) {
       for (int64_t i = 0; i < inner; ++i) z[r * inner + i] = f(x[i], y[r * inner + i]);
+    });
   } else {
     // General case: walk the output with an index counter over broadcast strides.
     const auto sa = broadcast_strides(a.shape(), out_shape);
@@ -209,12 +221,11 @@ Tensor gelu(const Tensor& a) {
   const int64_t n = a.numel(), chunks = (n + kVectorChunk - 1) / kVectorChunk;
   const float* x = a.data();
   float* y = out.data();
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-  for (int64_t c = 0; c < chunks; ++c) {
+  parallel_for(chunks, n > kParallelGrain, [&](int64_t c) {
     const int64_t at = c * kVectorChunk, len = std::min(kVectorChunk, n - at);
     ConstArrayMap v(x + at, len);
     ArrayMap(y + at, len) = 0.5f * v * (1.0f + (v * kInvSqrt2).erf());
-  }
+  });
   return out;
 }
 
@@ -229,14 +240,13 @@ Tensor gelu_backward(const Tensor& x, const Tensor& grad) {
   const float* px = x.data();
   const float* pg = grad.data();
   float* py = out.data();
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-  for (int64_t c = 0; c < chunks; ++c) {
+  parallel_for(chunks, n > kParallelGrain, [&](int64_t c) {
     const int64_t at = c * kVectorChunk, len = std::min(kVectorChunk, n - at);
     ConstArrayMap v(px + at, len), g(pg + at, len);
     const Eigen::ArrayXf cdf = 0.5f * (1.0f + (v * kInvSqrt2).erf());
     const Eigen::ArrayXf pdf = kInvSqrt2Pi * (-0.5f * v.square()).exp();
     ArrayMap(py + at, len) = g * (cdf + v * pdf);
-  }
+  });
   return out;
 }
 
@@ -259,12 +269,11 @@ Tensor sum_to_shape(const Tensor& a, const Shape& shape) {
     const int64_t inner = out.numel(), outer = n / std::max<int64_t>(inner, 1);
     const int64_t chunks = (outer + kRowChunk - 1) / kRowChunk;
     std::vector<float> partial(static_cast<size_t>(chunks * inner), 0.0f);
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-    for (int64_t c = 0; c < chunks; ++c) {
+    parallel_for(chunks, n > kParallelGrain, [&](int64_t c) {
       float* p = partial.data() + c * inner;
       for (int64_t r = c * kRowChunk; r < std::min(outer, (c + 1) * kRowChunk); ++r)
         for (int64_t i = 0; i < inner; ++i) p[i] += x[r * inner + i];
-    }
+    });
     for (int64_t c = 0; c < chunks; ++c)
       for (int64_t i = 0; i < inner; ++i) o[i] += partial[static_cast<size_t>(c * inner + i)];
     return out;
@@ -319,15 +328,14 @@ Tensor sum(const Tensor& a, int dim, bool keepdim) {
   Tensor out = Tensor::empty(reduced_shape(a.shape(), d, keepdim));
   const float* x = a.data();
   float* y = out.data();
-#pragma omp parallel for schedule(static) if (a.numel() > kParallelGrain)
-  for (int64_t o = 0; o < ax.outer; ++o) {
+  parallel_for(ax.outer, a.numel() > kParallelGrain, [&](int64_t o) {
     float* row = y + o * ax.inner;
     std::fill_n(row, ax.inner, 0.0f);
     for (int64_t l = 0; l < ax.len; ++l) {
       const float* src = x + (o * ax.len + l) * ax.inner;
       for (int64_t i = 0; i < ax.inner; ++i) row[i] += src[i];
     }
-  }
+  });
   return out;
 }
 
@@ -344,12 +352,11 @@ Tensor sum_all(const Tensor& a) {
   const int64_t n = a.numel(), chunk = 4096, chunks = (n + chunk - 1) / chunk;
   std::vector<double> partial(static_cast<size_t>(std::max<int64_t>(chunks, 1)), 0.0);
   const float* x = a.data();
-#pragma omp parallel for schedule(static) if (n > kParallelGrain)
-  for (int64_t c = 0; c < chunks; ++c) {
+  parallel_for(chunks, n > kParallelGrain, [&](int64_t c) {
     double s = 0.0;
     for (int64_t i = c * chunk; i < std::min(n, (c + 1) * chunk); ++i) s += x[i];
     partial[static_cast<size_t>(c)] = s;
-  }
+  });
   double total = 0.0;
   for (double p : partial) total += p;
   return Tensor::scalar(static_cast<float>(total));
@@ -407,8 +414,7 @@ Tensor masked_softmax_impl(const Tensor& a, const Tensor& mask, bool log_form) {
   const float* m = mask.defined() ? mask.data() : nullptr;
   float* y = out.data();
   constexpr float kNegInf = -std::numeric_limits<float>::infinity();
-#pragma omp parallel for schedule(static) if (a.numel() > kParallelGrain)
-  for (int64_t r = 0; r < rows; ++r) {
+  parallel_for(rows, a.numel() > kParallelGrain, [&](int64_t r) {
     const float* xr = x + r * n;
     const float* mr = m ? m + (r % mask_rows) * n : nullptr;
     float* yr = y + r * n;
@@ -417,7 +423,7 @@ Tensor masked_softmax_impl(const Tensor& a, const Tensor& mask, bool log_form) {
       if (!mr || mr[i] != 0.0f) mx = std::max(mx, xr[i]);
     if (mx == kNegInf) {  // empty row: nothing allowed
       std::fill_n(yr, n, log_form ? kNegInf : 0.0f);
-      continue;
+      return;
     }
     float s = 0.0f;
     for (int64_t i = 0; i < n; ++i) {
@@ -432,7 +438,7 @@ Tensor masked_softmax_impl(const Tensor& a, const Tensor& mask, bool log_form) {
       const float inv = 1.0f / s;
       for (int64_t i = 0; i < n; ++i) yr[i] *= inv;
     }
-  }
+  });
   return out;
 }
 
@@ -450,12 +456,11 @@ Tensor softmax_backward(const Tensor& y, const Tensor& dy) {
   const float* py = y.data();
   const float* pg = dy.data();
   float* pd = dx.data();
-#pragma omp parallel for schedule(static) if (y.numel() > kParallelGrain)
-  for (int64_t r = 0; r < rows; ++r) {
+  parallel_for(rows, y.numel() > kParallelGrain, [&](int64_t r) {
     float dot = 0.0f;
     for (int64_t i = 0; i < n; ++i) dot += py[r * n + i] * pg[r * n + i];
     for (int64_t i = 0; i < n; ++i) pd[r * n + i] = py[r * n + i] * (pg[r * n + i] - dot);
-  }
+  });
   return dx;
 }
 
@@ -469,8 +474,7 @@ Tensor log_softmax_backward(const Tensor& y, const Tensor& dy) {
   const float* pg = dy.data();
   float* pd = dx.data();
   constexpr float kNegInf = -std::numeric_limits<float>::infinity();
-#pragma omp parallel for schedule(static) if (y.numel() > kParallelGrain)
-  for (int64_t r = 0; r < rows; ++r) {
+  parallel_for(rows, y.numel() > kParallelGrain, [&](int64_t r) {
     float s = 0.0f;
     for (int64_t i = 0; i < n; ++i)
       if (py[r * n + i] != kNegInf) s += pg[r * n + i];
@@ -478,7 +482,7 @@ Tensor log_softmax_backward(const Tensor& y, const Tensor& dy) {
       const float v = py[r * n + i];
       pd[r * n + i] = v == kNegInf ? 0.0f : pg[r * n + i] - std::exp(v) * s;
     }
-  }
+  });
   return dx;
 }
 
@@ -505,8 +509,7 @@ void gemm(const float* A, const float* B, float* C, int64_t M, int64_t N, int64_
 // blocks keep results independent of the thread count.
 void gemm_rows_parallel(const float* A, const float* B, float* C, int64_t M, int64_t N, int64_t K, bool ta, bool tb) {
   const int64_t row_block = 512, blocks = (M + row_block - 1) / row_block;
-#pragma omp parallel for schedule(static)
-  for (int64_t blk = 0; blk < blocks; ++blk) {
+  parallel_for(blocks, true, [&](int64_t blk) {
     const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
     MutMapMatrix c(C + r0 * N, rows, N);
     if (!ta && !tb)
@@ -517,7 +520,7 @@ void gemm_rows_parallel(const float* A, const float* B, float* C, int64_t M, int
       c.noalias() = ConstMapMatrix(A, K, M).middleCols(r0, rows).transpose() * ConstMapMatrix(B, K, N);
     else
       c.noalias() = ConstMapMatrix(A, K, M).middleCols(r0, rows).transpose() * ConstMapMatrix(B, N, K).transpose();
-  }
+  });
 }
 
 }  // namespace
@@ -542,9 +545,9 @@ Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
   Tensor out = Tensor::empty({B, M, N});
   const int64_t sa = M * Ka, sb = b.ndim() == 3 ? Kb * N : 0, so = M * N;
   if (B >= omp_get_max_threads()) {
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < B; ++i)
+    parallel_for(B, true, [&](int64_t i) {
       gemm(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
+    });
   } else {
     for (int64_t i = 0; i < B; ++i)
       gemm_rows_parallel(a.data() + i * sa, b.data() + i * sb, out.data() + i * so, M, N, Ka, trans_a, trans_b);
@@ -555,9 +558,9 @@ Tensor matmul(const Tensor& a, const Tensor& b, bool trans_a, bool trans_b) {
 void batched_gemm(const float* a, const float* b, float* out, const int64_t* offset_a, const int64_t* offset_b,
                   int64_t batches, int64_t M, int64_t N, int64_t K, bool trans_a, bool trans_b) {
   const int64_t size_a = M * K, size_b = K * N;
-#pragma omp parallel for schedule(static) if (batches > 1 && M * N * K * batches > (int64_t{1} << 18))
-  for (int64_t i = 0; i < batches; ++i)
+  parallel_for(batches, batches > 1 && M * N * K * batches > (int64_t{1} << 18), [&](int64_t i) {
     gemm(a + offset_a[i] * size_a, b + offset_b[i] * size_b, out + i * M * N, M, N, K, trans_a, trans_b);
+  });
 }
 
 namespace {
@@ -572,7 +575,8 @@ namespace {
 int64_t linear_row_block(int64_t rows_total, int64_t in, int64_t out) {
   const int64_t cap = std::clamp<int64_t>((int64_t{128} << 10) / std::max<int64_t>(std::max(in, out), 1) / 16 * 16,
                                           256, 4096);
-  const int64_t threads = std::max(1, omp_get_max_threads());
+  // Inside a parallel region (a chunk of autograd::batch_parallel) the blocks run on this thread.
+  const int64_t threads = omp_in_parallel() ? 1 : std::max(1, omp_get_max_threads());
   int64_t blocks = (rows_total + cap - 1) / cap;
   blocks = (blocks + threads - 1) / threads * threads;
   const int64_t rows = (rows_total + blocks - 1) / std::max<int64_t>(blocks, 1);
@@ -611,8 +615,7 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const T
   const float* pb = bias.defined() ? bias.data() : nullptr;
   float* py = out.data();
   ConstMapMatrix W(pw, N, K);
-#pragma omp parallel for schedule(static)
-  for (int64_t blk = 0; blk < blocks; ++blk) {
+  parallel_for(blocks, true, [&](int64_t blk) {
     const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
     MutMapMatrix Y(py + r0 * N, rows, N);
     // Starting from the bias (and the residual) and accumulating replaces both the GEMM's zero
@@ -627,7 +630,7 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const T
     } else {
       Y.noalias() = ConstMapMatrix(px + r0 * K, rows, K) * W.transpose();
     }
-  }
+  });
   return out;
 }
 
@@ -644,11 +647,10 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
     g.dx = Tensor::empty(x.shape());
     float* pdx = g.dx.data();
     const int64_t row_block = linear_row_block(M, K, N), blocks = (M + row_block - 1) / row_block;
-#pragma omp parallel for schedule(static)
-    for (int64_t blk = 0; blk < blocks; ++blk) {
+    parallel_for(blocks, true, [&](int64_t blk) {
       const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
       MutMapMatrix(pdx + r0 * K, rows, K).noalias() = ConstMapMatrix(pg + r0 * N, rows, N) * W;
-    }
+    });
   }
   // dW = dY^T X and db = colsum(dY): a reduction over M, done in fixed chunks whose partial
   // results are added in order, so the result does not depend on the thread count. Chunks of
@@ -657,13 +659,12 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
   const int64_t chunk = 256, chunks = (M + chunk - 1) / chunk;
   std::vector<RowMatrix> partial_w(static_cast<size_t>(chunks));
   std::vector<Eigen::RowVectorXf> partial_b(static_cast<size_t>(has_bias ? chunks : 0));
-#pragma omp parallel for schedule(static)
-  for (int64_t c = 0; c < chunks; ++c) {
+  parallel_for(chunks, true, [&](int64_t c) {
     const int64_t r0 = c * chunk, rows = std::min(chunk, M - r0);
     ConstMapMatrix G(pg + r0 * N, rows, N);
     partial_w[static_cast<size_t>(c)].noalias() = G.transpose() * ConstMapMatrix(px + r0 * K, rows, K);
     if (has_bias) partial_b[static_cast<size_t>(c)] = G.colwise().sum();
-  }
+  });
   g.dweight = Tensor::zeros(weight.shape());
   MutMapMatrix dW(g.dweight.data(), N, K);
   for (const auto& p : partial_w) dW += p;
@@ -692,8 +693,7 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
   float* py = r.y.data();
   float* pm = r.mean.data();
   float* ps = r.rstd.data();
-#pragma omp parallel for schedule(static) if (x.numel() > kParallelGrain)
-  for (int64_t i = 0; i < rows; ++i) {
+  parallel_for(rows, x.numel() > kParallelGrain, [&](int64_t i) {
     const float* xr = px + i * D;
     // omp simd: lets the compiler vectorise the reductions (a fixed order, so still deterministic).
     float m = 0.0f;
@@ -709,7 +709,7 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
     for (int64_t j = 0; j < D; ++j) yr[j] = (xr[j] - m) * rs * pgm[j] + pbt[j];
     pm[i] = m;
     ps[i] = rs;
-  }
+  });
   return r;
 }
 
@@ -726,8 +726,7 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
   float* pdx = g.dx.data();
   const int64_t chunks = (rows + kRowChunk - 1) / kRowChunk;
   std::vector<float> partial(static_cast<size_t>(chunks * 2 * D), 0.0f);
-#pragma omp parallel for schedule(static) if (x.numel() > kParallelGrain)
-  for (int64_t c = 0; c < chunks; ++c) {
+  parallel_for(chunks, x.numel() > kParallelGrain, [&](int64_t c) {
     float* pdg = partial.data() + c * 2 * D;
     float* pdb = pdg + D;
     for (int64_t i = c * kRowChunk; i < std::min(rows, (c + 1) * kRowChunk); ++i) {
@@ -753,7 +752,7 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
         dxr[j] = rs * (gr[j] * pgm[j] - s1 - xhat * s2);
       }
     }
-  }
+  });
   float* dgamma = g.dgamma.data();
   float* dbeta = g.dbeta.data();
   for (int64_t c = 0; c < chunks; ++c)
@@ -842,15 +841,15 @@ Tensor transpose(const Tensor& a, int dim0, int dim1) {
   Tensor out = Tensor::empty(out_shape);
   const float* x = a.data();
   float* y = out.data();
-#pragma omp parallel for collapse(2) schedule(static) if (a.numel() > kParallelGrain)
-  for (int64_t ia = 0; ia < A; ++ia)
-    for (int64_t i1 = 0; i1 < n1; ++i1)
-      for (int64_t ib = 0; ib < Bm; ++ib)
-        for (int64_t i0 = 0; i0 < n0; ++i0) {
-          const float* src = x + (((ia * n0 + i0) * Bm + ib) * n1 + i1) * C;
-          float* dst = y + (((ia * n1 + i1) * Bm + ib) * n0 + i0) * C;
-          std::memcpy(dst, src, static_cast<size_t>(C) * sizeof(float));
-        }
+  parallel_for(A * n1, a.numel() > kParallelGrain, [&](int64_t at) {
+    const int64_t ia = at / n1, i1 = at - ia * n1;
+    for (int64_t ib = 0; ib < Bm; ++ib)
+      for (int64_t i0 = 0; i0 < n0; ++i0) {
+        const float* src = x + (((ia * n0 + i0) * Bm + ib) * n1 + i1) * C;
+        float* dst = y + (((ia * n1 + i1) * Bm + ib) * n0 + i0) * C;
+        std::memcpy(dst, src, static_cast<size_t>(C) * sizeof(float));
+      }
+  });
   return out;
 }
 

@@ -4,7 +4,9 @@
 #include <cstring>
 #include <stdexcept>
 
+#include "autograd/batch_parallel.h"
 #include "autograd/functions.h"
+#include "tensor/parallel.h"
 #include "tensor/ops.h"
 
 namespace grevit::bpp::agent {
@@ -133,8 +135,7 @@ Tensor placement_features(const PatchBatch& batch) {
   const int L = batch.patch_side;
   const int64_t P2 = int64_t{L} * L;
   Tensor out = Tensor::empty({P * N, kPlacementFeatures});
-#pragma omp parallel for schedule(static)
-  for (int64_t p = 0; p < P; ++p) {
+  tensor::parallel_for(P, true, [&](int64_t p) {
     const auto& pr = batch.pairs[static_cast<size_t>(p)];
     const float* block = batch.block_patches.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * P2;
     // The footprint's extents in the patch (w along x = patch rows, l along y).
@@ -177,7 +178,7 @@ Tensor placement_features(const PatchBatch& batch) {
       f[4] = static_cast<float>(corners) / 4.0f;
       f[5] = z + height <= 1.0f + 1e-6f ? 1.0f : 0.0f;
     }
-  }
+  });
   return out;
 }
 
@@ -198,8 +199,7 @@ TokenGradients token_gradients(const Tensor& g, const std::vector<OrientationPai
   Tensor per_pair = Tensor::zeros({P, d});
   const float* pg = g.data();
   // ds[sample, n] and total[n]: parallel over cells.
-#pragma omp parallel for schedule(static)
-  for (int64_t n = 0; n < N; ++n) {
+  tensor::parallel_for(N, true, [&](int64_t n) {
     float* t = out.total.data() + n * d;
     for (int64_t p = 0; p < P; ++p) {
       const float* row = pg + (p * N + n) * d;
@@ -209,17 +209,16 @@ TokenGradients token_gradients(const Tensor& g, const std::vector<OrientationPai
         t[k] += row[k];
       }
     }
-  }
+  });
   // The block embedding of a pair gets the sum over its cells: parallel over pairs, then added
   // into its (sample, orientation) row in pair order.
-#pragma omp parallel for schedule(static)
-  for (int64_t p = 0; p < P; ++p) {
+  tensor::parallel_for(P, true, [&](int64_t p) {
     float* acc = per_pair.data() + p * d;
     for (int64_t n = 0; n < N; ++n) {
       const float* row = pg + (p * N + n) * d;
       for (int64_t k = 0; k < d; ++k) acc[k] += row[k];
     }
-  }
+  });
   for (int64_t p = 0; p < P; ++p) {
     const auto& pr = pairs[static_cast<size_t>(p)];
     float* brow = out.db.data() + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
@@ -239,8 +238,7 @@ Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, c
   const float* px = pos_x.value().data();
   const float* py = pos_y.value().data();
   float* o = out.data();
-#pragma omp parallel for schedule(static)
-  for (int64_t p = 0; p < P; ++p) {
+  tensor::parallel_for(P, true, [&](int64_t p) {
     const auto& pr = pairs[static_cast<size_t>(p)];
     const float* bvec = eb + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
     for (int64_t n = 0; n < N; ++n) {
@@ -250,7 +248,7 @@ Variable assemble_tokens(const Variable& state_emb, const Variable& block_emb, c
       float* t = o + (p * N + n) * d;
       for (int64_t k = 0; k < d; ++k) t[k] = s[k] + bvec[k] + a[k] + c[k];
     }
-  }
+  });
   const tensor::Shape s_shape = state_emb.shape(), b_shape = block_emb.shape(), x_shape = pos_x.shape(),
                       y_shape = pos_y.shape();
   return ag::make_result(
@@ -279,8 +277,7 @@ Variable assemble_tokens_at(const Variable& state_emb, const Variable& block_emb
   const float* eb = block_emb.value().data();
   const float* pos = position.value().data();
   float* o = out.data();
-#pragma omp parallel for schedule(static)
-  for (int64_t p = 0; p < P; ++p) {
+  tensor::parallel_for(P, true, [&](int64_t p) {
     const auto& pr = pairs[static_cast<size_t>(p)];
     const float* bvec = eb + (int64_t{pr.sample} * kNumOrientations + pr.orientation) * d;
     for (int64_t n = 0; n < N; ++n) {
@@ -289,7 +286,7 @@ Variable assemble_tokens_at(const Variable& state_emb, const Variable& block_emb
       float* t = o + (p * N + n) * d;
       for (int64_t k = 0; k < d; ++k) t[k] = s[k] + bvec[k] + c[k];
     }
-  }
+  });
   const tensor::Shape s_shape = state_emb.shape(), b_shape = block_emb.shape();
   return ag::make_result(
       out, {state_emb, block_emb, position},
@@ -307,6 +304,41 @@ PatchBatch make_patch_batch(const NetworkConfig& net, const std::vector<const St
   return make_patch_batch(states, blocks, net.patch_side, net.height_scale, net.reference_side);
 }
 
+namespace {
+
+// The pairs [p0, p1) of a batch as a batch of their own: the samples they read (in order of first
+// use) with their patches, and the pairs renumbered to them.
+PatchBatch pairs_subset(const PatchBatch& batch, int64_t p0, int64_t p1) {
+  PatchBatch sub;
+  sub.bin = batch.bin;
+  sub.patch_side = batch.patch_side;
+  sub.height_scale = batch.height_scale;
+  sub.reference_side = batch.reference_side;
+  sub.scale = batch.scale;
+  sub.walls = batch.walls;
+  const int64_t N = batch.bin.cells(), P2 = int64_t{batch.patch_side} * batch.patch_side;
+  const int64_t state_size = N * P2, block_size = kNumOrientations * P2;
+  const int64_t placement_size = batch.placements.empty() ? 0 : kNumOrientations * N * kPlacementFeatures;
+  std::vector<int> local(static_cast<size_t>(batch.samples), -1);
+  for (int64_t p = p0; p < p1; ++p) {
+    const OrientationPair& pr = batch.pairs[static_cast<size_t>(p)];
+    int& at = local[static_cast<size_t>(pr.sample)];
+    if (at < 0) {
+      at = sub.samples++;
+      const auto copy = [&](const std::vector<float>& from, std::vector<float>& to, int64_t size) {
+        to.insert(to.end(), from.begin() + pr.sample * size, from.begin() + (pr.sample + 1) * size);
+      };
+      copy(batch.state_patches, sub.state_patches, state_size);
+      copy(batch.block_patches, sub.block_patches, block_size);
+      if (placement_size > 0) copy(batch.placements, sub.placements, placement_size);
+    }
+    sub.pairs.push_back({at, pr.orientation});
+  }
+  return sub;
+}
+
+}  // namespace
+
 Variable GREViTNetwork::forward(const PatchBatch& batch) const {
   const Bin& bin = batch.bin;
   if (batch.reference_side != config_.reference_side)
@@ -323,6 +355,21 @@ Variable GREViTNetwork::forward(const PatchBatch& batch) const {
     throw std::invalid_argument("GREViT network: patches made with height scale " + std::to_string(batch.height_scale) +
                                 ", the model reads heights with " + std::to_string(config_.height_scale));
   if (batch.pairs.empty()) throw std::invalid_argument("GREViT network: no (sample, orientation) pairs to evaluate");
+  const int64_t P = static_cast<int64_t>(batch.pairs.size()), N = std::max<int64_t>(bin.cells(), 1);
+  // Every (sample, orientation) pair runs through the network on its own, so the pass is one
+  // batch_parallel region over chunks of pairs (one barrier, not one per op), each chunk reading
+  // only the patches of its own samples.
+  const int64_t tokens = nn::GridTransformerBlock::kChunkTokens;
+  // At most kChunkTokens per chunk, and at least eight chunks where there are pairs enough, so
+  // that a small batch still spreads over the threads (a thread count never enters).
+  const int64_t chunk = std::clamp<int64_t>((P + 7) / 8, 1, std::max<int64_t>(1, tokens / N));
+  return ag::batch_parallel(P, parameters(), chunk, [&](int64_t p0, int64_t p1) {
+    return p0 == 0 && p1 == P ? forward_pairs(batch) : forward_pairs(pairs_subset(batch, p0, p1));
+  });
+}
+
+Variable GREViTNetwork::forward_pairs(const PatchBatch& batch) const {
+  const Bin& bin = batch.bin;
   const int64_t S = batch.samples, N = bin.cells(), P2 = int64_t{batch.patch_side} * batch.patch_side;
   const Variable state_in(Tensor::from_vector({S, N, P2}, batch.state_patches));
   const Variable block_in(Tensor::from_vector({S * kNumOrientations, P2}, batch.block_patches));

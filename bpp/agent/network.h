@@ -85,9 +85,13 @@ class GREViTNetwork : public nn::Module {
   // Outputs [pairs, X*Y]: row p is orientation pairs[p].orientation of sample pairs[p].sample.
   // Throws std::invalid_argument when the batch's bin is larger than max_side or its patch side
   // differs from the model's.
+  // The pairs run through autograd::batch_parallel in chunks of at most
+  // nn::GridTransformerBlock::kChunkTokens tokens.
   autograd::Variable forward(const PatchBatch& batch) const;
 
  private:
+  // forward() on one chunk of pairs (the whole batch, or pairs_subset of it).
+  autograd::Variable forward_pairs(const PatchBatch& batch) const;
   NetworkConfig config_;
   std::shared_ptr<nn::Linear> state_embed_, block_embed_, head_;
   autograd::Variable pos_x_, pos_y_;

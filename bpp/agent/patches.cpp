@@ -4,6 +4,8 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "tensor/parallel.h"
+
 namespace grevit::bpp::agent {
 
 float patch_scale(const Bin& bin, int reference_side, int height_scale) {
@@ -214,13 +216,12 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
         wf[3] = static_cast<float>(bin.Y - j) / extent;
       }
     batch.placements.resize(static_cast<size_t>(batch.samples) * kNumOrientations * N * kPlacementFeatures);
-#pragma omp parallel for schedule(static)
-    for (int task = 0; task < batch.samples * (kNumOrientations + 1); ++task) {
-      const int b = task / (kNumOrientations + 1), o = task % (kNumOrientations + 1) - 1;
+    tensor::parallel_for(batch.samples * (kNumOrientations + 1), true, [&](int64_t task) {
+      const int b = static_cast<int>(task / (kNumOrientations + 1)), o = static_cast<int>(task % (kNumOrientations + 1)) - 1;
       const State& st = *states[static_cast<size_t>(b)];
       if (o < 0) {
         scaled_state_patches(st, patch_side, s, height_unit, batch.state_patches.data() + static_cast<size_t>(b) * N * P2);
-        continue;
+        return;
       }
       const Block& block = blocks[static_cast<size_t>(b)];
       scaled_block_patch(block, o, patch_side, s, height_unit,
@@ -228,7 +229,7 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
       scaled_placement_features(st, oriented(block, o), patch_side, s, height_unit,
                                 batch.placements.data() +
                                     static_cast<size_t>(b * kNumOrientations + o) * N * kPlacementFeatures);
-    }
+    });
     return batch;
   }
   for (int b = 0; b < batch.samples; ++b) {
