@@ -68,9 +68,10 @@ namespace {
 // fn(input rows, r0, r1) for each chunk; `x` is the input (undefined for the row-range form).
 using ChunkFn = std::function<Variable(const Variable& in, int64_t r0, int64_t r1)>;
 
-Variable run_chunks(const Variable& x, int64_t rows, const std::vector<Variable>& parameters, int64_t chunk_rows,
-                    const ChunkFn& fn) {
-  const int64_t chunks = (rows + chunk_rows - 1) / chunk_rows;
+// Chunk c is rows [starts[c], starts[c + 1]) (starts ends with the row count).
+Variable run_chunks(const Variable& x, std::shared_ptr<const std::vector<int64_t>> starts,
+                    const std::vector<Variable>& parameters, const ChunkFn& fn) {
+  const int64_t chunks = static_cast<int64_t>(starts->size()) - 1, rows = starts->back();
 
   const bool grad = grad_enabled();
   auto graphs = std::make_shared<ChunkGraphs>();
@@ -84,7 +85,7 @@ Variable run_chunks(const Variable& x, int64_t rows, const std::vector<Variable>
   int64_t row_size = 0;
   for_each_chunk(chunks, [&](int64_t c) {
     ChunkScope scope(grad);
-    const int64_t r0 = c * chunk_rows, r1 = std::min(rows, r0 + chunk_rows);
+    const int64_t r0 = (*starts)[static_cast<size_t>(c)], r1 = (*starts)[static_cast<size_t>(c) + 1];
     Variable in = x.defined() ? Variable(x.value().rows(r0, r1), grad && x.requires_grad()) : Variable();
     Variable out = fn(in, r0, r1);
     if (out.value().ndim() < 1 || out.dim(0) != r1 - r0)
@@ -124,7 +125,7 @@ Variable run_chunks(const Variable& x, int64_t rows, const std::vector<Variable>
   const bool has_x = x.defined(), x_needs = has_x && x.requires_grad();
   std::vector<const void*> ids;
   for (const Variable& p : parameters) ids.push_back(p.id());
-  auto backward = [graphs, chunks, chunk_rows, rows, x_shape, has_x, x_needs, ids](const Tensor& g) {
+  auto backward = [graphs, chunks, starts, rows, x_shape, has_x, x_needs, ids](const Tensor& g) {
     const bool retain = backward_retains_graph();
     std::vector<LeafGradients> captured(static_cast<size_t>(chunks));
     const size_t first_parameter = has_x ? 1 : 0;
@@ -140,7 +141,7 @@ Variable run_chunks(const Variable& x, int64_t rows, const std::vector<Variable>
     for_each_chunk(chunks, [&](int64_t c) {
       const Variable& out = graphs->outputs[static_cast<size_t>(c)];
       if (!out.requires_grad()) {
-        const int64_t r0 = c * chunk_rows, r1 = std::min(rows, r0 + chunk_rows);
+        const int64_t r0 = (*starts)[static_cast<size_t>(c)], r1 = (*starts)[static_cast<size_t>(c) + 1];
         if (dx) std::fill_n(dx + r0 * dx_row_size, (r1 - r0) * dx_row_size, 0.0f);
         return;
       }
@@ -148,7 +149,7 @@ Variable run_chunks(const Variable& x, int64_t rows, const std::vector<Variable>
       LeafGradients& leaves = captured[static_cast<size_t>(c)];
       {
         LeafGradientCapture capture(&leaves);
-        const int64_t r0 = c * chunk_rows, r1 = std::min(rows, r0 + chunk_rows);
+        const int64_t r0 = (*starts)[static_cast<size_t>(c)], r1 = (*starts)[static_cast<size_t>(c) + 1];
         out.backward(g.rows(r0, r1), BackwardOptions{.retain_graph = retain});
         const Variable& in = graphs->inputs[static_cast<size_t>(c)];
         auto it = in.defined() ? leaves.find(in.id()) : leaves.end();
@@ -197,20 +198,43 @@ bool runs_directly(int64_t rows, int64_t chunk_rows) {
   return rows <= chunk_rows || t_in_chunk || inside_parallel_region();
 }
 
+std::shared_ptr<const std::vector<int64_t>> even_chunks(int64_t rows, int64_t chunk_rows) {
+  auto starts = std::make_shared<std::vector<int64_t>>();
+  for (int64_t r = 0; r < rows; r += chunk_rows) starts->push_back(r);
+  starts->push_back(rows);
+  return starts;
+}
+
 }  // namespace
 
 Variable batch_parallel(const Variable& x, const std::vector<Variable>& parameters, int64_t chunk_rows,
                         const std::function<Variable(const Variable&)>& fn) {
   if (x.value().ndim() < 1) throw tensor::ShapeError("batch_parallel: the input needs a batch dimension (dim 0)");
   if (runs_directly(x.dim(0), chunk_rows)) return fn(x);
-  return run_chunks(x, x.dim(0), parameters, chunk_rows, [&fn](const Variable& in, int64_t, int64_t) { return fn(in); });
+  return run_chunks(x, even_chunks(x.dim(0), chunk_rows), parameters,
+                    [&fn](const Variable& in, int64_t, int64_t) { return fn(in); });
 }
 
 Variable batch_parallel(int64_t rows, const std::vector<Variable>& parameters, int64_t chunk_rows,
                         const std::function<Variable(int64_t r0, int64_t r1)>& fn) {
   if (rows < 1) throw std::invalid_argument("batch_parallel: no rows");
   if (runs_directly(rows, chunk_rows)) return fn(0, rows);
-  return run_chunks(Variable(), rows, parameters, chunk_rows, [&fn](const Variable&, int64_t r0, int64_t r1) { return fn(r0, r1); });
+  return run_chunks(Variable(), even_chunks(rows, chunk_rows), parameters,
+                    [&fn](const Variable&, int64_t r0, int64_t r1) { return fn(r0, r1); });
+}
+
+Variable batch_parallel(const std::vector<int64_t>& chunk_starts, const std::vector<Variable>& parameters,
+                        const std::function<Variable(int64_t r0, int64_t r1)>& fn) {
+  if (chunk_starts.size() < 2 || chunk_starts.front() != 0)
+    throw std::invalid_argument("batch_parallel: chunk_starts must begin at 0 and end with the row count");
+  for (size_t i = 1; i < chunk_starts.size(); ++i)
+    if (chunk_starts[i] <= chunk_starts[i - 1])
+      throw std::invalid_argument("batch_parallel: chunk_starts must increase (chunk " + std::to_string(i - 1) +
+                                  " would be empty)");
+  const int64_t rows = chunk_starts.back();
+  if (chunk_starts.size() == 2 || t_in_chunk || inside_parallel_region()) return fn(0, rows);
+  return run_chunks(Variable(), std::make_shared<const std::vector<int64_t>>(chunk_starts), parameters,
+                    [&fn](const Variable&, int64_t r0, int64_t r1) { return fn(r0, r1); });
 }
 
 }  // namespace grevit::autograd

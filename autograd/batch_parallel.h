@@ -35,6 +35,12 @@ Variable batch_parallel(const Variable& x, const std::vector<Variable>& paramete
 Variable batch_parallel(int64_t rows, const std::vector<Variable>& parameters, int64_t chunk_rows,
                         const std::function<Variable(int64_t r0, int64_t r1)>& fn);
 
+// The same with chunks of the caller's choosing: chunk c is rows [chunk_starts[c],
+// chunk_starts[c + 1]), the list beginning at 0 and ending with the row count (rows that share
+// work, a sample's orientations say, can then stay in one chunk).
+Variable batch_parallel(const std::vector<int64_t>& chunk_starts, const std::vector<Variable>& parameters,
+                        const std::function<Variable(int64_t r0, int64_t r1)>& fn);
+
 // Whether this thread is running a chunk of batch_parallel (where nested calls run directly).
 bool in_batch_parallel_chunk();
 

@@ -98,8 +98,11 @@ Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y
     return mlp_->forward_residual(norm2_->forward(h), h);
   };
   const int64_t cells = std::max<int64_t>(int64_t{grid_x} * grid_y, 1);
-  if (x.value().ndim() != 3) return block(x);
-  return ag::batch_parallel(x, parameters(), std::max<int64_t>(1, kChunkTokens / cells), block);
+  const int64_t grids_per_chunk = std::max<int64_t>(1, kChunkTokens / cells);
+  // A few large grids (one state of a large bin) gain nothing from chunks: their ops share out
+  // their own work, with less copying.
+  if (x.value().ndim() != 3 || x.dim(0) < kMinChunks * grids_per_chunk) return block(x);
+  return ag::batch_parallel(x, parameters(), grids_per_chunk, block);
 }
 
 }  // namespace grevit::nn

@@ -47,6 +47,9 @@ class GridTransformerBlock : public Module {
   // threads: 512 and 1,024 tokens within a few per cent quiet, 1,024 slightly better beside a
   // busy process; much smaller chunks lose to per-op overheads, larger ones to the last chunk.
   static constexpr int64_t kChunkTokens = 1024;
+  // Fewer chunks than this and the batch runs unchunked (measured: six 32 x 32 grids ran 20%
+  // slower in six chunks than op by op).
+  static constexpr int64_t kMinChunks = 8;
   GridTransformerBlock(int64_t features, int64_t heads, int64_t mlp_hidden, int radius, Rng& rng);
   Variable forward(const Variable& x, int grid_x, int grid_y, float spacing = 1.0f) const;
 

@@ -357,13 +357,19 @@ Variable GREViTNetwork::forward(const PatchBatch& batch) const {
   if (batch.pairs.empty()) throw std::invalid_argument("GREViT network: no (sample, orientation) pairs to evaluate");
   const int64_t P = static_cast<int64_t>(batch.pairs.size()), N = std::max<int64_t>(bin.cells(), 1);
   // Every (sample, orientation) pair runs through the network on its own, so the pass is one
-  // batch_parallel region over chunks of pairs (one barrier, not one per op), each chunk reading
-  // only the patches of its own samples.
-  const int64_t tokens = nn::GridTransformerBlock::kChunkTokens;
-  // At most kChunkTokens per chunk, and at least eight chunks where there are pairs enough, so
-  // that a small batch still spreads over the threads (a thread count never enters).
-  const int64_t chunk = std::clamp<int64_t>((P + 7) / 8, 1, std::max<int64_t>(1, tokens / N));
-  return ag::batch_parallel(P, parameters(), chunk, [&](int64_t p0, int64_t p1) {
+  // batch_parallel region over chunks of pairs (one barrier, not one per op). A chunk holds whole
+  // samples (their pairs share the state's embedding), at most kChunkTokens tokens where a
+  // sample allows, and a batch has at least eight chunks where it has samples enough, so that a
+  // small batch still spreads over the threads (no thread count enters). A single sample (a
+  // greedy decision) is one chunk: its ops then share out their own work as before.
+  const int64_t per_chunk = std::clamp<int64_t>((P + 7) / 8, 1, std::max<int64_t>(1, nn::GridTransformerBlock::kChunkTokens / N));
+  std::vector<int64_t> starts{0};
+  for (int64_t p = 1; p < P; ++p)
+    if (batch.pairs[static_cast<size_t>(p)].sample != batch.pairs[static_cast<size_t>(p) - 1].sample &&
+        p - starts.back() >= per_chunk)
+      starts.push_back(p);
+  starts.push_back(P);
+  return ag::batch_parallel(starts, parameters(), [&](int64_t p0, int64_t p1) {
     return p0 == 0 && p1 == P ? forward_pairs(batch) : forward_pairs(pairs_subset(batch, p0, p1));
   });
 }
