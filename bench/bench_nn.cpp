@@ -11,6 +11,7 @@
 
 #include "autograd/functions.h"
 #include "nn/layers.h"
+#include "tensor/gemm_bf16.h"
 #include "tensor/ops.h"
 #include "tensor/random.h"
 
@@ -91,6 +92,22 @@ void BM_Linear_ForwardBackward(benchmark::State& state) {
   set_gflops(state, 3 * 2.0 * kTokens * N * K);
 }
 
+// The same two with the linear layers' products in bf16 (tensor/gemm_bf16.h; skipped on a CPU
+// without AVX512-BF16). GREVIT_LINEAR_PRECISION=bf16 runs any other benchmark that way.
+template <void (*Fp32Benchmark)(benchmark::State&)>
+void WithBf16(benchmark::State& state) {
+  if (!tensor::cpu_has_bf16_dot()) {
+    state.SkipWithError("this CPU has no AVX512-BF16");
+    return;
+  }
+  const tensor::LinearPrecision saved = tensor::linear_precision();
+  tensor::set_linear_precision(tensor::LinearPrecision::bf16);
+  Fp32Benchmark(state);
+  tensor::set_linear_precision(saved);
+}
+void BM_Linear_Forward_Bf16(benchmark::State& state) { WithBf16<BM_Linear_Forward>(state); }
+void BM_Linear_ForwardBackward_Bf16(benchmark::State& state) { WithBf16<BM_Linear_ForwardBackward>(state); }
+
 // The critic's MLP: 64 -> 128 -> 64 with GELU, forward and backward.
 void BM_MLP_ForwardBackward(benchmark::State& state) {
   const int64_t d = state.range(0), hidden = state.range(1);
@@ -147,6 +164,8 @@ BENCHMARK(BM_EigenGemm_Forward)->Args({64, 192})->Args({64, 128})->Args({128, 64
 BENCHMARK(BM_Linear_Forward)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_EigenGemm_ForwardBackward)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Linear_ForwardBackward)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Linear_Forward_Bf16)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Linear_ForwardBackward_Bf16)->Args({64, 192})->Args({64, 128})->Args({128, 64})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_MLP_ForwardBackward)->Args({64, 128})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_LayerNorm_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_GELU_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -26,6 +26,12 @@ if [[ -z ${NO_TORCH:-} ]] && ! /usr/bin/python3 -c 'import torch' 2>/dev/null; t
   echo "contention.sh: no PyTorch (apt-get install python3-torch libopenblas0-openmp); running without the peers" >&2
   NO_TORCH=1
 fi
+# Debian's PyTorch takes its BLAS from the libblas.so.3 alternative: with only the reference BLAS
+# installed its GEMMs are several times slower, and the peer's figures mean nothing.
+if [[ -z ${NO_TORCH:-} ]] && command -v update-alternatives >/dev/null &&
+   ! update-alternatives --query libblas.so.3-x86_64-linux-gnu 2>/dev/null | grep -q '^Value:.*openblas'; then
+  echo "contention.sh: libblas.so.3 is not OpenBLAS (apt-get install libopenblas0-openmp): the PyTorch figures would be the reference BLAS's" >&2
+fi
 
 busy_pid=
 stop_busy() {

@@ -217,6 +217,8 @@ std::map<std::string, std::string> fingerprint(const TrainOptions& o, const Trai
   m["bin"] = to_string(o.bin);
   if (o.bin.stability != Stability::Zhao) m["stability"] = stability_name(o.bin.stability);  // absent: zhao (older runs)
   m["data"] = o.data;
+  if (o.linear_precision != tensor::LinearPrecision::fp32)  // absent: fp32 (older runs)
+    m["linear_precision"] = tensor::linear_precision_name(o.linear_precision);
   if (o.items) m["items"] = o.items->to_json();
   m["seed"] = std::to_string(o.seed);
   m["envs"] = std::to_string(o.envs);
@@ -1203,6 +1205,12 @@ void train(const TrainOptions& options, std::ostream& progress, const std::atomi
     throw InputError("train: " + estimate + " exceeds this machine's memory (" + mb(machine) +
                      ", /proc/meminfo MemTotal); lower --replay, --batch or the network's size");
   progress << estimate << (machine > 0 ? ", machine " + mb(machine) : std::string()) << "\n";
+  // The precision is the process's (tensor::linear reads it); restored however the run ends.
+  struct PrecisionScope {
+    tensor::LinearPrecision saved = tensor::linear_precision();
+    explicit PrecisionScope(tensor::LinearPrecision p) { tensor::set_linear_precision(p); }
+    ~PrecisionScope() { tensor::set_linear_precision(saved); }
+  } precision_scope(options.linear_precision);
   try {
     Trainer(options, progress).run(stop);
   } catch (const fs::filesystem_error& e) {

@@ -28,6 +28,7 @@
 #include "bpp/agent/augmentation.h"
 #include "bpp/items.h"
 #include "bpp/sequences.h"
+#include "tensor/gemm_bf16.h"
 
 namespace grevit::bpp::agent {
 
@@ -50,6 +51,10 @@ struct TrainOptions {
   // its networks and optimiser moments from this training checkpoint of another run; a resumed
   // run takes its networks from its own checkpoint and ignores it.
   std::string init_from;
+  // The linear layers' products (tensor/gemm_bf16.h): bf16 rounds their inputs (about twice the
+  // update's speed in the GEMMs); set for the whole process while the run lasts, and kept in
+  // the checkpoint so a resume goes on in the same precision.
+  tensor::LinearPrecision linear_precision = tensor::LinearPrecision::fp32;
   int envs = 16;                  // environments stepped in lock-step (one batched actor pass)
   int batch = 32;
   double updates_per_step = 0.25; // gradient updates per environment step

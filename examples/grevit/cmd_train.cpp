@@ -79,6 +79,9 @@ int train_on_this_rank(const std::vector<std::string>& args) {
            "with --resume: if the checkpoint's replay file is gone, start with an empty replay and let the\n"
            "current policy refill it for --warmup steps before updating (not bit-identical)", false, ""},
           {"threads", "N", "OpenMP threads", false, "2"},
+          {"precision", "fp32|bf16",
+           "the linear layers' products: bf16 rounds their inputs to bfloat16 (AVX512-BF16 CPUs only;\n"
+           "faster updates, measured in docs/speed.md), fp32 accumulation either way", false, "fp32"},
           {"orientations", "1|2|6", "allowed orientations", false, "6"},
           {"envs", "N", "environments stepped together", false, std::to_string(d.envs)},
           {"batch", "N", "transitions per gradient update", false, std::to_string(d.batch)},
@@ -257,6 +260,13 @@ int train_on_this_rank(const std::vector<std::string>& args) {
   if (flags.has("init-from")) o.init_from = flags.get("init-from");
   o.agent.return_weight = static_cast<float>(flags.get_double("return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
+  try {
+    o.linear_precision = tensor::parse_linear_precision(flags.get("precision").c_str());
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("grevit train: --precision: ") + e.what());
+  }
+  if (o.linear_precision == tensor::LinearPrecision::bf16 && !tensor::cpu_has_bf16_dot())
+    throw UsageError("grevit train: --precision bf16 needs a CPU with AVX512-BF16 dot products; this one has none (use fp32)");
 
   std::signal(SIGINT, on_interrupt);
   std::signal(SIGTERM, on_interrupt);
