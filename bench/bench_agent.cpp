@@ -120,6 +120,7 @@ void BM_AgentUpdate(benchmark::State& state) {
 // updates, one log row per 500 steps, the final validation (20 sequences) and checkpoint.
 void BM_TrainingSteps(benchmark::State& state) {
   agent::TrainOptions o;
+  o.linear_precision = tensor::linear_precision();  // GREVIT_LINEAR_PRECISION=bf16 runs it in bf16
   o.bin = Bin{10, 10, 10};
   o.data = "mixed";
   o.warmup_steps = 500;

@@ -1,5 +1,7 @@
 #include "tensor/gemm_bf16.h"
 
+#include "tensor/cpu_isa.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cstdlib>
@@ -147,8 +149,10 @@ bool cpu_has_bf16_dot() {
 #if defined(GREVIT_BF16_KERNELS)
   static const bool has = [] {
     __builtin_cpu_init();
-    return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
-           __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512bf16");
+    // GREVIT_CPU_ISA=avx2 or baseline (tensor/cpu_isa.h) rules the AVX-512 kernels out here too.
+    return active_cpu_isa() == CpuIsa::avx512 && __builtin_cpu_supports("avx512f") &&
+           __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl") &&
+           __builtin_cpu_supports("avx512bf16");
   }();
   return has;
 #else

@@ -21,7 +21,8 @@ namespace grevit::tensor {
 
 enum class LinearPrecision { fp32, bf16 };
 
-// Whether this CPU (and this build: x86-64 with GCC or Clang) runs the bf16 dot products.
+// Whether this CPU (and this build: x86-64 with GCC or Clang) runs the bf16 dot products, and
+// the AVX-512 kernels are in use (not lowered by GREVIT_CPU_ISA).
 bool cpu_has_bf16_dot();
 
 // The precision of tensor::linear and tensor::linear_backward's products in this process:
@@ -34,7 +35,7 @@ const char* linear_precision_name(LinearPrecision precision);
 // "fp32" or "bf16" to the enum; anything else throws std::invalid_argument naming the choices.
 LinearPrecision parse_linear_precision(const char* name);
 
-// The nearest bfloat16 of x (round to nearest even; denormals and -0 to +-0; NaN stays NaN),
+// The nearest bfloat16 of x (round to nearest even; a denormal to the zero of its sign; NaN stays NaN),
 // as its 16 bits, and back.
 uint16_t to_bf16(float x);
 float from_bf16(uint16_t bits);

@@ -862,6 +862,14 @@ class Trainer {
                                  (it == f.metadata.end() ? std::string("(absent)") : it->second) + "', this run has '" +
                                  value + "'; use the same settings or another --out folder");
     }
+    {  // A key written only when not fp32: the loop above cannot see a bf16 checkpoint resumed in fp32.
+      auto it = f.metadata.find("linear_precision");
+      const std::string made = it == f.metadata.end() ? "fp32" : it->second;
+      const std::string asked = tensor::linear_precision_name(o_.linear_precision);
+      if (made != asked)
+        throw std::runtime_error(path + ": checkpoint was made with linear_precision = '" + made + "', this run has '" +
+                                 asked + "'; resume with --precision " + made + " or use another --out folder");
+    }
     // Rank r's own training-target tensors are kept as "rank.<r>.<name>": each rank takes its own
     // under the plain names, and no rank passes another's on.
     if (dp_.rank() > 0) {

@@ -81,7 +81,8 @@ int train_on_this_rank(const std::vector<std::string>& args) {
           {"threads", "N", "OpenMP threads", false, "2"},
           {"precision", "fp32|bf16",
            "the linear layers' products: bf16 rounds their inputs to bfloat16 (AVX512-BF16 CPUs only;\n"
-           "faster updates, measured in docs/speed.md), fp32 accumulation either way", false, "fp32"},
+           "faster updates, measured in docs/speed.md), fp32 accumulation either way (default: fp32, or\n"
+           "GREVIT_LINEAR_PRECISION)", false, ""},
           {"orientations", "1|2|6", "allowed orientations", false, "6"},
           {"envs", "N", "environments stepped together", false, std::to_string(d.envs)},
           {"batch", "N", "transitions per gradient update", false, std::to_string(d.batch)},
@@ -261,7 +262,9 @@ int train_on_this_rank(const std::vector<std::string>& args) {
   o.agent.return_weight = static_cast<float>(flags.get_double("return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
   try {
-    o.linear_precision = tensor::parse_linear_precision(flags.get("precision").c_str());
+    // Without the flag: GREVIT_LINEAR_PRECISION's, so the environment variable is never ignored.
+    o.linear_precision = flags.has("precision") ? tensor::parse_linear_precision(flags.get("precision").c_str())
+                                                : tensor::linear_precision();
   } catch (const std::invalid_argument& e) {
     throw UsageError(std::string("grevit train: --precision: ") + e.what());
   }

@@ -492,6 +492,40 @@ TEST(Training, RefusesACheckpointFromOtherSettings) {
   }
 }
 
+// A bf16 run keeps its precision in the checkpoint: resumed in fp32 it is refused by name, the
+// process's precision is back to what it was after the run, and the run's losses differ from an
+// fp32 run's (the products really were rounded).
+TEST(Training, ABf16RunKeepsItsPrecisionAcrossAResume) {
+  if (!tensor::cpu_has_bf16_dot()) GTEST_SKIP() << "this CPU has no AVX512-BF16";
+  std::ostringstream quiet;
+  TrainOptions fp32 = small_run(fresh_dir("precision_fp32"));
+  fp32.steps = 800;
+  train(fp32, quiet);
+  TrainOptions bf16 = small_run(fresh_dir("precision_bf16"));
+  bf16.steps = 800;
+  bf16.linear_precision = tensor::LinearPrecision::bf16;
+  train(bf16, quiet);
+  EXPECT_EQ(tensor::linear_precision(), tensor::LinearPrecision::fp32);
+  const auto meta = nn::load_safetensors(bf16.out_dir + "/checkpoint.safetensors").metadata;
+  ASSERT_TRUE(meta.count("linear_precision"));
+  EXPECT_EQ(meta.at("linear_precision"), "bf16");
+  EXPECT_FALSE(nn::load_safetensors(fp32.out_dir + "/checkpoint.safetensors").metadata.count("linear_precision"));
+  EXPECT_NE(lines(fp32.out_dir + "/log.csv").back().substr(0, 60), lines(bf16.out_dir + "/log.csv").back().substr(0, 60));
+  TrainOptions resumed = bf16;
+  resumed.resume = true;
+  resumed.steps = 1200;
+  resumed.linear_precision = tensor::LinearPrecision::fp32;
+  try {
+    train(resumed, quiet);
+    FAIL() << "expected the bf16 checkpoint to be refused in fp32";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("linear_precision"), std::string::npos) << e.what();
+  }
+  resumed.linear_precision = tensor::LinearPrecision::bf16;
+  train(resumed, quiet);
+  EXPECT_EQ(lines(resumed.out_dir + "/log.csv").size(), 4u);  // header and rows at 400, 800, 1200
+}
+
 // ---- Crash hygiene and hostile checkpoints (issue 14).
 
 // A run interrupted between two log rows (its checkpoint then holds the log's running sums)
