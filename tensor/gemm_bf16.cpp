@@ -94,11 +94,20 @@ GREVIT_BF16_TARGET void pack_pairs_avx512(const float* src, int64_t reduction, i
   }
 }
 
-// C tile (rows x cols of it real) = (accumulate ? C : 0) + sum over pairs of A words x B words.
+// What a tile's result is added to: C itself (accumulate), a residual matrix, a bias row (each
+// optional), offset to the tile's first row and column.
+struct TileAddends {
+  bool accumulate = false;
+  const float* residual = nullptr;
+  int64_t ld_residual = 0;
+  const float* bias = nullptr;
+};
+
+// C tile (rows x cols of it real) = addends + sum over pairs of A words x B words.
 // A's word for tile row r and pair p is a[r * a_row + p * a_pair]; B's pair p row is b + p * b_stride.
 GREVIT_BF16_TARGET void tile_kernel(int64_t pairs, const uint32_t* a, int64_t a_row, int64_t a_pair,
                                     const uint32_t* b, int64_t b_stride, float* c, int64_t ldc, int rows,
-                                    int64_t cols, bool accumulate) {
+                                    int64_t cols, const TileAddends& add) {
   __m512 acc[kTileRows][2];
 #pragma GCC unroll 12
   for (int r = 0; r < kTileRows; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
@@ -114,12 +123,23 @@ GREVIT_BF16_TARGET void tile_kernel(int64_t pairs, const uint32_t* a, int64_t a_
     }
   }
   const __mmask16 m0 = first_lanes(cols), m1 = first_lanes(cols - 16);
+  const __m512 bias0 = add.bias ? _mm512_maskz_loadu_ps(m0, add.bias) : _mm512_setzero_ps();
+  const __m512 bias1 = add.bias ? _mm512_maskz_loadu_ps(m1, add.bias + 16) : _mm512_setzero_ps();
   for (int r = 0; r < rows; ++r) {
     float* cr = c + r * ldc;
     __m512 v0 = acc[r][0], v1 = acc[r][1];
-    if (accumulate) {
+    if (add.accumulate) {
       v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, cr), v0);
       v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, cr + 16), v1);
+    }
+    if (add.residual) {  // (product + residual) + bias: the order is fixed, whatever the tile
+      const float* rr = add.residual + r * add.ld_residual;
+      v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, rr));
+      v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, rr + 16));
+    }
+    if (add.bias) {
+      v0 = _mm512_add_ps(v0, bias0);
+      v1 = _mm512_add_ps(v1, bias1);
     }
     _mm512_mask_storeu_ps(cr, m0, v0);
     _mm512_mask_storeu_ps(cr + 16, m1, v1);
@@ -229,7 +249,7 @@ Bf16Pairs pack_bf16_pairs(const float* src, int64_t reduction, int64_t cols, int
 }
 
 void gemm_bf16_rows(int64_t M, const float* a, int64_t lda, const Bf16Pairs& b, float* c, int64_t ldc,
-                    bool accumulate) {
+                    bool accumulate, const float* bias, const float* residual, int64_t ld_residual) {
 #if defined(GREVIT_BF16_KERNELS)
   if (!cpu_has_bf16_dot()) throw std::runtime_error("gemm_bf16_rows: this CPU has no AVX512-BF16 dot products");
   const int64_t K = b.reduction;
@@ -238,12 +258,16 @@ void gemm_bf16_rows(int64_t M, const float* a, int64_t lda, const Bf16Pairs& b, 
   for (int64_t i0 = 0; i0 < M; i0 += kTileRows) {
     const int rows = static_cast<int>(std::min<int64_t>(kTileRows, M - i0));
     convert_rows(a + i0 * lda, lda, K, rows, row_words_n, panel.data());
-    for (int64_t j0 = 0; j0 < b.cols; j0 += kTileCols)
+    for (int64_t j0 = 0; j0 < b.cols; j0 += kTileCols) {
+      const TileAddends add{accumulate, residual ? residual + i0 * ld_residual + j0 : nullptr, ld_residual,
+                            bias ? bias + j0 : nullptr};
       tile_kernel(b.pairs, panel.data(), row_words_n, 1, b.words.data() + j0, b.stride, c + i0 * ldc + j0, ldc, rows,
-                  std::min(kTileCols, b.cols - j0), accumulate);
+                  std::min(kTileCols, b.cols - j0), add);
+    }
   }
 #else
-  (void)M, (void)a, (void)lda, (void)b, (void)c, (void)ldc, (void)accumulate;
+  (void)M, (void)a, (void)lda, (void)b, (void)c, (void)ldc, (void)accumulate, (void)bias, (void)residual,
+      (void)ld_residual;
   throw std::runtime_error("gemm_bf16_rows: this build has no bf16 kernels");
 #endif
 }
@@ -267,7 +291,7 @@ void gemm_bf16_packed(const Bf16Pairs& at, const Bf16Pairs& b, float* c, int64_t
     }
     for (int64_t j0 = 0; j0 < b.cols; j0 += kTileCols)
       tile_kernel(b.pairs, a, a_row, a_pair, b.words.data() + j0, b.stride, c + i0 * ldc + j0, ldc, rows,
-                  std::min(kTileCols, b.cols - j0), accumulate);
+                  std::min(kTileCols, b.cols - j0), TileAddends{accumulate});
   }
 #else
   (void)at, (void)b, (void)c, (void)ldc, (void)accumulate;

@@ -54,10 +54,13 @@ struct Bf16Pairs {
 // Packs the reduction x cols matrix whose entry (k, j) is src[k * k_stride + j * j_stride].
 Bf16Pairs pack_bf16_pairs(const float* src, int64_t reduction, int64_t cols, int64_t k_stride, int64_t j_stride);
 
-// C (M x b.cols, row stride ldc) = (accumulate ? C : 0) + A B, where A is M x K with rows
-// contiguous along K (A(i, k) = a[i * lda + k]) and b is B packed with reduction K.
+// C (M x b.cols, row stride ldc) = (accumulate ? C : 0) + A B [+ residual] [+ bias], where A is
+// M x K with rows contiguous along K (A(i, k) = a[i * lda + k]), b is B packed with reduction K,
+// residual (optional) an M x b.cols matrix of row stride ld_residual and bias (optional) a row of
+// b.cols: a linear layer's whole forward in one pass over C.
 void gemm_bf16_rows(int64_t M, const float* a, int64_t lda, const Bf16Pairs& b, float* c, int64_t ldc,
-                    bool accumulate);
+                    bool accumulate, const float* bias = nullptr, const float* residual = nullptr,
+                    int64_t ld_residual = 0);
 
 // The same with A given by its transpose packed (at = pack_bf16_pairs of A^T: K x M), for
 // products whose reduction runs down both operands' rows (a weight gradient dY^T X).

@@ -660,11 +660,8 @@ Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const T
     const Bf16Pairs wt = pack_bf16_pairs(pw, K, N, 1, K);  // B(k, n) = W(n, k), packed once per call
     parallel_for(blocks, true, [&](int64_t blk) {
       const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
-      MutMapMatrix Y(py + r0 * N, rows, N);
-      if (pr) Y = ConstMapMatrix(pr + r0 * N, rows, N);
-      if (pb && pr) Y.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(pb, N);
-      if (pb && !pr) Y.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(pb, N);
-      gemm_bf16_rows(rows, px + r0 * K, K, wt, py + r0 * N, N, pr != nullptr || pb != nullptr);
+      // The bias and the residual are added as each tile is stored: one pass over the output.
+      gemm_bf16_rows(rows, px + r0 * K, K, wt, py + r0 * N, N, false, pb, pr ? pr + r0 * N : nullptr, N);
     });
     return out;
   }

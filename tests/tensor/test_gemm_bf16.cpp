@@ -107,6 +107,10 @@ TEST(Bf16, ProductsMatchTheRoundedReference) {
     std::vector<float> c = c0, fresh(static_cast<size_t>(M * N), 99.0f);
     gemm_bf16_rows(M, a.data(), K, b, c.data(), N, true);
     gemm_bf16_rows(M, a.data(), K, b, fresh.data(), N, false);
+    // A linear layer's forward in one pass: product + residual + bias.
+    const auto bias = random_values(N, 4);
+    std::vector<float> fused(static_cast<size_t>(M * N), 7.0f);
+    gemm_bf16_rows(M, a.data(), K, b, fused.data(), N, false, bias.data(), c0.data(), N);
     // The same product with A given by its packed transpose.
     const Bf16Pairs at = pack_bf16_pairs(a.data(), K, M, 1, K);
     std::vector<float> packed(static_cast<size_t>(M * N), -5.0f);
@@ -124,6 +128,9 @@ TEST(Bf16, ProductsMatchTheRoundedReference) {
         ASSERT_NEAR(fresh[ij], ref, tol) << M << "x" << N << "x" << K << " at " << i << "," << j;
         ASSERT_NEAR(packed[ij], ref, tol) << "packed A, " << M << "x" << N << "x" << K;
         ASSERT_NEAR(c[ij], ref + c0[ij], tol + 1e-6 * std::abs(c0[ij])) << "accumulate";
+        ASSERT_NEAR(fused[ij], ref + c0[ij] + bias[static_cast<size_t>(j)],
+                    tol + 1e-6 * (std::abs(c0[ij]) + std::abs(bias[static_cast<size_t>(j)])))
+            << "bias and residual";
       }
   }
 }
