@@ -125,10 +125,11 @@ $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s2_10x10
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s3_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct"
 
 table pct-models "4 min" \
-  "PCT's settings 1 and 2: grevit-pct-s1 and grevit-pct-s2 greedy on the 2,000 test sequences" \
+  "PCT's three settings: grevit-pct-s1, grevit-pct-s2 and grevit-pct-s3 greedy on the 2,000 test sequences" \
   "README.md, \"PCT's three settings\"; docs/stability.md; models/README.md, \"PCT's settings\"" \
   "$G eval --policy grevit --model models/grevit-pct-s1.safetensors --sequences data/pct_s1_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct --threads 2
-$G eval --policy grevit --model models/grevit-pct-s2.safetensors --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none"
+$G eval --policy grevit --model models/grevit-pct-s2.safetensors --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none
+$G eval --policy grevit --model models/grevit-pct-s3.safetensors --sequences data/pct_s3_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct"
 
 table grevit-plan-bin10 "4 min" \
   "grevit-plan (expectimax over the next block), first 100 sequences of each bin-10 set" \
