@@ -595,47 +595,6 @@ void check_linear(const Tensor& x, const Tensor& w, const Tensor& b, const char*
                      std::to_string(w.dim(0)) + "]");
 }
 
-// linear_backward with bf16 products (tensor/gemm_bf16.h): the same blocks and 256-row chunks as
-// the fp32 path, so it is as independent of the thread count.
-LinearGrads linear_backward_bf16(const Tensor& x, const Tensor& weight, const Tensor& dy, bool need_dx, bool has_bias) {
-  const int64_t K = weight.dim(1), N = weight.dim(0), M = x.numel() / std::max<int64_t>(K, 1);
-  const float* px = x.data();
-  const float* pg = dy.data();
-  LinearGrads g;
-  if (need_dx) {
-    g.dx = Tensor::empty(x.shape());
-    float* pdx = g.dx.data();
-    const Bf16Pairs w = pack_bf16_pairs(weight.data(), N, K, K, 1);  // B(n, k) = W(n, k)
-    const int64_t row_block = linear_row_block(M, K, N), blocks = (M + row_block - 1) / row_block;
-    parallel_for(blocks, true, [&](int64_t blk) {
-      const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
-      gemm_bf16_rows(rows, pg + r0 * N, N, w, pdx + r0 * K, K, false);
-    });
-  }
-  const int64_t chunk = 256, chunks = (M + chunk - 1) / chunk;
-  std::vector<RowMatrix> partial_w(static_cast<size_t>(chunks));
-  std::vector<Eigen::RowVectorXf> partial_b(static_cast<size_t>(has_bias ? chunks : 0));
-  parallel_for(chunks, true, [&](int64_t c) {
-    const int64_t r0 = c * chunk, rows = std::min(chunk, M - r0);
-    // dW = dY^T X over the chunk's rows: both operands packed in pairs of rows.
-    const Bf16Pairs gt = pack_bf16_pairs(pg + r0 * N, rows, N, N, 1);
-    const Bf16Pairs xs = pack_bf16_pairs(px + r0 * K, rows, K, K, 1);
-    RowMatrix& pw = partial_w[static_cast<size_t>(c)];
-    pw.resize(N, K);
-    gemm_bf16_packed(gt, xs, pw.data(), K, false);
-    if (has_bias) partial_b[static_cast<size_t>(c)] = ConstMapMatrix(pg + r0 * N, rows, N).colwise().sum();
-  });
-  g.dweight = Tensor::zeros(weight.shape());
-  MutMapMatrix dW(g.dweight.data(), N, K);
-  for (const auto& p : partial_w) dW += p;
-  if (has_bias) {
-    g.dbias = Tensor::zeros({N});
-    Eigen::Map<Eigen::RowVectorXf> db(g.dbias.data(), N);
-    for (const auto& p : partial_b) db += p;
-  }
-  return g;
-}
-
 }  // namespace
 
 Tensor linear(const Tensor& x, const Tensor& weight, const Tensor& bias, const Tensor& residual) {
@@ -693,15 +652,21 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
   LinearGrads g;
   const float* px = x.data();
   const float* pg = dy.data();
-  if (linear_precision() == LinearPrecision::bf16) return linear_backward_bf16(x, weight, dy, need_dx, has_bias);
+  // bf16 products (tensor/gemm_bf16.h) run in the same blocks and chunks, so they are as
+  // independent of the thread count.
+  const bool bf16 = linear_precision() == LinearPrecision::bf16;
   ConstMapMatrix W(weight.data(), N, K);
   if (need_dx) {
     g.dx = Tensor::empty(x.shape());
     float* pdx = g.dx.data();
     const int64_t row_block = linear_row_block(M, K, N), blocks = (M + row_block - 1) / row_block;
+    const Bf16Pairs w_pairs = bf16 ? pack_bf16_pairs(weight.data(), N, K, K, 1) : Bf16Pairs{};  // B(n, k) = W(n, k)
     parallel_for(blocks, true, [&](int64_t blk) {
       const int64_t r0 = blk * row_block, rows = std::min(row_block, M - r0);
-      MutMapMatrix(pdx + r0 * K, rows, K).noalias() = ConstMapMatrix(pg + r0 * N, rows, N) * W;
+      if (bf16)
+        gemm_bf16_rows(rows, pg + r0 * N, N, w_pairs, pdx + r0 * K, K, false);
+      else
+        MutMapMatrix(pdx + r0 * K, rows, K).noalias() = ConstMapMatrix(pg + r0 * N, rows, N) * W;
     });
   }
   // dW = dY^T X and db = colsum(dY): a reduction over M, done in fixed chunks whose partial
@@ -714,7 +679,14 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
   parallel_for(chunks, true, [&](int64_t c) {
     const int64_t r0 = c * chunk, rows = std::min(chunk, M - r0);
     ConstMapMatrix G(pg + r0 * N, rows, N);
-    partial_w[static_cast<size_t>(c)].noalias() = G.transpose() * ConstMapMatrix(px + r0 * K, rows, K);
+    RowMatrix& pw = partial_w[static_cast<size_t>(c)];
+    if (bf16) {  // both operands packed in pairs of rows
+      pw.resize(N, K);
+      gemm_bf16_packed(pack_bf16_pairs(pg + r0 * N, rows, N, N, 1), pack_bf16_pairs(px + r0 * K, rows, K, K, 1),
+                       pw.data(), K, false);
+    } else {
+      pw.noalias() = G.transpose() * ConstMapMatrix(px + r0 * K, rows, K);
+    }
     if (has_bias) partial_b[static_cast<size_t>(c)] = G.colwise().sum();
   });
   g.dweight = Tensor::zeros(weight.shape());

@@ -76,24 +76,23 @@ TEST(Bf16, VectorPackingMatchesScalarRounding) {
     x = bits_float(u);
     if (std::isnan(x)) x = 1.5f;
   }
-  const Bf16Pairs by_rows = pack_bf16_pairs(src.data(), R, C, C, 1);  // (k, j) = src[k * C + j]
-  const Bf16Pairs by_cols = pack_bf16_pairs(src.data(), C, R, 1, C);  // (k, j) = src[j * C + k]
-  ASSERT_EQ(by_rows.pairs, (R + 1) / 2);
-  ASSERT_EQ(by_rows.stride % 32, 0);
-  for (int64_t k = 0; k < R + 1; ++k)
-    for (int64_t j = 0; j < by_rows.stride; ++j) {
-      const uint32_t w = by_rows.words[static_cast<size_t>(k / 2 * by_rows.stride + j)];
-      const uint16_t got = static_cast<uint16_t>(k % 2 ? w >> 16 : w & 0xFFFFu);
-      const uint16_t want = k < R && j < C ? to_bf16(src[static_cast<size_t>(k * C + j)]) : 0;
-      ASSERT_EQ(got, want) << "rows layout, k " << k << " j " << j;
-    }
-  for (int64_t k = 0; k < C + 1; ++k)
-    for (int64_t j = 0; j < by_cols.stride; ++j) {
-      const uint32_t w = by_cols.words[static_cast<size_t>(k / 2 * by_cols.stride + j)];
-      const uint16_t got = static_cast<uint16_t>(k % 2 ? w >> 16 : w & 0xFFFFu);
-      const uint16_t want = k < C && j < R ? to_bf16(src[static_cast<size_t>(j * C + k)]) : 0;
-      ASSERT_EQ(got, want) << "columns layout, k " << k << " j " << j;
-    }
+  // Every half-word of a packed matrix, padding included, against to_bf16 of its source entry
+  // (k, j) = src[k * k_stride + j * j_stride].
+  auto expect_packed = [&](const char* layout, int64_t reduction, int64_t cols, int64_t k_stride, int64_t j_stride) {
+    const Bf16Pairs p = pack_bf16_pairs(src.data(), reduction, cols, k_stride, j_stride);
+    ASSERT_EQ(p.pairs, (reduction + 1) / 2) << layout;
+    ASSERT_EQ(p.stride % 32, 0) << layout;
+    for (int64_t k = 0; k < reduction + 1; ++k)
+      for (int64_t j = 0; j < p.stride; ++j) {
+        const uint32_t w = p.words[static_cast<size_t>(k / 2 * p.stride + j)];
+        const uint16_t got = static_cast<uint16_t>(k % 2 ? w >> 16 : w & 0xFFFFu);
+        const uint16_t want =
+            k < reduction && j < cols ? to_bf16(src[static_cast<size_t>(k * k_stride + j * j_stride)]) : 0;
+        ASSERT_EQ(got, want) << layout << " layout, k " << k << " j " << j;
+      }
+  };
+  expect_packed("rows", R, C, C, 1);     // each reduction row contiguous
+  expect_packed("columns", C, R, 1, C);  // each column contiguous along the reduction
 }
 
 // C = A B on the bf16-rounded inputs, in double: the kernel's fp32 sums are within a few fp32
