@@ -11,16 +11,18 @@
 
 namespace grevit::nn::kernels {
 
-int grid_offset(int k, float spacing) {
-  const int magnitude = static_cast<int>(std::floor(static_cast<double>(std::abs(k)) * spacing + 0.5));
+int grid_offset(int k, float spacing, int pitch) {
+  const double coarse = static_cast<double>(spacing) / pitch;
+  const int magnitude = pitch * static_cast<int>(std::floor(static_cast<double>(std::abs(k)) * coarse + 0.5));
   return k < 0 ? -magnitude : magnitude;
 }
 
-GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacing) {
-  if (X < 1 || Y < 1 || radius < 0 || !(spacing >= 1.0f) || !std::isfinite(spacing))
+GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacing, int pitch) {
+  if (X < 1 || Y < 1 || radius < 0 || pitch < 1 || !(spacing >= static_cast<float>(pitch)) || !std::isfinite(spacing))
     throw std::invalid_argument("make_grid_neighbourhood: grid " + std::to_string(X) + " x " +
                                 std::to_string(Y) + ", radius " + std::to_string(radius) + ", spacing " +
-                                std::to_string(spacing) + ": expected X >= 1, Y >= 1, radius >= 0, spacing >= 1");
+                                std::to_string(spacing) + ", pitch " + std::to_string(pitch) +
+                                ": expected X >= 1, Y >= 1, radius >= 0, pitch >= 1, spacing >= pitch");
   // A radius past the grid's longer side adds no neighbours: every cell is already within reach
   // (offsets grow by at least one per step of k at spacing >= 1).
   // Clamping first keeps the table's size arithmetic in range for any radius (a model file's
@@ -37,10 +39,11 @@ GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacin
   g.Y = Y;
   g.radius = radius;
   g.spacing = spacing;
+  g.pitch = pitch;
   g.max_keys = static_cast<int>(side * side);
   const int N = X * Y, K = g.max_keys;
   std::vector<int> offsets;  // ascending, as k is
-  for (int k = -radius; k <= radius; ++k) offsets.push_back(grid_offset(k, spacing));
+  for (int k = -radius; k <= radius; ++k) offsets.push_back(grid_offset(k, spacing, pitch));
   g.keys.assign(static_cast<size_t>(table), -1);
   g.reverse_slot.assign(static_cast<size_t>(table), -1);
   g.counts.assign(static_cast<size_t>(N), 0);

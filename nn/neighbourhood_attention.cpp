@@ -14,18 +14,18 @@ namespace grevit::nn {
 
 namespace ag = grevit::autograd;
 
-std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius, float spacing) {
+std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius, float spacing, int pitch) {
   // A copy per thread in front of the shared table: every attention layer of every chunk of
   // batch_parallel asks for its tables, and one lock for all of them made the threads queue.
-  static thread_local std::map<std::tuple<int, int, int, float>, std::shared_ptr<const kernels::GridNeighbourhood>> local;
-  auto& mine = local[{X, Y, radius, spacing}];
+  static thread_local std::map<std::tuple<int, int, int, float, int>, std::shared_ptr<const kernels::GridNeighbourhood>> local;
+  auto& mine = local[{X, Y, radius, spacing, pitch}];
   if (mine) return mine;
   static std::mutex mutex;
-  static std::map<std::tuple<int, int, int, float>, std::shared_ptr<const kernels::GridNeighbourhood>> cache;
+  static std::map<std::tuple<int, int, int, float, int>, std::shared_ptr<const kernels::GridNeighbourhood>> cache;
   std::lock_guard<std::mutex> lock(mutex);
-  auto& entry = cache[{X, Y, radius, spacing}];
+  auto& entry = cache[{X, Y, radius, spacing, pitch}];
   if (!entry)
-    entry = std::make_shared<const kernels::GridNeighbourhood>(kernels::make_grid_neighbourhood(X, Y, radius, spacing));
+    entry = std::make_shared<const kernels::GridNeighbourhood>(kernels::make_grid_neighbourhood(X, Y, radius, spacing, pitch));
   mine = entry;
   return entry;
 }
@@ -46,7 +46,7 @@ autograd::Variable neighbourhood_attention(const autograd::Variable& qkv, const 
   kernels::neighbourhood_attention_forward(grid, shape, scale, x.data(), x.data() + d, x.data() + 2 * d, 3 * d,
                                            out.data(), d, lse.data());
   // The backward keeps the table alive through a shared handle.
-  auto table = grid_neighbourhood(grid.X, grid.Y, grid.radius, grid.spacing);
+  auto table = grid_neighbourhood(grid.X, grid.Y, grid.radius, grid.spacing, grid.pitch);
   return ag::make_result(
       out, {qkv},
       [x, out, lse, table, shape, scale, d](const Tensor& g) {
@@ -69,16 +69,16 @@ NeighbourhoodAttention::NeighbourhoodAttention(int64_t features, int64_t heads, 
   out_ = register_module("out", std::make_shared<Linear>(features, features, rng));
 }
 
-Variable NeighbourhoodAttention::forward(const Variable& x, int grid_x, int grid_y, float spacing) const {
-  return forward_residual(x, grid_x, grid_y, Variable(), spacing);
+Variable NeighbourhoodAttention::forward(const Variable& x, int grid_x, int grid_y, float spacing, int pitch) const {
+  return forward_residual(x, grid_x, grid_y, Variable(), spacing, pitch);
 }
 
 Variable NeighbourhoodAttention::forward_residual(const Variable& x, int grid_x, int grid_y, const Variable& residual,
-                                                  float spacing) const {
+                                                  float spacing, int pitch) const {
   if (x.value().ndim() != 3 || x.dim(2) != features_ || x.dim(1) != int64_t{grid_x} * grid_y)
     throw tensor::ShapeError("NeighbourhoodAttention: input " + tensor::shape_string(x.shape()) + " must be [B, " +
                              std::to_string(grid_x * grid_y) + ", " + std::to_string(features_) + "]");
-  auto grid = grid_neighbourhood(grid_x, grid_y, radius_, spacing);
+  auto grid = grid_neighbourhood(grid_x, grid_y, radius_, spacing, pitch);
   const Variable core = neighbourhood_attention(qkv_->forward(x), *grid, static_cast<int>(heads_));
   return residual.defined() ? out_->forward_residual(core, residual) : out_->forward(core);
 }
@@ -91,10 +91,10 @@ GridTransformerBlock::GridTransformerBlock(int64_t features, int64_t heads, int6
                                                       Activation::GELU, rng));
 }
 
-Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y, float spacing) const {
+Variable GridTransformerBlock::forward(const Variable& x, int grid_x, int grid_y, float spacing, int pitch) const {
   auto block = [&](const Variable& in) {
     // The residual adds ride on the output projections (no pass of their own).
-    Variable h = attention_->forward_residual(norm1_->forward(in), grid_x, grid_y, in, spacing);
+    Variable h = attention_->forward_residual(norm1_->forward(in), grid_x, grid_y, in, spacing, pitch);
     return mlp_->forward_residual(norm2_->forward(h), h);
   };
   const int64_t cells = std::max<int64_t>(int64_t{grid_x} * grid_y, 1);

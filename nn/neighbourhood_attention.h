@@ -11,8 +11,9 @@
 
 namespace grevit::nn {
 
-// The neighbour table for (X, Y, radius, spacing), built once per process and shared.
-std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius, float spacing = 1.0f);
+// The neighbour table for (X, Y, radius, spacing, pitch), built once per process and shared.
+std::shared_ptr<const kernels::GridNeighbourhood> grid_neighbourhood(int X, int Y, int radius, float spacing = 1.0f,
+                                                                     int pitch = 1);
 
 // Differentiable attention core on a fused projection: qkv is [B, N, 3 * heads * head_dim]
 // laid out as [q | k | v], each heads-last. Returns [B, N, heads * head_dim]. Backward writes the
@@ -23,12 +24,12 @@ autograd::Variable neighbourhood_attention(const autograd::Variable& qkv, const 
 class NeighbourhoodAttention : public Module {
  public:
   NeighbourhoodAttention(int64_t features, int64_t heads, int radius, Rng& rng);
-  // x: [B, X*Y, features] -> [B, X*Y, features]; spacing spreads the stencil
+  // x: [B, X*Y, features] -> [B, X*Y, features]; spacing and pitch spread the stencil
   // (kernels::GridNeighbourhood).
-  Variable forward(const Variable& x, int grid_x, int grid_y, float spacing = 1.0f) const;
+  Variable forward(const Variable& x, int grid_x, int grid_y, float spacing = 1.0f, int pitch = 1) const;
   // residual + forward(x), the residual added by the output projection.
   Variable forward_residual(const Variable& x, int grid_x, int grid_y, const Variable& residual,
-                            float spacing = 1.0f) const;
+                            float spacing = 1.0f, int pitch = 1) const;
   int radius() const { return radius_; }
 
  private:
@@ -51,7 +52,7 @@ class GridTransformerBlock : public Module {
   // slower in six chunks than op by op).
   static constexpr int64_t kMinChunks = 8;
   GridTransformerBlock(int64_t features, int64_t heads, int64_t mlp_hidden, int radius, Rng& rng);
-  Variable forward(const Variable& x, int grid_x, int grid_y, float spacing = 1.0f) const;
+  Variable forward(const Variable& x, int grid_x, int grid_y, float spacing = 1.0f, int pitch = 1) const;
 
  private:
   std::shared_ptr<LayerNorm> norm1_, norm2_;

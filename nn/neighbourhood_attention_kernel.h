@@ -36,10 +36,14 @@ namespace grevit::nn::kernels {
 // round(k * s) for k = -radius..radius (rounded half away from zero, so still symmetric), the
 // (2r+1)^2 neighbours of a token on a grid drawn s times finer. A network that reads a bin at
 // s cells per unit (bpp/agent/network.h, reference_side) sees the same neighbourhood, in units of
-// the bin, on every bin.
+// the bin, on every bin. With a pitch p > 1 as well the offsets are p * round(k * s / p): the
+// stencil of spacing s / p on a grid p times coarser, drawn on this one, so a token on the
+// coarse lattice (both coordinates multiples of p) attends only to tokens on it, exactly as the
+// coarse grid's token would (bpp/agent/patches.h, the lattice reading).
 struct GridNeighbourhood {
   int X = 0, Y = 0, radius = 0, max_keys = 0;  // max_keys = (2r+1)^2
   float spacing = 1.0f;
+  int pitch = 1;
   std::vector<int32_t> keys;                   // [N * max_keys], ascending, padded with -1
   std::vector<int32_t> counts;                 // [N]
   // reverse_slot[n * max_keys + i] = the slot of n in the key list of m = keys[n * max_keys + i]
@@ -48,10 +52,12 @@ struct GridNeighbourhood {
   int tokens() const { return X * Y; }
 };
 
-// Throws std::invalid_argument on X < 1, Y < 1, radius < 0 or spacing < 1 (or not finite).
-GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacing = 1.0f);
-// The stencil's offset k (-radius..radius) at `spacing`: round(k * spacing), half away from zero.
-int grid_offset(int k, float spacing);
+// Throws std::invalid_argument on X < 1, Y < 1, radius < 0, pitch < 1 or spacing < pitch (or not
+// finite).
+GridNeighbourhood make_grid_neighbourhood(int X, int Y, int radius, float spacing = 1.0f, int pitch = 1);
+// The stencil's offset k (-radius..radius) at `spacing` and `pitch`: pitch * round(k * spacing /
+// pitch), half away from zero.
+int grid_offset(int k, float spacing, int pitch = 1);
 
 struct AttentionShape {
   int batch = 0, tokens = 0, heads = 0, head_dim = 0;

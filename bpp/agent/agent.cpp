@@ -160,14 +160,50 @@ void GREViTAgent::init_from_checkpoint(const std::map<std::string, std::string>&
   load_state(tensors, origin);
 }
 
-Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
-                            const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks, float fill) {
-  PatchBatch batch = make_patch_batch(net.config(), states, blocks);
+namespace {
+
+Tensor evaluate_at_pitch(const GREViTNetwork& net, const std::vector<const State*>& states,
+                         const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks, float fill,
+                         int pitch) {
+  PatchBatch batch = make_patch_batch(net.config(), states, blocks, pitch);
   add_feasible_orientations(batch, masks);
   const int S = batch.samples;
   if (batch.pairs.empty()) return Tensor::full({S, batch.bin.num_actions()}, fill);
   ag::NoGradGuard no_grad;
   return pairs_to_actions(net.forward(batch), batch.pairs, S, fill).value();
+}
+
+}  // namespace
+
+Tensor evaluate_all_actions(const GREViTNetwork& net, const std::vector<const State*>& states,
+                            const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks, float fill) {
+  const NetworkConfig& config = net.config();
+  if (!config.lattice_reading || config.reference_side == 0 || states.empty())
+    return evaluate_at_pitch(net, states, blocks, masks, fill, 1);
+  // Each state at its own pitch, whatever else is in the batch: a state's Q must not depend on
+  // its company (a planner batches differently from the greedy policy).
+  if (states.size() != blocks.size() || states.size() != masks.size())
+    throw std::invalid_argument("evaluate_all_actions: one block and one mask per state needed");
+  const float s = patch_scale(states[0]->bin, config.reference_side, config.height_scale);
+  std::map<int, std::vector<size_t>> by_pitch;
+  for (size_t i = 0; i < states.size(); ++i) by_pitch[lattice_pitch(*states[i], blocks[i], s)].push_back(i);
+  if (by_pitch.size() == 1) return evaluate_at_pitch(net, states, blocks, masks, fill, by_pitch.begin()->first);
+  const int A = states[0]->bin.num_actions();
+  Tensor out = Tensor::empty({static_cast<int64_t>(states.size()), A});
+  for (const auto& [pitch, rows] : by_pitch) {
+    std::vector<const State*> st;
+    std::vector<Block> bl;
+    std::vector<const uint8_t*> ms;
+    for (const size_t i : rows) {
+      st.push_back(states[i]);
+      bl.push_back(blocks[i]);
+      ms.push_back(masks[i]);
+    }
+    const Tensor q = evaluate_at_pitch(net, st, bl, ms, fill, pitch);
+    for (size_t r = 0; r < rows.size(); ++r)
+      std::copy_n(q.data() + static_cast<int64_t>(r) * A, A, out.data() + static_cast<int64_t>(rows[r]) * A);
+  }
+  return out;
 }
 
 Tensor GREViTAgent::q_values(const std::vector<const State*>& states, const std::vector<Block>& blocks,

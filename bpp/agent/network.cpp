@@ -25,6 +25,7 @@ std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string&
   // Written only when set: the metadata of every other model stays what it was.
   if (reference_side > 0) m[prefix + "reference_side"] = std::to_string(reference_side);
   if (flush_placements) m[prefix + "flush_placements"] = "1";
+  if (lattice_reading) m[prefix + "lattice_reading"] = "1";
   return m;
 }
 
@@ -71,6 +72,7 @@ NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::stri
   c.height_scale = m.count(prefix + "height_scale") ? get("height_scale", 0, b.side) : 0;
   c.reference_side = m.count(prefix + "reference_side") ? get("reference_side", 1, b.side) : 0;
   c.flush_placements = m.count(prefix + "flush_placements") ? get("flush_placements", 0, 1) != 0 : false;
+  c.lattice_reading = m.count(prefix + "lattice_reading") ? get("lattice_reading", 0, 1) != 0 : false;
   if (c.reference_side > 0 && (c.height_scale < 1 || !c.placement_features))
     throw std::runtime_error(origin + ": metadata '" + prefix + "reference_side' = " + std::to_string(c.reference_side) +
                              " needs '" + prefix + "height_scale' >= 1 and '" + prefix + "placement_features' = 1");
@@ -300,8 +302,8 @@ Variable assemble_tokens_at(const Variable& state_emb, const Variable& block_emb
 }  // namespace
 
 PatchBatch make_patch_batch(const NetworkConfig& net, const std::vector<const State*>& states,
-                            const std::vector<Block>& blocks) {
-  return make_patch_batch(states, blocks, net.patch_side, net.height_scale, net.reference_side);
+                            const std::vector<Block>& blocks, int pitch) {
+  return make_patch_batch(states, blocks, net.patch_side, net.height_scale, net.reference_side, pitch);
 }
 
 namespace {
@@ -315,6 +317,7 @@ PatchBatch pairs_subset(const PatchBatch& batch, int64_t p0, int64_t p1) {
   sub.height_scale = batch.height_scale;
   sub.reference_side = batch.reference_side;
   sub.scale = batch.scale;
+  sub.pitch = batch.pitch;
   sub.walls = batch.walls;
   const int64_t N = batch.bin.cells(), P2 = int64_t{batch.patch_side} * batch.patch_side;
   const int64_t state_size = N * P2, block_size = kNumOrientations * P2;
@@ -389,7 +392,7 @@ Variable GREViTNetwork::forward_pairs(const PatchBatch& batch) const {
     const int64_t P = static_cast<int64_t>(batch.pairs.size());
     h = h + ag::reshape(feature_embed_->forward(Variable(placement_features(batch))), {P, N, config_.features});
   }
-  for (const auto& block : blocks_) h = block->forward(h, bin.X, bin.Y, batch.scale);
+  for (const auto& block : blocks_) h = block->forward(h, bin.X, bin.Y, batch.scale, batch.pitch);
   Variable q = ag::reshape(head_->forward(final_norm_->forward(h)), {static_cast<int64_t>(batch.pairs.size()), N});
   return config_.sigmoid_output ? ag::sigmoid(q) : q;
 }

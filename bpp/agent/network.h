@@ -56,6 +56,11 @@ struct NetworkConfig {
   // On a floor much finer than the blocks, the greedy argmax otherwise lands on placements
   // between others whose gaps no later block can fill. Off (all feasible actions) unless set.
   bool flush_placements = false;
+  // How the model is played, too (the any-bin network only): a state whose heightmap, bin floor
+  // and block all lie on a lattice of p cells (patches.h, lattice_pitch) is read at that pitch,
+  // exactly as the bin p times smaller with every box p times smaller, when that bin is no
+  // smaller than the reference side. Training reads at pitch 1. Off unless set.
+  bool lattice_reading = false;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
   // Whether the network can read `bin`; when not, why (an empty string when it can).
@@ -101,9 +106,10 @@ class GREViTNetwork : public nn::Module {
   std::shared_ptr<nn::Linear> wall_embed_;     // with reference_side
 };
 
-// The patches `net` reads for these states (its patch side, height scale and reference side).
+// The patches `net` reads for these states (its patch side, height scale and reference side), at
+// `pitch` (patches.h).
 PatchBatch make_patch_batch(const NetworkConfig& net, const std::vector<const State*>& states,
-                            const std::vector<Block>& blocks);
+                            const std::vector<Block>& blocks, int pitch = 1);
 
 // The placement of the token's orientation at its cell, read from its patches (heights in units
 // of Z; the footprint = the block patch's non-zero cells; z = the footprint's highest cell):

@@ -17,18 +17,20 @@ float patch_scale(const Bin& bin, int reference_side, int height_scale) {
 
 namespace {
 
-// Sample u of a patch at scale s starts floor(u s) cells from the token's cell.
-std::vector<int> sample_starts(int patch_side, float s) {
+// Sample u of a patch at scale s and pitch p starts p floor(u s / p) cells from the token's cell.
+std::vector<int> sample_starts(int patch_side, float s, int pitch) {
   std::vector<int> a(static_cast<size_t>(patch_side) + 1);
-  for (int u = 0; u <= patch_side; ++u) a[static_cast<size_t>(u)] = static_cast<int>(std::floor(static_cast<double>(u) * s));
+  const double coarse = static_cast<double>(s) / pitch;
+  for (int u = 0; u <= patch_side; ++u)
+    a[static_cast<size_t>(u)] = pitch * static_cast<int>(std::floor(static_cast<double>(u) * coarse));
   return a;
 }
 
 // Scaled state patches of one heightmap into out[X*Y * L*L] (patches.h).
-void scaled_state_patches(const State& state, int patch_side, float s, float height_unit, float* out) {
+void scaled_state_patches(const State& state, int patch_side, float s, int pitch, float height_unit, float* out) {
   const Bin& bin = state.bin;
   const int X = bin.X, Y = bin.Y, L = patch_side;
-  const std::vector<int> a = sample_starts(L, s);
+  const std::vector<int> a = sample_starts(L, s, pitch);
   // The sample squares have at most two widths (floor(s) and ceil(s) cells): the maxima of every
   // window of each width pair are tabulated once, row pass then column pass.
   std::vector<int> widths;
@@ -76,10 +78,11 @@ void scaled_state_patches(const State& state, int patch_side, float s, float hei
     }
 }
 
-void scaled_block_patch(const Block& block, int orientation, int patch_side, float s, float height_unit, float* out) {
+void scaled_block_patch(const Block& block, int orientation, int patch_side, float s, int pitch, float height_unit,
+                        float* out) {
   const Dims d = oriented(block, orientation);
   const int L = patch_side;
-  const std::vector<int> a = sample_starts(L, s);
+  const std::vector<int> a = sample_starts(L, s, pitch);
   auto cover = [&](int u, int extent) {
     const int lo = a[static_cast<size_t>(u)], hi = a[static_cast<size_t>(u) + 1];
     return static_cast<float>(std::clamp(extent - lo, 0, hi - lo)) / static_cast<float>(hi - lo);
@@ -152,6 +155,22 @@ void scaled_placement_features(const State& state, const Dims& d, int patch_side
 
 }  // namespace
 
+int lattice_pitch(const State& state, const Block& block, float s) {
+  const Bin& bin = state.bin;
+  for (int p = static_cast<int>(std::floor(static_cast<double>(s) + 1e-9)); p >= 2; --p) {
+    if (bin.X % p != 0 || bin.Y % p != 0 || block.x % p != 0 || block.y % p != 0 || block.z % p != 0) continue;
+    bool constant = true;
+    for (int x = 0; x < bin.X && constant; ++x)
+      for (int y = 0; y < bin.Y; ++y)
+        if (state.height(x, y) != state.height(x - x % p, y - y % p)) {
+          constant = false;
+          break;
+        }
+    if (constant) return p;
+  }
+  return 1;
+}
+
 void state_patches(const State& state, int patch_side, int height_scale, float* out) {
   const Bin& bin = state.bin;
   const int P = patch_side;
@@ -178,7 +197,7 @@ void block_patch(const Block& block, int orientation, int Z, int patch_side, int
 }
 
 PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                            int patch_side, int height_scale, int reference_side) {
+                            int patch_side, int height_scale, int reference_side, int pitch) {
   if (states.empty()) throw std::invalid_argument("make_patch_batch: no states");
   if (states.size() != blocks.size()) throw std::invalid_argument("make_patch_batch: one block per state needed");
   if (patch_side < 1) throw std::invalid_argument("make_patch_batch: patch side must be >= 1");
@@ -189,6 +208,10 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
     throw std::invalid_argument("make_patch_batch: bin " + to_string(states[0]->bin) +
                                 " is taller than the model's height scale " + std::to_string(height_scale) +
                                 " (the training bin's height)");
+  if (pitch < 1 || (pitch > 1 && reference_side == 0) ||
+      (pitch > 1 && static_cast<float>(pitch) > patch_scale(states[0]->bin, reference_side, height_scale)))
+    throw std::invalid_argument("make_patch_batch: pitch " + std::to_string(pitch) +
+                                ": expected 1, or at most s with scaled patches");
   PatchBatch batch;
   batch.bin = states[0]->bin;
   batch.patch_side = patch_side;
@@ -206,6 +229,7 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
     const float height_unit = s * static_cast<float>(height_scale), extent = s * static_cast<float>(reference_side);
     batch.reference_side = reference_side;
     batch.scale = s;
+    batch.pitch = pitch;
     batch.walls.resize(static_cast<size_t>(N) * kWallFeatures);
     for (int i = 0; i < bin.X; ++i)
       for (int j = 0; j < bin.Y; ++j) {
@@ -220,11 +244,11 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
       const int b = static_cast<int>(task / (kNumOrientations + 1)), o = static_cast<int>(task % (kNumOrientations + 1)) - 1;
       const State& st = *states[static_cast<size_t>(b)];
       if (o < 0) {
-        scaled_state_patches(st, patch_side, s, height_unit, batch.state_patches.data() + static_cast<size_t>(b) * N * P2);
+        scaled_state_patches(st, patch_side, s, pitch, height_unit, batch.state_patches.data() + static_cast<size_t>(b) * N * P2);
         return;
       }
       const Block& block = blocks[static_cast<size_t>(b)];
-      scaled_block_patch(block, o, patch_side, s, height_unit,
+      scaled_block_patch(block, o, patch_side, s, pitch, height_unit,
                          batch.block_patches.data() + static_cast<size_t>((b * kNumOrientations + o) * P2));
       scaled_placement_features(st, oriented(block, o), patch_side, s, height_unit,
                                 batch.placements.data() +

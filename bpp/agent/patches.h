@@ -23,6 +23,14 @@
 // carries what the coarse samples cannot say exactly, computed on the cells themselves: each
 // placement's geometry (placement features, network.h) and each cell's distances to the four
 // walls in units of s * R (from its min corner: i / (s R), (X - i) / (s R), likewise in y).
+//
+// The lattice reading (pitch p > 1, scaled patches only): the sample squares start at
+// p floor(u s / p) cells and the attention stencil's offsets are p round(k s / p)
+// (kernels::GridNeighbourhood). When the heightmap is constant on every aligned p x p square and
+// the bin's floor and the block's sides are multiples of p, a token on the lattice then reads
+// exactly what the token of the bin p times smaller (every box p times smaller) reads at s / p:
+// a bin of 100 cells whose boxes are multiples of 10 reads as the bin of 10. At p = 1 this is
+// the reading above.
 #pragma once
 
 #include <vector>
@@ -55,6 +63,7 @@ struct PatchBatch {
   int height_scale = 0;
   int reference_side = 0;  // 0: cell patches
   float scale = 1.0f;      // s, cells per sample (1 for cell patches)
+  int pitch = 1;           // the lattice reading's p (1: off)
   int samples = 0;
   std::vector<float> state_patches;  // [samples, X*Y, L_p*L_p]
   std::vector<float> block_patches;  // [samples, 6, L_p*L_p]
@@ -67,6 +76,11 @@ struct PatchBatch {
 // s for a bin read with reference side R and height scale S (scaled patches; 1 when R is 0).
 float patch_scale(const Bin& bin, int reference_side, int height_scale);
 
+// The coarsest lattice the state and block lie on that the scaled reading at s can use: the
+// largest p <= s dividing X, Y and the block's three sides with the heightmap constant on every
+// aligned p x p square (1 when there is none, and for s < 2).
+int lattice_pitch(const State& state, const Block& block, float s);
+
 // State patches of one heightmap into out[X*Y * L_p*L_p].
 void state_patches(const State& state, int patch_side, int height_scale, float* out);
 // Block patch of one orientation into out[L_p*L_p] (Z: the bin's height, used when height_scale is 0).
@@ -74,9 +88,10 @@ void block_patch(const Block& block, int orientation, int Z, int patch_side, int
 
 // Patches of a batch of states (all on one bin). pairs left empty. Throws std::invalid_argument
 // when the bin is taller than a non-zero height scale (the model never saw such heights; scaled
-// patches read any bin), or reference_side > 0 with height_scale 0.
+// patches read any bin), or reference_side > 0 with height_scale 0, or a pitch other than 1
+// without scaled patches or above s.
 PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::vector<Block>& blocks,
-                            int patch_side, int height_scale, int reference_side = 0);
+                            int patch_side, int height_scale, int reference_side = 0, int pitch = 1);
 // Adds every orientation of each sample whose mask row has a feasible action in it.
 // masks: [samples, 6*X*Y] bytes.
 void add_feasible_orientations(PatchBatch& batch, const std::vector<const uint8_t*>& masks);

@@ -20,17 +20,20 @@ struct LoadedModel {
   std::map<std::string, std::string> metadata;
 };
 
-// One loaded model per file (and --flush-placements override), shared read-only by every
-// thread's policy. flush: "" keeps the model's own setting, "on" / "off" replaces it.
-const LoadedModel& load_model_once(const std::string& path, const std::string& flush = "") {
+// One loaded model per file (and --flush-placements / --lattice-reading overrides), shared
+// read-only by every thread's policy. flush, lattice: "" keeps the model's own setting, "on" /
+// "off" replaces it.
+const LoadedModel& load_model_once(const std::string& path, const std::string& flush = "",
+                                   const std::string& lattice = "") {
   static std::mutex mutex;
   static std::map<std::string, LoadedModel> cache;
   std::lock_guard<std::mutex> lock(mutex);
-  auto& entry = cache[path + '\n' + flush];
+  auto& entry = cache[path + '\n' + flush + '\n' + lattice];
   if (!entry.network) {
     try {
       nn::SafetensorsFile f = nn::load_safetensors(path);
       if (!flush.empty()) f.metadata["critic.flush_placements"] = flush == "on" ? "1" : "0";
+      if (!lattice.empty()) f.metadata["critic.lattice_reading"] = lattice == "on" ? "1" : "0";
       entry.network = bpp::agent::load_model(f.tensors, f.metadata, path);
       entry.metadata = std::move(f.metadata);
     } catch (const std::runtime_error& e) {
@@ -40,16 +43,16 @@ const LoadedModel& load_model_once(const std::string& path, const std::string& f
   return entry;
 }
 
-// --model as loaded with --flush-placements: one load serves the policies, the stability check
-// and the planners' items.
+// --model as loaded with --flush-placements and --lattice-reading: one load serves the
+// policies, the stability check and the planners' items.
 const LoadedModel& model_of(const Flags& flags) {
-  std::string flush;
-  if (flags.has("flush-placements")) {
-    flush = flags.get("flush-placements");
-    if (flush != "on" && flush != "off")
-      throw UsageError("--flush-placements: expected on or off, got '" + flush + "'");
-  }
-  return load_model_once(flags.get("model"), flush);
+  auto on_off = [&](const std::string& flag) {
+    if (!flags.has(flag)) return std::string();
+    const std::string v = flags.get(flag);
+    if (v != "on" && v != "off") throw UsageError("--" + flag + ": expected on or off, got '" + v + "'");
+    return v;
+  };
+  return load_model_once(flags.get("model"), on_off("flush-placements"), on_off("lattice-reading"));
 }
 
 // One parsed items file per path.
@@ -111,6 +114,9 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"flush-placements", "on|off", "decide only among flush placements (the block against a wall or a taller "
            "column along x and along y), or among all feasible ones; default: the model's own setting (on for "
            "models/grevit-anybin.safetensors)", false, ""},
+          {"lattice-reading", "on|off", "an any-bin model reads a state whose heightmap, floor and block lie on a "
+           "lattice of p cells as the bin p times smaller (exactly), or always cell by cell; default: the model's own "
+           "setting (on for models/grevit-anybin.safetensors)", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision, each evaluating the node's M children", false,

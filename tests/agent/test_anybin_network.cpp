@@ -257,3 +257,97 @@ TEST(AnyBinNetwork, FlushPlacementsTravelInTheMetadataAndNarrowTheDecision) {
 }
 
 }  // namespace
+
+namespace {
+
+NetworkConfig lattice_config() {
+  NetworkConfig c = anybin_config();
+  c.reference_side = 8;  // bin 10 reads at s = 1.25: a bin k times larger is no multiple of it
+  c.lattice_reading = true;
+  return c;
+}
+
+TEST(LatticeReading, PitchIsTheCoarsestLatticeOfStateAndBlockUpToTheScale) {
+  const State small = random_state(Bin{10, 10, 10}, 6, 4);
+  EXPECT_EQ(lattice_pitch(small, Block{2, 2, 2}, 1.25f), 1);  // s < 2: never coarser
+  const State big = upscaled(small, 6);
+  EXPECT_EQ(lattice_pitch(big, Block{12, 6, 18}, 7.5f), 6);
+  EXPECT_EQ(lattice_pitch(big, Block{12, 6, 18}, 5.0f), 3);   // at most s: the largest divisor below it
+  EXPECT_EQ(lattice_pitch(big, Block{12, 6, 9}, 7.5f), 3);    // a side of 9: the lattice of 3
+  EXPECT_EQ(lattice_pitch(big, Block{12, 5, 18}, 7.5f), 1);
+  State broken = big;
+  broken.set_height(7, 13, broken.height(7, 13) + 1);  // one cell off its square's height
+  EXPECT_EQ(lattice_pitch(broken, Block{12, 6, 18}, 7.5f), 1);
+  EXPECT_EQ(lattice_pitch(State(Bin{60, 30, 60}), Block{10, 20, 30}, 7.5f), 5);  // empty: the floor's and block's gcd
+}
+
+TEST(LatticeReading, ABinKTimesLargerReadsExactlyAsTheSmallOneWhateverTheScale) {
+  tensor::Rng rng(11);
+  GREViTNetwork net(lattice_config(), rng);
+  for (autograd::Variable p : net.parameters())
+    if (p.value().numel() <= 17)
+      for (int64_t i = 0; i < p.value().numel(); ++i) p.value().data()[i] = 0.3f * static_cast<float>(rng.normal());
+  NetworkConfig plain_config = lattice_config();
+  plain_config.lattice_reading = false;
+  GREViTNetwork plain(plain_config, rng);
+  {
+    std::map<std::string, tensor::Tensor> weights;
+    for (const auto& [name, t] : net.state()) weights[name] = t;
+    plain.load_state(weights, "test");
+  }
+  const State small = random_state(Bin{10, 10, 10}, 6, 23);
+  const Block b{3, 2, 4};
+  const std::vector<uint8_t> all_small(static_cast<size_t>(small.bin.num_actions()), 1);
+  const tensor::Tensor q_small = evaluate_all_actions(net, {&small}, {b}, {all_small.data()}, 0.0f);
+  for (const int k : {3, 10}) {
+    const State big = upscaled(small, k);
+    const Block bb{3 * k, 2 * k, 4 * k};
+    const std::vector<uint8_t> all_big(static_cast<size_t>(big.bin.num_actions()), 1);
+    const tensor::Tensor q_big = evaluate_all_actions(net, {&big}, {bb}, {all_big.data()}, 0.0f);
+    const tensor::Tensor q_cells = evaluate_all_actions(plain, {&big}, {bb}, {all_big.data()}, 0.0f);
+    const int Nb = big.bin.cells(), Ns = small.bin.cells();
+    float cell_reading_gap = 0.0f;
+    for (int o = 0; o < kNumOrientations; ++o)
+      for (int i = 0; i < 10; ++i)
+        for (int j = 0; j < 10; ++j) {
+          const int at = o * Nb + (k * i) * big.bin.Y + k * j;
+          const float a = q_small.data()[o * Ns + i * 10 + j];
+          ASSERT_NEAR(a, q_big.data()[at], 2e-5f) << "k " << k << " o " << o << " cell " << i << "," << j;
+          cell_reading_gap = std::max(cell_reading_gap, std::abs(a - q_cells.data()[at]));
+        }
+    // Read cell by cell (s = 1.25 k, rounded on the fine grid) the large bin is another state.
+    EXPECT_GT(cell_reading_gap, 1e-3f) << "k " << k;
+    // In a batch beside a state off the lattice each state keeps its own reading.
+    const State rough = random_state(big.bin, 4 * k, 5);
+    const tensor::Tensor q_pair =
+        evaluate_all_actions(net, {&rough, &big}, {bb, bb}, {all_big.data(), all_big.data()}, 0.0f);
+    const tensor::Tensor q_rough = evaluate_all_actions(net, {&rough}, {bb}, {all_big.data()}, 0.0f);
+    const int A = big.bin.num_actions();
+    for (int a = 0; a < A; ++a) {
+      ASSERT_EQ(q_pair.data()[a], q_rough.data()[a]) << a;
+      ASSERT_EQ(q_pair.data()[A + a], q_big.data()[a]) << a;
+    }
+  }
+}
+
+TEST(LatticeReading, TravelsInTheMetadataAndTheStencilFollowsThePitch) {
+  NetworkConfig c = anybin_config();
+  EXPECT_EQ(c.to_metadata("critic.").count("critic.lattice_reading"), 0u);  // written only when set
+  c.lattice_reading = true;
+  const auto m = c.to_metadata("critic.");
+  EXPECT_EQ(m.at("critic.lattice_reading"), "1");
+  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), c);
+  auto bad = m;
+  bad["critic.lattice_reading"] = "yes";
+  EXPECT_THROW(NetworkConfig::from_metadata(bad, "critic.", "test"), std::runtime_error);
+  // Offsets p round(k s / p): at s = 12.5 and p = 10 those of s = 1.25, ten times.
+  for (int k = -3; k <= 3; ++k) EXPECT_EQ(nn::kernels::grid_offset(k, 12.5f, 10), 10 * nn::kernels::grid_offset(k, 1.25f));
+  EXPECT_EQ(nn::kernels::grid_offset(1, 12.5f), 13);  // cell by cell
+  EXPECT_THROW(nn::kernels::make_grid_neighbourhood(20, 20, 1, 2.5f, 3), std::invalid_argument);  // s < p
+  const State s(Bin{30, 30, 30});
+  EXPECT_THROW(make_patch_batch({&s}, {Block{3, 3, 3}}, 5, 10, 0, 3), std::invalid_argument);   // no scaled patches
+  EXPECT_THROW(make_patch_batch({&s}, {Block{3, 3, 3}}, 5, 10, 8, 4), std::invalid_argument);   // s = 3.75 < 4
+  EXPECT_EQ(make_patch_batch({&s}, {Block{3, 3, 3}}, 5, 10, 8, 3).pitch, 3);
+}
+
+}  // namespace

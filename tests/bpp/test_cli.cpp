@@ -942,3 +942,50 @@ TEST(Cli, TheAnyBinModelPlaysFlushPlacementsOnALargeBinAndTheOverrideIsChecked) 
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.out.find("expected KEY=VALUE"), std::string::npos) << r.out;
 }
+
+TEST(Cli, TheAnyBinModelPlaysABinThreeTimesLargerWithBoxesThreeTimesLargerExactlyAsTheSmallOne) {
+  REQUIRE_GREVIT();
+  const std::string model = kSource + "/models/grevit-anybin.safetensors";
+  const std::string small = tmp("lattice10.csv"), large = tmp("lattice30.csv");
+  CmdResult r = run(kGrevit + " gen --items " + kSource + "/data/items/anybin-scaled.json --bin 10,10,10 --count 3 --seed 31 --out " + small);
+  ASSERT_EQ(r.code, 0) << r.out;
+  // The same sequences with every side times three.
+  auto rows_of = [](const std::string& path) {
+    std::ifstream in(path);
+    std::vector<std::vector<int>> rows;
+    std::string line;
+    std::getline(in, line);  // header
+    while (std::getline(in, line)) {
+      std::vector<int> row;
+      std::stringstream fields(line);
+      for (std::string f; std::getline(fields, f, ',');) row.push_back(std::stoi(f));
+      rows.push_back(row);
+    }
+    return rows;
+  };
+  {
+    std::ofstream out(large);
+    out << "sequence,x,y,z\n";
+    for (const auto& row : rows_of(small)) out << row[0] << ',' << 3 * row[1] << ',' << 3 * row[2] << ',' << 3 * row[3] << '\n';
+  }
+  const std::string p10 = tmp("lattice10_pl.csv"), p30 = tmp("lattice30_pl.csv"), p30_off = tmp("lattice30_off.csv");
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + small + " --bin 10,10,10 --placements " + p10);
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + large + " --bin 30,30,30 --placements " + p30);
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + large +
+          " --bin 30,30,30 --lattice-reading off --placements " + p30_off);
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run(kChecker + " --sequences " + large + " --placements " + p30 + " --bin 30,30,30");
+  EXPECT_EQ(r.code, 0) << r.out;
+  // sequence, step, x, y, z, dx, dy, dz: every placement on the large bin is the small one's times three.
+  const auto a = rows_of(p10), b = rows_of(p30), c = rows_of(p30_off);
+  ASSERT_EQ(a.size(), b.size());
+  ASSERT_GT(a.size(), 20u);
+  for (size_t i = 0; i < a.size(); ++i)
+    for (size_t j = 0; j < a[i].size(); ++j) ASSERT_EQ(b[i][j], j < 2 ? a[i][j] : 3 * a[i][j]) << "row " << i;
+  EXPECT_NE(b, c);  // read cell by cell, the large bin is played otherwise
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + large + " --bin 30,30,30 --lattice-reading 1");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--lattice-reading: expected on or off, got '1'"), std::string::npos) << r.out;
+}
