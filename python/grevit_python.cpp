@@ -1036,9 +1036,9 @@ PYBIND11_MODULE(_grevit, m) {
         return checked_object<bpp::agent::GREViTNetwork>(self, "Model").config().max_side;
       }, "the largest bin side its positional tables cover (the training bin's)")
       .def("q_values", [](py::handle self, py::handle env) {
-        bpp::agent::GREViTPolicy greedy(model_of(self, "Model"));
         const auto core = checked_object<PackingEnv>(env, "Model.q_values: env").core();
         const auto& e = core->env;
+        bpp::agent::GREViTPolicy greedy(model_of(self, "Model"), e.num_orientations());
         if (core->serial == 0 || e.done()) throw std::logic_error("Model.q_values: the episode is over or not started");
         const uint8_t* mask = e.mask().data();  // computed now if on demand (see Policy.act)
         std::vector<float> q;

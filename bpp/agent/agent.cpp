@@ -532,9 +532,93 @@ const uint8_t* decision_mask(const GREViTNetwork& critic, const State& state, co
   return storage.data();
 }
 
+std::vector<float> symmetric_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                                      const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                                      int num_orientations, int symmetries, int* critic_calls) {
+  const Bin& bin = states.front()->bin;
+  const size_t A = static_cast<size_t>(bin.num_actions());
+  const std::vector<Symmetry> syms = averaged_symmetries(bin, num_orientations, symmetries);
+  constexpr float kNone = -std::numeric_limits<float>::infinity();
+  std::vector<float> out(states.size() * A, 0.0f);
+  // Chunks keep a call's activations small; every sample's Q depends on that sample alone.
+  constexpr size_t kChunk = 128;
+  const size_t per_chunk = std::max<size_t>(1, kChunk / syms.size());
+  for (size_t first = 0; first < states.size(); first += per_chunk) {
+    const size_t n = std::min(per_chunk, states.size() - first);
+    std::vector<State> turned;  // the states seen in each symmetry other than the identity
+    turned.reserve(n * syms.size());
+    std::vector<std::vector<uint8_t>> turned_masks;
+    std::vector<const State*> sp;
+    std::vector<Block> bp;
+    std::vector<const uint8_t*> mp;
+    for (Symmetry sym : syms)
+      for (size_t k = first; k < first + n; ++k) {
+        if (sym == Symmetry::identity) {
+          sp.push_back(states[k]);
+          mp.push_back(masks[k]);
+        } else {
+          turned.push_back(transform_state(*states[k], sym));
+          // The mask of the turned state is the turned mask: the stability rules are symmetric
+          // under the floor's symmetries, and a turned state has only a heightmap, which the pct
+          // rule cannot judge (it needs the placed boxes).
+          std::vector<uint8_t> tm(A, 0);
+          for (size_t a = 0; a < A; ++a)
+            if (masks[k][a])
+              tm[static_cast<size_t>(transform_action(bin, blocks[k], static_cast<int>(a), sym, num_orientations))] = 1;
+          turned_masks.push_back(std::move(tm));
+          sp.push_back(&turned.back());
+          mp.push_back(turned_masks.back().data());
+        }
+        bp.push_back(blocks[k]);
+      }
+    const std::vector<float> q = evaluate_all_actions(critic, sp, bp, mp, kNone).to_vector();
+    if (critic_calls) ++*critic_calls;
+    for (size_t j = 0; j < syms.size(); ++j)
+      for (size_t k = 0; k < n; ++k) {
+        const float* row = q.data() + (j * n + k) * A;
+        float* dst = out.data() + (first + k) * A;
+        const uint8_t* m = masks[first + k];
+        if (syms[j] == Symmetry::identity) {
+          for (size_t a = 0; a < A; ++a) dst[a] += row[a];
+        } else {
+          for (size_t a = 0; a < A; ++a)
+            if (m[a])
+              dst[a] += row[static_cast<size_t>(
+                  transform_action(bin, blocks[first + k], static_cast<int>(a), syms[j], num_orientations))];
+        }
+      }
+  }
+  const float scale = 1.0f / static_cast<float>(syms.size());
+  for (size_t k = 0; k < states.size(); ++k)
+    for (size_t a = 0; a < A; ++a) {
+      float& v = out[k * A + a];
+      v = masks[k][a] ? v * scale : kNone;
+    }
+  return out;
+}
+
+std::vector<Symmetry> averaged_symmetries(const Bin& bin, int num_orientations, int count) {
+  // Axis-keeping ones first: they are valid on every floor and keep every orientation offered.
+  static const Symmetry order[] = {Symmetry::identity, Symmetry::rot180, Symmetry::mirror_x, Symmetry::mirror_y,
+                                   Symmetry::rot90,    Symmetry::rot270, Symmetry::transpose, Symmetry::anti_transpose};
+  std::vector<Symmetry> out;
+  for (Symmetry s : order) {
+    if (static_cast<int>(out.size()) == count) break;
+    if (symmetry_valid(bin, s) && (!swaps_axes(s) || num_orientations >= 2)) out.push_back(s);
+  }
+  return out;
+}
+
+void GREViTPolicy::reset(const Bin& bin, int num_orientations) {
+  (void)bin;
+  num_orientations_ = num_orientations;
+}
+
 std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block, const uint8_t* feasible) const {
   std::vector<uint8_t> storage;
   const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
+  if (critic_->config().symmetries > 1)
+    return symmetric_q_values(*critic_, {&state}, {block}, {mask}, num_orientations_, critic_->config().symmetries);
   return evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity())
       .to_vector();
 }
@@ -542,8 +626,12 @@ std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block
 int GREViTPolicy::choose(const State& state, const Block& block, const uint8_t* feasible) {
   std::vector<uint8_t> storage;
   const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
-  const Tensor q = evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity());
-  const int64_t best = rl::greedy_actions(q, mask_tensor({mask}, state.bin.num_actions()))[0];
+  const int A = state.bin.num_actions();
+  const Tensor q = critic_->config().symmetries > 1
+                       ? Tensor::from_vector({1, A}, symmetric_q_values(*critic_, {&state}, {block}, {mask},
+                                                                       num_orientations_, critic_->config().symmetries))
+                       : evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity());
+  const int64_t best = rl::greedy_actions(q, mask_tensor({mask}, A))[0];
   if (best < 0) throw std::logic_error("GREViTPolicy: no feasible action");
   return static_cast<int>(best);
 }

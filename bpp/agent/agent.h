@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "bpp/agent/augmentation.h"
 #include "bpp/agent/network.h"
 #include "bpp/agent/transition.h"
 #include "bpp/policy.h"
@@ -144,18 +145,35 @@ std::unique_ptr<GREViTNetwork> load_model(const std::string& path, std::map<std:
 std::unique_ptr<GREViTNetwork> load_model(const std::map<std::string, tensor::Tensor>& tensors,
                                           const std::map<std::string, std::string>& metadata, const std::string& origin);
 
-// The paper's greedy policy: the feasible action with the highest Q (section V-C, k = 1).
+// The paper's greedy policy: the feasible action with the highest Q (section V-C, k = 1); for a
+// model with symmetries > 1, the highest of its Q averaged over that many floor symmetries.
 class GREViTPolicy : public PlacementPolicy {
  public:
-  explicit GREViTPolicy(std::shared_ptr<const GREViTNetwork> critic) : critic_(std::move(critic)) {}
+  explicit GREViTPolicy(std::shared_ptr<const GREViTNetwork> critic, int num_orientations = kNumOrientations)
+      : critic_(std::move(critic)), num_orientations_(num_orientations) {}
   std::string name() const override { return "grevit"; }
+  void reset(const Bin& bin, int num_orientations) override;
   int choose(const State& state, const Block& block, const uint8_t* mask) override;
   // Q of every action (-inf where not evaluated), for planners.
   std::vector<float> q_values(const State& state, const Block& block, const uint8_t* mask) const;
 
  private:
   std::shared_ptr<const GREViTNetwork> critic_;
+  int num_orientations_;
 };
+
+// The floor symmetries a symmetric evaluation averages over: the first `count` of identity,
+// rot180, mirror_x, mirror_y (valid on every floor, keeping every orientation), then rot90,
+// rot270, transpose, anti_transpose (on a square floor with at least two orientations).
+std::vector<Symmetry> averaged_symmetries(const Bin& bin, int num_orientations, int count);
+
+// Q of every action of each (state, block) in the state's own frame, the mean of the critic's
+// over averaged_symmetries(bin, num_orientations, symmetries) of it (each turned state evaluated
+// with the turned mask: the stability rules are symmetric under the floor's symmetries); -inf
+// where mask is 0. Rows of 6*X*Y. critic_calls, when given, counts the batched critic calls.
+std::vector<float> symmetric_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                                      const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                                      int num_orientations, int symmetries, int* critic_calls = nullptr);
 
 // The actions a decision of `critic` chooses among: `mask` (the feasible ones) itself, or, for a
 // model with flush_placements, a copy in `storage` holding only the flush ones.

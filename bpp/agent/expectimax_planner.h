@@ -103,8 +103,6 @@ class ExpectimaxPlanner : public PlacementPolicy {
   // symmetries; -inf where mask is 0. Rows of 6*X*Y.
   std::vector<float> evaluate(const std::vector<const State*>& states, const std::vector<Block>& blocks,
                               const std::vector<const uint8_t*>& masks, int symmetries);
-  // The first `count` of the symmetries valid for the bin and the allowed orientations.
-  std::vector<Symmetry> averaged_symmetries(const Bin& bin, int count) const;
 
   std::shared_ptr<const GREViTNetwork> critic_;
   ExpectimaxPlannerConfig config_;

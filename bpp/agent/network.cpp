@@ -26,6 +26,7 @@ std::map<std::string, std::string> NetworkConfig::to_metadata(const std::string&
   if (reference_side > 0) m[prefix + "reference_side"] = std::to_string(reference_side);
   if (flush_placements) m[prefix + "flush_placements"] = "1";
   if (lattice_reading) m[prefix + "lattice_reading"] = "1";
+  if (symmetries != 1) m[prefix + "symmetries"] = std::to_string(symmetries);
   return m;
 }
 
@@ -73,6 +74,7 @@ NetworkConfig NetworkConfig::from_metadata(const std::map<std::string, std::stri
   c.reference_side = m.count(prefix + "reference_side") ? get("reference_side", 1, b.side) : 0;
   c.flush_placements = m.count(prefix + "flush_placements") ? get("flush_placements", 0, 1) != 0 : false;
   c.lattice_reading = m.count(prefix + "lattice_reading") ? get("lattice_reading", 0, 1) != 0 : false;
+  c.symmetries = m.count(prefix + "symmetries") ? get("symmetries", 1, 8) : 1;
   if (c.reference_side > 0 && (c.height_scale < 1 || !c.placement_features))
     throw std::runtime_error(origin + ": metadata '" + prefix + "reference_side' = " + std::to_string(c.reference_side) +
                              " needs '" + prefix + "height_scale' >= 1 and '" + prefix + "placement_features' = 1");

@@ -61,6 +61,11 @@ struct NetworkConfig {
   // exactly as the bin p times smaller with every box p times smaller, when that bin is no
   // smaller than the reference side. Training reads at pitch 1. Off unless set.
   bool lattice_reading = false;
+  // How the model is played, too: the greedy policy's Q is the mean of the network's over this
+  // many symmetries of the bin floor (agent.h, averaged_symmetries; 8 on a square floor), each a
+  // network pass of the state turned. Still one greedy choice among the current block's
+  // placements, with no lookahead: an average of the one critic seen eight ways. 1 unless set.
+  int symmetries = 1;
 
   std::map<std::string, std::string> to_metadata(const std::string& prefix) const;
   // Whether the network can read `bin`; when not, why (an empty string when it can).

@@ -24,16 +24,17 @@ struct LoadedModel {
 // read-only by every thread's policy. flush, lattice: "" keeps the model's own setting, "on" /
 // "off" replaces it.
 const LoadedModel& load_model_once(const std::string& path, const std::string& flush = "",
-                                   const std::string& lattice = "") {
+                                   const std::string& lattice = "", const std::string& symmetries = "") {
   static std::mutex mutex;
   static std::map<std::string, LoadedModel> cache;
   std::lock_guard<std::mutex> lock(mutex);
-  auto& entry = cache[path + '\n' + flush + '\n' + lattice];
+  auto& entry = cache[path + '\n' + flush + '\n' + lattice + '\n' + symmetries];
   if (!entry.network) {
     try {
       nn::SafetensorsFile f = nn::load_safetensors(path);
       if (!flush.empty()) f.metadata["critic.flush_placements"] = flush == "on" ? "1" : "0";
       if (!lattice.empty()) f.metadata["critic.lattice_reading"] = lattice == "on" ? "1" : "0";
+      if (!symmetries.empty()) f.metadata["critic.symmetries"] = symmetries;
       entry.network = bpp::agent::load_model(f.tensors, f.metadata, path);
       entry.metadata = std::move(f.metadata);
     } catch (const std::runtime_error& e) {
@@ -52,7 +53,13 @@ const LoadedModel& model_of(const Flags& flags) {
     if (v != "on" && v != "off") throw UsageError("--" + flag + ": expected on or off, got '" + v + "'");
     return v;
   };
-  return load_model_once(flags.get("model"), on_off("flush-placements"), on_off("lattice-reading"));
+  std::string symmetries;
+  if (flags.has("critic-symmetries")) {
+    symmetries = flags.get("critic-symmetries");
+    if (symmetries.size() != 1 || symmetries[0] < '1' || symmetries[0] > '8')
+      throw UsageError("--critic-symmetries: expected an integer in 1..8, got '" + symmetries + "'");
+  }
+  return load_model_once(flags.get("model"), on_off("flush-placements"), on_off("lattice-reading"), symmetries);
 }
 
 // One parsed items file per path.
@@ -117,6 +124,9 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"lattice-reading", "on|off", "an any-bin model reads a state whose heightmap, floor and block lie on a "
            "lattice of p cells as the bin p times smaller (exactly), or always cell by cell; default: the model's own "
            "setting (on for models/grevit-anybin.safetensors)", false, ""},
+          {"critic-symmetries", "N", "the greedy critic's Q is the mean of the model's over N symmetries of the bin "
+           "floor (1..8; still one greedy choice per block); default: the model's own setting (1 unless it records "
+           "one)", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision, each evaluating the node's M children", false,

@@ -10,6 +10,7 @@
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/expectimax_planner.h"
+#include "bpp/agent/trainer.h"
 #include "bpp/items.h"
 #include "planning_situations.h"
 
@@ -247,6 +248,117 @@ TEST(ExpectimaxPlanner, BadSettingsAreRefusedWithTheirName) {
   c.leaf_symmetries = 0;
   refused(c, "leaf symmetries 0 is not in 1..8");
   EXPECT_THROW(ExpectimaxPlanner(nullptr, ExpectimaxPlannerConfig{}), std::invalid_argument);
+}
+
+}  // namespace
+
+namespace {
+
+// The greedy critic of a model with NetworkConfig::symmetries > 1: its Q is the mean over the
+// floor's symmetries, so it reads the same in every frame, which the plain critic does not.
+TEST(SymmetricGreedy, ItsQIsTheSameInEveryFrameOfTheFloorAndItChoosesItsArgmax) {
+  auto plain = std::const_pointer_cast<GREViTNetwork>(varied_critic(41));
+  NetworkConfig c = plain->config();
+  c.symmetries = 8;
+  tensor::Rng rng(1);
+  auto symmetric = std::make_shared<GREViTNetwork>(c, rng);
+  {
+    std::map<std::string, tensor::Tensor> weights;
+    for (const auto& [name, t] : plain->state()) weights[name] = t;
+    symmetric->load_state(weights, "test");
+  }
+  const Bin bin{6, 6, 6};
+  State s(bin);
+  apply_placement(s, Dims{3, 2, 2}, 0, 0);
+  apply_placement(s, Dims{2, 4, 1}, 4, 1);
+  apply_placement(s, Dims{1, 1, 3}, 2, 5);
+  const Block b{2, 3, 1};
+  const auto mask = feasibility_mask(s, b, 6);
+  GREViTPolicy sym_policy(symmetric, 6), plain_policy(plain, 6);
+  const std::vector<float> q = sym_policy.q_values(s, b, mask.data());
+  const std::vector<float> q_plain = plain_policy.q_values(s, b, mask.data());
+  float plain_frame_gap = 0.0f, plain_vs_mean = 0.0f;
+  for (const Symmetry g : all_symmetries()) {
+    const State t = transform_state(s, g);
+    const auto tm = feasibility_mask(t, b, 6);
+    const std::vector<float> qt = sym_policy.q_values(t, b, tm.data());
+    const std::vector<float> qt_plain = plain_policy.q_values(t, b, tm.data());
+    for (size_t a = 0; a < mask.size(); ++a) {
+      if (!mask[a]) continue;
+      const size_t ta = static_cast<size_t>(transform_action(bin, b, static_cast<int>(a), g, 6));
+      ASSERT_TRUE(tm[ta]) << symmetry_name(g) << " action " << a;
+      ASSERT_NEAR(qt[ta], q[a], 1e-5f) << symmetry_name(g) << " action " << a;
+      plain_frame_gap = std::max(plain_frame_gap, std::abs(qt_plain[ta] - q_plain[a]));
+      plain_vs_mean = std::max(plain_vs_mean, std::abs(q_plain[a] - q[a]));
+    }
+  }
+  EXPECT_GT(plain_frame_gap, 1e-3f);  // the network itself is not symmetric
+  EXPECT_GT(plain_vs_mean, 1e-3f);
+  // Its choice is the argmax of that mean (the lowest action among equals).
+  size_t best = 0;
+  for (size_t a = 0; a < mask.size(); ++a)
+    if (mask[a] && (!mask[best] || q[a] > q[best])) best = a;
+  EXPECT_EQ(sym_policy.choose(s, b, mask.data()), static_cast<int>(best));
+  // One symmetry is the plain critic, bit for bit.
+  const std::vector<float> one = symmetric_q_values(*plain, {&s}, {b}, {mask.data()}, 6, 1);
+  for (size_t a = 0; a < mask.size(); ++a)
+    if (mask[a]) ASSERT_EQ(one[a], q_plain[a]) << a;
+  // The setting travels in the metadata, written only when not 1, and is bounded.
+  EXPECT_EQ(plain->config().to_metadata("critic.").count("critic.symmetries"), 0u);
+  const auto m = c.to_metadata("critic.");
+  EXPECT_EQ(m.at("critic.symmetries"), "8");
+  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), c);
+  for (const char* bad : {"0", "9", "x"}) {
+    auto broken = m;
+    broken["critic.symmetries"] = bad;
+    EXPECT_THROW(NetworkConfig::from_metadata(broken, "critic.", "test"), std::runtime_error) << bad;
+  }
+}
+
+}  // namespace
+
+namespace {
+
+TEST(SymmetricGreedy, BatchedEpisodesPlayAsThePolicyAlone) {
+  // grevit eval's greedy path (for_each_greedy_episode, every sequence in lock-step) must make
+  // the choices of GREViTPolicy played on each sequence alone, symmetric critic or not; two
+  // orientations, so the axis-swapping symmetries turn the footprint by swapping o0 and o1.
+  auto plain = std::const_pointer_cast<GREViTNetwork>(varied_critic(43));
+  NetworkConfig c = plain->config();
+  c.symmetries = 8;
+  tensor::Rng rng(2);
+  auto symmetric = std::make_shared<GREViTNetwork>(c, rng);
+  {
+    std::map<std::string, tensor::Tensor> weights;
+    for (const auto& [name, t] : plain->state()) weights[name] = t;
+    symmetric->load_state(weights, "test");
+  }
+  const Bin bin{6, 6, 6};
+  const int orientations = 2;
+  std::vector<std::vector<Block>> sequences;
+  tensor::Rng draw(5);
+  for (int i = 0; i < 4; ++i) {
+    std::vector<Block> seq;
+    for (int k = 0; k < 30; ++k)
+      seq.push_back(Block{1 + static_cast<int>(draw.below(3)), 1 + static_cast<int>(draw.below(3)), 1 + static_cast<int>(draw.below(3))});
+    sequences.push_back(seq);
+  }
+  std::vector<std::vector<Placement>> played[2];
+  int which = 0;
+  for (const auto& net : {std::shared_ptr<const GREViTNetwork>(plain), std::shared_ptr<const GREViTNetwork>(symmetric)}) {
+    const std::vector<EpisodeResult> batched = run_greedy_episodes(*net, bin, sequences, orientations, 3);
+    for (size_t i = 0; i < sequences.size(); ++i) {
+      GREViTPolicy policy(net);
+      policy.reset(bin, orientations);
+      Environment env(bin, orientations);
+      env.reset(sequences[i]);
+      while (!env.done()) env.step(policy.choose(env.state(), env.current_block(), env.mask().data()));
+      ASSERT_EQ(batched[i].placements, env.placements()) << "critic " << which << " sequence " << i;
+      played[which].push_back(env.placements());
+    }
+    ++which;
+  }
+  EXPECT_NE(played[0], played[1]);  // the symmetric critic plays otherwise
 }
 
 }  // namespace
