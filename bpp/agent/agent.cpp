@@ -609,6 +609,16 @@ std::vector<Symmetry> averaged_symmetries(const Bin& bin, int num_orientations, 
   return out;
 }
 
+Tensor greedy_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                       const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                       int num_orientations) {
+  const int symmetries = critic.config().symmetries;
+  if (symmetries <= 1 || states.empty())
+    return evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
+  return Tensor::from_vector({static_cast<int64_t>(states.size()), states[0]->bin.num_actions()},
+                             symmetric_q_values(critic, states, blocks, masks, num_orientations, symmetries));
+}
+
 void GREViTPolicy::reset(const Bin& bin, int num_orientations) {
   (void)bin;
   num_orientations_ = num_orientations;
@@ -617,21 +627,14 @@ void GREViTPolicy::reset(const Bin& bin, int num_orientations) {
 std::vector<float> GREViTPolicy::q_values(const State& state, const Block& block, const uint8_t* feasible) const {
   std::vector<uint8_t> storage;
   const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
-  if (critic_->config().symmetries > 1)
-    return symmetric_q_values(*critic_, {&state}, {block}, {mask}, num_orientations_, critic_->config().symmetries);
-  return evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity())
-      .to_vector();
+  return greedy_q_values(*critic_, {&state}, {block}, {mask}, num_orientations_).to_vector();
 }
 
 int GREViTPolicy::choose(const State& state, const Block& block, const uint8_t* feasible) {
   std::vector<uint8_t> storage;
   const uint8_t* mask = decision_mask(*critic_, state, block, feasible, storage);
-  const int A = state.bin.num_actions();
-  const Tensor q = critic_->config().symmetries > 1
-                       ? Tensor::from_vector({1, A}, symmetric_q_values(*critic_, {&state}, {block}, {mask},
-                                                                       num_orientations_, critic_->config().symmetries))
-                       : evaluate_all_actions(*critic_, {&state}, {block}, {mask}, -std::numeric_limits<float>::infinity());
-  const int64_t best = rl::greedy_actions(q, mask_tensor({mask}, A))[0];
+  const Tensor q = greedy_q_values(*critic_, {&state}, {block}, {mask}, num_orientations_);
+  const int64_t best = rl::greedy_actions(q, mask_tensor({mask}, state.bin.num_actions()))[0];
   if (best < 0) throw std::logic_error("GREViTPolicy: no feasible action");
   return static_cast<int>(best);
 }

@@ -175,6 +175,14 @@ std::vector<float> symmetric_q_values(const GREViTNetwork& critic, const std::ve
                                       const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
                                       int num_orientations, int symmetries, int* critic_calls = nullptr);
 
+// The Q the greedy policy ranks each state's actions by, [S, 6*X*Y] (-inf where not evaluated):
+// the critic's own (evaluate_all_actions), or for a model with symmetries > 1 its mean over that
+// many floor symmetries (symmetric_q_values). Shared by GREViTPolicy and the batched greedy
+// evaluation, so both make the same choices.
+tensor::Tensor greedy_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                               const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                               int num_orientations);
+
 // The actions a decision of `critic` chooses among: `mask` (the feasible ones) itself, or, for a
 // model with flush_placements, a copy in `storage` holding only the flush ones.
 const uint8_t* decision_mask(const GREViTNetwork& critic, const State& state, const Block& block,

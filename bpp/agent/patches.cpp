@@ -208,10 +208,11 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
     throw std::invalid_argument("make_patch_batch: bin " + to_string(states[0]->bin) +
                                 " is taller than the model's height scale " + std::to_string(height_scale) +
                                 " (the training bin's height)");
-  if (pitch < 1 || (pitch > 1 && reference_side == 0) ||
-      (pitch > 1 && static_cast<float>(pitch) > patch_scale(states[0]->bin, reference_side, height_scale)))
-    throw std::invalid_argument("make_patch_batch: pitch " + std::to_string(pitch) +
-                                ": expected 1, or at most s with scaled patches");
+  const auto bad_pitch = [&] {
+    return std::invalid_argument("make_patch_batch: pitch " + std::to_string(pitch) +
+                                 ": expected 1, or at most s with scaled patches");
+  };
+  if (pitch < 1 || (pitch > 1 && reference_side == 0)) throw bad_pitch();
   PatchBatch batch;
   batch.bin = states[0]->bin;
   batch.patch_side = patch_side;
@@ -226,6 +227,7 @@ PatchBatch make_patch_batch(const std::vector<const State*>& states, const std::
   if (reference_side > 0) {
     const Bin& bin = batch.bin;
     const float s = patch_scale(bin, reference_side, height_scale);
+    if (static_cast<float>(pitch) > s) throw bad_pitch();
     const float height_unit = s * static_cast<float>(height_scale), extent = s * static_cast<float>(reference_side);
     batch.reference_side = reference_side;
     batch.scale = s;

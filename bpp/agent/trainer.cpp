@@ -1136,11 +1136,7 @@ void for_each_greedy_episode(const GREViTNetwork& critic, const Bin& bin,
       if (live.empty()) break;
       std::vector<std::vector<uint8_t>> storage(masks.size());  // the decisions' masks (decision_mask)
       for (size_t k = 0; k < masks.size(); ++k) masks[k] = decision_mask(critic, *states[k], blocks[k], masks[k], storage[k]);
-      const int symmetries = critic.config().symmetries;
-      const Tensor q = symmetries > 1
-                           ? Tensor::from_vector({static_cast<int64_t>(states.size()), A},
-                                                 symmetric_q_values(critic, states, blocks, masks, num_orientations, symmetries))
-                           : evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
+      const Tensor q = greedy_q_values(critic, states, blocks, masks, num_orientations);
       const std::vector<int64_t> best = rl::greedy_actions(q, mask_tensor(masks, A));
       for (size_t k = 0; k < live.size(); ++k) envs[live[k]].step(static_cast<int>(best[k]));
     }

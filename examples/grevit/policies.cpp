@@ -53,12 +53,8 @@ const LoadedModel& model_of(const Flags& flags) {
     if (v != "on" && v != "off") throw UsageError("--" + flag + ": expected on or off, got '" + v + "'");
     return v;
   };
-  std::string symmetries;
-  if (flags.has("critic-symmetries")) {
-    symmetries = flags.get("critic-symmetries");
-    if (symmetries.size() != 1 || symmetries[0] < '1' || symmetries[0] > '8')
-      throw UsageError("--critic-symmetries: expected an integer in 1..8, got '" + symmetries + "'");
-  }
+  const std::string symmetries =
+      flags.has("critic-symmetries") ? std::to_string(flags.get_int("critic-symmetries", 1, 8)) : "";
   return load_model_once(flags.get("model"), on_off("flush-placements"), on_off("lattice-reading"), symmetries);
 }
 

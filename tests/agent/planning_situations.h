@@ -1,10 +1,14 @@
-// Fixtures shared by the planner tests: a small random critic and mid-episode situations.
+// Fixtures shared by the planner and network tests: a small random critic, mid-episode
+// situations, and the settings of how a model is played.
 #pragma once
 
 #include <gtest/gtest.h>
 
 #include <cstdint>
+#include <map>
 #include <memory>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "bpp/agent/network.h"
@@ -19,6 +23,34 @@ inline std::shared_ptr<const GREViTNetwork> random_critic(uint64_t seed) {
   const NetworkConfig c{.features = 8, .heads = 2, .layers = 2, .radius = 1, .mlp_hidden = 16, .patch_side = 3,
                         .max_side = 6};
   return std::make_shared<const GREViTNetwork>(c, rng);
+}
+
+// The weights of `net` in a network configured as `config`, which differs from net's only in how
+// the model is played (flush placements, the lattice reading, symmetries).
+inline std::shared_ptr<GREViTNetwork> with_config(const GREViTNetwork& net, const NetworkConfig& config) {
+  tensor::Rng rng(0);
+  auto out = std::make_shared<GREViTNetwork>(config, rng);
+  std::map<std::string, tensor::Tensor> weights;
+  for (const auto& [name, t] : net.state()) weights[name] = t;
+  out->load_state(weights, "test");
+  return out;
+}
+
+// A setting of how a model is played travels in its metadata: absent from the metadata of
+// `unset`, written as `value` in that of `set`, read back to `set`, and each of `bad` refused.
+inline void expect_setting_travels(const NetworkConfig& unset, const NetworkConfig& set, const std::string& key,
+                                   const std::string& value, const std::vector<std::string>& bad) {
+  const std::string full = "critic." + key;
+  EXPECT_EQ(unset.to_metadata("critic.").count(full), 0u) << key;  // written only when set
+  const auto m = set.to_metadata("critic.");
+  ASSERT_EQ(m.count(full), 1u) << key;
+  EXPECT_EQ(m.at(full), value);
+  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), set) << key;
+  for (const std::string& v : bad) {
+    auto broken = m;
+    broken[full] = v;
+    EXPECT_THROW(NetworkConfig::from_metadata(broken, "critic.", "test"), std::runtime_error) << key << " = " << v;
+  }
 }
 
 // A state part-way through a Random sequence, reached by HM, with the blocks still to come.

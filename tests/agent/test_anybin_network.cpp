@@ -14,12 +14,15 @@
 #include "bpp/agent/agent.h"
 #include "bpp/agent/network.h"
 #include "bpp/agent/patches.h"
+#include "planning_situations.h"
 
 namespace {
 
 using namespace grevit;
 using namespace grevit::bpp;
 using namespace grevit::bpp::agent;
+using fixtures::expect_setting_travels;
+using fixtures::with_config;
 
 NetworkConfig anybin_config() {
   return NetworkConfig{.features = 16, .heads = 2, .layers = 2, .radius = 2, .mlp_hidden = 24, .patch_side = 5,
@@ -227,14 +230,8 @@ namespace {
 
 TEST(AnyBinNetwork, FlushPlacementsTravelInTheMetadataAndNarrowTheDecision) {
   NetworkConfig c = anybin_config();
-  EXPECT_EQ(c.to_metadata("critic.").count("critic.flush_placements"), 0u);  // written only when set
   c.flush_placements = true;
-  const auto m = c.to_metadata("critic.");
-  EXPECT_EQ(m.at("critic.flush_placements"), "1");
-  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), c);
-  auto bad = m;
-  bad["critic.flush_placements"] = "2";
-  EXPECT_THROW(NetworkConfig::from_metadata(bad, "critic.", "test"), std::runtime_error);
+  expect_setting_travels(anybin_config(), c, "flush_placements", "1", {"2"});
   tensor::Rng rng(2);
   const auto flush = std::make_shared<const GREViTNetwork>(c, rng);
   c.flush_placements = false;
@@ -289,12 +286,7 @@ TEST(LatticeReading, ABinKTimesLargerReadsExactlyAsTheSmallOneWhateverTheScale) 
       for (int64_t i = 0; i < p.value().numel(); ++i) p.value().data()[i] = 0.3f * static_cast<float>(rng.normal());
   NetworkConfig plain_config = lattice_config();
   plain_config.lattice_reading = false;
-  GREViTNetwork plain(plain_config, rng);
-  {
-    std::map<std::string, tensor::Tensor> weights;
-    for (const auto& [name, t] : net.state()) weights[name] = t;
-    plain.load_state(weights, "test");
-  }
+  const auto plain = with_config(net, plain_config);
   const State small = random_state(Bin{10, 10, 10}, 6, 23);
   const Block b{3, 2, 4};
   const std::vector<uint8_t> all_small(static_cast<size_t>(small.bin.num_actions()), 1);
@@ -304,7 +296,7 @@ TEST(LatticeReading, ABinKTimesLargerReadsExactlyAsTheSmallOneWhateverTheScale) 
     const Block bb{3 * k, 2 * k, 4 * k};
     const std::vector<uint8_t> all_big(static_cast<size_t>(big.bin.num_actions()), 1);
     const tensor::Tensor q_big = evaluate_all_actions(net, {&big}, {bb}, {all_big.data()}, 0.0f);
-    const tensor::Tensor q_cells = evaluate_all_actions(plain, {&big}, {bb}, {all_big.data()}, 0.0f);
+    const tensor::Tensor q_cells = evaluate_all_actions(*plain, {&big}, {bb}, {all_big.data()}, 0.0f);
     const int Nb = big.bin.cells(), Ns = small.bin.cells();
     float cell_reading_gap = 0.0f;
     for (int o = 0; o < kNumOrientations; ++o)
@@ -332,14 +324,8 @@ TEST(LatticeReading, ABinKTimesLargerReadsExactlyAsTheSmallOneWhateverTheScale) 
 
 TEST(LatticeReading, TravelsInTheMetadataAndTheStencilFollowsThePitch) {
   NetworkConfig c = anybin_config();
-  EXPECT_EQ(c.to_metadata("critic.").count("critic.lattice_reading"), 0u);  // written only when set
   c.lattice_reading = true;
-  const auto m = c.to_metadata("critic.");
-  EXPECT_EQ(m.at("critic.lattice_reading"), "1");
-  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), c);
-  auto bad = m;
-  bad["critic.lattice_reading"] = "yes";
-  EXPECT_THROW(NetworkConfig::from_metadata(bad, "critic.", "test"), std::runtime_error);
+  expect_setting_travels(anybin_config(), c, "lattice_reading", "1", {"yes"});
   // Offsets p round(k s / p): at s = 12.5 and p = 10 those of s = 1.25, ten times.
   for (int k = -3; k <= 3; ++k) EXPECT_EQ(nn::kernels::grid_offset(k, 12.5f, 10), 10 * nn::kernels::grid_offset(k, 1.25f));
   EXPECT_EQ(nn::kernels::grid_offset(1, 12.5f), 13);  // cell by cell

@@ -257,16 +257,10 @@ namespace {
 // The greedy critic of a model with NetworkConfig::symmetries > 1: its Q is the mean over the
 // floor's symmetries, so it reads the same in every frame, which the plain critic does not.
 TEST(SymmetricGreedy, ItsQIsTheSameInEveryFrameOfTheFloorAndItChoosesItsArgmax) {
-  auto plain = std::const_pointer_cast<GREViTNetwork>(varied_critic(41));
+  const auto plain = varied_critic(41);
   NetworkConfig c = plain->config();
   c.symmetries = 8;
-  tensor::Rng rng(1);
-  auto symmetric = std::make_shared<GREViTNetwork>(c, rng);
-  {
-    std::map<std::string, tensor::Tensor> weights;
-    for (const auto& [name, t] : plain->state()) weights[name] = t;
-    symmetric->load_state(weights, "test");
-  }
+  const std::shared_ptr<const GREViTNetwork> symmetric = with_config(*plain, c);
   const Bin bin{6, 6, 6};
   State s(bin);
   apply_placement(s, Dims{3, 2, 2}, 0, 0);
@@ -301,18 +295,13 @@ TEST(SymmetricGreedy, ItsQIsTheSameInEveryFrameOfTheFloorAndItChoosesItsArgmax) 
   EXPECT_EQ(sym_policy.choose(s, b, mask.data()), static_cast<int>(best));
   // One symmetry is the plain critic, bit for bit.
   const std::vector<float> one = symmetric_q_values(*plain, {&s}, {b}, {mask.data()}, 6, 1);
-  for (size_t a = 0; a < mask.size(); ++a)
-    if (mask[a]) ASSERT_EQ(one[a], q_plain[a]) << a;
-  // The setting travels in the metadata, written only when not 1, and is bounded.
-  EXPECT_EQ(plain->config().to_metadata("critic.").count("critic.symmetries"), 0u);
-  const auto m = c.to_metadata("critic.");
-  EXPECT_EQ(m.at("critic.symmetries"), "8");
-  EXPECT_EQ(NetworkConfig::from_metadata(m, "critic.", "test"), c);
-  for (const char* bad : {"0", "9", "x"}) {
-    auto broken = m;
-    broken["critic.symmetries"] = bad;
-    EXPECT_THROW(NetworkConfig::from_metadata(broken, "critic.", "test"), std::runtime_error) << bad;
+  for (size_t a = 0; a < mask.size(); ++a) {
+    if (mask[a]) {
+      ASSERT_EQ(one[a], q_plain[a]) << a;
+    }
   }
+  // The setting travels in the metadata, written only when not 1, and is bounded.
+  expect_setting_travels(plain->config(), c, "symmetries", "8", {"0", "9", "x"});
 }
 
 }  // namespace
@@ -323,16 +312,10 @@ TEST(SymmetricGreedy, BatchedEpisodesPlayAsThePolicyAlone) {
   // grevit eval's greedy path (for_each_greedy_episode, every sequence in lock-step) must make
   // the choices of GREViTPolicy played on each sequence alone, symmetric critic or not; two
   // orientations, so the axis-swapping symmetries turn the footprint by swapping o0 and o1.
-  auto plain = std::const_pointer_cast<GREViTNetwork>(varied_critic(43));
+  const auto plain = varied_critic(43);
   NetworkConfig c = plain->config();
   c.symmetries = 8;
-  tensor::Rng rng(2);
-  auto symmetric = std::make_shared<GREViTNetwork>(c, rng);
-  {
-    std::map<std::string, tensor::Tensor> weights;
-    for (const auto& [name, t] : plain->state()) weights[name] = t;
-    symmetric->load_state(weights, "test");
-  }
+  const std::shared_ptr<const GREViTNetwork> symmetric = with_config(*plain, c);
   const Bin bin{6, 6, 6};
   const int orientations = 2;
   std::vector<std::vector<Block>> sequences;
@@ -345,7 +328,7 @@ TEST(SymmetricGreedy, BatchedEpisodesPlayAsThePolicyAlone) {
   }
   std::vector<std::vector<Placement>> played[2];
   int which = 0;
-  for (const auto& net : {std::shared_ptr<const GREViTNetwork>(plain), std::shared_ptr<const GREViTNetwork>(symmetric)}) {
+  for (const auto& net : {plain, symmetric}) {
     const std::vector<EpisodeResult> batched = run_greedy_episodes(*net, bin, sequences, orientations, 3);
     for (size_t i = 0; i < sequences.size(); ++i) {
       GREViTPolicy policy(net);

@@ -988,4 +988,7 @@ TEST(Cli, TheAnyBinModelPlaysABinThreeTimesLargerWithBoxesThreeTimesLargerExactl
   r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + large + " --bin 30,30,30 --lattice-reading 1");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.out.find("--lattice-reading: expected on or off, got '1'"), std::string::npos) << r.out;
+  r = run(kGrevit + " eval --policy grevit --model " + model + " --sequences " + large + " --bin 30,30,30 --critic-symmetries 9");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--critic-symmetries '9': expected an integer in 1..8"), std::string::npos) << r.out;
 }
