@@ -27,9 +27,11 @@ grevit_add_fuzzer(flags ${PROJECT_SOURCE_DIR}/examples/grevit/flags.cpp)
 target_include_directories(fuzz_flags PRIVATE ${PROJECT_SOURCE_DIR}/examples/grevit)
 target_link_libraries(fuzz_flags PRIVATE grevit_bpp CLI11::CLI11)
 
-# Only the agent sources the metadata path uses (configs, the network, its patches), not the
-# whole agent layer: the sanitizer build in CI then compiles no more of bpp/agent than this.
+# Only the agent sources the metadata path uses (configs, the network, its patches, the floor
+# symmetries the symmetric greedy critic averages over), not the whole agent layer: the sanitizer
+# build in CI then compiles no more of bpp/agent than this.
 grevit_add_fuzzer(model_metadata ${PROJECT_SOURCE_DIR}/bpp/agent/agent.cpp ${PROJECT_SOURCE_DIR}/bpp/agent/network.cpp
+                  ${PROJECT_SOURCE_DIR}/bpp/agent/augmentation.cpp
                   ${PROJECT_SOURCE_DIR}/bpp/agent/patches.cpp)
 target_link_libraries(fuzz_model_metadata PRIVATE grevit_rl grevit_bpp)
 
