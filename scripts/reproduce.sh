@@ -124,12 +124,23 @@ table pct-heuristics "30 s" \
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s3_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct"
 
-table pct-models "4 min" \
-  "PCT's three settings: grevit-pct-s1, grevit-pct-s2 and grevit-pct-s3 greedy on the 2,000 test sequences" \
+table pct-models "12 min" \
+  "PCT's three settings: grevit-pct-s1, grevit-pct-s2 and grevit-pct-s3 greedy on the 2,000 test sequences (the eight floor symmetries each model records, then the plain critic)" \
   "README.md, \"PCT's three settings\"; docs/stability.md; models/README.md, \"PCT's settings\"" \
-  "$G eval --policy grevit --model models/grevit-pct-s1.safetensors --sequences data/pct_s1_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct --threads 2
-$G eval --policy grevit --model models/grevit-pct-s2.safetensors --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none
-$G eval --policy grevit --model models/grevit-pct-s3.safetensors --sequences data/pct_s3_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct"
+  "$(for S in 1 2 3; do
+       R="--orientations 2 --stability pct"; [ $S = 2 ] && R="--orientations 6 --stability none"
+       echo "$G eval --policy grevit --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --threads 2"
+       echo "$G eval --policy grevit --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --threads 2 --critic-symmetries 1"
+     done)"
+
+table pct-planners "10 min" \
+  "PCT's three settings: the no-preview planners (grevit-plan, the rollout planner) on the first 100 test sequences" \
+  "docs/stability.md, \"PCT's three settings\" (the planners)" \
+  "$(for S in 1 2 3; do
+       R="--orientations 2 --stability pct"; [ $S = 2 ] && R="--orientations 6 --stability none"
+       echo "$G eval --policy grevit,grevit-plan --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --count 100 --threads 2"
+       echo "$G eval --policy grevit --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --count 100 --threads 2 --futures 32"
+     done)"
 
 table grevit-plan-bin10 "4 min" \
   "grevit-plan (expectimax over the next block), first 100 sequences of each bin-10 set" \

@@ -24,7 +24,7 @@ environment, and checks for every placement that
       to one"), and every support, with the loads of the blocks on the path down to it replaced by
       their new ones, must pass the same test, down to the floor. Mass = volume x density;
     none: no stability test (PCT's setting 2).
-Prints a summary (sequences, placements, mean packing ratio) and exits 1 on the first violations
+Prints a summary (sequences, placements, the mean packing ratio over the sequences placed) and exits 1 on the first violations
 (all are listed, up to 20), 2 on bad usage or unreadable files, 0 when everything holds.
 """
 import argparse
@@ -395,11 +395,15 @@ def main(argv):
                 h[i][j] = z + dz
         volume[s] += dx * dy * dz
 
+    # The mean is over the sequences the file places blocks of: a run with --count N places only
+    # the first N of a longer sequence file, and the others are not packings at all.
     n_seq = len(seqs)
-    ratios = [volume.get(s, 0) / float(X * Y * Z) for s in seqs]
+    placed = [s for s in seqs if s in volume]
+    ratios = [volume[s] / float(X * Y * Z) for s in placed]
     mean = sum(ratios) / len(ratios) if ratios else 0.0
-    print("check_placements: %d sequences, %d placements, mean packing ratio %.4f, %d violation(s)"
-          % (n_seq, len(places), mean, len(errors)))
+    counted = "%d sequences" % n_seq if len(placed) == n_seq else "%d of %d sequences placed" % (len(placed), n_seq)
+    print("check_placements: %s, %d placements, mean packing ratio %.4f, %d violation(s)"
+          % (counted, len(places), mean, len(errors)))
     for e in errors[:20]:
         print(e, file=sys.stderr)
     return 1 if errors else 0

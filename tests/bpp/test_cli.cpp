@@ -67,10 +67,17 @@ TEST(Cli, EveryHeuristicPassesTheIndependentChecker) {
                   " --bin 10,10,10 --count 50 --placements " + pl);
       ASSERT_EQ(r.code, 0) << r.out;
       EXPECT_NE(r.out.find("| " + policy + " |"), std::string::npos) << r.out;
-      // The checker reads the whole sequence file; it only has placements for the first 50.
+      // The checker reads the whole sequence file; it only has placements for the first 50, and
+      // its mean is over those 50, the figure the eval printed (3 decimals).
+      const std::string row = "| " + policy + " | ";
+      const double eval_mean = std::stod(r.out.substr(r.out.find(row) + row.size()));
       r = run(kChecker + " --bin 10,10,10 --sequences " + seqs + " --placements " + pl);
       EXPECT_EQ(r.code, 0) << policy << " on " << data << ": " << r.out;
       EXPECT_NE(r.out.find("0 violation(s)"), std::string::npos) << r.out;
+      EXPECT_NE(r.out.find("50 of 500 sequences placed"), std::string::npos) << r.out;
+      const std::string key = "mean packing ratio ";
+      ASSERT_NE(r.out.find(key), std::string::npos) << r.out;
+      EXPECT_NEAR(std::stod(r.out.substr(r.out.find(key) + key.size())), eval_mean, 0.0006) << r.out;
     }
   }
   const std::string seqs = tmp("cut2_8.csv");
