@@ -135,7 +135,7 @@ table pct-models "12 min" \
 
 table pct-planners "10 min" \
   "PCT's three settings: the no-preview planners (grevit-plan, the rollout planner) on the first 100 test sequences" \
-  "docs/stability.md, \"PCT's three settings\" (the planners)" \
+  "README.md, \"PCT's three settings\" (no preview); docs/results-explained.md, \"PCT's three settings\"" \
   "$(for S in 1 2 3; do
        R="--orientations 2 --stability pct"; [ $S = 2 ] && R="--orientations 6 --stability none"
        echo "$G eval --policy grevit,grevit-plan --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --count 100 --threads 2"
