@@ -121,8 +121,8 @@ std::vector<FlagSpec> policy_flag_specs() {
            "lattice of p cells as the bin p times smaller (exactly), or always cell by cell; default: the model's own "
            "setting (on for models/grevit-anybin.safetensors)", false, ""},
           {"critic-symmetries", "N", "the greedy critic's Q is the mean of the model's over N symmetries of the bin "
-           "floor (1..8; still one greedy choice per block); default: the model's own setting (1 unless it records "
-           "one)", false, ""},
+           "floor (1..8; still one greedy choice per block); default: the model's own setting (8 for "
+           "models/grevit-pct-s*.safetensors, 1 unless a model records one)", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
           {"expansions", "N", "MCTS node expansions per decision, each evaluating the node's M children", false,
