@@ -29,6 +29,7 @@ void PlannerConfig::validate() const {
   if (!(q_weight >= 0.0f && q_weight <= 1.0f)) bad("Q weight " + std::to_string(q_weight) + " is not in [0, 1]");
   if (!(exploration >= 0.0f) || !std::isfinite(exploration))
     bad("exploration " + std::to_string(exploration) + " must be a finite number >= 0");
+  if (symmetries < 1 || symmetries > 8) bad("symmetries " + std::to_string(symmetries) + " is not in 1..8");
 }
 
 MctsPlanner::MctsPlanner(std::shared_ptr<const GREViTNetwork> critic, PlannerConfig config)
@@ -177,8 +178,12 @@ void MctsPlanner::evaluate_new_nodes(size_t first) {
     blocks.push_back(blocks_[static_cast<size_t>(n.depth)]);
     mask_ptrs.push_back(masks[k].data());
   }
+  // The turned states of a symmetric evaluation go to the critic in the same one call.
   const std::vector<float> q =
-      evaluate_all_actions(*critic_, states, blocks, mask_ptrs, -std::numeric_limits<float>::infinity()).to_vector();
+      config_.symmetries > 1
+          ? symmetric_q_values(*critic_, states, blocks, mask_ptrs, num_orientations_, config_.symmetries)
+          : evaluate_all_actions(*critic_, states, blocks, mask_ptrs, -std::numeric_limits<float>::infinity())
+                .to_vector();
   ++stats_.critic_calls;
   stats_.evaluated_states += static_cast<int>(live.size());
   std::vector<Evaluation> evaluations(live.size());

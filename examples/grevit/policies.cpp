@@ -149,6 +149,8 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"symmetries", "S", "grevit-plan: the decision's Q is the mean over S symmetries of the bin floor (1..8)",
            false, ""},
           {"leaf-symmetries", "S", "grevit-plan: the sampled futures' Q is the mean over S symmetries (1..8)", false, ""},
+          {"tree-symmetries", "S", "MCTS (--lookahead K > 1): the critic's Q at every node of the search is the mean "
+           "over S symmetries of the bin floor (1..8), at S times the critic's work", false, ""},
           {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1]", false, ""},
           {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
            "dbl, cp)", false, "hm-full"},
@@ -169,7 +171,8 @@ Flags policy_options(const std::vector<std::pair<std::string, std::string>>& opt
 }
 
 bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
-  for (const char* mcts_only : {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration"})
+  for (const char* mcts_only :
+       {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration", "tree-symmetries"})
     if (flags.has(mcts_only))
       throw UsageError(std::string("--") + mcts_only + " sets the MCTS planner; with --futures the rollout planner "
                        "decides (its settings: --lookahead, --top-actions, --futures, --rollout-policy)");
@@ -189,7 +192,8 @@ bool uses_rollout_planner(const Flags& flags) {
 
 bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags) {
   for (const char* other :
-       {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration", "rollout-policy"})
+       {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration", "tree-symmetries",
+        "rollout-policy"})
     if (flags.has(other))
       throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
                        "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --items");
@@ -216,6 +220,7 @@ bpp::agent::PlannerConfig planner_config(const Flags& flags) {
   if (flags.has("top-actions")) c.top_actions = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   c.q_weight = static_cast<float>(flags.get_double("q-weight", 0.0, 1.0));
   c.exploration = static_cast<float>(flags.get_double("exploration", 0.0, 100.0));
+  if (flags.has("tree-symmetries")) c.symmetries = static_cast<int>(flags.get_int("tree-symmetries", 1, 8));
   return c;
 }
 
@@ -260,6 +265,9 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
     if (flags.has("items")) throw UsageError("--items sets the rollout planner's futures: it needs --futures F (F > 0)");
     const bpp::agent::PlannerConfig c = planner_config(flags);
     if (c.lookahead > 1) return std::make_unique<bpp::agent::MctsPlanner>(critic(), c);
+    if (flags.has("tree-symmetries"))
+      throw UsageError("--tree-symmetries is a setting of MCTS (--lookahead K > 1); the greedy critic's is "
+                       "--critic-symmetries");
     return std::make_unique<bpp::agent::GREViTPolicy>(critic());
   }
   std::string valid;

@@ -99,6 +99,51 @@ TEST(Planner, FullSearchFindsTheBruteForceOptimumOfTheTopMTree) {
   EXPECT_GE(planned_differently, 2);
 }
 
+TEST(Planner, TreeSymmetriesSearchTheTreeOfTheSymmetricCritic) {
+  // PlannerConfig::symmetries: every node's Q is the mean over the floor's symmetries, so the
+  // search is the full search of the top-M tree that the symmetric critic (a model recording
+  // critic.symmetries = 8, played by GREViTPolicy) defines, and not the plain critic's tree.
+  const Bin bin{10, 10, 10};
+  const std::shared_ptr<const GREViTNetwork> critic = load_model(GREVIT_SOURCE_DIR "/models/grevit-bin10.safetensors");
+  NetworkConfig sc = critic->config();
+  sc.symmetries = 8;
+  const GREViTPolicy symmetric(with_config(*critic, sc), kNumOrientations);
+  int differs_from_plain = 0;
+  for (uint64_t seed : {1u, 2u, 3u}) {
+    const Situation sit = situation(bin, seed, 8);
+    ASSERT_GE(sit.blocks.size(), 3u);
+    float values[2];
+    for (const int symmetries : {8, 1}) {
+      PlannerConfig c;
+      c.lookahead = 3;
+      c.top_actions = 3;
+      c.expansions = 1000;
+      c.symmetries = symmetries;
+      MctsPlanner planner(critic, c);
+      planner.reset(bin, kNumOrientations);
+      planner.preview(sit.blocks.data() + 1, 2);
+      const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+      const int chosen = planner.choose(sit.state, sit.blocks[0], mask.data());
+      values[symmetries == 8 ? 0 : 1] = planner.last_value();
+      if (symmetries != 8) continue;
+      ASSERT_TRUE(planner.last_stats().searched_to_the_end);
+      const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
+      const BruteForce bf{symmetric, previewed, 3, 1.0f};
+      const auto q = symmetric.q_values(sit.state, sit.blocks[0], mask.data());
+      double best = -1e9;
+      int best_action = -1;
+      for (int a : bf.top_actions(q, mask)) {
+        const double v = bf.child_value(sit.state, 0, 0.0, a);
+        if (v > best + 1e-6) best = v, best_action = a;
+      }
+      EXPECT_NEAR(planner.last_value(), best, 1e-4) << "seed " << seed;
+      EXPECT_EQ(chosen, best_action) << "seed " << seed;
+    }
+    if (std::abs(values[0] - values[1]) > 1e-4f) ++differs_from_plain;
+  }
+  EXPECT_GE(differs_from_plain, 2);  // the setting changes what the search finds
+}
+
 TEST(Planner, WithoutLookaheadOrBudgetItIsTheGreedyCritic) {
   const Bin bin{6, 6, 6};
   const auto critic = random_critic(5);
@@ -196,6 +241,9 @@ TEST(Planner, BadSettingsAreRefusedByName) {
   c = PlannerConfig{};
   c.expansions = -1;
   refused(c, "expansions");
+  c = PlannerConfig{};
+  c.symmetries = 9;
+  refused(c, "symmetries");
 }
 
 }  // namespace

@@ -295,6 +295,17 @@ TEST(Cli, RolloutPlannerRunsTheSameOnAnyThreadCountAndRefusesBadSettings) {
   r = run(base + " --futures 4 --rollout-policy ems");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.out.find("rollout policy 'ems'"), std::string::npos) << r.out;
+  // --tree-symmetries belongs to MCTS: refused beside the rollout planner, the greedy critic, or
+  // out of its range.
+  r = run(base + " --futures 4 --tree-symmetries 2");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--tree-symmetries sets the MCTS planner"), std::string::npos) << r.out;
+  r = run(base + " --tree-symmetries 2");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--tree-symmetries is a setting of MCTS"), std::string::npos) << r.out;
+  r = run(base + " --lookahead 3 --tree-symmetries 9");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.out.find("--tree-symmetries '9': expected an integer in 1..8"), std::string::npos) << r.out;
 }
 
 TEST(Cli, HeuristicTableOnShippedSets) {
