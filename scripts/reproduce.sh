@@ -124,22 +124,27 @@ table pct-heuristics "30 s" \
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s2_10x10x10.csv --bin 10,10,10 --orientations 6 --stability none
 $G eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --sequences data/pct_s3_10x10x10.csv --bin 10,10,10 --orientations 2 --stability pct"
 
+# The model, test set, bin and rule of PCT's setting $1 (1, 2 or 3), as grevit eval flags.
+pct_setting() {
+  local rule="--orientations 2 --stability pct"
+  [ "$1" = 2 ] && rule="--orientations 6 --stability none"
+  echo "--model models/grevit-pct-s$1.safetensors --sequences data/pct_s$1_10x10x10.csv --bin 10,10,10 $rule"
+}
+
 table pct-models "12 min" \
   "PCT's three settings: grevit-pct-s1, grevit-pct-s2 and grevit-pct-s3 greedy on the 2,000 test sequences (the eight floor symmetries each model records, then the plain critic)" \
   "README.md, \"PCT's three settings\"; docs/stability.md; models/README.md, \"PCT's settings\"" \
   "$(for S in 1 2 3; do
-       R="--orientations 2 --stability pct"; [ $S = 2 ] && R="--orientations 6 --stability none"
-       echo "$G eval --policy grevit --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --threads 2"
-       echo "$G eval --policy grevit --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --threads 2 --critic-symmetries 1"
+       echo "$G eval --policy grevit $(pct_setting $S) --threads 2"
+       echo "$G eval --policy grevit $(pct_setting $S) --threads 2 --critic-symmetries 1"
      done)"
 
 table pct-planners "10 min" \
   "PCT's three settings: the no-preview planners (grevit-plan, the rollout planner) on the first 100 test sequences" \
   "README.md, \"PCT's three settings\" (no preview); docs/results-explained.md, \"PCT's three settings\"" \
   "$(for S in 1 2 3; do
-       R="--orientations 2 --stability pct"; [ $S = 2 ] && R="--orientations 6 --stability none"
-       echo "$G eval --policy grevit,grevit-plan --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --count 100 --threads 2"
-       echo "$G eval --policy grevit --model models/grevit-pct-s$S.safetensors --sequences data/pct_s${S}_10x10x10.csv --bin 10,10,10 $R --count 100 --threads 2 --futures 32"
+       echo "$G eval --policy grevit,grevit-plan $(pct_setting $S) --count 100 --threads 2"
+       echo "$G eval --policy grevit $(pct_setting $S) --count 100 --threads 2 --futures 32"
      done)"
 
 table grevit-plan-bin10 "4 min" \

@@ -609,14 +609,19 @@ std::vector<Symmetry> averaged_symmetries(const Bin& bin, int num_orientations, 
   return out;
 }
 
-Tensor greedy_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
-                       const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
-                       int num_orientations) {
-  const int symmetries = critic.config().symmetries;
+Tensor q_values_over_symmetries(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                                const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                                int num_orientations, int symmetries) {
   if (symmetries <= 1 || states.empty())
     return evaluate_all_actions(critic, states, blocks, masks, -std::numeric_limits<float>::infinity());
   return Tensor::from_vector({static_cast<int64_t>(states.size()), states[0]->bin.num_actions()},
                              symmetric_q_values(critic, states, blocks, masks, num_orientations, symmetries));
+}
+
+Tensor greedy_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                       const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                       int num_orientations) {
+  return q_values_over_symmetries(critic, states, blocks, masks, num_orientations, critic.config().symmetries);
 }
 
 void GREViTPolicy::reset(const Bin& bin, int num_orientations) {

@@ -175,9 +175,15 @@ std::vector<float> symmetric_q_values(const GREViTNetwork& critic, const std::ve
                                       const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
                                       int num_orientations, int symmetries, int* critic_calls = nullptr);
 
-// The Q the greedy policy ranks each state's actions by, [S, 6*X*Y] (-inf where not evaluated):
-// the critic's own (evaluate_all_actions), or for a model with symmetries > 1 its mean over that
-// many floor symmetries (symmetric_q_values). Shared by GREViTPolicy and the batched greedy
+// Q over `symmetries` floor symmetries, [S, 6*X*Y] (-inf where not evaluated): the critic's own
+// (evaluate_all_actions) for 1, else symmetric_q_values. MCTS evaluates its nodes with it
+// (PlannerConfig::symmetries).
+tensor::Tensor q_values_over_symmetries(const GREViTNetwork& critic, const std::vector<const State*>& states,
+                                        const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,
+                                        int num_orientations, int symmetries);
+
+// The Q the greedy policy ranks each state's actions by: q_values_over_symmetries with the
+// model's own NetworkConfig::symmetries. Shared by GREViTPolicy and the batched greedy
 // evaluation, so both make the same choices.
 tensor::Tensor greedy_q_values(const GREViTNetwork& critic, const std::vector<const State*>& states,
                                const std::vector<Block>& blocks, const std::vector<const uint8_t*>& masks,

@@ -180,10 +180,7 @@ void MctsPlanner::evaluate_new_nodes(size_t first) {
   }
   // The turned states of a symmetric evaluation go to the critic in the same one call.
   const std::vector<float> q =
-      config_.symmetries > 1
-          ? symmetric_q_values(*critic_, states, blocks, mask_ptrs, num_orientations_, config_.symmetries)
-          : evaluate_all_actions(*critic_, states, blocks, mask_ptrs, -std::numeric_limits<float>::infinity())
-                .to_vector();
+      q_values_over_symmetries(*critic_, states, blocks, mask_ptrs, num_orientations_, config_.symmetries).to_vector();
   ++stats_.critic_calls;
   stats_.evaluated_states += static_cast<int>(live.size());
   std::vector<Evaluation> evaluations(live.size());

@@ -86,7 +86,7 @@ struct PlannerConfig {
   bool reuse_tree = true;    // start each decision from the chosen child's subtree of the last one
   bool transpositions = true;  // reuse the critic's evaluation of a (heightmap, block) seen before
   // The critic's Q at every node: the mean over this many symmetries of the bin floor
-  // (symmetric_q_values, agent.h; 1 = the plain critic), at as many times the critic's work.
+  // (q_values_over_symmetries, agent.h; 1 = the plain critic), at as many times the critic's work.
   int symmetries = 1;
   // Throws InputError naming the bad value.
   void validate() const;

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+#include <utility>
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/planner.h"
@@ -52,6 +53,17 @@ struct BruteForce {
     apply_placement(next, oriented(blocks[d], act.o), act.x, act.y);
     return value(next, d + 1, reward + static_cast<double>(blocks[d].volume()) / s.bin.volume());
   }
+  // The root's best action (the first of equal values, in Q order) and its value.
+  std::pair<int, double> best_root_action(const State& s, const std::vector<uint8_t>& mask) const {
+    const auto q = critic.q_values(s, blocks[0], mask.data());
+    double best = -1e9;
+    int best_action = -1;
+    for (int a : top_actions(q, mask)) {
+      const double v = child_value(s, 0, 0.0, a);
+      if (v > best + 1e-6) best = v, best_action = a;
+    }
+    return {best_action, best};
+  }
 };
 
 TEST(Planner, FullSearchFindsTheBruteForceOptimumOfTheTopMTree) {
@@ -80,14 +92,7 @@ TEST(Planner, FullSearchFindsTheBruteForceOptimumOfTheTopMTree) {
       EXPECT_LE(planner.last_stats().expansions, 4);
 
       const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
-      const BruteForce bf{greedy, previewed, 3, w};
-      const auto q = greedy.q_values(sit.state, sit.blocks[0], mask.data());
-      double best = -1e9;
-      int best_action = -1;
-      for (int a : bf.top_actions(q, mask)) {
-        const double v = bf.child_value(sit.state, 0, 0.0, a);
-        if (v > best + 1e-6) best = v, best_action = a;
-      }
+      const auto [best_action, best] = BruteForce{greedy, previewed, 3, w}.best_root_action(sit.state, mask);
       EXPECT_NEAR(planner.last_value(), best, 1e-4) << "seed " << seed << " w " << w;
       EXPECT_EQ(chosen, best_action) << "seed " << seed << " w " << w;
       // The test discriminates only where the plan differs from the greedy choice and from the
@@ -128,14 +133,7 @@ TEST(Planner, TreeSymmetriesSearchTheTreeOfTheSymmetricCritic) {
       if (symmetries != 8) continue;
       ASSERT_TRUE(planner.last_stats().searched_to_the_end);
       const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
-      const BruteForce bf{symmetric, previewed, 3, 1.0f};
-      const auto q = symmetric.q_values(sit.state, sit.blocks[0], mask.data());
-      double best = -1e9;
-      int best_action = -1;
-      for (int a : bf.top_actions(q, mask)) {
-        const double v = bf.child_value(sit.state, 0, 0.0, a);
-        if (v > best + 1e-6) best = v, best_action = a;
-      }
+      const auto [best_action, best] = BruteForce{symmetric, previewed, 3, 1.0f}.best_root_action(sit.state, mask);
       EXPECT_NEAR(planner.last_value(), best, 1e-4) << "seed " << seed;
       EXPECT_EQ(chosen, best_action) << "seed " << seed;
     }
