@@ -24,8 +24,9 @@ environment, and checks for every placement that
       to one"), and every support, with the loads of the blocks on the path down to it replaced by
       their new ones, must pass the same test, down to the floor. Mass = volume x density;
     none: no stability test (PCT's setting 2).
-Prints a summary (sequences, placements, the mean packing ratio over the sequences placed) and exits 1 on the first violations
-(all are listed, up to 20), 2 on bad usage or unreadable files, 0 when everything holds.
+Prints a summary (sequences, placements, the mean packing ratio over the sequences placed) and
+exits 1 on the first violations (all are listed, up to 20), 2 on bad usage or unreadable files, 0
+when everything holds.
 """
 import argparse
 import csv
