@@ -27,6 +27,8 @@
 //   build/bench/bench_agent
 #include <benchmark/benchmark.h>
 
+#include "bench/bench_main.h"
+
 #include <algorithm>
 #include <filesystem>
 #include <sstream>
@@ -419,4 +421,4 @@ BENCHMARK(BM_TrainingSteps)->Unit(benchmark::kSecond)->UseRealTime()->Iterations
 BENCHMARK(BM_GreedyDecision)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_AnyBinGreedyDecision)->Arg(10)->Arg(32)->Arg(64)->Arg(100)->Unit(benchmark::kMillisecond)->UseRealTime();
 
-BENCHMARK_MAIN();
+GREVIT_BENCHMARK_MAIN()

@@ -17,6 +17,8 @@
 
 #include <benchmark/benchmark.h>
 
+#include "bench/bench_main.h"
+
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -211,4 +213,4 @@ BENCHMARK(BM_Block_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillise
 
 }  // namespace
 
-BENCHMARK_MAIN();
+GREVIT_BENCHMARK_MAIN()

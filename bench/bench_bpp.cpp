@@ -4,6 +4,8 @@
 // decision on bins of 10, 32, 64 and 100 cells a side.
 #include <benchmark/benchmark.h>
 
+#include "bench/bench_main.h"
+
 #include <cstdlib>
 #include <filesystem>
 #include <stdexcept>
@@ -247,4 +249,4 @@ BENCHMARK(BM_HMShippedRandom10)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
-BENCHMARK_MAIN();
+GREVIT_BENCHMARK_MAIN()

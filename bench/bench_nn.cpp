@@ -7,6 +7,8 @@
 // dx = dy W, dW = dy^T x), and is compared with the same three GEMMs done by Eigen alone.
 #include <benchmark/benchmark.h>
 
+#include "bench/bench_main.h"
+
 #include <Eigen/Core>
 
 #include "autograd/functions.h"
@@ -170,4 +172,4 @@ BENCHMARK(BM_MLP_ForwardBackward)->Args({64, 128})->Unit(benchmark::kMillisecond
 BENCHMARK(BM_LayerNorm_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_GELU_ForwardBackward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
 
-BENCHMARK_MAIN();
+GREVIT_BENCHMARK_MAIN()

@@ -5,6 +5,8 @@
 //   build/bench/bench_rl --benchmark_counters_tabular=true
 #include <benchmark/benchmark.h>
 
+#include "bench/bench_main.h"
+
 #include <vector>
 
 #include "autograd/functions.h"
@@ -77,4 +79,4 @@ BENCHMARK(BM_ReplaySampleBatch)->Args({606, 600})->Unit(benchmark::kMicrosecond)
 
 }  // namespace
 
-BENCHMARK_MAIN();
+GREVIT_BENCHMARK_MAIN()

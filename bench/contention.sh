@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # How the speed holds when another process takes a core: the GRE block's forward+backward
 # (bench_attention BM_Block_ForwardBackward/64), one TAC update (bench_agent BM_AgentUpdate/32) and
-# one greedy decision (bench_agent BM_GreedyDecision), on 1 and 2 threads, with OpenMP's default
-# wait policy and with OMP_WAIT_POLICY=passive, quiet and then beside a busy loop pinned to the last
-# CPU; and the PyTorch peers of the first two (bench/peer_torch_attention.py, peer_torch_update.py)
+# one greedy decision (bench_agent BM_GreedyDecision), on 1 and 2 threads, as the benchmarks run by
+# default (threads bound one per CPU when they are as many as the CPUs, tensor/thread_binding.h),
+# with OMP_WAIT_POLICY=passive, and unbound (GREVIT_BIND_THREADS=off), quiet and then beside a busy
+# loop pinned to the last CPU; and the PyTorch peers of the first two (bench/peer_torch_attention.py, peer_torch_update.py)
 # on 1 and 2 threads in the same run. Prints one Markdown table: median real time in ms, quiet and
 # busy, busy / quiet, and the 2-thread time over the 1-thread time of the same condition.
 #
@@ -36,7 +37,7 @@ fi
 busy_pid=
 stop_busy() {
   if [[ -n $busy_pid ]]; then
-    kill "$busy_pid" 2>/dev/null || true
+    kill -KILL "$busy_pid" 2>/dev/null || true
     wait "$busy_pid" 2>/dev/null || true
   fi
   busy_pid=
@@ -47,6 +48,7 @@ trap stop_busy EXIT
 grevit_ms() {
   local env=(OMP_NUM_THREADS="$3")
   [[ $4 == passive ]] && env+=(OMP_WAIT_POLICY=passive)
+  [[ $4 == unbound ]] && env+=(GREVIT_BIND_THREADS=off)
   env "${env[@]}" "$1" --benchmark_filter="$2" --benchmark_min_time="$MIN_TIME" --benchmark_repetitions="$REPS" \
     --benchmark_report_aggregates_only=true --benchmark_format=csv 2>/dev/null |
     awk -F, 'function ms(t, u) { if (u == "ns") return t / 1e6; if (u == "us") return t / 1e3; if (u == "s") return t * 1e3; return t }
@@ -67,7 +69,8 @@ declare -A T
 measure() {  # measure CONDITION
   local cond=$1 th pol
   for th in 1 2; do
-    for pol in default passive; do
+    for pol in default passive unbound; do
+      [[ $th == 1 && $pol == unbound ]] && continue  # one thread is never bound
       T[$cond,block,$th,$pol]=$(grevit_ms "$B/bench_attention" 'BM_Block_ForwardBackward/64/' "$th" "$pol")
       T[$cond,update,$th,$pol]=$(grevit_ms "$B/bench_agent" 'BM_AgentUpdate/32/' "$th" "$pol")
       T[$cond,decision,$th,$pol]=$(grevit_ms "$B/bench_agent" 'BM_GreedyDecision/' "$th" "$pol")
@@ -92,20 +95,28 @@ stop_busy
 echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)" >&2
 
 ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }'; }
-echo "| case | threads | wait policy | quiet ms | busy ms | busy / quiet | 2 threads / 1, quiet | 2 threads / 1, busy |"
+echo "| case | threads | setting | quiet ms | busy ms | busy / quiet | 2 threads / 1, quiet | 2 threads / 1, busy |"
 echo "|---|---|---|---:|---:|---:|---:|---:|"
 for c in block update decision; do
-  for pol in default passive torch; do
+  for pol in default passive unbound torch; do
     [[ $pol == torch && ( -n ${NO_TORCH:-} || $c == decision ) ]] && continue
     for th in 1 2; do
+      [[ $th == 1 && $pol == unbound ]] && continue
       q=${T[quiet,$c,$th,$pol]:-} b=${T[busy,$c,$th,$pol]:-}
       if [[ $th == 2 ]]; then
-        tq=$(ratio "$q" "${T[quiet,$c,1,$pol]:-}") tb=$(ratio "$b" "${T[busy,$c,1,$pol]:-}")
+        one=$pol; [[ $pol == unbound ]] && one=default
+        tq=$(ratio "$q" "${T[quiet,$c,1,$one]:-}") tb=$(ratio "$b" "${T[busy,$c,1,$one]:-}")
       else
         tq=- tb=-
       fi
       name=$c; [[ $pol == torch ]] && name="$c (PyTorch)"
-      echo "| $name | $th | $([[ $pol == torch ]] && echo "-" || echo "$pol") | ${q:--} | ${b:--} | $(ratio "$b" "$q") | $tq | $tb |"
+      case $pol in
+        default) setting="default"; [[ $th == 2 ]] && setting="default: bound" ;;
+        passive) setting="OMP_WAIT_POLICY=passive"; [[ $th == 2 ]] && setting="passive, bound" ;;
+        unbound) setting="GREVIT_BIND_THREADS=off" ;;
+        *) setting="-" ;;
+      esac
+      echo "| $name | $th | $setting | ${q:--} | ${b:--} | $(ratio "$b" "$q") | $tq | $tb |"
     done
   done
 done

@@ -1,5 +1,6 @@
 // End-to-end: the grevit program and the independent Python checker (tools/check_placements.py).
 #include <gtest/gtest.h>
+#include <sched.h>
 #include <unistd.h>
 #include <sys/resource.h>
 #include <sys/wait.h>
@@ -561,6 +562,21 @@ TEST(Cli, BadCommandLinesNameTheFlagOrFile) {
   r = run(kGrevit + " train --steps 10 --out " + seqs + "/sub");
   EXPECT_EQ(r.code, 1) << r.out;
   EXPECT_NE(r.out.find("cannot create the output folder"), std::string::npos) << r.out;
+  // --bind-threads: a bad value is named; `on` says which CPUs it took (one each).
+  r = run(kGrevit + " train --steps 10 --out " + tmp("bind_run") + " --bind-threads sometimes");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("--bind-threads 'sometimes': expected auto, on or off"), std::string::npos) << r.out;
+  cpu_set_t cpus;
+  CPU_ZERO(&cpus);
+  if (sched_getaffinity(0, sizeof cpus, &cpus) == 0 && CPU_COUNT(&cpus) >= 2) {
+    r = run("env -u OMP_PROC_BIND -u OMP_PLACES -u GOMP_CPU_AFFINITY " + kGrevit +
+            " train --bin 6,6,6 --steps 20 --warmup 10 --validation-sequences 2 --threads 2 --bind-threads on --out " +
+            tmp("bind_run"));
+    EXPECT_EQ(r.code, 0) << r.out;
+    std::smatch m;
+    ASSERT_TRUE(std::regex_search(r.out, m, std::regex("threads bound one per CPU: ([0-9]+) ([0-9]+)\n"))) << r.out;
+    EXPECT_NE(m[1].str(), m[2].str());
+  }
   // A training configuration larger than the machine: refused with its estimate, at once.
   const Timed t = run_timed(kGrevit + " train --bin 32,32,32 --replay 100000000 --steps 10 --out " + tmp("huge_run"));
   EXPECT_EQ(t.result.code, 1) << t.result.out;
