@@ -40,7 +40,7 @@ ThreadBinding thread_binding_from_environment(ThreadBinding fallback) {
   }
 }
 
-ThreadBindingResult bind_threads(ThreadBinding mode) {
+ThreadBindingResult plan_thread_binding(int threads, ThreadBinding mode) {
   ThreadBindingResult result;
   if (mode == ThreadBinding::off) {
     result.reason = "binding off";
@@ -53,12 +53,7 @@ ThreadBindingResult bind_threads(ThreadBinding mode) {
       return result;
     }
   }
-#if defined(__linux__) && defined(_OPENMP)
-  if (omp_in_parallel()) {
-    result.reason = "called inside a parallel region";
-    return result;
-  }
-  const int threads = omp_get_max_threads();
+#ifdef __linux__
   if (threads <= 1) {
     result.reason = "one thread";
     return result;
@@ -82,36 +77,67 @@ ThreadBindingResult bind_threads(ThreadBinding mode) {
                     " CPUs: left to the kernel, which can move a thread to an idle CPU";
     return result;
   }
-  // The master keeps the CPU it is on (its data is in that core's cache); the others take the
-  // remaining CPUs in order.
+  // Thread 0 keeps the CPU the caller is on (its data is in that core's cache); the others take
+  // the remaining CPUs in order.
   const int here = sched_getcpu();
-  std::vector<int> order;
-  if (std::find(allowed.begin(), allowed.end(), here) != allowed.end()) order.push_back(here);
+  if (std::find(allowed.begin(), allowed.end(), here) != allowed.end()) result.cpus.push_back(here);
   for (int cpu : allowed)
-    if (cpu != here) order.push_back(cpu);
-  order.resize(static_cast<size_t>(threads));
+    if (cpu != here) result.cpus.push_back(cpu);
+  result.cpus.resize(static_cast<size_t>(threads));
+  result.bound = true;
+  result.reason = std::to_string(threads) + " threads, one per CPU";
+  return result;
+#else
+  (void)threads;
+  result.reason = "thread binding needs Linux";
+  return result;
+#endif
+}
 
+bool bind_this_thread(int cpu) {
+#ifdef __linux__
+  if (cpu < 0 || cpu >= CPU_SETSIZE) return false;
+  cpu_set_t one;
+  CPU_ZERO(&one);
+  CPU_SET(cpu, &one);
+  return pthread_setaffinity_np(pthread_self(), sizeof one, &one) == 0;
+#else
+  (void)cpu;
+  return false;
+#endif
+}
+
+ThreadBindingResult bind_threads(ThreadBinding mode) {
+#ifdef _OPENMP
+  if (omp_in_parallel()) {
+    ThreadBindingResult result;
+    result.reason = "called inside a parallel region";
+    return result;
+  }
+  ThreadBindingResult result = plan_thread_binding(omp_get_max_threads(), mode);
+  if (!result.bound) return result;
+#ifdef __linux__
+  cpu_set_t mask;
+  CPU_ZERO(&mask);
+  pthread_getaffinity_np(pthread_self(), sizeof mask, &mask);
+  const int threads = static_cast<int>(result.cpus.size());
   int failures = 0;
 #pragma omp parallel num_threads(threads) reduction(+ : failures)
-  {
-    cpu_set_t one;
-    CPU_ZERO(&one);
-    CPU_SET(order[static_cast<size_t>(omp_get_thread_num())], &one);
-    if (pthread_setaffinity_np(pthread_self(), sizeof one, &one) != 0) ++failures;
-  }
+  if (!bind_this_thread(result.cpus[static_cast<size_t>(omp_get_thread_num())])) ++failures;
   if (failures > 0) {
     // Leave no thread half-bound: every thread gets the mask it started with back.
 #pragma omp parallel num_threads(threads)
     pthread_setaffinity_np(pthread_self(), sizeof mask, &mask);
+    result.bound = false;
+    result.cpus.clear();
     result.reason = "the kernel refused a thread's CPU";
-    return result;
   }
-  result.bound = true;
-  result.cpus = order;
-  result.reason = std::to_string(threads) + " threads, one per CPU";
+#endif
   return result;
 #else
-  result.reason = "thread binding needs Linux and OpenMP";
+  (void)mode;
+  ThreadBindingResult result;
+  result.reason = "thread binding needs OpenMP";
   return result;
 #endif
 }

@@ -9,9 +9,11 @@
 // a thread on a busy CPU while another CPU is idle, so `automatic` binds only a team as large as
 // the CPUs the process may use.
 //
-// Binding changes no result: every parallel loop in grevit gives the same answer on any thread.
-// It is the programs' choice (grevit train and the benchmarks bind by default), never the
-// library's: a host application's threads are its own, and a thread it creates later inherits
+// It pays only where work goes to the threads as they come free (autograd::batch_parallel's
+// chunks, eval's sequences): work dealt out in equal shares leaves the bound thread on the busy
+// core with its whole share at half speed. Binding changes no result: every parallel loop in
+// grevit gives the same answer on any thread. It is the programs' choice (grevit train, grevit
+// eval's workers and the benchmarks bind by default), never the library's: a host application's threads are its own, and a thread it creates later inherits
 // the calling thread's one-CPU mask. Linux only; elsewhere nothing is bound.
 #pragma once
 
@@ -40,6 +42,16 @@ struct ThreadBindingResult {
   std::vector<int> cpus;  // thread i's CPU when bound
   std::string reason;     // why nothing was bound, or what was
 };
+
+// The CPUs a team of `threads` would be bound to under `mode`, by the rules of bind_threads
+// below (thread 0's first: the CPU the calling thread is on); `bound` false, with the reason,
+// where they would not be bound. Binds nothing.
+ThreadBindingResult plan_thread_binding(int threads, ThreadBinding mode);
+
+// Binds the calling thread to one CPU; false when the kernel refuses (or off Linux). For a
+// program's own worker threads (grevit eval's episode workers), each binding itself to its CPU
+// of a plan_thread_binding made by the thread that starts them.
+bool bind_this_thread(int cpu);
 
 // Binds thread i of the next OpenMP teams of omp_get_max_threads() threads to its own CPU of the
 // calling thread's affinity mask; the calling thread (the team's master, thread 0) keeps the CPU

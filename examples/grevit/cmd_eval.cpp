@@ -22,6 +22,7 @@
 #include "mpi_eval.h"
 #include "parallel/world.h"
 #include "policies.h"
+#include "tensor/thread_binding.h"
 
 namespace grevit::cli {
 
@@ -58,6 +59,19 @@ void greedy_episodes(const bpp::agent::GREViTNetwork& model, const bpp::Bin& bin
   });
 }
 
+tensor::ThreadBinding thread_binding_flag(const Flags& flags) {
+  try {
+    if (flags.has("bind-threads")) return tensor::parse_thread_binding(flags.get("bind-threads"));
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("grevit eval: --bind-threads ") + e.what());
+  }
+  try {
+    return tensor::thread_binding_from_environment(tensor::ThreadBinding::automatic);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("grevit eval: ") + e.what());
+  }
+}
+
 CellResult evaluate_here(const std::string& policy, const Flags& flags, const bpp::Bin& bin,
                          const bpp::SequenceSet& set, int orientations, int threads, bool keep_placements) {
   CellResult r;
@@ -82,14 +96,15 @@ CellResult evaluate_here(const std::string& policy, const Flags& flags, const bp
   for (int t = 0; t < nt; ++t) policies.push_back(make_policy(policy, flags));
   std::vector<std::exception_ptr> errors(static_cast<size_t>(nt));
   // Long runs (a planner: minutes) report progress on stderr, at most every 10 s.
-  std::atomic<size_t> finished{0};
+  std::atomic<size_t> finished{0}, next_sequence{0};
   std::mutex progress_mutex;
   auto last_report = t0;
   auto work = [&](int t) {
     // One episode per worker thread; the critic's kernels (a planner's) run single-threaded in it.
     if (nt > 1) omp_set_num_threads(1);
     try {
-      for (size_t i = static_cast<size_t>(t); i < set.size(); i += static_cast<size_t>(nt)) {
+      // Sequences go to the workers as they come free, so a worker on a busy core plays fewer.
+      for (size_t i = next_sequence++; i < set.size(); i = next_sequence++) {
         r.episodes[i] = bpp::run_episode(*policies[static_cast<size_t>(t)], bin, set[i], orientations);
         if (!keep_placements) r.episodes[i].placements.clear();
         const size_t n = ++finished;
@@ -108,8 +123,16 @@ CellResult evaluate_here(const std::string& policy, const Flags& flags, const bp
   if (nt == 1) {
     work(0);
   } else {
+    // Each worker binds itself to its own CPU when there are as many workers as CPUs (unbound,
+    // a busy neighbour on one core made the kernel stack them on the other): the workers are
+    // new threads, so no other thread inherits their one-CPU masks.
+    const tensor::ThreadBindingResult plan = tensor::plan_thread_binding(nt, thread_binding_flag(flags));
     std::vector<std::thread> pool;
-    for (int t = 0; t < nt; ++t) pool.emplace_back(work, t);
+    for (int t = 0; t < nt; ++t)
+      pool.emplace_back([&, t] {
+        if (plan.bound) tensor::bind_this_thread(plan.cpus[static_cast<size_t>(t)]);
+        work(t);
+      });
     for (auto& th : pool) th.join();
   }
   for (auto& e : errors)
@@ -187,6 +210,9 @@ int eval_on_this_rank(const std::vector<std::string>& args) {
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
       {"threads", "N", "worker threads (heuristics, grevit planners) or kernel threads (greedy grevit)", false, "1"},
+      {"bind-threads", "auto|on|off",
+       "one CPU for each worker thread (auto: when --threads equals the CPUs this process may use;\n"
+       "default: GREVIT_BIND_THREADS, else auto); the greedy critic's kernel threads are not bound", false, ""},
   };
   for (auto& s : policy_flag_specs()) specs.push_back(s);
   Flags flags("eval",
@@ -201,6 +227,7 @@ int eval_on_this_rank(const std::vector<std::string>& args) {
   const int orient = orientations_flag(flags);
   const int threads = static_cast<int>(flags.get_int("threads", 1, 256));
   omp_set_num_threads(threads);  // the learned policy's kernels; heuristics use worker threads
+  thread_binding_flag(flags);    // a bad value is refused before any work
   const long count = flags.has("count") ? flags.get_int("count", 1, 100000000) : 0;
   if (flags.has("sequences") == flags.has("data")) {
     throw UsageError("grevit eval: give exactly one of --sequences FILE or --data NAMES");

@@ -269,9 +269,14 @@ int train_on_this_rank(const std::vector<std::string>& args) {
   tensor::ThreadBinding binding;
   try {
     binding = flags.has("bind-threads") ? tensor::parse_thread_binding(flags.get("bind-threads"))
-                                        : tensor::thread_binding_from_environment(tensor::ThreadBinding::automatic);
+                                        : tensor::ThreadBinding::automatic;
   } catch (const std::invalid_argument& e) {
     throw UsageError(std::string("grevit train: --bind-threads ") + e.what());
+  }
+  try {
+    if (!flags.has("bind-threads")) binding = tensor::thread_binding_from_environment(binding);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("grevit train: ") + e.what());
   }
   if (const tensor::ThreadBindingResult bound = tensor::bind_threads(binding); bound.bound) {
     std::cout << "threads bound one per CPU:";

@@ -260,6 +260,31 @@ TEST(Cli, LookaheadPlannerRunsAndRefusesBadSettings) {
   EXPECT_NE(r.out.find("--exploration 'lots'"), std::string::npos) << r.out;
 }
 
+// eval's workers take the sequences as they come free, bound one per CPU or not: the placements
+// are those of one thread whatever the count and the binding.
+TEST(Cli, EvalWorkersPlayTheSameSequencesAnyWayTheyAreSharedOrBound) {
+  REQUIRE_GREVIT();
+  const std::string base =
+      "GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy hm-full --data cut2 --bin 10,10,10 --count 9";
+  const std::string dir = ::testing::TempDir();
+  auto placements = [&](const std::string& flags, const std::string& name) {
+    const CmdResult r = run(base + " " + flags + " --placements " + dir + name);
+    EXPECT_EQ(r.code, 0) << r.out;
+    std::ifstream in(dir + name);
+    return std::string((std::istreambuf_iterator<char>(in)), {});
+  };
+  const std::string one = placements("--threads 1", "ew1.csv");
+  EXPECT_GT(one.size(), 100u);
+  EXPECT_EQ(placements("--threads 2 --bind-threads on", "ew2.csv"), one);
+  EXPECT_EQ(placements("--threads 3 --bind-threads off", "ew3.csv"), one);
+  CmdResult r = run(base + " --threads 2 --bind-threads always");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("--bind-threads 'always': expected auto, on or off"), std::string::npos) << r.out;
+  r = run("GREVIT_BIND_THREADS=always " + base);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("GREVIT_BIND_THREADS 'always': expected auto, on or off"), std::string::npos) << r.out;
+}
+
 TEST(Cli, RolloutPlannerRunsTheSameOnAnyThreadCountAndRefusesBadSettings) {
   REQUIRE_GREVIT();
   const std::string base = "GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy grevit --model " +
