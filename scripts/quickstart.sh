@@ -17,9 +17,11 @@ if [ -f "$model" ]; then
     echo "== GREViT trained by the paper's discrete TAC ($tac), greedy, 2 threads"
     "$grevit" eval --policy grevit --model "$tac" --data all --bin 10,10,10 --threads 2
   fi
-  # With no preview no planner beats the greedy critic by enough to be worth its time here
-  # (grevit-plan adds 0 to 0.013 at about 3.6 s a sequence: docs/planning.md), so the planner
-  # shown is MCTS with a preview, on the first 20 sequences of each set (docs/results.md has 100).
+  # The best no-preview planner beside greedy on the same sequences: grevit-plan (expectimax over
+  # sampled next blocks) adds 0.020 / 0.019 / 0.013 on all 500 of each set at about 0.3 s a
+  # sequence on two cores (docs/planning.md); here the first 100, about a minute and a half.
+  echo "== no preview: greedy and grevit-plan, first 100 sequences of each set, 2 threads"
+  "$grevit" eval --policy grevit,grevit-plan --model "$model" --data all --bin 10,10,10 --threads 2 --count 100
   echo "== GREViT with 8 blocks previewed (MCTS on the critic), first 20 sequences of each set, 2 threads"
   "$grevit" eval --policy grevit --model "$model" --data all --bin 10,10,10 --threads 2 --lookahead 8 --count 20
 fi

@@ -152,6 +152,11 @@ table grevit-plan-bin10 "4 min" \
   "docs/planning.md, \"Test sets\" (its greedy column: greedy-bin10-first100)" \
   "$G eval --policy grevit-plan --model $M10 --data all --bin 10,10,10 --count 100 --threads 2"
 
+table grevit-plan-bin10-all "9 min" \
+  "grevit-plan and the greedy critic on every sequence of the bin-10 test sets (500 each)" \
+  "docs/planning.md, \"Test sets\"" \
+  "$G eval --policy grevit,grevit-plan --model $M10 --data all --bin 10,10,10 --threads 2"
+
 table grevit-plan-smaller-bins "1 min" \
   "grevit-plan and the greedy critic on the smaller bins' Random sets, first 40 sequences" \
   "docs/planning.md, \"Test sets\"" \
