@@ -22,7 +22,6 @@
 #include "mpi_eval.h"
 #include "parallel/world.h"
 #include "policies.h"
-#include "tensor/thread_binding.h"
 
 namespace grevit::cli {
 
@@ -57,19 +56,6 @@ void greedy_episodes(const bpp::agent::GREViTNetwork& model, const bpp::Bin& bin
     out[i].ratio = e.ratio();
     if (keep_placements) out[i].placements = e.placements();
   });
-}
-
-tensor::ThreadBinding thread_binding_flag(const Flags& flags) {
-  try {
-    if (flags.has("bind-threads")) return tensor::parse_thread_binding(flags.get("bind-threads"));
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string("grevit eval: --bind-threads ") + e.what());
-  }
-  try {
-    return tensor::thread_binding_from_environment(tensor::ThreadBinding::automatic);
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string("grevit eval: ") + e.what());
-  }
 }
 
 CellResult evaluate_here(const std::string& policy, const Flags& flags, const bpp::Bin& bin,
@@ -210,9 +196,7 @@ int eval_on_this_rank(const std::vector<std::string>& args) {
       {"placements", "FILE", "write every placement (sequence,step,x,y,z,dx,dy,dz); one policy and one set only",
        false, ""},
       {"threads", "N", "worker threads (heuristics, grevit planners) or kernel threads (greedy grevit)", false, "1"},
-      {"bind-threads", "auto|on|off",
-       "one CPU for each worker thread (auto: when --threads equals the CPUs this process may use;\n"
-       "default: GREVIT_BIND_THREADS, else auto); the greedy critic's kernel threads are not bound", false, ""},
+      bind_threads_flag_spec("worker thread (the greedy critic's kernel threads are not bound)"),
   };
   for (auto& s : policy_flag_specs()) specs.push_back(s);
   Flags flags("eval",

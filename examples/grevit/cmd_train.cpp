@@ -16,7 +16,6 @@
 #include "commands.h"
 #include "flags.h"
 #include "mpi_eval.h"
-#include "tensor/thread_binding.h"
 
 namespace grevit::cli {
 
@@ -80,10 +79,7 @@ int train_on_this_rank(const std::vector<std::string>& args) {
            "with --resume: if the checkpoint's replay file is gone, start with an empty replay and let the\n"
            "current policy refill it for --warmup steps before updating (not bit-identical)", false, ""},
           {"threads", "N", "OpenMP threads", false, "2"},
-          {"bind-threads", "auto|on|off",
-           "one CPU for each thread, so that a busy neighbour cannot stack them on one core (auto: when\n"
-           "--threads equals the CPUs this process may use; docs/speed.md; default: GREVIT_BIND_THREADS,\n"
-           "else auto)", false, ""},
+          bind_threads_flag_spec("OpenMP thread"),
           {"precision", "fp32|bf16",
            "the linear layers' products: bf16 rounds their inputs to bfloat16 (AVX512-BF16 CPUs only;\n"
            "faster updates, measured in docs/speed.md), fp32 accumulation either way (default: fp32, or\n"
@@ -266,19 +262,7 @@ int train_on_this_rank(const std::vector<std::string>& args) {
   if (flags.has("init-from")) o.init_from = flags.get("init-from");
   o.agent.return_weight = static_cast<float>(flags.get_double("return-weight", 0, 1));
   omp_set_num_threads(static_cast<int>(flags.get_int("threads", 1, 256)));
-  tensor::ThreadBinding binding;
-  try {
-    binding = flags.has("bind-threads") ? tensor::parse_thread_binding(flags.get("bind-threads"))
-                                        : tensor::ThreadBinding::automatic;
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string("grevit train: --bind-threads ") + e.what());
-  }
-  try {
-    if (!flags.has("bind-threads")) binding = tensor::thread_binding_from_environment(binding);
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string("grevit train: ") + e.what());
-  }
-  if (const tensor::ThreadBindingResult bound = tensor::bind_threads(binding); bound.bound) {
+  if (const tensor::ThreadBindingResult bound = tensor::bind_threads(thread_binding_flag(flags)); bound.bound) {
     std::cout << "threads bound one per CPU:";
     for (int cpu : bound.cpus) std::cout << ' ' << cpu;
     std::cout << "\n";

@@ -214,6 +214,27 @@ int orientations_flag(const Flags& flags) {
                    "': expected 1 (blocks as they arrive), 2 (turned about the vertical axis) or 6 (all)");
 }
 
+FlagSpec bind_threads_flag_spec(const std::string& what) {
+  return {"bind-threads", "auto|on|off",
+          "one CPU for each " + what + ", so that a busy neighbour cannot make the kernel stack them on one\n"
+          "core (auto: when --threads equals the CPUs this process may use; docs/speed.md; default:\n"
+          "GREVIT_BIND_THREADS, else auto)",
+          false, ""};
+}
+
+tensor::ThreadBinding thread_binding_flag(const Flags& flags) {
+  try {
+    if (flags.has("bind-threads")) return tensor::parse_thread_binding(flags.get("bind-threads"));
+  } catch (const std::invalid_argument& e) {
+    throw UsageError("grevit " + flags.command() + ": --bind-threads " + e.what());
+  }
+  try {
+    return tensor::thread_binding_from_environment(tensor::ThreadBinding::automatic);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError("grevit " + flags.command() + ": " + e.what());
+  }
+}
+
 FlagSpec stability_flag_spec() {
   return {"stability", "zhao|pct|none",
           "stability rule: zhao (Zhao et al.'s support fractions, the paper's), pct (PCT's stacking tree, "

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "bpp/environment.h"
+#include "tensor/thread_binding.h"
 
 namespace grevit::cli {
 
@@ -65,6 +66,11 @@ int run_reporting_errors(const std::function<int()>& body);
 
 // --orientations: 1, 2 or 6 (default 6 when the flag has that default). Throws UsageError.
 int orientations_flag(const Flags& flags);
+
+// --bind-threads auto|on|off (tensor/thread_binding.h); without it GREVIT_BIND_THREADS, else auto.
+// `what` says which threads it binds. Throws UsageError naming the flag or the variable.
+FlagSpec bind_threads_flag_spec(const std::string& what);
+tensor::ThreadBinding thread_binding_flag(const Flags& flags);
 
 // The --stability flag (zhao, the default; pct; none), and --bin with the rule it names.
 FlagSpec stability_flag_spec();
