@@ -66,6 +66,29 @@ struct BruteForce {
   }
 };
 
+// One decision of the planner's full search of the top-3 tree over the situation's current block
+// and the two after it (a budget of 1,000 expansions, which that tree never uses up), with the
+// critic's weight in the leaves and the floor symmetries of each node's Q as given.
+struct FullSearch {
+  int chosen;
+  float value;
+  PlannerStats stats;
+};
+FullSearch full_search_of_three(const std::shared_ptr<const GREViTNetwork>& critic, const Bin& bin, const Situation& sit,
+                                const std::vector<uint8_t>& mask, float q_weight, int symmetries) {
+  PlannerConfig c;
+  c.lookahead = 3;
+  c.top_actions = 3;
+  c.expansions = 1000;
+  c.q_weight = q_weight;
+  c.symmetries = symmetries;
+  MctsPlanner planner(critic, c);
+  planner.reset(bin, kNumOrientations);
+  planner.preview(sit.blocks.data() + 1, 2);
+  const int chosen = planner.choose(sit.state, sit.blocks[0], mask.data());
+  return {chosen, planner.last_value(), planner.last_stats()};
+}
+
 TEST(Planner, FullSearchFindsTheBruteForceOptimumOfTheTopMTree) {
   // The shipped critic: its Q varies with the state as a trained one does, so plans differ from
   // the greedy choice (a random critic's nearly flat Q never made them differ).
@@ -77,24 +100,16 @@ TEST(Planner, FullSearchFindsTheBruteForceOptimumOfTheTopMTree) {
     for (uint64_t seed : {1u, 2u, 3u, 4u, 5u, 6u}) {
       const Situation sit = situation(bin, seed, 8);
       ASSERT_GE(sit.blocks.size(), 3u);
-      PlannerConfig c;
-      c.lookahead = 3;
-      c.top_actions = 3;
-      c.expansions = 1000;
-      c.q_weight = w;
-      MctsPlanner planner(critic, c);
-      planner.reset(bin, kNumOrientations);
-      planner.preview(sit.blocks.data() + 1, 2);
       const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
-      const int chosen = planner.choose(sit.state, sit.blocks[0], mask.data());
-      EXPECT_TRUE(planner.last_stats().searched_to_the_end);
+      const FullSearch search = full_search_of_three(critic, bin, sit, mask, w, 1);
+      EXPECT_TRUE(search.stats.searched_to_the_end);
       // Root + its 3 children expanded (their children are the last previewed block's nodes).
-      EXPECT_LE(planner.last_stats().expansions, 4);
+      EXPECT_LE(search.stats.expansions, 4);
 
       const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
       const auto [best_action, best] = BruteForce{greedy, previewed, 3, w}.best_root_action(sit.state, mask);
-      EXPECT_NEAR(planner.last_value(), best, 1e-4) << "seed " << seed << " w " << w;
-      EXPECT_EQ(chosen, best_action) << "seed " << seed << " w " << w;
+      EXPECT_NEAR(search.value, best, 1e-4) << "seed " << seed << " w " << w;
+      EXPECT_EQ(search.chosen, best_action) << "seed " << seed << " w " << w;
       // The test discriminates only where the plan differs from the greedy choice and from the
       // plan that follows the highest Q below the root.
       const int greedy_action = greedy.choose(sit.state, sit.blocks[0], mask.data());
@@ -117,27 +132,15 @@ TEST(Planner, TreeSymmetriesSearchTheTreeOfTheSymmetricCritic) {
   for (uint64_t seed : {1u, 2u, 3u}) {
     const Situation sit = situation(bin, seed, 8);
     ASSERT_GE(sit.blocks.size(), 3u);
-    float values[2];
-    for (const int symmetries : {8, 1}) {
-      PlannerConfig c;
-      c.lookahead = 3;
-      c.top_actions = 3;
-      c.expansions = 1000;
-      c.symmetries = symmetries;
-      MctsPlanner planner(critic, c);
-      planner.reset(bin, kNumOrientations);
-      planner.preview(sit.blocks.data() + 1, 2);
-      const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
-      const int chosen = planner.choose(sit.state, sit.blocks[0], mask.data());
-      values[symmetries == 8 ? 0 : 1] = planner.last_value();
-      if (symmetries != 8) continue;
-      ASSERT_TRUE(planner.last_stats().searched_to_the_end);
-      const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
-      const auto [best_action, best] = BruteForce{symmetric, previewed, 3, 1.0f}.best_root_action(sit.state, mask);
-      EXPECT_NEAR(planner.last_value(), best, 1e-4) << "seed " << seed;
-      EXPECT_EQ(chosen, best_action) << "seed " << seed;
-    }
-    if (std::abs(values[0] - values[1]) > 1e-4f) ++differs_from_plain;
+    const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+    const FullSearch search = full_search_of_three(critic, bin, sit, mask, 1.0f, 8);
+    ASSERT_TRUE(search.stats.searched_to_the_end);
+    const std::vector<Block> previewed(sit.blocks.begin(), sit.blocks.begin() + 3);
+    const auto [best_action, best] = BruteForce{symmetric, previewed, 3, 1.0f}.best_root_action(sit.state, mask);
+    EXPECT_NEAR(search.value, best, 1e-4) << "seed " << seed;
+    EXPECT_EQ(search.chosen, best_action) << "seed " << seed;
+    const float plain_value = full_search_of_three(critic, bin, sit, mask, 1.0f, 1).value;
+    if (std::abs(search.value - plain_value) > 1e-4f) ++differs_from_plain;
   }
   EXPECT_GE(differs_from_plain, 2);  // the setting changes what the search finds
 }

@@ -50,6 +50,15 @@ class TeamOf {
   cpu_set_t mask_;
 };
 
+// The tests that bind: they need two CPUs, and OpenMP's own binding variables unset.
+class ThreadBindingHere : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (cpus_of_this_process() < 2) GTEST_SKIP() << "one CPU";
+    if (openmp_binds_by_itself()) GTEST_SKIP() << "OpenMP's binding variables are set";
+  }
+};
+
 TEST(ThreadBinding, NamesAreParsedAndABadOneIsRefused) {
   EXPECT_EQ(parse_thread_binding("auto"), ThreadBinding::automatic);
   EXPECT_EQ(parse_thread_binding("on"), ThreadBinding::on);
@@ -79,9 +88,7 @@ TEST(ThreadBinding, TheEnvironmentVariableChoosesAndABadValueIsNamed) {
   unsetenv("GREVIT_BIND_THREADS");
 }
 
-TEST(ThreadBinding, EachThreadGetsItsOwnCpuAndTheMasterKeepsItsOwn) {
-  if (cpus_of_this_process() < 2) GTEST_SKIP() << "one CPU";
-  if (openmp_binds_by_itself()) GTEST_SKIP() << "OpenMP's binding variables are set";
+TEST_F(ThreadBindingHere, EachThreadGetsItsOwnCpuAndTheMasterKeepsItsOwn) {
   TeamOf team(2);
   const ThreadBindingResult r = bind_threads(ThreadBinding::on);
   ASSERT_TRUE(r.bound) << r.reason;
@@ -106,10 +113,8 @@ TEST(ThreadBinding, EachThreadGetsItsOwnCpuAndTheMasterKeepsItsOwn) {
   }
 }
 
-TEST(ThreadBinding, AutomaticBindsOnlyATeamAsLargeAsTheCpus) {
+TEST_F(ThreadBindingHere, AutomaticBindsOnlyATeamAsLargeAsTheCpus) {
   const int cpus = cpus_of_this_process();
-  if (cpus < 2) GTEST_SKIP() << "one CPU";
-  if (openmp_binds_by_itself()) GTEST_SKIP() << "OpenMP's binding variables are set";
   {
     TeamOf team(1);
     const ThreadBindingResult r = bind_threads(ThreadBinding::on);
@@ -138,9 +143,7 @@ TEST(ThreadBinding, AutomaticBindsOnlyATeamAsLargeAsTheCpus) {
   }
 }
 
-TEST(ThreadBinding, OpenMPsOwnBindingVariablesAreLeftToOpenMP) {
-  if (cpus_of_this_process() < 2) GTEST_SKIP() << "one CPU";
-  if (openmp_binds_by_itself()) GTEST_SKIP() << "OpenMP's binding variables are set";
+TEST_F(ThreadBindingHere, OpenMPsOwnBindingVariablesAreLeftToOpenMP) {
   TeamOf team(2);
   setenv("OMP_PLACES", "cores", 1);
   const ThreadBindingResult r = bind_threads(ThreadBinding::on);
@@ -149,9 +152,7 @@ TEST(ThreadBinding, OpenMPsOwnBindingVariablesAreLeftToOpenMP) {
   EXPECT_NE(r.reason.find("OMP_PLACES is set"), std::string::npos) << r.reason;
 }
 
-TEST(ThreadBinding, NothingIsBoundFromInsideAParallelRegion) {
-  if (cpus_of_this_process() < 2) GTEST_SKIP() << "one CPU";
-  if (openmp_binds_by_itself()) GTEST_SKIP() << "OpenMP's binding variables are set";
+TEST_F(ThreadBindingHere, NothingIsBoundFromInsideAParallelRegion) {
   TeamOf team(2);
   ThreadBindingResult r;
 #pragma omp parallel num_threads(2)
