@@ -25,7 +25,8 @@ target_link_libraries(fuzz_safetensors PRIVATE grevit_nn)
 find_package(CLI11 2.1 CONFIG REQUIRED)
 grevit_add_fuzzer(flags ${PROJECT_SOURCE_DIR}/examples/grevit/flags.cpp)
 target_include_directories(fuzz_flags PRIVATE ${PROJECT_SOURCE_DIR}/examples/grevit)
-target_link_libraries(fuzz_flags PRIVATE grevit_bpp CLI11::CLI11)
+# flags.cpp parses --bind-threads with tensor::parse_thread_binding.
+target_link_libraries(fuzz_flags PRIVATE grevit_bpp grevit_tensor CLI11::CLI11)
 
 # Only the agent sources the metadata path uses (configs, the network, its patches, the floor
 # symmetries the symmetric greedy critic averages over), not the whole agent layer: the sanitizer
