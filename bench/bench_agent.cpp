@@ -14,13 +14,13 @@
 //                            hm-full rollout on the rest of the sequence (`--targets rollout`)
 //   BM_FitActionValues/<batch>  one critic regression step on rollout values (the rollout
 //                            trainer's gradient update: every feasible orientation of every sample)
-//   BM_PlannerDecision/<k>   one MCTS decision of `grevit eval --policy grevit --lookahead k` with
-//                            the shipped model, default budget (32 expansions of the top 8, one
-//                            leaf per critic call), in an episode, so the kept subtree and the
-//                            transposition table are reused as in evaluation; per decision: the
-//                            critic calls, the states they evaluated, the table's hits
-//   BM_LazyPlannerDecision/<k>  the same with the lazy search (--lazy-nodes 160 --leaves-per-call 8
-//                            --exploration 0.04)
+//   BM_PlannerDecision/<k>   one decision of the eager MCTS (`grevit eval --policy grevit --lookahead k
+//                            --search eager`) with the shipped model, its default budget (32 expansions
+//                            of the top 8, one leaf per critic call), in an episode, so the kept subtree
+//                            and the transposition table are reused as in evaluation; per decision:
+//                            the critic calls, the states they evaluated, the table's hits
+//   BM_LazyPlannerDecision/<k>  the same with the lazy search, what `--lookahead k` plays by default
+//                            (PlannerConfig::lazy_search: 160 nodes, 8 leaves per call, exploration 0.04)
 //   BM_RolloutPlannerDecision/<k>  one decision of `grevit eval --policy grevit --futures 32
 //                            --lookahead k`: the shipped critic's top 32 actions, each rolled out
 //                            by HM on 32 futures, in CUT-2 episodes
@@ -375,12 +375,7 @@ void BM_PlannerDecision(benchmark::State& state) {
 
 // The lazy search at the setting chosen on validation sequences (planner.h).
 void BM_LazyPlannerDecision(benchmark::State& state) {
-  agent::PlannerConfig c;
-  c.lookahead = static_cast<int>(state.range(0));
-  c.lazy_nodes = 160;
-  c.leaves_per_call = 8;
-  c.exploration = 0.04f;
-  time_planner(state, c);
+  time_planner(state, agent::PlannerConfig::lazy_search(static_cast<int>(state.range(0))));
 }
 
 void BM_RolloutPlannerDecision(benchmark::State& state) {

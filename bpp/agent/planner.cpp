@@ -32,6 +32,15 @@ void PlannerConfig::validate() const {
   if (symmetries < 1 || symmetries > 8) bad("symmetries " + std::to_string(symmetries) + " is not in 1..8");
 }
 
+PlannerConfig PlannerConfig::lazy_search(int lookahead) {
+  PlannerConfig c;
+  c.lookahead = lookahead;
+  c.lazy_nodes = 160;
+  c.leaves_per_call = 8;
+  c.exploration = 0.04f;
+  return c;
+}
+
 MctsPlanner::MctsPlanner(std::shared_ptr<const GREViTNetwork> critic, PlannerConfig config)
     : critic_(std::move(critic)), config_(config) {
   if (!critic_) throw std::invalid_argument("MctsPlanner: no critic");

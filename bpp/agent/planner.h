@@ -90,6 +90,11 @@ struct PlannerConfig {
   int symmetries = 1;
   // Throws InputError naming the bad value.
   void validate() const;
+  // A default-constructed config is the eager search (32 expansions of the top 8, one leaf per
+  // call). lazy_search() is the lazy one at the setting chosen on validation sequences (160
+  // nodes, 8 leaves per call, exploration 0.04; docs/planning.md): as good at about half the
+  // time, and what `grevit eval --lookahead K`, the service and Python play unless told otherwise.
+  static PlannerConfig lazy_search(int lookahead);
 };
 
 struct PlannerStats {

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <map>
 #include <mutex>
+#include <sstream>
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/expectimax_planner.h"
@@ -107,8 +108,17 @@ std::shared_ptr<const bpp::ItemDistribution> planner_items(const Flags& flags) {
       bpp::ItemDistribution::parse(it->second, flags.get("model") + " (metadata 'items')"));
 }
 
+namespace {
+std::string format_setting(float v) {  // 0.04, not to_string's 0.040000
+  std::ostringstream out;
+  out << v;
+  return out.str();
+}
+}  // namespace
+
 std::vector<FlagSpec> policy_flag_specs() {
-  const bpp::agent::PlannerConfig d;
+  const bpp::agent::PlannerConfig d;  // the eager search's settings
+  const bpp::agent::PlannerConfig lazy = bpp::agent::PlannerConfig::lazy_search(1);
   const bpp::agent::RolloutPlannerConfig r;
   const bpp::agent::ExpectimaxPlannerConfig e;
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
@@ -125,21 +135,26 @@ std::vector<FlagSpec> policy_flag_specs() {
            "models/grevit-pct-s*.safetensors, 1 unless a model records one)", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
            "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
-          {"expansions", "N", "MCTS node expansions per decision, each evaluating the node's M children", false,
-           std::to_string(d.expansions)},
-          {"lazy-nodes", "N", "N > 0: the lazy MCTS instead, N new nodes per decision, each child evaluated only when "
-           "the search first reaches it (scored by its parent's Q until then); --lazy-nodes 160 --leaves-per-call 8 "
-           "--exploration 0.04 packs about as well as the default in about half its time", false, std::to_string(d.lazy_nodes)},
+          {"search", "lazy|eager", "the MCTS of --lookahead K > 1: lazy (the default) evaluates a child only when the "
+           "search first reaches it (scored by its parent's Q until then), --lazy-nodes new nodes a decision; eager "
+           "evaluates all M children of each node it expands, --expansions of them; the lazy search packs about as "
+           "well in about half the time", false, ""},
+          {"expansions", "N", "the eager MCTS's node expansions per decision, each evaluating the node's M children "
+           "(default " + std::to_string(d.expansions) + "; implies --search eager)", false, ""},
+          {"lazy-nodes", "N", "the lazy MCTS's new nodes per decision (default " +
+           std::to_string(lazy.lazy_nodes) + ")", false, ""},
           {"lazy-group", "G", "the lazy MCTS evaluates a child it reaches with up to G - 1 of its unreached siblings "
            "of highest Q", false, std::to_string(d.lazy_group)},
           {"leaves-per-call", "B", "MCTS leaves selected per iteration, all their new nodes evaluated in one critic "
-           "call", false, std::to_string(d.leaves_per_call)},
+           "call (default " + std::to_string(lazy.leaves_per_call) + " lazy, " + std::to_string(d.leaves_per_call) +
+           " eager)", false, ""},
           {"top-actions", "M", "MCTS children per node (default " + std::to_string(d.top_actions) +
            "), the rollout planner's candidates (default " + std::to_string(r.candidates) +
            ") or grevit-plan's (default " + std::to_string(e.candidates) + "): the M feasible actions of highest Q",
            false, ""},
           {"q-weight", "W", "MCTS leaf value = placed volume + W * Q, W in [0, 1]", false, "1"},
-          {"exploration", "C", "MCTS exploration weight, in packing-ratio units", false, "0.02"},
+          {"exploration", "C", "MCTS exploration weight, in packing-ratio units (default " + format_setting(lazy.exploration) +
+           " lazy, " + format_setting(d.exploration) + " eager)", false, ""},
           {"futures", "F", "F > 0: plan by rollouts instead of MCTS: each of the top M actions is scored by the "
            "volume a heuristic packs on F futures (the preview, then Random blocks); 32 is a good value. With "
            "--policy grevit-plan: the sampled next blocks per decision (default " + std::to_string(e.futures) + ")",
@@ -172,7 +187,8 @@ Flags policy_options(const std::vector<std::pair<std::string, std::string>>& opt
 
 bpp::agent::RolloutPlannerConfig rollout_planner_config(const Flags& flags) {
   for (const char* mcts_only :
-       {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration", "tree-symmetries"})
+       {"search", "expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration",
+        "tree-symmetries"})
     if (flags.has(mcts_only))
       throw UsageError(std::string("--") + mcts_only + " sets the MCTS planner; with --futures the rollout planner "
                        "decides (its settings: --lookahead, --top-actions, --futures, --rollout-policy)");
@@ -192,8 +208,8 @@ bool uses_rollout_planner(const Flags& flags) {
 
 bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags) {
   for (const char* other :
-       {"expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration", "tree-symmetries",
-        "rollout-policy"})
+       {"search", "expansions", "lazy-nodes", "lazy-group", "leaves-per-call", "q-weight", "exploration",
+        "tree-symmetries", "rollout-policy"})
     if (flags.has(other))
       throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
                        "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --items");
@@ -211,15 +227,30 @@ bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags
 }
 
 bpp::agent::PlannerConfig planner_config(const Flags& flags) {
-  bpp::agent::PlannerConfig c;
-  c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
-  c.expansions = static_cast<int>(flags.get_int("expansions", 0, 100000));
-  c.lazy_nodes = static_cast<int>(flags.get_int("lazy-nodes", 0, 1000000));
+  const int lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
+  // The search: --search, else eager when only its budget is given, else lazy.
+  bool eager = flags.has("expansions") && !flags.has("lazy-nodes");
+  if (flags.has("search")) {
+    const std::string search = flags.get("search");
+    if (search != "lazy" && search != "eager")
+      throw UsageError("--search '" + search + "': expected lazy or eager");
+    eager = search == "eager";
+  }
+  for (const char* lazy_only : {"lazy-nodes", "lazy-group"})
+    if (eager && flags.has(lazy_only))
+      throw UsageError(std::string("--") + lazy_only + " sets the lazy search, not --search eager");
+  if (!eager && flags.has("expansions"))
+    throw UsageError("--expansions is the eager search's budget; the lazy search's is --lazy-nodes (or give "
+                     "--search eager)");
+  bpp::agent::PlannerConfig c = eager ? bpp::agent::PlannerConfig{} : bpp::agent::PlannerConfig::lazy_search(lookahead);
+  c.lookahead = lookahead;
+  if (flags.has("expansions")) c.expansions = static_cast<int>(flags.get_int("expansions", 0, 100000));
+  if (flags.has("lazy-nodes")) c.lazy_nodes = static_cast<int>(flags.get_int("lazy-nodes", 1, 1000000));
   c.lazy_group = static_cast<int>(flags.get_int("lazy-group", 1, 6 * 32 * 32));
-  c.leaves_per_call = static_cast<int>(flags.get_int("leaves-per-call", 1, 256));
+  if (flags.has("leaves-per-call")) c.leaves_per_call = static_cast<int>(flags.get_int("leaves-per-call", 1, 256));
   if (flags.has("top-actions")) c.top_actions = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   c.q_weight = static_cast<float>(flags.get_double("q-weight", 0.0, 1.0));
-  c.exploration = static_cast<float>(flags.get_double("exploration", 0.0, 100.0));
+  if (flags.has("exploration")) c.exploration = static_cast<float>(flags.get_double("exploration", 0.0, 100.0));
   if (flags.has("tree-symmetries")) c.symmetries = static_cast<int>(flags.get_int("tree-symmetries", 1, 8));
   return c;
 }

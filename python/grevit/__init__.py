@@ -128,10 +128,24 @@ def greedy(model):
     return policy("grevit", model=model)
 
 
-def mcts_planner(model, lookahead=8, expansions=32, top_actions=8, q_weight=1.0, exploration=0.02):
-    """The MCTS lookahead planner (bpp/agent/planner.h) over `lookahead` blocks, the current one included."""
-    return policy("grevit", model=model, lookahead=lookahead, expansions=expansions, top_actions=top_actions,
-                  q_weight=q_weight, exploration=exploration)
+def mcts_planner(model, lookahead=8, search="lazy", nodes=160, expansions=32, top_actions=8, q_weight=1.0,
+                 exploration=None, leaves_per_call=None):
+    """The MCTS lookahead planner (bpp/agent/planner.h) over `lookahead` blocks, the current one included.
+
+    search "lazy" (the default, as grevit eval's): `nodes` new nodes a decision, each child evaluated
+    when the search first reaches it; "eager": `expansions` node expansions, all M children each.
+    exploration and leaves_per_call default to the search's own (0.04 and 8 lazy, 0.02 and 1 eager).
+    """
+    settings = dict(lookahead=lookahead, search=search, top_actions=top_actions, q_weight=q_weight)
+    if search == "lazy":
+        settings["lazy_nodes"] = nodes
+    else:
+        settings["expansions"] = expansions
+    if exploration is not None:
+        settings["exploration"] = exploration
+    if leaves_per_call is not None:
+        settings["leaves_per_call"] = leaves_per_call
+    return policy("grevit", model=model, **settings)
 
 
 def rollout_planner(model, futures=32, lookahead=1, top_actions=32, rollout_policy="hm-full"):

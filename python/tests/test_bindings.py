@@ -168,8 +168,10 @@ def test_planners_place_as_grevit_eval(tmp_path, cut2):
     assert model.max_side == 10
     assert played_placements(grevit.greedy(model), cut2[:5]) == eval_placements(
         tmp_path, ["--policy", "grevit", "--model", MODEL], 5)
-    assert played_placements(grevit.mcts_planner(model, lookahead=3, expansions=8), cut2[:2]) == eval_placements(
+    assert played_placements(grevit.mcts_planner(model, lookahead=3, search="eager", expansions=8), cut2[:2]) == eval_placements(
         tmp_path, ["--policy", "grevit", "--model", MODEL, "--lookahead", "3", "--expansions", "8"], 2)
+    assert played_placements(grevit.mcts_planner(model, lookahead=3), cut2[:2]) == eval_placements(
+        tmp_path, ["--policy", "grevit", "--model", MODEL, "--lookahead", "3"], 2)
     assert played_placements(grevit.rollout_planner(MODEL, futures=4, lookahead=3, top_actions=8), cut2[:2]) == \
         eval_placements(tmp_path, ["--policy", "grevit", "--model", MODEL, "--futures", "4", "--lookahead", "3",
                                    "--top-actions", "8"], 2)

@@ -334,6 +334,37 @@ TEST(Cli, RolloutPlannerRunsTheSameOnAnyThreadCountAndRefusesBadSettings) {
   EXPECT_NE(r.out.find("--tree-symmetries '9': expected an integer in 1..8"), std::string::npos) << r.out;
 }
 
+TEST(Cli, LookaheadPlaysTheLazySearchUnlessTheEagerOneIsAskedFor) {
+  REQUIRE_GREVIT();
+  const std::string base = "GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy grevit --model " +
+                           kSource + "/models/grevit-bin10.safetensors --data random --bin 10,10,10 --count 2 "
+                           "--lookahead 5 --placements " + ::testing::TempDir();
+  auto placements = [&](const std::string& name, const std::string& flags) {
+    const CmdResult r = run(base + name + " " + flags);
+    EXPECT_EQ(r.code, 0) << r.out;
+    std::ifstream in(::testing::TempDir() + name);
+    return std::string((std::istreambuf_iterator<char>(in)), {});
+  };
+  const std::string by_default = placements("mcts_default.csv", "");
+  EXPECT_GT(by_default.size(), 100u);
+  EXPECT_EQ(by_default, placements("mcts_lazy.csv", "--search lazy --lazy-nodes 160 --leaves-per-call 8 --exploration 0.04"));
+  const std::string eager = placements("mcts_eager.csv", "--search eager");
+  EXPECT_EQ(eager, placements("mcts_expansions.csv", "--expansions 32 --leaves-per-call 1 --exploration 0.02"))
+      << "an eager budget alone asks for the eager search, at its own defaults";
+  EXPECT_NE(by_default, eager) << "the two searches played the same: the check would not discriminate";
+  const std::string mcts = "GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit + " eval --policy grevit --model " +
+                           kSource + "/models/grevit-bin10.safetensors --data random --bin 10,10,10 --count 1 --lookahead 3 ";
+  for (const auto& [flags, expected] :
+       {std::pair<std::string, std::string>{"--search wide", "--search 'wide': expected lazy or eager"},
+        {"--search eager --lazy-nodes 10", "--lazy-nodes sets the lazy search, not --search eager"},
+        {"--search lazy --expansions 10", "--expansions is the eager search's budget"},
+        {"--lazy-nodes 0", "--lazy-nodes '0': expected an integer in 1..1000000"}}) {
+    const CmdResult r = run(mcts + flags);
+    EXPECT_EQ(r.code, 2) << flags << "\n" << r.out;
+    EXPECT_NE(r.out.find(expected), std::string::npos) << flags << "\n" << r.out;
+  }
+}
+
 TEST(Cli, HeuristicTableOnShippedSets) {
   REQUIRE_GREVIT();
   const CmdResult r = run("GREVIT_DATA_DIR=" + kSource + "/data " + kGrevit +

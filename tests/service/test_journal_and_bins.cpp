@@ -358,6 +358,24 @@ TEST(BinService, PlannerSettingsWhoseProductExceedsTheBudgetAreRefused) {
                               {"expansions", 11}});
             }),
             400);
+  // The lazy search (MCTS's default) counts its nodes: 10 x 101 = 1010 (each node one state) or
+  // 2 x 60 x 3 group x 3 tree symmetries = 1080 is refused, 10 x 100 admitted.
+  for (const json& lazy : {json{{"lookahead", 10}, {"lazy_nodes", 101}},
+                           json{{"lookahead", 2}, {"lazy_nodes", 60}, {"lazy_group", 3}, {"tree_symmetries", 3}}}) {
+    json create = {{"bin", {10, 10, 10}}, {"policy", "grevit"}};
+    create.update(lazy);
+    try {
+      service.create(create);
+      ADD_FAILURE() << "accepted " << lazy;
+    } catch (const RequestError& e) {
+      EXPECT_EQ(e.status(), 400);
+      EXPECT_NE(std::string(e.what()).find("lazy_nodes"), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_EQ(status_of([&] {
+              service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"lookahead", 10}, {"lazy_nodes", 100}});
+            }),
+            200);
   EXPECT_EQ(status_of([&] {
               service.create({{"bin", {10, 10, 10}}, {"policy", "grevit"}, {"futures", 10}, {"top_actions", 10}, {"lookahead", 10}});
             }),

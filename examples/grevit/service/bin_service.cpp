@@ -39,7 +39,8 @@ const std::vector<std::string> kCreateFields = {"id",          "bin",         "o
                                                 "policy",      "model",       "any_stability", "lookahead",
                                                 "futures",     "top_actions", "expansions",   "q_weight",
                                                 "exploration", "rollout_policy", "resolution_mm", "depth",
-                                                "q_mix",       "symmetries",  "leaf_symmetries"};
+                                                "q_mix",       "symmetries",  "leaf_symmetries", "search",
+                                                "lazy_nodes",  "lazy_group",  "leaves_per_call", "tree_symmetries"};
 
 // The policies that play a model: the critic greedily or in its planners, and grevit-plan.
 bool plays_a_model(const std::string& policy) { return policy == "grevit" || policy == "grevit-plan"; }
@@ -432,10 +433,16 @@ class BinSession {
       what = "lookahead " + std::to_string(c.lookahead) + " x top_actions " + std::to_string(c.candidates) +
              " x futures " + std::to_string(c.futures);
     } else {
+      // Eager: each expansion evaluates top_actions children; lazy: each new node up to lazy_group
+      // states; either at tree_symmetries times the critic's work.
       const auto c = cli::planner_config(flags);
-      if (c.lookahead > 1) budget = static_cast<long>(c.lookahead) * c.top_actions * c.expansions;
-      what = "lookahead " + std::to_string(c.lookahead) + " x top_actions " + std::to_string(c.top_actions) +
-             " x expansions " + std::to_string(c.expansions);
+      const bool lazy = c.lazy_nodes > 0;
+      const long per_node = lazy ? static_cast<long>(c.lazy_nodes) * c.lazy_group : static_cast<long>(c.expansions) * c.top_actions;
+      if (c.lookahead > 1) budget = static_cast<long>(c.lookahead) * per_node * c.symmetries;
+      what = "lookahead " + std::to_string(c.lookahead) +
+             (lazy ? " x lazy_nodes " + std::to_string(c.lazy_nodes) + " x lazy_group " + std::to_string(c.lazy_group)
+                   : " x expansions " + std::to_string(c.expansions) + " x top_actions " + std::to_string(c.top_actions)) +
+             " x tree_symmetries " + std::to_string(c.symmetries);
     }
     if (budget > max_budget)
       throw RequestError(400, "the planner settings cost " + what + " = " + std::to_string(budget) +
