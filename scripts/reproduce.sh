@@ -62,7 +62,7 @@ table tac-bins "2 to 6 min" \
        echo "$G eval --policy grevit --model $MTAC --data all --bin $S,$S,$S --threads 2"
      done)"
 
-table mcts-lookahead "26 min" \
+table mcts-lookahead "11 min" \
   "MCTS on the critic with K blocks previewed, first 100 sequences of each bin-10 set (the paper's Table III)" \
   "README.md, Results, \"GREViT with lookahead\"" \
   "$(for K in 3 5 8; do
@@ -145,6 +145,13 @@ table pct-planners "10 min" \
   "$(for S in 1 2 3; do
        echo "$G eval --policy grevit,grevit-plan $(pct_setting $S) --count 100 --threads 2"
        echo "$G eval --policy grevit $(pct_setting $S) --count 100 --threads 2 --futures 32"
+     done)"
+
+table pct-mcts "15 min" \
+  "PCT's setting 1: MCTS on grevit-pct-s1 with 5 and 10 items previewed, first 100 test sequences" \
+  "README.md, \"PCT's three settings\" (the MCTS row); docs/results-explained.md, \"PCT's three settings\"" \
+  "$(for K in 5 10; do
+       echo "$G eval --policy grevit $(pct_setting 1) --lookahead $K --count 100 --threads 2"
      done)"
 
 table grevit-plan-bin10 "4 min" \
@@ -338,7 +345,7 @@ assemble() {  # assemble RESULTS_DIR PAGE
     for n in "${present[@]}"; do
       echo "* [${TITLE[$n]}](#$n) (\`$n\`)"
     done
-    [[ ${#missing[@]} -eq 0 ]] || echo "* [Not yet regenerated](#not-yet-regenerated)"
+    echo "* [Not yet regenerated](#not-yet-regenerated)"  # always there: the tables without an entry
     for n in "${present[@]}"; do
       echo
       echo "<a id=\"$n\"></a>"
