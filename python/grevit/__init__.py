@@ -128,23 +128,20 @@ def greedy(model):
     return policy("grevit", model=model)
 
 
-def mcts_planner(model, lookahead=8, search="lazy", nodes=160, expansions=32, top_actions=8, q_weight=1.0,
+def mcts_planner(model, lookahead=8, search=None, nodes=None, expansions=None, top_actions=8, q_weight=1.0,
                  exploration=None, leaves_per_call=None):
     """The MCTS lookahead planner (bpp/agent/planner.h) over `lookahead` blocks, the current one included.
 
-    search "lazy" (the default, as grevit eval's): `nodes` new nodes a decision, each child evaluated
-    when the search first reaches it; "eager": `expansions` node expansions, all M children each.
-    exploration and leaves_per_call default to the search's own (0.04 and 8 lazy, 0.02 and 1 eager).
+    Read as grevit eval's flags of the same names: search "lazy" (the default) adds `nodes` new
+    nodes a decision (default 160), each child evaluated when the search first reaches it;
+    "eager" (also what `expansions` alone asks for) makes `expansions` node expansions (default
+    32), all M children each. exploration and leaves_per_call default to the search's own (0.04
+    and 8 lazy, 0.02 and 1 eager). Settings of the other search are refused (ValueError).
     """
-    settings = dict(lookahead=lookahead, search=search, top_actions=top_actions, q_weight=q_weight)
-    if search == "lazy":
-        settings["lazy_nodes"] = nodes
-    else:
-        settings["expansions"] = expansions
-    if exploration is not None:
-        settings["exploration"] = exploration
-    if leaves_per_call is not None:
-        settings["leaves_per_call"] = leaves_per_call
+    settings = dict(lookahead=lookahead, top_actions=top_actions, q_weight=q_weight)
+    given = dict(search=search, lazy_nodes=nodes, expansions=expansions, exploration=exploration,
+                 leaves_per_call=leaves_per_call)
+    settings.update({k: v for k, v in given.items() if v is not None})
     return policy("grevit", model=model, **settings)
 
 

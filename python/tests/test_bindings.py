@@ -172,6 +172,10 @@ def test_planners_place_as_grevit_eval(tmp_path, cut2):
         tmp_path, ["--policy", "grevit", "--model", MODEL, "--lookahead", "3", "--expansions", "8"], 2)
     assert played_placements(grevit.mcts_planner(model, lookahead=3), cut2[:2]) == eval_placements(
         tmp_path, ["--policy", "grevit", "--model", MODEL, "--lookahead", "3"], 2)
+    assert played_placements(grevit.mcts_planner(model, lookahead=3, expansions=8), cut2[:2]) == eval_placements(
+        tmp_path, ["--policy", "grevit", "--model", MODEL, "--lookahead", "3", "--expansions", "8"], 2)
+    with pytest.raises(ValueError, match="--lazy-nodes sets the lazy search"):
+        grevit.mcts_planner(model, lookahead=3, search="eager", nodes=10)
     assert played_placements(grevit.rollout_planner(MODEL, futures=4, lookahead=3, top_actions=8), cut2[:2]) == \
         eval_placements(tmp_path, ["--policy", "grevit", "--model", MODEL, "--futures", "4", "--lookahead", "3",
                                    "--top-actions", "8"], 2)
