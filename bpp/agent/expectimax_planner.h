@@ -57,8 +57,8 @@ struct ExpectimaxPlannerConfig {
   // The defaults are the settings chosen on validation sequences (docs/planning.md).
   int candidates = 4;    // M: the feasible actions of highest Q that are valued
   int futures = 8;       // F: sampled futures per decision, shared by the candidates
-  int depth = 1;         // D: blocks per future; the last one's max Q is the leaf value
-  float q_mix = 0.5f;    // weight of the critic's own Q(s, b, a) in the decision, in [0, 1]
+  int depth = 2;         // D: blocks per future; the last one's max Q is the leaf value
+  float q_mix = 0.3f;    // weight of the critic's own Q(s, b, a) in the decision, in [0, 1]
   // The decision's own Q (the candidates and q_mix) is the mean of the critic's over this many
   // symmetries of the bin floor (augmentation.h: identity, rot180, mirror_x, mirror_y, then the
   // four that swap the axes, where valid); the futures' Q over leaf_symmetries of them.

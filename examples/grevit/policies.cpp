@@ -160,13 +160,14 @@ std::vector<FlagSpec> policy_flag_specs() {
            "--policy grevit-plan: the sampled next blocks per decision (default " + std::to_string(e.futures) + ")",
            false, ""},
           {"depth", "D", "grevit-plan: blocks per sampled future; the first D - 1 placed greedily by the critic, the "
-           "last one's best Q the leaf value", false, ""},
+           "last one's best Q the leaf value (default " + std::to_string(e.depth) + ")", false, ""},
           {"symmetries", "S", "grevit-plan: the decision's Q is the mean over S symmetries of the bin floor (1..8)",
            false, ""},
           {"leaf-symmetries", "S", "grevit-plan: the sampled futures' Q is the mean over S symmetries (1..8)", false, ""},
           {"tree-symmetries", "S", "MCTS (--lookahead K > 1): the critic's Q at every node of the search is the mean "
            "over S symmetries of the bin floor (1..8), at S times the critic's work", false, ""},
-          {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1]", false, ""},
+          {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1] (default " +
+           format_setting(e.q_mix) + ")", false, ""},
           {"rollout-policy", "NAME", "the heuristic that plays the rollout planner's futures (hm-full, hm, dbl-full, "
            "dbl, cp)", false, "hm-full"},
           {"items", "FILE", "the item distribution the rollout planner draws its futures from (default: the "

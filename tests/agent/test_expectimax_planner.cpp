@@ -81,6 +81,7 @@ TEST(ExpectimaxPlanner, APreviewedNextBlockIsValuedByTheCriticsBestQAfterEachCan
     const auto critic = varied_critic(seed);
     ExpectimaxPlannerConfig c;
     c.lookahead = 2;
+    c.depth = 1;                                 // the previewed block is the whole future
     c.candidates = sit.state.bin.num_actions();  // every feasible action
     c.q_mix = 0.0f;                              // the planned value alone decides
     c.symmetries = 1;                            // the candidates' Q is the greedy policy's
@@ -120,6 +121,7 @@ TEST(ExpectimaxPlanner, SampledNextBlocksFromAOneBoxCatalogueAreThatBox) {
   ExpectimaxPlannerConfig c;
   c.candidates = 6;
   c.futures = 9;
+  c.depth = 1;
   c.futures_from = items;
   ExpectimaxPlanner planner(critic, c);
   planner.reset(bin, kNumOrientations);
