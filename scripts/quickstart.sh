@@ -18,8 +18,8 @@ if [ -f "$model" ]; then
     "$grevit" eval --policy grevit --model "$tac" --data all --bin 10,10,10 --threads 2
   fi
   # The best no-preview planner beside greedy on the same sequences: grevit-plan (expectimax over
-  # sampled next blocks) adds 0.020 / 0.019 / 0.013 on all 500 of each set at about 0.3 s a
-  # sequence on two cores (docs/planning.md); here the first 100, about a minute and a half.
+  # sampled next blocks) adds 0.029 / 0.026 / 0.015 on all 500 of each set at about 0.6 s a
+  # sequence on two cores (docs/planning.md); here the first 100, about three minutes.
   echo "== no preview: greedy and grevit-plan, first 100 sequences of each set, 2 threads"
   "$grevit" eval --policy grevit,grevit-plan --model "$model" --data all --bin 10,10,10 --threads 2 --count 100
   echo "== GREViT with 8 blocks previewed (MCTS on the critic), first 20 sequences of each set, 2 threads"
