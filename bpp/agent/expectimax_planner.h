@@ -16,9 +16,9 @@
 // of about the average over next blocks folded into one Q, which is where its errors are largest
 // (a placement that leaves a hole only some blocks fill).
 //
-// depth D > 1 plays each sampled future further, D blocks long: blocks 1..D-1 are placed greedily
-// by the critic (the feasible action of highest Q), their volumes added, and the D-th block's
-// max Q is the leaf. Each level is one batched critic call over all M * F states.
+// depth D > 1 (the default is 2) plays each sampled future further, D blocks long: blocks 1..D-1
+// are placed greedily by the critic (the feasible action of highest Q), their volumes added, and
+// the D-th block's max Q is the leaf. Each level is one batched critic call over all M * F states.
 //
 // The decision: value(a) mixed with the critic's own Q as  q_mix * Q(s, b, a) + (1 - q_mix) * value(a)
 // (q_mix 0: the planner's value alone); the best candidate (ties: the higher Q).
