@@ -73,6 +73,7 @@ std::vector<Block> random_blocks(const Bin& bin, uint64_t seed, size_t n) {
 
 std::vector<float> ExpectimaxPlanner::evaluate(const std::vector<const State*>& states, const std::vector<Block>& blocks,
                                                const std::vector<const uint8_t*>& masks, int symmetries) {
+  states_valued_ += static_cast<int>(states.size());
   return symmetric_q_values(*critic_, states, blocks, masks, num_orientations_, symmetries, &critic_calls_);
 }
 
@@ -114,6 +115,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   const int A = bin.num_actions();
   const double bin_volume = bin.volume();
   critic_calls_ = 0;
+  states_valued_ = 0;
   if (stop_ && stop_()) return kNoPlacement;
   const std::vector<float> q = evaluate({&state}, {block}, {mask}, config_.symmetries);
   std::vector<int> candidates = highest_q_actions(q.data(), mask, A, config_.candidates);
@@ -150,14 +152,30 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   for (const auto& f : futures) horizon = std::max(horizon, f.blocks.size());
 
   // Level by level: every open path's next block in one batched critic call; the last level adds
-  // the max Q, earlier ones place greedily.
+  // the max Q, earlier ones place greedily. Futures that agree on blocks 0..t (the previewed
+  // ones, which all futures share) are at the same state after each candidate, since the
+  // greedy placements are deterministic: one path of each such group (the first future of it)
+  // is evaluated and the others copy it, which changes no value (a state's Q does not depend
+  // on the batch it is evaluated in) and saves the critic F - 1 evaluations per candidate on
+  // every previewed level.
   std::vector<uint8_t> masks;
+  std::vector<size_t> same_as(F, 0);  // the first future agreeing with this one on blocks 0..t
   for (size_t t = 0; t < horizon; ++t) {
-    std::vector<size_t> live;
+    for (size_t f = 0; f < F; ++f) {
+      const size_t g = same_as[f];
+      const bool agrees = g < f && t < futures[f].blocks.size() && t < futures[g].blocks.size() &&
+                          futures[f].blocks[t] == futures[g].blocks[t];
+      if (!agrees) same_as[f] = f;
+    }
+    std::vector<size_t> live, followers;
     masks.assign(paths.size() * static_cast<size_t>(A), 0);
     for (size_t p = 0; p < paths.size(); ++p) {
       const Future& fut = futures[p % F];
       if (!paths[p].open) continue;
+      if (same_as[p % F] != p % F) {
+        followers.push_back(p);
+        continue;
+      }
       if (t >= fut.blocks.size()) {  // this future ends here (the sequence's end)
         paths[p].open = false;
         continue;
@@ -194,6 +212,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
         apply_placement(path.state, oriented(b, act.o), act.x, act.y);
       }
     }
+    for (size_t p : followers) paths[p] = paths[p - p % F + same_as[p % F]];
   }
 
   // Values, then the decision (ties: the earlier, higher-Q candidate).

@@ -32,7 +32,8 @@
 // hashed from the decision (decision_seed.h), so the choice depends on the decision alone, not on
 // the thread count or the order in which episodes reach it. Futures that are the same up to the
 // allowed orientations of their blocks (all six: any permutation of the sides; two: x and y
-// swapped) are evaluated once, with their multiplicity as weight.
+// swapped) are evaluated once, with their multiplicity as weight; futures that share their first
+// blocks (the preview) are played through them once per candidate.
 //
 // Against the other planners: the rollout planner (rollout_planner.h) values candidates by
 // heuristic playouts, which pack far less than the critic; the MCTS planner (planner.h) searches
@@ -92,6 +93,9 @@ class ExpectimaxPlanner : public PlacementPolicy {
   const std::vector<float>& last_values() const { return values_; }
   int last_futures() const { return last_futures_; }
   int last_critic_calls() const { return critic_calls_; }
+  // The (state, block) pairs the critic valued for the last decision, each counted once whatever
+  // its number of symmetries.
+  int last_states_valued() const { return states_valued_; }
 
  private:
   struct Future {
@@ -111,7 +115,7 @@ class ExpectimaxPlanner : public PlacementPolicy {
   size_t decisions_ = 0;  // blocks placed so far in this episode (an item distribution's futures need it)
   std::vector<int> candidates_;
   std::vector<float> candidate_q_, values_;
-  int last_futures_ = 0, critic_calls_ = 0;
+  int last_futures_ = 0, critic_calls_ = 0, states_valued_ = 0;
   std::function<bool()> stop_;
 };
 

@@ -137,6 +137,62 @@ TEST(ExpectimaxPlanner, SampledNextBlocksFromAOneBoxCatalogueAreThatBox) {
   }
 }
 
+TEST(ExpectimaxPlanner, FuturesSharingThePreviewArePlayedThroughItOnceAndValuedAsEachAlone) {
+  // Lookahead 2, depth 2: each future is the previewed block, then one drawn from a two-box
+  // catalogue. After a candidate every future places the previewed block alike (the critic's
+  // greedy action), so that level is valued once per candidate, not once per future; and each
+  // value is still r + v(next) + w Q*(s2, A) + (1 - w) Q*(s2, B), s2 the state after the greedy
+  // placement, with one w for every candidate (they share the futures), a multiple of 1 / F.
+  const Bin bin{6, 6, 6};
+  const Situation sit = situation(bin, 3, 4);
+  const Block now = sit.blocks[0];
+  // Sides in ascending order: the planner plays every block of a future in that order under
+  // six orientations, and the action indices below are that block's.
+  const Block next{2, 3, 3}, box_a{2, 2, 3}, box_b{1, 3, 3};
+  const auto items = std::make_shared<const ItemDistribution>(ItemDistribution::parse(
+      R"({"kind": "catalogue", "boxes": [{"size": [2, 2, 3]}, {"size": [1, 3, 3]}]})", "test catalogue"));
+  const auto critic = varied_critic(9);
+  ExpectimaxPlannerConfig c;
+  c.lookahead = 2;
+  c.depth = 2;
+  c.candidates = 5;
+  c.futures = 8;
+  c.q_mix = 0.0f;
+  c.symmetries = 1;
+  c.futures_from = items;
+  ExpectimaxPlanner planner(critic, c);
+  planner.reset(bin, kNumOrientations);
+  planner.preview(&next, 1);
+  const auto mask = feasibility_mask(sit.state, now, kNumOrientations);
+  (void)planner.choose(sit.state, now, mask.data());
+  const auto& cands = planner.last_candidates();
+  ASSERT_EQ(cands.size(), 5u);
+  ASSERT_EQ(planner.last_futures(), 2) << "both boxes drawn among the 8 futures";
+  EXPECT_EQ(planner.last_states_valued(), 1 + 5 + 5 * 2) << "the decision, the preview once per candidate, the leaves";
+
+  const double volume = bin.volume();
+  const double reward = now.volume() / volume + next.volume() / volume;
+  std::vector<double> leaf_a, leaf_b;
+  for (int a : cands) {
+    const State s1 = after(sit.state, now, a);
+    const auto m1 = feasibility_mask(s1, next, kNumOrientations);
+    ASSERT_GT(std::count(m1.begin(), m1.end(), 1), 0);
+    const State s2 = after(s1, next, GREViTPolicy(critic).choose(s1, next, m1.data()));
+    leaf_a.push_back(std::max(best_q(critic, s2, box_a, kNumOrientations), 0.0));
+    leaf_b.push_back(std::max(best_q(critic, s2, box_b, kNumOrientations), 0.0));
+  }
+  size_t widest = 0;  // the candidate whose two leaves differ most gives w
+  for (size_t k = 0; k < cands.size(); ++k)
+    if (std::abs(leaf_a[k] - leaf_b[k]) > std::abs(leaf_a[widest] - leaf_b[widest])) widest = k;
+  ASSERT_GT(std::abs(leaf_a[widest] - leaf_b[widest]), 1e-3);
+  const double w = (planner.last_values()[widest] - reward - leaf_b[widest]) / (leaf_a[widest] - leaf_b[widest]);
+  EXPECT_NEAR(w * c.futures, std::round(w * c.futures), 1e-3) << "w = " << w;
+  EXPECT_GT(w, 0.0);
+  EXPECT_LT(w, 1.0);
+  for (size_t k = 0; k < cands.size(); ++k)
+    EXPECT_NEAR(planner.last_values()[k], reward + w * leaf_a[k] + (1 - w) * leaf_b[k], 1e-5) << "candidate " << k;
+}
+
 TEST(ExpectimaxPlanner, QMixOneIsTheGreedyCritic) {
   const Bin bin{6, 6, 6};
   const auto critic = varied_critic(2);
