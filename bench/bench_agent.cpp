@@ -21,6 +21,9 @@
 //                            the critic calls, the states they evaluated, the table's hits
 //   BM_LazyPlannerDecision/<k>  the same with the lazy search, what `--lookahead k` plays by default
 //                            (PlannerConfig::lazy_search: 160 nodes, 8 leaves per call, exploration 0.04)
+//   BM_GrevitPlanPreviewDecision/<k>  one decision of `grevit eval --policy grevit-plan --lookahead k`
+//                            (ExpectimaxPlannerConfig::for_lookahead), in the same CUT-2 episodes; per
+//                            decision: the critic calls and the (state, block) pairs they valued
 //   BM_RolloutPlannerDecision/<k>  one decision of `grevit eval --policy grevit --futures 32
 //                            --lookahead k`: the shipped critic's top 32 actions, each rolled out
 //                            by HM on 32 futures, in CUT-2 episodes
@@ -397,9 +400,25 @@ void BM_GrevitPlanDecision(benchmark::State& state) {
   state.counters["critic calls"] = benchmark::Counter(static_cast<double>(calls), benchmark::Counter::kAvgIterations);
 }
 
+// One grevit-plan decision with range(0) blocks seen, at the settings chosen for that preview
+// (ExpectimaxPlannerConfig::for_lookahead), along the same CUT-2 episodes; beside
+// BM_PlannerDecision and BM_LazyPlannerDecision, the MCTS over the same preview.
+void BM_GrevitPlanPreviewDecision(benchmark::State& state) {
+  agent::ExpectimaxPlanner planner(shipped_critic(),
+                                   agent::ExpectimaxPlannerConfig::for_lookahead(static_cast<int>(state.range(0))));
+  long calls = 0, states = 0;
+  time_decisions(state, planner, [&](const agent::ExpectimaxPlanner& p) {
+    calls += p.last_critic_calls();
+    states += p.last_states_valued();
+  });
+  state.counters["critic calls"] = benchmark::Counter(static_cast<double>(calls), benchmark::Counter::kAvgIterations);
+  state.counters["states valued"] = benchmark::Counter(static_cast<double>(states), benchmark::Counter::kAvgIterations);
+}
+
 }  // namespace
 
 BENCHMARK(BM_GrevitPlanDecision)->Arg(1)->Arg(0)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_GrevitPlanPreviewDecision)->Arg(3)->Arg(5)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RolloutPlannerDecision)->Arg(1)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_PlannerDecision)->Arg(3)->Arg(5)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_LazyPlannerDecision)->Arg(3)->Arg(5)->Arg(8)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -22,8 +22,10 @@ if [ -f "$model" ]; then
   # sequence on two cores (docs/planning.md); here the first 100, about three minutes.
   echo "== no preview: greedy and grevit-plan, first 100 sequences of each set, 2 threads"
   "$grevit" eval --policy grevit,grevit-plan --model "$model" --data all --bin 10,10,10 --threads 2 --count 100
-  echo "== GREViT with 8 blocks previewed (MCTS on the critic), first 20 sequences of each set, 2 threads"
-  "$grevit" eval --policy grevit --model "$model" --data all --bin 10,10,10 --threads 2 --lookahead 8 --count 20
+  # With 8 blocks previewed: MCTS on the critic (grevit) and grevit-plan playing the preview from
+  # its 8 best candidates; the latter packs more in less time (docs/planning.md).
+  echo "== GREViT with 8 blocks previewed (MCTS, grevit-plan), first 20 sequences of each set, 2 threads"
+  "$grevit" eval --policy grevit,grevit-plan --model "$model" --data all --bin 10,10,10 --threads 2 --lookahead 8 --count 20
 fi
 echo "== heuristics"
 "$grevit" eval --policy cp,ep,ems,hm,dbl,hm-full,dbl-full --data all --bin 10,10,10

@@ -171,6 +171,13 @@ table grevit-plan-smaller-bins "1 min" \
        echo "$G eval --policy grevit,grevit-plan --model $M10 --data random --bin $S,$S,$S --count 40 --threads 2"
      done)"
 
+table grevit-plan-lookahead "12 min" \
+  "grevit-plan with K blocks previewed, first 100 sequences of each bin-10 set (beside mcts-lookahead)" \
+  "README.md, Results; docs/planning.md, \"grevit-plan with a preview\"" \
+  "$(for K in 3 5 8; do
+       echo "$G eval --policy grevit-plan --model $M10 --data all --bin 10,10,10 --threads 2 --lookahead $K --count 100"
+     done)"
+
 table grevit-plan-robot "15 s" \
   "grevit-plan and the greedy critic on the robot setting (grevit-robot8)" \
   "docs/planning.md, \"Test sets\"" \

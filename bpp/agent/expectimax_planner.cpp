@@ -26,6 +26,17 @@ void ExpectimaxPlannerConfig::validate() const {
   if (!(q_mix >= 0.0f && q_mix <= 1.0f)) bad("Q mix " + std::to_string(q_mix) + " is not in [0, 1]");
 }
 
+ExpectimaxPlannerConfig ExpectimaxPlannerConfig::for_lookahead(int k) {
+  ExpectimaxPlannerConfig c;
+  c.lookahead = k;
+  if (k > 1) {
+    c.depth = k - 1;
+    c.candidates = 8;
+    c.leaf_symmetries = 2;
+  }
+  return c;
+}
+
 ExpectimaxPlanner::ExpectimaxPlanner(std::shared_ptr<const GREViTNetwork> critic, ExpectimaxPlannerConfig config)
     : critic_(std::move(critic)), config_(std::move(config)) {
   if (!critic_) throw std::invalid_argument("ExpectimaxPlanner: no critic");

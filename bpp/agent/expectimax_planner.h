@@ -70,6 +70,13 @@ struct ExpectimaxPlannerConfig {
   std::shared_ptr<const ItemDistribution> futures_from;
   // Throws InputError naming the bad value.
   void validate() const;
+  // The settings chosen on validation sequences for k blocks seen, the current one included
+  // (docs/planning.md, at k = 8): for k = 1 the defaults above; with a preview the future is the
+  // preview itself (depth k - 1: its blocks placed greedily, the last one's best Q the leaf, as
+  // in the MCTS, so nothing is sampled) from each of the 8 candidates of highest Q, the future's
+  // Q over 2 symmetries. What `grevit eval --policy grevit-plan --lookahead k`, the service and
+  // Python play unless told otherwise.
+  static ExpectimaxPlannerConfig for_lookahead(int k);
 };
 
 class ExpectimaxPlanner : public PlacementPolicy {

@@ -121,6 +121,7 @@ std::vector<FlagSpec> policy_flag_specs() {
   const bpp::agent::PlannerConfig lazy = bpp::agent::PlannerConfig::lazy_search(1);
   const bpp::agent::RolloutPlannerConfig r;
   const bpp::agent::ExpectimaxPlannerConfig e;
+  const bpp::agent::ExpectimaxPlannerConfig ep = bpp::agent::ExpectimaxPlannerConfig::for_lookahead(2);  // with a preview
   return {{"model", "FILE", "model file for --policy grevit (written by grevit train, e.g. models/grevit.safetensors)",
            false, ""},
           {"any-stability", "", "play --model under --stability even when it was trained under another rule", false, ""},
@@ -134,7 +135,8 @@ std::vector<FlagSpec> policy_flag_specs() {
            "floor (1..8; still one greedy choice per block); default: the model's own setting (8 for "
            "models/grevit-pct-s*.safetensors, 1 unless a model records one)", false, ""},
           {"lookahead", "K", "blocks grevit sees per decision, the current one included; K > 1 plans with MCTS over "
-           "them, or with --futures puts them at the head of every rollout (heuristics never look ahead)", false, "1"},
+           "them, or with --futures puts them at the head of every rollout; grevit-plan plays them at the head of "
+           "every future (heuristics never look ahead)", false, "1"},
           {"search", "lazy|eager", "the MCTS of --lookahead K > 1: lazy (the default) evaluates a child only when the "
            "search first reaches it (scored by its parent's Q until then), --lazy-nodes new nodes a decision; eager "
            "evaluates all M children of each node it expands, --expansions of them; the lazy search packs about as "
@@ -150,7 +152,8 @@ std::vector<FlagSpec> policy_flag_specs() {
            " eager)", false, ""},
           {"top-actions", "M", "MCTS children per node (default " + std::to_string(d.top_actions) +
            "), the rollout planner's candidates (default " + std::to_string(r.candidates) +
-           ") or grevit-plan's (default " + std::to_string(e.candidates) + "): the M feasible actions of highest Q",
+           ") or grevit-plan's (default " + std::to_string(e.candidates) + ", " + std::to_string(ep.candidates) +
+           " with --lookahead K > 1): the M feasible actions of highest Q",
            false, ""},
           {"q-weight", "W", "MCTS leaf value = placed volume + W * Q, W in [0, 1]", false, "1"},
           {"exploration", "C", "MCTS exploration weight, in packing-ratio units (default " + format_setting(lazy.exploration) +
@@ -160,10 +163,13 @@ std::vector<FlagSpec> policy_flag_specs() {
            "--policy grevit-plan: the sampled next blocks per decision (default " + std::to_string(e.futures) + ")",
            false, ""},
           {"depth", "D", "grevit-plan: blocks per sampled future; the first D - 1 placed greedily by the critic, the "
-           "last one's best Q the leaf value (default " + std::to_string(e.depth) + ")", false, ""},
+           "last one's best Q the leaf value (default " + std::to_string(e.depth) + "; with --lookahead K > 1: K - 1, the "
+           "preview itself)", false, ""},
           {"symmetries", "S", "grevit-plan: the decision's Q is the mean over S symmetries of the bin floor (1..8)",
            false, ""},
-          {"leaf-symmetries", "S", "grevit-plan: the sampled futures' Q is the mean over S symmetries (1..8)", false, ""},
+          {"leaf-symmetries", "S", "grevit-plan: the futures' Q is the mean over S symmetries (1..8; default " +
+           std::to_string(e.leaf_symmetries) + ", " + std::to_string(ep.leaf_symmetries) + " with --lookahead K > 1)",
+           false, ""},
           {"tree-symmetries", "S", "MCTS (--lookahead K > 1): the critic's Q at every node of the search is the mean "
            "over S symmetries of the bin floor (1..8), at S times the critic's work", false, ""},
           {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1] (default " +
@@ -214,8 +220,8 @@ bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags
     if (flags.has(other))
       throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
                        "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --items");
-  bpp::agent::ExpectimaxPlannerConfig c;
-  c.lookahead = static_cast<int>(flags.get_int("lookahead", 1, 64));
+  bpp::agent::ExpectimaxPlannerConfig c =
+      bpp::agent::ExpectimaxPlannerConfig::for_lookahead(static_cast<int>(flags.get_int("lookahead", 1, 64)));
   if (flags.has("top-actions")) c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
   if (flags.has("futures")) c.futures = static_cast<int>(flags.get_int("futures", 1, 100000));
   if (flags.has("depth")) c.depth = static_cast<int>(flags.get_int("depth", 1, 64));

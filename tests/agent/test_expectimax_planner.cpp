@@ -193,6 +193,26 @@ TEST(ExpectimaxPlanner, FuturesSharingThePreviewArePlayedThroughItOnceAndValuedA
     EXPECT_NEAR(planner.last_values()[k], reward + w * leaf_a[k] + (1 - w) * leaf_b[k], 1e-5) << "candidate " << k;
 }
 
+TEST(ExpectimaxPlanner, WithAPreviewItsDefaultsPlayThePreviewAndSampleNothing) {
+  // for_lookahead(k): the future is the k - 1 previewed blocks, one future, each previewed level
+  // valued once per candidate.
+  const Bin bin{6, 6, 6};
+  const Situation sit = situation(bin, 5, 4);
+  const ExpectimaxPlannerConfig c = ExpectimaxPlannerConfig::for_lookahead(4);
+  EXPECT_EQ(c.depth, 3);
+  EXPECT_EQ(ExpectimaxPlannerConfig::for_lookahead(1).depth, ExpectimaxPlannerConfig{}.depth);
+  ExpectimaxPlanner planner(varied_critic(3), c);
+  planner.reset(bin, kNumOrientations);
+  planner.preview(sit.blocks.data() + 1, 3);
+  const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+  (void)planner.choose(sit.state, sit.blocks[0], mask.data());
+  EXPECT_EQ(planner.last_futures(), 1);
+  const int candidates = static_cast<int>(planner.last_candidates().size());
+  ASSERT_EQ(candidates, c.candidates);
+  EXPECT_GT(planner.last_states_valued(), 1 + candidates) << "the preview's levels are played";
+  EXPECT_LE(planner.last_states_valued(), 1 + 3 * candidates);
+}
+
 TEST(ExpectimaxPlanner, QMixOneIsTheGreedyCritic) {
   const Bin bin{6, 6, 6};
   const auto critic = varied_critic(2);
