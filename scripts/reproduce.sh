@@ -154,6 +154,13 @@ table pct-mcts "15 min" \
        echo "$G eval --policy grevit $(pct_setting 1) --lookahead $K --count 100 --threads 2"
      done)"
 
+table pct-plan-preview "4 min" \
+  "PCT's setting 1: grevit-plan on grevit-pct-s1 with 5 and 10 items previewed, first 100 test sequences (beside pct-mcts)" \
+  "README.md, \"PCT's three settings\"; docs/results-explained.md, \"PCT's three settings\"" \
+  "$(for K in 5 10; do
+       echo "$G eval --policy grevit-plan $(pct_setting 1) --lookahead $K --count 100 --threads 2"
+     done)"
+
 table grevit-plan-bin10 "4 min" \
   "grevit-plan (expectimax over the next block), first 100 sequences of each bin-10 set" \
   "docs/planning.md, \"Test sets\" (its greedy column: greedy-bin10-first100)" \
