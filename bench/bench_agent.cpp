@@ -388,24 +388,10 @@ void BM_RolloutPlannerDecision(benchmark::State& state) {
   time_decisions(state, planner, [](const agent::RolloutPlanner&) {});
 }
 
-// One grevit-plan decision with its defaults (the policy `grevit eval --policy grevit-plan`
-// plays), no preview, along CUT-2 episodes of the 10x10x10 bin; the greedy critic's decision is
-// BM_GreedyDecision, the symmetry-averaged greedy one range(0) = 0 here (q_mix 1).
-void BM_GrevitPlanDecision(benchmark::State& state) {
-  agent::ExpectimaxPlannerConfig c;
-  if (state.range(0) == 0) c.q_mix = 1.0f;
+// Times grevit-plan's decisions at config c along the CUT-2 episodes of time_decisions; per
+// decision: the critic calls and the (state, block) pairs they valued.
+void time_grevit_plan(benchmark::State& state, const agent::ExpectimaxPlannerConfig& c) {
   agent::ExpectimaxPlanner planner(shipped_critic(), c);
-  long calls = 0;
-  time_decisions(state, planner, [&calls](const agent::ExpectimaxPlanner& p) { calls += p.last_critic_calls(); });
-  state.counters["critic calls"] = benchmark::Counter(static_cast<double>(calls), benchmark::Counter::kAvgIterations);
-}
-
-// One grevit-plan decision with range(0) blocks seen, at the settings chosen for that preview
-// (ExpectimaxPlannerConfig::for_lookahead), along the same CUT-2 episodes; beside
-// BM_PlannerDecision and BM_LazyPlannerDecision, the MCTS over the same preview.
-void BM_GrevitPlanPreviewDecision(benchmark::State& state) {
-  agent::ExpectimaxPlanner planner(shipped_critic(),
-                                   agent::ExpectimaxPlannerConfig::for_lookahead(static_cast<int>(state.range(0))));
   long calls = 0, states = 0;
   time_decisions(state, planner, [&](const agent::ExpectimaxPlanner& p) {
     calls += p.last_critic_calls();
@@ -413,6 +399,22 @@ void BM_GrevitPlanPreviewDecision(benchmark::State& state) {
   });
   state.counters["critic calls"] = benchmark::Counter(static_cast<double>(calls), benchmark::Counter::kAvgIterations);
   state.counters["states valued"] = benchmark::Counter(static_cast<double>(states), benchmark::Counter::kAvgIterations);
+}
+
+// One grevit-plan decision with its defaults (the policy `grevit eval --policy grevit-plan`
+// plays), no preview, along CUT-2 episodes of the 10x10x10 bin; the greedy critic's decision is
+// BM_GreedyDecision, the symmetry-averaged greedy one range(0) = 0 here (q_mix 1).
+void BM_GrevitPlanDecision(benchmark::State& state) {
+  agent::ExpectimaxPlannerConfig c;
+  if (state.range(0) == 0) c.q_mix = 1.0f;
+  time_grevit_plan(state, c);
+}
+
+// One grevit-plan decision with range(0) blocks seen, at the settings chosen for that preview
+// (ExpectimaxPlannerConfig::for_lookahead), along the same CUT-2 episodes; beside
+// BM_PlannerDecision and BM_LazyPlannerDecision, the MCTS over the same preview.
+void BM_GrevitPlanPreviewDecision(benchmark::State& state) {
+  time_grevit_plan(state, agent::ExpectimaxPlannerConfig::for_lookahead(static_cast<int>(state.range(0))));
 }
 
 }  // namespace

@@ -19,7 +19,7 @@ if [ -f "$model" ]; then
   fi
   # The best no-preview planner beside greedy on the same sequences: grevit-plan (expectimax over
   # sampled next blocks) adds 0.029 / 0.026 / 0.015 on all 500 of each set at about 0.6 s a
-  # sequence on two cores (docs/planning.md); here the first 100, about three minutes.
+  # sequence on two cores (docs/planning.md); here the first 100, about two and a half minutes.
   echo "== no preview: greedy and grevit-plan, first 100 sequences of each set, 2 threads"
   "$grevit" eval --policy grevit,grevit-plan --model "$model" --data all --bin 10,10,10 --threads 2 --count 100
   # With 8 blocks previewed: MCTS on the critic (grevit) and grevit-plan playing the preview from
