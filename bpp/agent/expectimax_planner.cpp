@@ -21,6 +21,7 @@ void ExpectimaxPlannerConfig::validate() const {
   if (depth < 1 || depth > 64) bad("depth " + std::to_string(depth) + " is not in 1..64");
   if (symmetries < 1 || symmetries > kNumSymmetries)
     bad("symmetries " + std::to_string(symmetries) + " is not in 1.." + std::to_string(kNumSymmetries));
+  if (beam < 1 || beam > 64) bad("beam " + std::to_string(beam) + " is not in 1..64");
   if (leaf_symmetries < 1 || leaf_symmetries > kNumSymmetries)
     bad("leaf symmetries " + std::to_string(leaf_symmetries) + " is not in 1.." + std::to_string(kNumSymmetries));
   if (!(q_mix >= 0.0f && q_mix <= 1.0f)) bad("Q mix " + std::to_string(q_mix) + " is not in [0, 1]");
@@ -143,34 +144,45 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   }
   const std::vector<Future> futures = futures_for(state, block);
 
-  // One path per (candidate, future): the state it has reached, the volume placed on it after the
-  // candidate's block (a fraction of the bin) and whether it is still open.
+  // One group per (candidate, future): the beam of at most `beam` paths it has kept, each the state
+  // it has reached and the volume placed on it after the candidate's block (a fraction of the
+  // bin), and the best value a finished path of it has reached.
   struct Path {
     State state;
     double gained = 0.0;
-    bool open = true;
   };
-  const size_t C = candidates.size(), F = futures.size();
-  std::vector<Path> paths;
-  paths.reserve(C * F);
+  struct Group {
+    std::vector<Path> paths;
+    double value = -std::numeric_limits<double>::infinity();
+  };
+  const size_t C = candidates.size(), F = futures.size(), B = static_cast<size_t>(config_.beam);
+  std::vector<Group> groups;
+  groups.reserve(C * F);
   for (int a : candidates) {
     State after = state;
     const Action act = decode_action(bin, a);
     apply_placement(after, oriented(block, act.o), act.x, act.y);
-    for (size_t f = 0; f < F; ++f) paths.push_back({after, 0.0, true});
+    for (size_t f = 0; f < F; ++f) groups.push_back(Group{{Path{after, 0.0}}, -std::numeric_limits<double>::infinity()});
   }
   size_t horizon = 0;
   for (const auto& f : futures) horizon = std::max(horizon, f.blocks.size());
+  auto finish = [](Group& g, double v) { g.value = std::max(g.value, v); };
 
   // Level by level: every open path's next block in one batched critic call; the last level adds
-  // the max Q, earlier ones place greedily. Futures that agree on blocks 0..t (the previewed
-  // ones, which all futures share) are at the same state after each candidate, since the
-  // greedy placements are deterministic: one path of each such group (the first future of it)
-  // is evaluated and the others copy it, which changes no value (a state's Q does not depend
-  // on the batch it is evaluated in) and saves the critic F - 1 evaluations per candidate on
-  // every previewed level.
+  // the max Q, earlier ones place: each path's `beam` actions of highest Q are its children, and
+  // the group keeps the `beam` children of highest gained + Q (beam 1: the greedy placement). A
+  // path whose block fits nowhere, or whose future ends, finishes with what it has gained (the
+  // bin closes there); a group's value is the best of its finished paths. Futures that agree on
+  // blocks 0..t (the previewed ones, which all futures share) are at the same paths after each
+  // candidate, since the placements are deterministic: one group of each such set (the first
+  // future of it) is evaluated and the others copy it, which changes no value (a state's Q does
+  // not depend on the batch it is evaluated in) and saves the critic F - 1 evaluations per
+  // candidate on every previewed level.
   std::vector<uint8_t> masks;
   std::vector<size_t> same_as(F, 0);  // the first future agreeing with this one on blocks 0..t
+  struct Live {
+    size_t group, path;
+  };
   for (size_t t = 0; t < horizon; ++t) {
     for (size_t f = 0; f < F; ++f) {
       const size_t g = same_as[f];
@@ -178,52 +190,88 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
                           futures[f].blocks[t] == futures[g].blocks[t];
       if (!agrees) same_as[f] = f;
     }
-    std::vector<size_t> live, followers;
-    masks.assign(paths.size() * static_cast<size_t>(A), 0);
-    for (size_t p = 0; p < paths.size(); ++p) {
+    std::vector<Live> live;
+    std::vector<size_t> followers;
+    masks.assign(groups.size() * B * static_cast<size_t>(A), 0);
+    for (size_t p = 0; p < groups.size(); ++p) {
+      Group& group = groups[p];
       const Future& fut = futures[p % F];
-      if (!paths[p].open) continue;
+      if (group.paths.empty()) continue;
       if (same_as[p % F] != p % F) {
         followers.push_back(p);
         continue;
       }
-      if (t >= fut.blocks.size()) {  // this future ends here (the sequence's end)
-        paths[p].open = false;
-        continue;
+      std::vector<Path> open;
+      for (size_t j = 0; j < group.paths.size(); ++j) {
+        Path& path = group.paths[j];
+        uint8_t* m = masks.data() + (p * B + open.size()) * static_cast<size_t>(A);
+        if (t >= fut.blocks.size() || feasibility_mask(path.state, fut.blocks[t], num_orientations_, m) == 0) {
+          finish(group, path.gained);  // the future ends, or the block fits nowhere: the bin closes
+          continue;
+        }
+        open.push_back(std::move(path));
       }
-      uint8_t* m = masks.data() + p * static_cast<size_t>(A);
-      if (feasibility_mask(paths[p].state, fut.blocks[t], num_orientations_, m) == 0) {
-        paths[p].open = false;  // the block fits nowhere: the bin closes there
-        continue;
-      }
-      live.push_back(p);
+      for (size_t j = 0; j < open.size(); ++j) live.push_back({p, j});
+      group.paths = std::move(open);
     }
     if (live.empty()) break;
     if (stop_ && stop_()) return kNoPlacement;  // nothing has changed yet
     std::vector<const State*> states;
     std::vector<Block> blocks;
     std::vector<const uint8_t*> mask_ptrs;
-    for (size_t p : live) {
-      states.push_back(&paths[p].state);
-      blocks.push_back(futures[p % F].blocks[t]);
-      mask_ptrs.push_back(masks.data() + p * static_cast<size_t>(A));
+    for (const Live& l : live) {
+      states.push_back(&groups[l.group].paths[l.path].state);
+      blocks.push_back(futures[l.group % F].blocks[t]);
+      mask_ptrs.push_back(masks.data() + (l.group * B + l.path) * static_cast<size_t>(A));
     }
     const std::vector<float> leaf_q = evaluate(states, blocks, mask_ptrs, config_.leaf_symmetries);
-    for (size_t k = 0; k < live.size(); ++k) {
-      Path& path = paths[live[k]];
+    // The live paths of a group are consecutive in `live`.
+    for (size_t k = 0; k < live.size();) {
+      const size_t p = live[k].group;
+      size_t end = k;
+      while (end < live.size() && live[end].group == p) ++end;
+      Group& group = groups[p];
       const Block& b = blocks[k];
-      const float* row = leaf_q.data() + k * static_cast<size_t>(A);
-      const int best = highest_q_actions(row, mask_ptrs[k], A, 1).front();
-      if (t + 1 == futures[live[k] % F].blocks.size()) {
-        path.gained += row[best];
-        path.open = false;
+      if (t + 1 == futures[p % F].blocks.size()) {  // the last block: its best Q is the leaf
+        for (size_t i = k; i < end; ++i) {
+          const float* row = leaf_q.data() + i * static_cast<size_t>(A);
+          const int best = highest_q_actions(row, mask_ptrs[i], A, 1).front();
+          finish(group, group.paths[live[i].path].gained + row[best]);
+        }
+        group.paths.clear();
       } else {
-        path.gained += b.volume() / bin_volume;
-        const Action act = decode_action(bin, best);
-        apply_placement(path.state, oriented(b, act.o), act.x, act.y);
+        struct Child {
+          double score;
+          size_t path;
+          int action;
+        };
+        std::vector<Child> children;
+        for (size_t i = k; i < end; ++i) {
+          const float* row = leaf_q.data() + i * static_cast<size_t>(A);
+          const double gained = group.paths[live[i].path].gained;
+          for (int a : highest_q_actions(row, mask_ptrs[i], A, static_cast<int>(B)))
+            children.push_back({gained + row[a], live[i].path, a});
+        }
+        std::stable_sort(children.begin(), children.end(),
+                         [](const Child& x, const Child& y) { return x.score > y.score; });
+        if (children.size() > B) children.resize(B);
+        std::vector<Path> next;
+        for (const Child& child : children) {
+          Path path = group.paths[child.path];
+          path.gained += b.volume() / bin_volume;
+          const Action act = decode_action(bin, child.action);
+          apply_placement(path.state, oriented(b, act.o), act.x, act.y);
+          next.push_back(std::move(path));
+        }
+        group.paths = std::move(next);
       }
+      k = end;
     }
-    for (size_t p : followers) paths[p] = paths[p - p % F + same_as[p % F]];
+    for (size_t p : followers) groups[p] = groups[p - p % F + same_as[p % F]];
+  }
+  for (Group& group : groups) {  // paths left when the futures end before any level (an empty preview)
+    for (const Path& path : group.paths) finish(group, path.gained);
+    group.paths.clear();
   }
 
   // Values, then the decision (ties: the earlier, higher-Q candidate).
@@ -235,7 +283,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
   double best_score = -std::numeric_limits<double>::infinity();
   for (size_t c = 0; c < C; ++c) {
     double mean = 0.0;
-    for (size_t f = 0; f < F; ++f) mean += futures[f].weight * paths[c * F + f].gained;
+    for (size_t f = 0; f < F; ++f) mean += futures[f].weight * groups[c * F + f].value;
     values[c] = static_cast<float>(reward + mean / total_weight);
     candidate_q[c] = q[static_cast<size_t>(candidates[c])];
     const double score = config_.q_mix * candidate_q[c] + (1.0 - config_.q_mix) * values[c];

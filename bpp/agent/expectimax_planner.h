@@ -59,6 +59,10 @@ struct ExpectimaxPlannerConfig {
   int candidates = 4;    // M: the feasible actions of highest Q that are valued
   int futures = 8;       // F: sampled futures per decision, shared by the candidates
   int depth = 2;         // D: blocks per future; the last one's max Q is the leaf value
+  // Paths kept per (candidate, future) while its blocks are placed: 1 places each greedily; B > 1
+  // keeps the B of highest gained + Q among the B best actions of each, and values the future by
+  // its best path (a beam search through the future's blocks).
+  int beam = 1;
   float q_mix = 0.3f;    // weight of the critic's own Q(s, b, a) in the decision, in [0, 1]
   // The decision's own Q (the candidates and q_mix) is the mean of the critic's over this many
   // symmetries of the bin floor (augmentation.h: identity, rot180, mirror_x, mirror_y, then the

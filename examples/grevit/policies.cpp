@@ -170,6 +170,10 @@ std::vector<FlagSpec> policy_flag_specs() {
           {"leaf-symmetries", "S", "grevit-plan: the futures' Q is the mean over S symmetries (1..8; default " +
            std::to_string(e.leaf_symmetries) + ", " + std::to_string(ep.leaf_symmetries) + " with --lookahead K > 1)",
            false, ""},
+          {"beam", "B", "grevit-plan: paths kept per candidate and future while its blocks are placed (1..64): 1 "
+           "places each greedily by the critic, B > 1 keeps the B of highest gained volume + Q among each one's B best "
+           "actions, and the future's value is its best path's (default " + std::to_string(e.beam) + ", " +
+           std::to_string(ep.beam) + " with --lookahead K > 1)", false, ""},
           {"tree-symmetries", "S", "MCTS (--lookahead K > 1): the critic's Q at every node of the search is the mean "
            "over S symmetries of the bin floor (1..8), at S times the critic's work", false, ""},
           {"q-mix", "W", "grevit-plan: decide on W * Q + (1 - W) * planned value, W in [0, 1] (default " +
@@ -219,7 +223,7 @@ bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags
         "tree-symmetries", "rollout-policy"})
     if (flags.has(other))
       throw UsageError(std::string("--") + other + " is a setting of --policy grevit's planners; grevit-plan's "
-                       "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --items");
+                       "settings are --lookahead, --top-actions, --futures, --depth, --q-mix, --symmetries, --leaf-symmetries, --beam, --items");
   bpp::agent::ExpectimaxPlannerConfig c =
       bpp::agent::ExpectimaxPlannerConfig::for_lookahead(static_cast<int>(flags.get_int("lookahead", 1, 64)));
   if (flags.has("top-actions")) c.candidates = static_cast<int>(flags.get_int("top-actions", 1, 6 * 32 * 32));
@@ -227,6 +231,7 @@ bpp::agent::ExpectimaxPlannerConfig expectimax_planner_config(const Flags& flags
   if (flags.has("depth")) c.depth = static_cast<int>(flags.get_int("depth", 1, 64));
   if (flags.has("symmetries")) c.symmetries = static_cast<int>(flags.get_int("symmetries", 1, 8));
   if (flags.has("leaf-symmetries")) c.leaf_symmetries = static_cast<int>(flags.get_int("leaf-symmetries", 1, 8));
+  if (flags.has("beam")) c.beam = static_cast<int>(flags.get_int("beam", 1, 64));
   if (flags.has("q-mix")) c.q_mix = static_cast<float>(flags.get_double("q-mix", 0.0, 1.0));
   c.futures_from = planner_items(flags);
   c.validate();
@@ -290,7 +295,7 @@ std::unique_ptr<bpp::PlacementPolicy> make_policy(const std::string& name, const
     return std::make_unique<bpp::agent::ExpectimaxPlanner>(model ? model : grevit_model(flags), c);
   }
   if (name == "grevit") {
-    for (const char* plan_only : {"depth", "q-mix", "symmetries", "leaf-symmetries"})
+    for (const char* plan_only : {"depth", "q-mix", "symmetries", "leaf-symmetries", "beam"})
       if (flags.has(plan_only))
         throw UsageError(std::string("--") + plan_only + " is a setting of --policy grevit-plan, not of grevit");
     auto critic = [&] { return model ? model : grevit_model(flags); };

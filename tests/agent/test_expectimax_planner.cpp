@@ -213,6 +213,62 @@ TEST(ExpectimaxPlanner, WithAPreviewItsDefaultsPlayThePreviewAndSampleNothing) {
   EXPECT_LE(planner.last_states_valued(), 1 + 3 * candidates);
 }
 
+TEST(ExpectimaxPlanner, ABeamKeepsTheBestActionsOfThePreviewAndValuesItsBestPath) {
+  // Lookahead 3, depth 2, beam 2: after each candidate the first previewed block is placed by
+  // both of its two actions of highest Q, and the second block's best Q after each is the leaf;
+  // the value is the reward plus the better of the two paths. Beam 1 is the greedy path alone,
+  // so a beam never values a candidate lower.
+  const Bin bin{6, 6, 6};
+  const Situation sit = situation(bin, 7, 4);
+  const Block now = sit.blocks[0];
+  const Block preview[2] = {Block{2, 2, 3}, Block{1, 3, 3}};  // sides ascending: six orientations
+  const auto critic = varied_critic(11);
+  ExpectimaxPlannerConfig c;
+  c.lookahead = 3;
+  c.depth = 2;
+  c.candidates = 4;
+  c.q_mix = 0.0f;
+  c.symmetries = 1;
+  const auto mask = feasibility_mask(sit.state, now, kNumOrientations);
+  auto plan = [&](int beam) {
+    c.beam = beam;
+    auto planner = std::make_unique<ExpectimaxPlanner>(critic, c);
+    planner->reset(bin, kNumOrientations);
+    planner->preview(preview, 2);
+    (void)planner->choose(sit.state, now, mask.data());
+    return planner;
+  };
+  const auto greedy = plan(1), beam = plan(2);
+  const auto& cands = beam->last_candidates();
+  ASSERT_EQ(cands.size(), 4u);
+  ASSERT_EQ(greedy->last_candidates(), cands);
+  EXPECT_EQ(beam->last_states_valued(), 1 + 4 + 4 * 2) << "the decision, the first block per candidate, two leaves each";
+
+  const double volume = bin.volume();
+  const double reward = now.volume() / volume, gained = preview[0].volume() / volume;
+  int beam_differs = 0;
+  for (size_t k = 0; k < cands.size(); ++k) {
+    const State s1 = after(sit.state, now, cands[k]);
+    const auto m1 = feasibility_mask(s1, preview[0], kNumOrientations);
+    const auto q1 = GREViTPolicy(critic).q_values(s1, preview[0], m1.data());
+    std::vector<int> order;
+    for (size_t a = 0; a < m1.size(); ++a)
+      if (m1[a]) order.push_back(static_cast<int>(a));
+    ASSERT_GE(order.size(), 2u);
+    std::stable_sort(order.begin(), order.end(), [&](int x, int y) { return q1[static_cast<size_t>(x)] > q1[static_cast<size_t>(y)]; });
+    double path[2];
+    for (int j = 0; j < 2; ++j) {
+      const double leaf = best_q(critic, after(s1, preview[0], order[static_cast<size_t>(j)]), preview[1], kNumOrientations);
+      path[j] = reward + gained + std::max(leaf, 0.0);
+    }
+    EXPECT_NEAR(greedy->last_values()[k], path[0], 1e-5) << "candidate " << k;
+    EXPECT_NEAR(beam->last_values()[k], std::max(path[0], path[1]), 1e-5) << "candidate " << k;
+    EXPECT_GE(beam->last_values()[k], greedy->last_values()[k]);
+    if (path[1] > path[0] + 1e-4) ++beam_differs;
+  }
+  EXPECT_GE(beam_differs, 1) << "no candidate's second path was better: the check would not discriminate";
+}
+
 TEST(ExpectimaxPlanner, QMixOneIsTheGreedyCritic) {
   const Bin bin{6, 6, 6};
   const auto critic = varied_critic(2);
@@ -325,6 +381,9 @@ TEST(ExpectimaxPlanner, BadSettingsAreRefusedWithTheirName) {
   c = {};
   c.leaf_symmetries = 0;
   refused(c, "leaf symmetries 0 is not in 1..8");
+  c = {};
+  c.beam = 0;
+  refused(c, "beam 0 is not in 1..64");
   EXPECT_THROW(ExpectimaxPlanner(nullptr, ExpectimaxPlannerConfig{}), std::invalid_argument);
 }
 

@@ -40,7 +40,7 @@ const std::vector<std::string> kCreateFields = {"id",          "bin",         "o
                                                 "futures",     "top_actions", "expansions",   "q_weight",
                                                 "exploration", "rollout_policy", "resolution_mm", "depth",
                                                 "q_mix",       "symmetries",  "leaf_symmetries", "search",
-                                                "lazy_nodes",  "lazy_group",  "leaves_per_call", "tree_symmetries"};
+                                                "lazy_nodes",  "lazy_group",  "leaves_per_call", "tree_symmetries", "beam"};
 
 // The policies that play a model: the critic greedily or in its planners, and grevit-plan.
 bool plays_a_model(const std::string& policy) { return policy == "grevit" || policy == "grevit-plan"; }
@@ -424,9 +424,10 @@ class BinSession {
     std::string what;
     if (policy == "grevit-plan") {
       const auto c = cli::expectimax_planner_config(flags);
-      budget = static_cast<long>(c.candidates) * c.futures * c.depth * c.leaf_symmetries;
+      budget = static_cast<long>(c.candidates) * c.futures * c.depth * c.leaf_symmetries * c.beam;
       what = "top_actions " + std::to_string(c.candidates) + " x futures " + std::to_string(c.futures) + " x depth " +
-             std::to_string(c.depth) + " x leaf_symmetries " + std::to_string(c.leaf_symmetries);
+             std::to_string(c.depth) + " x leaf_symmetries " + std::to_string(c.leaf_symmetries) + " x beam " +
+             std::to_string(c.beam);
     } else if (cli::uses_rollout_planner(flags)) {
       const auto c = cli::rollout_planner_config(flags);
       budget = static_cast<long>(c.lookahead) * c.candidates * c.futures;
