@@ -162,7 +162,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
     State after = state;
     const Action act = decode_action(bin, a);
     apply_placement(after, oriented(block, act.o), act.x, act.y);
-    for (size_t f = 0; f < F; ++f) groups.push_back(Group{{Path{after, 0.0}}, -std::numeric_limits<double>::infinity()});
+    for (size_t f = 0; f < F; ++f) groups.push_back(Group{{Path{after, 0.0}}});
   }
   size_t horizon = 0;
   for (const auto& f : futures) horizon = std::max(horizon, f.blocks.size());
@@ -202,8 +202,7 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
         continue;
       }
       std::vector<Path> open;
-      for (size_t j = 0; j < group.paths.size(); ++j) {
-        Path& path = group.paths[j];
+      for (Path& path : group.paths) {
         uint8_t* m = masks.data() + (p * B + open.size()) * static_cast<size_t>(A);
         if (t >= fut.blocks.size() || feasibility_mask(path.state, fut.blocks[t], num_orientations_, m) == 0) {
           finish(group, path.gained);  // the future ends, or the block fits nowhere: the bin closes
@@ -256,8 +255,12 @@ int ExpectimaxPlanner::choose(const State& state, const Block& block, const uint
                          [](const Child& x, const Child& y) { return x.score > y.score; });
         if (children.size() > B) children.resize(B);
         std::vector<Path> next;
-        for (const Child& child : children) {
-          Path path = group.paths[child.path];
+        for (size_t c = 0; c < children.size(); ++c) {
+          // A path's last child takes it over (with beam 1, every path: no copy of its state).
+          const Child& child = children[c];
+          const bool reused = std::any_of(children.begin() + static_cast<std::ptrdiff_t>(c) + 1, children.end(),
+                                          [&child](const Child& later) { return later.path == child.path; });
+          Path path = reused ? Path(group.paths[child.path]) : std::move(group.paths[child.path]);
           path.gained += b.volume() / bin_volume;
           const Action act = decode_action(bin, child.action);
           apply_placement(path.state, oriented(b, act.o), act.x, act.y);
