@@ -154,7 +154,7 @@ table pct-mcts "15 min" \
        echo "$G eval --policy grevit $(pct_setting 1) --lookahead $K --count 100 --threads 2"
      done)"
 
-table pct-plan-preview "4 min" \
+table pct-plan-preview "5 min" \
   "PCT's setting 1: grevit-plan on grevit-pct-s1 with 5 and 10 items previewed, first 100 test sequences (beside pct-mcts)" \
   "README.md, \"PCT's three settings\"; docs/results-explained.md, \"PCT's three settings\"" \
   "$(for K in 5 10; do
@@ -178,7 +178,7 @@ table grevit-plan-smaller-bins "1 min" \
        echo "$G eval --policy grevit,grevit-plan --model $M10 --data random --bin $S,$S,$S --count 40 --threads 2"
      done)"
 
-table grevit-plan-lookahead "12 min" \
+table grevit-plan-lookahead "18 min" \
   "grevit-plan with K blocks previewed, first 100 sequences of each bin-10 set (beside mcts-lookahead)" \
   "README.md, Results; docs/planning.md, \"grevit-plan with a preview\"" \
   "$(for K in 3 5 8; do

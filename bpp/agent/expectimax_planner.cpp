@@ -31,7 +31,11 @@ ExpectimaxPlannerConfig ExpectimaxPlannerConfig::for_lookahead(int k) {
   ExpectimaxPlannerConfig c;
   c.lookahead = k;
   if (k > 1) {
-    c.depth = k - 1;
+    // A preview of up to four blocks is followed by one sampled block (depth k); a longer one is
+    // the future itself (depth k - 1). Measured on validation (docs/planning.md): at k = 5 the
+    // sampled block gained about 0.012, at k = 3 about 0.005, at k = 8 nothing beyond the noise,
+    // for 1.7 times the time there.
+    c.depth = k <= 5 ? k : k - 1;
     c.candidates = 8;
     c.leaf_symmetries = 2;
   }

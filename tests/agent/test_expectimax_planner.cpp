@@ -193,24 +193,40 @@ TEST(ExpectimaxPlanner, FuturesSharingThePreviewArePlayedThroughItOnceAndValuedA
     EXPECT_NEAR(planner.last_values()[k], reward + w * leaf_a[k] + (1 - w) * leaf_b[k], 1e-5) << "candidate " << k;
 }
 
-TEST(ExpectimaxPlanner, WithAPreviewItsDefaultsPlayThePreviewAndSampleNothing) {
-  // for_lookahead(k): the future is the k - 1 previewed blocks, one future, each previewed level
-  // valued once per candidate.
+TEST(ExpectimaxPlanner, WithAPreviewItsDefaultsPlayThePreviewThenOneSampledBlockUpToFiveBlocksSeen) {
+  // for_lookahead(k): the k - 1 previewed blocks are placed once per candidate (one path through
+  // them, shared by every future); up to k = 5 one sampled block follows them (F futures, depth
+  // k), beyond it the future is the preview alone (one future, depth k - 1).
   const Bin bin{6, 6, 6};
   const Situation sit = situation(bin, 5, 4);
-  const ExpectimaxPlannerConfig c = ExpectimaxPlannerConfig::for_lookahead(4);
-  EXPECT_EQ(c.depth, 3);
   EXPECT_EQ(ExpectimaxPlannerConfig::for_lookahead(1).depth, ExpectimaxPlannerConfig{}.depth);
-  ExpectimaxPlanner planner(varied_critic(3), c);
-  planner.reset(bin, kNumOrientations);
-  planner.preview(sit.blocks.data() + 1, 3);
-  const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
-  (void)planner.choose(sit.state, sit.blocks[0], mask.data());
-  EXPECT_EQ(planner.last_futures(), 1);
-  const int candidates = static_cast<int>(planner.last_candidates().size());
-  ASSERT_EQ(candidates, c.candidates);
-  EXPECT_GT(planner.last_states_valued(), 1 + candidates) << "the preview's levels are played";
-  EXPECT_LE(planner.last_states_valued(), 1 + 3 * candidates);
+  for (const int k : {4, 5, 6}) {
+    const ExpectimaxPlannerConfig c = ExpectimaxPlannerConfig::for_lookahead(k);
+    const int previewed = k - 1;
+    const bool samples = k <= 5;
+    EXPECT_EQ(c.depth, samples ? k : k - 1) << "k = " << k;
+    ASSERT_GE(sit.blocks.size(), static_cast<size_t>(k));
+    ExpectimaxPlanner planner(varied_critic(3), c);
+    planner.reset(bin, kNumOrientations);
+    planner.preview(sit.blocks.data() + 1, static_cast<size_t>(previewed));
+    const auto mask = feasibility_mask(sit.state, sit.blocks[0], kNumOrientations);
+    (void)planner.choose(sit.state, sit.blocks[0], mask.data());
+    const int candidates = static_cast<int>(planner.last_candidates().size());
+    ASSERT_EQ(candidates, c.candidates) << "k = " << k;
+    // The decision's state, then at most one state per candidate and previewed level (fewer
+    // where a candidate's path closes the bin), then with sampling one per candidate and
+    // distinct sampled block.
+    const int preview_states = previewed * candidates;
+    if (samples) {
+      EXPECT_GT(planner.last_futures(), 1) << "k = " << k;
+      EXPECT_GT(planner.last_states_valued(), 1 + preview_states) << "k = " << k << ": the sampled block is valued";
+      EXPECT_LE(planner.last_states_valued(), 1 + preview_states + planner.last_futures() * candidates);
+    } else {
+      EXPECT_EQ(planner.last_futures(), 1) << "k = " << k;
+      EXPECT_GT(planner.last_states_valued(), 1 + candidates) << "k = " << k << ": the preview's levels are played";
+      EXPECT_LE(planner.last_states_valued(), 1 + preview_states) << "k = " << k;
+    }
+  }
 }
 
 TEST(ExpectimaxPlanner, ABeamKeepsTheBestActionsOfThePreviewAndValuesItsBestPath) {
