@@ -75,7 +75,7 @@ struct ExpectimaxPlannerConfig {
   // Throws InputError naming the bad value.
   void validate() const;
   // The settings chosen on validation sequences for k blocks seen, the current one included
-  // (docs/planning.md, at k = 3, 5 and 8): for k = 1 the defaults above; with a preview, from each
+  // (docs/planning.md, at k = 2 to 5 and 8): for k = 1 the defaults above; with a preview, from each
   // of the 8 candidates of highest Q, the previewed blocks placed greedily and the future's Q over
   // 2 symmetries; for k <= 5 one sampled block after the preview (depth k), for k > 5 the future
   // is the preview itself (depth k - 1, the last previewed block's best Q the leaf, as in the
