@@ -36,7 +36,7 @@ ExpectimaxPlannerConfig ExpectimaxPlannerConfig::for_lookahead(int k) {
     // Random / CUT-1 / CUT-2): the sampled block gained 0.015 at k = 2, 0.004 at k = 3, 0.002 at
     // k = 4 and 0.013 at k = 5 (2.5 to 5 times the time of the preview alone, which is cheap
     // there), and at k = 8 0.001, within the noise, for 1.7 times the time.
-    c.depth = k <= 5 ? k : k - 1;
+    c.depth = k <= kLongestLookaheadThatSamples ? k : k - 1;
     c.candidates = 8;
     c.leaf_symmetries = 2;
   }

@@ -82,6 +82,8 @@ struct ExpectimaxPlannerConfig {
   // MCTS, so nothing is sampled). What `grevit eval --policy grevit-plan --lookahead k`, the
   // service and Python play unless told otherwise.
   static ExpectimaxPlannerConfig for_lookahead(int k);
+  // The largest k for which for_lookahead(k) samples a block after the preview.
+  static constexpr int kLongestLookaheadThatSamples = 5;
 };
 
 class ExpectimaxPlanner : public PlacementPolicy {

@@ -163,8 +163,9 @@ std::vector<FlagSpec> policy_flag_specs() {
            "--policy grevit-plan: the sampled next blocks per decision (default " + std::to_string(e.futures) + ")",
            false, ""},
           {"depth", "D", "grevit-plan: blocks per sampled future; the first D - 1 placed greedily by the critic, the "
-           "last one's best Q the leaf value (default " + std::to_string(e.depth) + "; with --lookahead K: K for K = 2..5, "
-           "the preview and one sampled block; K - 1, the preview itself, for K > 5)", false, ""},
+           "last one's best Q the leaf value (default " + std::to_string(e.depth) + "; with --lookahead K: K for K = 2.." +
+           std::to_string(ep.kLongestLookaheadThatSamples) + ", the preview and one sampled block; K - 1, the preview "
+           "itself, for K > " + std::to_string(ep.kLongestLookaheadThatSamples) + ")", false, ""},
           {"symmetries", "S", "grevit-plan: the decision's Q is the mean over S symmetries of the bin floor (1..8)",
            false, ""},
           {"leaf-symmetries", "S", "grevit-plan: the futures' Q is the mean over S symmetries (1..8; default " +
