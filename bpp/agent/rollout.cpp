@@ -9,8 +9,10 @@
 #include <stdexcept>
 #include <utility>
 
+#include "bpp/agent/agent.h"
 #include "bpp/heuristics.h"
 #include "nn/durable_file.h"
+#include "tensor/parallel.h"
 
 namespace grevit::bpp::agent {
 
@@ -25,7 +27,8 @@ std::unique_ptr<PlacementPolicy> make_rollout_policy(const std::string& name) {
   std::string valid;
   for (const auto& n : rollout_policy_names()) valid += (valid.empty() ? "" : ", ") + n;
   throw InputError("rollout policy '" + name + "': expected one of " + valid +
-                   " (a heuristic that decides from the heightmap alone)");
+                   " (a heuristic that decides from the heightmap alone; grevit train's rollout targets also take " +
+                   kCriticRolloutPolicy + ", the critic itself played greedily)");
 }
 
 long rollout_volume_into(PlacementPolicy& policy, State state, const Block* future, size_t count,
@@ -64,6 +67,72 @@ void rollout_action_values(PlacementPolicy& policy, const State& state, const Bl
         block.volume() + rollout_volume_into(policy, std::move(after), future, count, num_orientations, scratch.data());
     out[a] = static_cast<float>(static_cast<double>(v) / volume);
   }
+}
+
+std::vector<long> critic_rollout_volumes(const GREViTAgent& agent, std::vector<State> starts,
+                                         const std::vector<std::pair<const Block*, size_t>>& futures,
+                                         int num_orientations, int max_batch) {
+  if (futures.size() != starts.size())
+    throw std::invalid_argument("critic_rollout_volumes: one future per start state is needed");
+  if (max_batch < 1) throw std::invalid_argument("critic_rollout_volumes: max_batch must be >= 1");
+  const size_t n = starts.size();
+  std::vector<long> volume(n, 0);
+  if (n == 0) return volume;
+  const Bin bin = starts.front().bin;
+  for (const State& s : starts)
+    if (!(s.bin == bin)) throw std::invalid_argument("critic_rollout_volumes: the start states are in different bins");
+  const size_t A = static_cast<size_t>(bin.num_actions());
+  std::vector<uint8_t> masks(n * A);
+  std::vector<size_t> next(n, 0);  // each rollout's next block in its future
+  std::vector<uint8_t> placeable(n, 0);
+  std::vector<int64_t> live(n);
+  for (size_t i = 0; i < n; ++i) live[i] = static_cast<int64_t>(i);
+  // Each rollout is its own: its mask and its placement depend on nothing else, so the loops over
+  // them may run in any order.
+  const auto each_live = [&](const auto& body) {
+    const int64_t m = static_cast<int64_t>(live.size());
+    if (m > 1 && tensor::open_parallel_region(m >= 16)) {
+#pragma omp parallel for schedule(dynamic, 4)
+      for (int64_t k = 0; k < m; ++k) body(static_cast<size_t>(live[static_cast<size_t>(k)]));
+    } else {
+      for (int64_t k = 0; k < m; ++k) body(static_cast<size_t>(live[static_cast<size_t>(k)]));
+    }
+  };
+  std::vector<const State*> states;
+  std::vector<Block> blocks;
+  std::vector<const uint8_t*> mask_rows;
+  std::vector<int> chosen(n, -1);
+  while (!live.empty()) {
+    each_live([&](size_t i) {
+      placeable[i] = next[i] < futures[i].second &&
+                     feasibility_mask(starts[i], futures[i].first[next[i]], num_orientations, &masks[i * A]) > 0;
+    });
+    std::erase_if(live, [&](int64_t i) { return !placeable[static_cast<size_t>(i)]; });
+    for (size_t b0 = 0; b0 < live.size(); b0 += static_cast<size_t>(max_batch)) {
+      const size_t b1 = std::min(live.size(), b0 + static_cast<size_t>(max_batch));
+      states.clear();
+      blocks.clear();
+      mask_rows.clear();
+      for (size_t k = b0; k < b1; ++k) {
+        const size_t i = static_cast<size_t>(live[k]);
+        states.push_back(&starts[i]);
+        blocks.push_back(futures[i].first[next[i]]);
+        mask_rows.push_back(&masks[i * A]);
+      }
+      const tensor::Tensor q = agent.q_values(states, blocks, mask_rows);
+      for (size_t k = b0; k < b1; ++k)
+        chosen[static_cast<size_t>(live[k])] =
+            highest_q_actions(q.data() + (k - b0) * A, mask_rows[k - b0], static_cast<int>(A), 1).front();
+    }
+    each_live([&](size_t i) {
+      const Block& block = futures[i].first[next[i]];
+      const Action act = decode_action(bin, chosen[i]);
+      apply_placement(starts[i], oriented(block, act.o), act.x, act.y);
+      volume[i] += block.volume();
+      ++next[i];
+    });
+  }
+  return volume;
 }
 
 // ---- ActionValueBuffer.

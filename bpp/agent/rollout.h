@@ -17,12 +17,15 @@
 #include <limits>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "bpp/environment.h"
 #include "bpp/policy.h"
 
 namespace grevit::bpp::agent {
+
+class GREViTAgent;
 
 // The base policies a rollout may use: they must be stateless (decide from the heightmap alone),
 // which HM, DBL and CP are. Throws InputError listing them for any other name.
@@ -41,6 +44,19 @@ long rollout_volume_into(PlacementPolicy& policy, State state, const Block* futu
 // feasible a (mask[a] != 0), NaN elsewhere. out has 6*X*Y entries.
 void rollout_action_values(PlacementPolicy& policy, const State& state, const Block& block, const uint8_t* mask,
                            const Block* future, size_t count, int num_orientations, float* out);
+
+// Rollouts played by the critic itself, greedily (the feasible action of highest Q, the first of
+// equal ones; no symmetries): the volume placed from each start state through its future, ended
+// as rollout_volume ends. All starts must be in one bin. Every running rollout's next step goes
+// into one batched critic call (up to max_batch states each), so thousands of short rollouts cost
+// a few dozen calls; the volumes are those of one rollout at a time (the critic's output does not
+// depend on the batch a state is in), on any thread count. This is the second round of policy
+// iteration: the values of the critic's own greedy policy rather than of a heuristic's.
+// The --rollout-policy name of these rollouts (not a heuristic: make_rollout_policy refuses it).
+inline constexpr const char* kCriticRolloutPolicy = "critic";
+std::vector<long> critic_rollout_volumes(const GREViTAgent& agent, std::vector<State> starts,
+                                         const std::vector<std::pair<const Block*, size_t>>& futures,
+                                         int num_orientations, int max_batch = 128);
 
 // A fixed-memory ring of (state, block, action values) samples for the rollout trainer: per slot
 // the X*Y heights and the block's sides as bytes and the 6*X*Y values quantised to 16 bits (1/65534

@@ -2,8 +2,9 @@
 //
 // Before the environments act, every feasible action of each running state (or, with
 // rollout_top_actions K, the critic's K highest-Q ones and rollout_random_actions others) is valued
-// by rollouts of the base heuristic (rollout.h) and the state enters the action-value buffer with
-// its values (NaN for the actions not valued):
+// by rollouts of the base heuristic (rollout.h), or of the critic itself played greedily
+// (rollout_policy "critic": all rollouts of a step in lockstep, one batched critic call per block),
+// and the state enters the action-value buffer with its values (NaN for the actions not valued):
 // nothing waits for the episode's end, so stepping records nothing. The behaviour is epsilon-greedy
 // on the critic (the actor is not used), and a learning step regresses the critic on a batch of
 // valued states (GREViTAgent::fit_action_values), each in a random symmetry of the bin. Extraction
@@ -30,7 +31,15 @@ using tensor::Tensor;
 class RolloutTargets final : public TrainingTargets {
  public:
   explicit RolloutTargets(const TrainOptions& o) : o_(o) {
-    (void)make_rollout_policy(o.rollout_policy);  // throws InputError listing names
+    if (!critic_rollouts()) {
+      const auto& names = rollout_policy_names();
+      if (std::find(names.begin(), names.end(), o.rollout_policy) == names.end()) {
+        std::string valid;
+        for (const auto& name : names) valid += name + ", ";
+        throw InputError("train: rollout policy '" + o.rollout_policy + "': expected one of " + valid + "or " +
+                         kCriticRolloutPolicy + " (the critic itself, played greedily)");
+      }
+    }
     if (!(o.epsilon >= 0 && o.epsilon <= 1)) throw std::invalid_argument("train: epsilon must be in [0, 1]");
     if (o.augment.extraction_probability > 0)
       throw InputError("train: extraction augmentation does not apply to rollout targets (a crop changes the "
@@ -77,6 +86,9 @@ class RolloutTargets final : public TrainingTargets {
         for (size_t k = 0; k < bins_.size(); ++k) futures[k].push_back(generate_random(bins_[k], future_seeds.back()));
     }
     std::vector<std::vector<float>> values(static_cast<size_t>(n));
+    if (critic_rollouts()) {
+      values = critic_action_values(agent, d, chosen, futures, future_seeds);
+    } else {
 #pragma omp parallel for schedule(dynamic, 1)
     for (int i = 0; i < n; ++i) {
       const Environment& env = *d.envs[static_cast<size_t>(i)];
@@ -102,6 +114,7 @@ class RolloutTargets final : public TrainingTargets {
                               o_.agent.num_orientations, one.data());
         for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
       }
+    }
     }
     for (int i = 0; i < n; ++i)
       values_[bin_index(d.envs[static_cast<size_t>(i)]->bin())]->add(
@@ -203,6 +216,72 @@ class RolloutTargets final : public TrainingTargets {
   }
 
  private:
+  // --rollout-policy critic: the critic's own greedy rollouts (critic_rollout_volumes) instead of
+  // a heuristic's.
+  bool critic_rollouts() const { return o_.rollout_policy == kCriticRolloutPolicy; }
+
+  // The values of the chosen actions (every feasible one without a top K) of every decision,
+  // NaN elsewhere: each action's state played through each future by the critic, all rollouts of
+  // one bin in lockstep, the futures as the heuristic path draws them.
+  std::vector<std::vector<float>> critic_action_values(const GREViTAgent& agent, const DecisionBatch& d,
+                                                       const std::vector<std::vector<uint8_t>>& chosen,
+                                                       const std::vector<std::vector<std::vector<Block>>>& futures,
+                                                       const std::vector<uint64_t>& future_seeds) const {
+    const size_t n = d.envs.size();
+    std::vector<std::vector<std::vector<Block>>> own(n);  // [env][future]: with an item distribution
+    std::vector<std::vector<std::pair<const Block*, size_t>>> over(n);
+    for (size_t i = 0; i < n; ++i) {
+      const Environment& env = *d.envs[i];
+      if (o_.items)
+        for (uint64_t s : future_seeds) own[i].push_back(o_.items->future(env.bin(), s, env.step_index() + 1));
+      for (const auto& f : o_.items ? own[i] : futures[bin_index(env.bin())]) over[i].emplace_back(f.data(), f.size());
+      if (o_.rollout_futures == 0) {
+        const auto& seq = env.sequence();
+        const size_t next = env.step_index() + 1;
+        over[i].emplace_back(seq.data() + next, seq.size() - next);
+      }
+    }
+    std::vector<std::vector<float>> values(n);
+    for (const Bin& bin : bins_) {
+      struct Job {
+        size_t env;
+        int action;
+      };
+      std::vector<Job> jobs;
+      std::vector<State> starts;
+      std::vector<std::pair<const Block*, size_t>> job_futures;
+      for (size_t i = 0; i < n; ++i) {
+        const Environment& env = *d.envs[i];
+        if (!(env.bin() == bin)) continue;
+        const int A = env.num_actions();
+        values[i].assign(static_cast<size_t>(A), std::numeric_limits<float>::quiet_NaN());
+        const uint8_t* valued = chosen.empty() ? env.mask().data() : chosen[i].data();
+        for (int a = 0; a < A; ++a) {
+          if (!valued[a]) continue;
+          values[i][static_cast<size_t>(a)] = 0.0f;
+          State after = env.state();
+          const Action act = decode_action(bin, a);
+          apply_placement(after, oriented(env.current_block(), act.o), act.x, act.y);
+          for (const auto& f : over[i]) {
+            jobs.push_back({i, a});
+            starts.push_back(after);
+            job_futures.push_back(f);
+          }
+        }
+      }
+      const std::vector<long> volumes =
+          critic_rollout_volumes(agent, std::move(starts), job_futures, o_.agent.num_orientations);
+      const double volume = bin.volume();
+      for (size_t j = 0; j < jobs.size(); ++j) {
+        const Job& job = jobs[j];
+        const long v = d.envs[job.env]->current_block().volume() + volumes[j];
+        values[job.env][static_cast<size_t>(job.action)] +=
+            static_cast<float>(static_cast<double>(v) / volume) / static_cast<float>(over[job.env].size());
+      }
+    }
+    return values;
+  }
+
   // A mask of the actions to value: the K highest-Q feasible actions of `q`, and R of the other
   // feasible ones drawn uniformly without replacement (R draws from rng, in order).
   std::vector<uint8_t> chosen_actions(const float* q, const uint8_t* mask, int A, tensor::Rng& rng) const {

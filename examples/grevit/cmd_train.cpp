@@ -127,7 +127,10 @@ int train_on_this_rank(const std::vector<std::string>& args) {
            "critic targets: td (r + V(s'), the paper's TAC), mc (the episode's return), or rollout (every\n"
            "feasible action valued by a heuristic rollout on the episode's future: approximate policy iteration)",
            false, "td"},
-          {"rollout-policy", "NAME", "with --targets rollout: the base heuristic (hm-full, hm, dbl-full, dbl, cp)",
+          {"rollout-policy", "NAME", "with --targets rollout: the base heuristic (hm-full, hm, dbl-full, dbl, cp), or critic: the\n"
+           "critic being trained, played greedily (policy iteration's next round; about one critic pass per\n"
+           "rollout step, so value few actions on few futures: e.g. --rollout-top-actions 6\n"
+           "--rollout-random-actions 2 --rollout-futures 4)",
            false, "hm-full"},
           {"state-value-weight", "W",
            "with --targets rollout: weight of the error of a state's mean value against that of the\n"
@@ -242,7 +245,8 @@ int train_on_this_rank(const std::vector<std::string>& args) {
       flags.has("extraction") ? flags.get_double("extraction", 0, 1) : (targets == "rollout" ? 0.0 : 0.5);
   if (targets == "rollout") {
     o.rollout_policy = flags.get("rollout-policy");
-    (void)bpp::agent::make_rollout_policy(o.rollout_policy);  // names the valid ones
+    if (o.rollout_policy != bpp::agent::kCriticRolloutPolicy)
+      (void)bpp::agent::make_rollout_policy(o.rollout_policy);  // names the valid heuristics
     o.epsilon = flags.get_double("epsilon", 0, 1);
     o.rollout_futures = static_cast<int>(flags.get_int("rollout-futures", 0, 1024));
     o.agent.state_value_weight = static_cast<float>(flags.get_double("state-value-weight", 0, 100));

@@ -2,7 +2,9 @@
 // critic's regression step on them.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <utility>
 #include <filesystem>
 #include <fstream>
 
@@ -77,6 +79,81 @@ TEST(RolloutValues, UnknownPolicyIsRefusedWithTheValidNames) {
     EXPECT_NE(std::string(e.what()).find("'ems'"), std::string::npos);
     EXPECT_NE(std::string(e.what()).find("hm-full"), std::string::npos);
   }
+}
+
+// The critic played greedily one rollout at a time, one state per critic call: the reference for
+// the lockstep rollouts.
+long critic_rollout_alone(const GREViTAgent& agent, State state, const std::vector<Block>& future,
+                          int num_orientations) {
+  long volume = 0;
+  for (const Block& b : future) {
+    const auto mask = feasibility_mask(state, b, num_orientations);
+    if (std::count(mask.begin(), mask.end(), uint8_t{1}) == 0) break;
+    const tensor::Tensor q = agent.q_values({&state}, {b}, {mask.data()});
+    const int a = highest_q_actions(q.data(), mask.data(), state.bin.num_actions(), 1).front();
+    const Action act = decode_action(state.bin, a);
+    apply_placement(state, oriented(b, act.o), act.x, act.y);
+    volume += b.volume();
+  }
+  return volume;
+}
+
+TEST(CriticRollouts, MatchTheCriticPlayingEachRolloutAlone) {
+  // Under Zhao's rule with six orientations and under PCT's with two: starts at different fill
+  // levels, futures of different lengths (one empty), batches smaller than the rollouts.
+  for (const auto& [stability, orientations] : {std::pair{Stability::Zhao, 6}, std::pair{Stability::Pct, 2}}) {
+    Bin bin{6, 6, 6};
+    bin.stability = stability;
+    AgentConfig config;
+    config.critic = NetworkConfig{.features = 16, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 32,
+                                  .patch_side = 3, .max_side = 6};
+    config.actor = config.critic;
+    config.twin_critics = false;
+    config.num_orientations = orientations;
+    const GREViTAgent agent(config, 21);
+    auto hm = make_heuristic("hm-full");
+    std::vector<State> starts;
+    std::vector<std::vector<Block>> futures;
+    for (int k = 0; k < 7; ++k) {
+      const auto seq = generate_sequence(Dataset::Random, bin, 100 + static_cast<uint64_t>(k));
+      Environment env(bin, orientations);
+      env.reset(seq);
+      for (int i = 0; i < 2 * k && !env.done(); ++i)
+        env.step(hm->choose(env.state(), env.current_block(), env.mask().data()));
+      starts.push_back(env.state());
+      const size_t next = env.done() ? seq.size() : env.step_index();
+      futures.emplace_back(seq.begin() + static_cast<std::ptrdiff_t>(next),
+                           seq.begin() + static_cast<std::ptrdiff_t>(std::min(seq.size(), next + 4 + 3 * k)));
+    }
+    futures[3].clear();
+    std::vector<std::pair<const Block*, size_t>> over;
+    for (const auto& f : futures) over.emplace_back(f.data(), f.size());
+    const std::vector<long> volumes = critic_rollout_volumes(agent, starts, over, orientations, 3);
+    ASSERT_EQ(volumes.size(), starts.size());
+    long total = 0;
+    for (size_t k = 0; k < starts.size(); ++k) {
+      EXPECT_EQ(volumes[k], critic_rollout_alone(agent, starts[k], futures[k], orientations)) << k;
+      total += volumes[k];
+    }
+    EXPECT_EQ(volumes[3], 0);
+    EXPECT_GT(total, 0);
+    // Other batch sizes give the same volumes.
+    EXPECT_EQ(critic_rollout_volumes(agent, starts, over, orientations, 1), volumes);
+    EXPECT_EQ(critic_rollout_volumes(agent, starts, over, orientations), volumes);
+  }
+}
+
+TEST(CriticRollouts, RefuseStartsInTwoBinsOrWithoutAFuture) {
+  AgentConfig config;
+  config.critic = NetworkConfig{.features = 8, .heads = 2, .layers = 1, .radius = 1, .mlp_hidden = 16,
+                                .patch_side = 2, .max_side = 5};
+  config.actor = config.critic;
+  const GREViTAgent agent(config, 1);
+  const std::vector<Block> f{{1, 1, 1}};
+  EXPECT_THROW(critic_rollout_volumes(agent, {State(Bin{5, 5, 5}), State(Bin{4, 4, 4})},
+                                      {{f.data(), 1}, {f.data(), 1}}, kNumOrientations),
+               std::invalid_argument);
+  EXPECT_THROW(critic_rollout_volumes(agent, {State(Bin{5, 5, 5})}, {}, kNumOrientations), std::invalid_argument);
 }
 
 TEST(ActionValueBuffer, RoundTripRingAndFiles) {

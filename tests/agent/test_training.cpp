@@ -92,7 +92,7 @@ double random_policy_ratio(const Bin& bin, const SequenceSet& set) {
 // (approximate policy iteration on heuristic-rollout values of every feasible action).
 void set_targets(TrainOptions& o, const std::string& targets) {
   o.agent.monte_carlo_targets = targets == "mc";
-  if (targets == "rollout" || targets == "rollout_topk" || targets == "rollout_bins") {
+  if (targets == "rollout" || targets == "rollout_topk" || targets == "rollout_bins" || targets == "rollout_critic") {
     // As the shipped model's run: sampled futures, placement features, a falling learning rate.
     o.rollout_policy = "hm-full";
     o.rollout_futures = 2;
@@ -101,11 +101,16 @@ void set_targets(TrainOptions& o, const std::string& targets) {
     o.agent.twin_critics = false;
     o.updates_per_step = 0.125;
   }
-  if (targets == "rollout_topk" || targets == "rollout_bins") {  // the critic's 4 best actions, 2 random others
+  if (targets == "rollout_topk" || targets == "rollout_bins" || targets == "rollout_critic") {
+    // the critic's 4 best actions, 2 random others
     o.rollout_top_actions = 4;
     o.rollout_random_actions = 2;
   }
   if (targets == "rollout_bins") o.episode_bins = {Bin{6, 6, 6}, Bin{5, 5, 5}, Bin{4, 4, 4}};
+  if (targets == "rollout_critic") {  // the critic's own rollouts, on one future (a critic call per block)
+    o.rollout_policy = kCriticRolloutPolicy;
+    o.rollout_futures = 1;
+  }
 }
 
 class ShortRun : public ::testing::TestWithParam<std::string> {};
@@ -125,7 +130,8 @@ TEST_P(ShortRun, BeatsTheRandomFeasiblePolicy) {
   EXPECT_GT(learned, random + 0.05);
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout", "rollout_topk", "rollout_bins"),
+INSTANTIATE_TEST_SUITE_P(Targets, ShortRun, ::testing::Values("td", "mc", "rollout", "rollout_topk", "rollout_bins",
+                                                                    "rollout_critic"),
                          [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 class Resume : public ::testing::TestWithParam<std::string> {};
@@ -176,7 +182,8 @@ TEST_P(Resume, ResumedRunMatchesAnUninterruptedOne) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Targets, Resume, ::testing::Values("td", "rollout", "rollout_topk", "rollout_bins"),
+INSTANTIATE_TEST_SUITE_P(Targets, Resume,
+                         ::testing::Values("td", "rollout", "rollout_topk", "rollout_bins", "rollout_critic"),
                          [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
 
 TEST(Training, KilledProcessResumesToTheFullStepCount) {
@@ -740,6 +747,18 @@ TEST(Training, TheCliTrainsThePapersTacByDefaultAndTheDeviationsAreFlags) {
   std::string out;
   EXPECT_EQ(run_quietly(exe + small + fresh_dir("cli-twin-rollout") + " --targets rollout --twin-critics", &out), 2);
   EXPECT_NE(out.find("--twin-critics"), std::string::npos) << out;
+  // An unknown rollout policy is refused with the heuristics and the critic's own rollouts named;
+  // the critic's own rollouts run.
+  EXPECT_NE(run_quietly(exe + small + fresh_dir("cli-bad-rollout") + " --targets rollout --rollout-policy ems", &out), 0);
+  EXPECT_NE(out.find("rollout policy 'ems'"), std::string::npos) << out;
+  EXPECT_NE(out.find("critic"), std::string::npos) << out;
+  const std::string critic_rollouts = fresh_dir("cli-critic-rollout");
+  ASSERT_EQ(run_quietly(exe + small + critic_rollouts +
+                            " --targets rollout --rollout-policy critic --rollout-futures 1 --rollout-top-actions 2",
+                        &out),
+            0)
+      << out;
+  EXPECT_EQ(nn::load_safetensors(critic_rollouts + "/checkpoint.safetensors").metadata.at("rollout_policy"), "critic");
 }
 
 namespace {
