@@ -45,6 +45,10 @@ long rollout_volume_into(PlacementPolicy& policy, State state, const Block* futu
 void rollout_action_values(PlacementPolicy& policy, const State& state, const Block& block, const uint8_t* mask,
                            const Block* future, size_t count, int num_orientations, float* out);
 
+// The --rollout-policy name of the critic's own rollouts below (not a heuristic: make_rollout_policy
+// refuses it).
+inline constexpr const char* kCriticRolloutPolicy = "critic";
+
 // Rollouts played by the critic itself, greedily (the feasible action of highest Q, the first of
 // equal ones; no symmetries): the volume placed from each start state through its future, ended
 // as rollout_volume ends. All starts must be in one bin. Every running rollout's next step goes
@@ -52,8 +56,6 @@ void rollout_action_values(PlacementPolicy& policy, const State& state, const Bl
 // a few dozen calls; the volumes are those of one rollout at a time (the critic's output does not
 // depend on the batch a state is in), on any thread count. This is the second round of policy
 // iteration: the values of the critic's own greedy policy rather than of a heuristic's.
-// The --rollout-policy name of these rollouts (not a heuristic: make_rollout_policy refuses it).
-inline constexpr const char* kCriticRolloutPolicy = "critic";
 std::vector<long> critic_rollout_volumes(const GREViTAgent& agent, std::vector<State> starts,
                                          const std::vector<std::pair<const Block*, size_t>>& futures,
                                          int num_orientations, int max_batch = 128);

@@ -31,15 +31,7 @@ using tensor::Tensor;
 class RolloutTargets final : public TrainingTargets {
  public:
   explicit RolloutTargets(const TrainOptions& o) : o_(o) {
-    if (!critic_rollouts()) {
-      const auto& names = rollout_policy_names();
-      if (std::find(names.begin(), names.end(), o.rollout_policy) == names.end()) {
-        std::string valid;
-        for (const auto& name : names) valid += name + ", ";
-        throw InputError("train: rollout policy '" + o.rollout_policy + "': expected one of " + valid + "or " +
-                         kCriticRolloutPolicy + " (the critic itself, played greedily)");
-      }
-    }
+    if (!critic_rollouts()) (void)make_rollout_policy(o.rollout_policy);  // throws InputError listing names
     if (!(o.epsilon >= 0 && o.epsilon <= 1)) throw std::invalid_argument("train: epsilon must be in [0, 1]");
     if (o.augment.extraction_probability > 0)
       throw InputError("train: extraction augmentation does not apply to rollout targets (a crop changes the "
@@ -78,44 +70,16 @@ class RolloutTargets final : public TrainingTargets {
     // Sampled futures: i.i.d. Random blocks of each played bin from the same seeds, shared by the
     // step's environments of that bin; with an item distribution, its futures from the same seeds
     // (a perfect fill's depend on each episode's step).
-    std::vector<std::vector<std::vector<Block>>> futures(bins_.size());  // [bin][future]
+    Futures futures(bins_.size());
     std::vector<uint64_t> future_seeds;
     for (int m = 0; m < o_.rollout_futures; ++m) {
       future_seeds.push_back(rng.next_u64());
       if (!o_.items)
         for (size_t k = 0; k < bins_.size(); ++k) futures[k].push_back(generate_random(bins_[k], future_seeds.back()));
     }
-    std::vector<std::vector<float>> values(static_cast<size_t>(n));
-    if (critic_rollouts()) {
-      values = critic_action_values(agent, d, chosen, futures, future_seeds);
-    } else {
-#pragma omp parallel for schedule(dynamic, 1)
-    for (int i = 0; i < n; ++i) {
-      const Environment& env = *d.envs[static_cast<size_t>(i)];
-      const int A = env.num_actions();
-      auto policy = make_rollout_policy(o_.rollout_policy);
-      // The futures to average over: the sampled ones, or the episode's own remaining blocks.
-      std::vector<std::pair<const Block*, size_t>> over;
-      std::vector<std::vector<Block>> own_futures;
-      if (o_.items)
-        for (uint64_t s : future_seeds) own_futures.push_back(o_.items->future(env.bin(), s, env.step_index() + 1));
-      for (const auto& f : o_.items ? own_futures : futures[bin_index(env.bin())]) over.emplace_back(f.data(), f.size());
-      if (o_.rollout_futures == 0) {
-        const auto& seq = env.sequence();
-        const size_t next = env.step_index() + 1;
-        over.emplace_back(seq.data() + next, seq.size() - next);
-      }
-      values[static_cast<size_t>(i)].assign(static_cast<size_t>(A), 0.0f);
-      float* out = values[static_cast<size_t>(i)].data();
-      std::vector<float> one(static_cast<size_t>(A));
-      for (const auto& [blocks, count] : over) {
-        rollout_action_values(*policy, env.state(), env.current_block(),
-                              chosen.empty() ? env.mask().data() : chosen[static_cast<size_t>(i)].data(), blocks, count,
-                              o_.agent.num_orientations, one.data());
-        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
-      }
-    }
-    }
+    const std::vector<std::vector<float>> values = critic_rollouts()
+                                                       ? critic_action_values(agent, d, chosen, futures, future_seeds)
+                                                       : heuristic_action_values(d, chosen, futures, future_seeds);
     for (int i = 0; i < n; ++i)
       values_[bin_index(d.envs[static_cast<size_t>(i)]->bin())]->add(
           *d.states[static_cast<size_t>(i)], d.blocks[static_cast<size_t>(i)], values[static_cast<size_t>(i)].data());
@@ -220,27 +184,65 @@ class RolloutTargets final : public TrainingTargets {
   // a heuristic's.
   bool critic_rollouts() const { return o_.rollout_policy == kCriticRolloutPolicy; }
 
+  using Futures = std::vector<std::vector<std::vector<Block>>>;  // [bin][future]: the step's sampled blocks
+
+  // The futures one decision's actions are averaged over: the step's sampled ones (its bin's, or
+  // with an item distribution its own from the same seeds, kept in `own`), or, with no sampled
+  // futures, the episode's own remaining blocks.
+  std::vector<std::pair<const Block*, size_t>> futures_of(const Environment& env, const Futures& futures,
+                                                          const std::vector<uint64_t>& future_seeds,
+                                                          std::vector<std::vector<Block>>& own) const {
+    std::vector<std::pair<const Block*, size_t>> over;
+    if (o_.items)
+      for (uint64_t s : future_seeds) own.push_back(o_.items->future(env.bin(), s, env.step_index() + 1));
+    for (const auto& f : o_.items ? own : futures[bin_index(env.bin())]) over.emplace_back(f.data(), f.size());
+    if (o_.rollout_futures == 0) {
+      const auto& seq = env.sequence();
+      const size_t next = env.step_index() + 1;
+      over.emplace_back(seq.data() + next, seq.size() - next);
+    }
+    return over;
+  }
+
   // The values of the chosen actions (every feasible one without a top K) of every decision,
-  // NaN elsewhere: each action's state played through each future by the critic, all rollouts of
-  // one bin in lockstep, the futures as the heuristic path draws them.
+  // NaN elsewhere, by the base heuristic's rollouts: the decisions in parallel, each value
+  // depending on its episode alone.
+  std::vector<std::vector<float>> heuristic_action_values(const DecisionBatch& d,
+                                                          const std::vector<std::vector<uint8_t>>& chosen,
+                                                          const Futures& futures,
+                                                          const std::vector<uint64_t>& future_seeds) const {
+    const int n = static_cast<int>(d.envs.size());
+    std::vector<std::vector<float>> values(static_cast<size_t>(n));
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int i = 0; i < n; ++i) {
+      const Environment& env = *d.envs[static_cast<size_t>(i)];
+      const int A = env.num_actions();
+      auto policy = make_rollout_policy(o_.rollout_policy);
+      std::vector<std::vector<Block>> own;
+      const auto over = futures_of(env, futures, future_seeds, own);
+      values[static_cast<size_t>(i)].assign(static_cast<size_t>(A), 0.0f);
+      float* out = values[static_cast<size_t>(i)].data();
+      std::vector<float> one(static_cast<size_t>(A));
+      for (const auto& [blocks, count] : over) {
+        rollout_action_values(*policy, env.state(), env.current_block(),
+                              chosen.empty() ? env.mask().data() : chosen[static_cast<size_t>(i)].data(), blocks, count,
+                              o_.agent.num_orientations, one.data());
+        for (int a = 0; a < A; ++a) out[a] += one[static_cast<size_t>(a)] / static_cast<float>(over.size());
+      }
+    }
+    return values;
+  }
+
+  // The same by the critic's own greedy rollouts: every rollout of one bin in lockstep
+  // (critic_rollout_volumes), the futures those of the heuristic path.
   std::vector<std::vector<float>> critic_action_values(const GREViTAgent& agent, const DecisionBatch& d,
                                                        const std::vector<std::vector<uint8_t>>& chosen,
-                                                       const std::vector<std::vector<std::vector<Block>>>& futures,
+                                                       const Futures& futures,
                                                        const std::vector<uint64_t>& future_seeds) const {
     const size_t n = d.envs.size();
     std::vector<std::vector<std::vector<Block>>> own(n);  // [env][future]: with an item distribution
     std::vector<std::vector<std::pair<const Block*, size_t>>> over(n);
-    for (size_t i = 0; i < n; ++i) {
-      const Environment& env = *d.envs[i];
-      if (o_.items)
-        for (uint64_t s : future_seeds) own[i].push_back(o_.items->future(env.bin(), s, env.step_index() + 1));
-      for (const auto& f : o_.items ? own[i] : futures[bin_index(env.bin())]) over[i].emplace_back(f.data(), f.size());
-      if (o_.rollout_futures == 0) {
-        const auto& seq = env.sequence();
-        const size_t next = env.step_index() + 1;
-        over[i].emplace_back(seq.data() + next, seq.size() - next);
-      }
-    }
+    for (size_t i = 0; i < n; ++i) over[i] = futures_of(*d.envs[i], futures, future_seeds, own[i]);
     std::vector<std::vector<float>> values(n);
     for (const Bin& bin : bins_) {
       struct Job {

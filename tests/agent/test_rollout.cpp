@@ -4,9 +4,9 @@
 
 #include <algorithm>
 #include <cmath>
-#include <utility>
 #include <filesystem>
 #include <fstream>
+#include <utility>
 
 #include "bpp/agent/agent.h"
 #include "bpp/agent/rollout.h"
