@@ -62,8 +62,8 @@ struct CoreProblem {
   float scale;
   Buffer qkv, out, lse, dout, dqkv;
 
-  explicit CoreProblem(int64_t model_dim)
-      : g(k::make_grid_neighbourhood(kGrid, kGrid, kRadius)),
+  explicit CoreProblem(int64_t model_dim, int radius = kRadius)
+      : g(k::make_grid_neighbourhood(kGrid, kGrid, radius)),
         s{kBatch, kGrid * kGrid, kHeads, static_cast<int>(model_dim / kHeads)},
         d(model_dim),
         scale(1.0f / std::sqrt(static_cast<float>(model_dim / kHeads))) {
@@ -115,8 +115,8 @@ void set_counters(benchmark::State& state, int64_t tokens, int64_t bytes) {
 #endif
 }
 
-void core_forward(benchmark::State& state, bool dense) {
-  CoreProblem p(state.range(0));
+void core_forward(benchmark::State& state, bool dense, int radius = kRadius) {
+  CoreProblem p(state.range(0), radius);
   p.forward(dense);  // warm-up: first touch of the outputs
   for (auto _ : state) {
     p.forward(dense);
@@ -126,8 +126,8 @@ void core_forward(benchmark::State& state, bool dense) {
   set_counters(state, p.rows(), p.forward_bytes());
 }
 
-void core_forward_backward(benchmark::State& state, bool dense) {
-  CoreProblem p(state.range(0));
+void core_forward_backward(benchmark::State& state, bool dense, int radius = kRadius) {
+  CoreProblem p(state.range(0), radius);
   p.forward(dense);
   p.backward(dense);
   for (auto _ : state) {
@@ -143,6 +143,13 @@ void BM_Core_Fused_Forward(benchmark::State& state) { core_forward(state, false)
 void BM_Core_Fused_ForwardBackward(benchmark::State& state) { core_forward_backward(state, false); }
 void BM_Core_Dense_Forward(benchmark::State& state) { core_forward(state, true); }
 void BM_Core_Dense_ForwardBackward(benchmark::State& state) { core_forward_backward(state, true); }
+
+// The default critic's shape: radius 3 (a 7 x 7 stencil, 33.6 keys per query on average on the
+// 10 x 10 grid), d 64, 4 heads of 16.
+void BM_Core_Fused_Forward_Radius3(benchmark::State& state) { core_forward(state, false, 3); }
+void BM_Core_Fused_ForwardBackward_Radius3(benchmark::State& state) { core_forward_backward(state, false, 3); }
+BENCHMARK(BM_Core_Fused_Forward_Radius3)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Core_Fused_ForwardBackward_Radius3)->Arg(64)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK(BM_Core_Fused_Forward)->Arg(64)->Arg(128)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Core_Fused_ForwardBackward)

@@ -286,7 +286,12 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{7, 7, 1, 2, 1, 32, 0}, Case{5, 3, 2, 2, 8, 16, 3},
                       Case{3, 3, 1, 2, 16, 16, 0}, Case{7, 7, 1, 2, 3, 16, 0},
                       Case{4, 5, 2, 2, 5, 32, 4}, Case{10, 10, 1, 2, 6, 64, 0},
-                      Case{9, 7, 1, 3, 4, 64, 1}),
+                      Case{9, 7, 1, 3, 4, 64, 1},
+                      // the critic's and the actor's radius-3 stencils (slots are key offsets,
+                      // up to 49 per chunk), and N not a multiple of the chunk's tokens
+                      Case{10, 10, 3, 2, 4, 16, 0}, Case{10, 10, 3, 2, 2, 16, 3},
+                      Case{7, 9, 3, 2, 4, 16, 0}, Case{5, 3, 3, 2, 2, 16, 0},
+                      Case{6, 7, 3, 2, 1, 16, 2}, Case{9, 9, 3, 2, 4, 32, 0}),
     [](const ::testing::TestParamInfo<Case>& param_info) { return case_name(param_info.param); });
 
 // The fused kernels on spread-out stencils (any key table works; these are the any-bin network's).
