@@ -1,6 +1,7 @@
 // Attention benchmarks at the training shape of the GRE critic: B = 384 (64 states x 6
 // orientations), a 10 x 10 bin (N = 100 tokens), radius-1 neighbourhood, 4 heads,
-// d = 64 (head_dim 16) and d = 128 (head_dim 32); the argument is d.
+// d = 64 (head_dim 16) and d = 128 (head_dim 32); the argument is d. The *_Radius3 core
+// benchmarks use the default critic's radius-3 stencil at d = 64.
 //
 //   build/bench/bench_attention --benchmark_filter=BM_Core
 //   OMP_NUM_THREADS=1 build/bench/bench_attention   # threads come from the environment

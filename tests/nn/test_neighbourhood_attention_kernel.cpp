@@ -287,8 +287,8 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{3, 3, 1, 2, 16, 16, 0}, Case{7, 7, 1, 2, 3, 16, 0},
                       Case{4, 5, 2, 2, 5, 32, 4}, Case{10, 10, 1, 2, 6, 64, 0},
                       Case{9, 7, 1, 3, 4, 64, 1},
-                      // the critic's and the actor's radius-3 stencils (slots are key offsets,
-                      // up to 49 per chunk), and N not a multiple of the chunk's tokens
+                      // the critic's and the actor's radius-3 stencils (up to 49 keys per
+                      // query), and N not a multiple of a chunk's tokens
                       Case{10, 10, 3, 2, 4, 16, 0}, Case{10, 10, 3, 2, 2, 16, 3},
                       Case{7, 9, 3, 2, 4, 16, 0}, Case{5, 3, 3, 2, 2, 16, 0},
                       Case{6, 7, 3, 2, 1, 16, 2}, Case{9, 9, 3, 2, 4, 32, 0}),
