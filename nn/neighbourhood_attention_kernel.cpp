@@ -326,8 +326,10 @@ class PortableKernel {
 // ================================================================ AVX-512 kernels
 #if defined(__GNUC__)
 #define GREVIT_ALWAYS_INLINE inline __attribute__((always_inline))
+#define GREVIT_ALWAYS_INLINE_LAMBDA __attribute__((always_inline))
 #else
 #define GREVIT_ALWAYS_INLINE inline
+#define GREVIT_ALWAYS_INLINE_LAMBDA
 #endif
 // head_dim = 16 * CH: one (token, head) slice is CH zmm registers. The scores of one head
 // against up to 16 keys are 16 lane-wise products reduced together by reduce16 (a transpose-
@@ -702,29 +704,14 @@ class Avx512GroupedKernel {
                           _mm512_add_ps(mx, log_ps(sum)));
     alignas(64) float inv[16];
     _mm512_store_ps(inv, _mm512_div_ps(_mm512_set1_ps(1.0f), sum));
-    for (int t = 0; t < nt; ++t) {
-      const int n = t0 + t;
-      const int c = p.counts[n];
-      const int32_t* nk = p.keys + static_cast<int64_t>(n) * K_;
-      __m512 acc[H][CH];
-      for (int h = 0; h < H; ++h)
-        for (int ch = 0; ch < CH; ++ch) acc[h][ch] = _mm512_setzero_ps();
-      for (int j = 0; j < c; ++j) {
-        const float* vr = v + nk[j] * p.qs;
-        const float* pj = s + 16 * j + t * H;
-        for (int h = 0; h < H; ++h) {
-          const __m512 ph = _mm512_set1_ps(pj[h]);
-          for (int ch = 0; ch < CH; ++ch)
-            acc[h][ch] = _mm512_fmadd_ps(ph, _mm512_loadu_ps(vr + h * D + 16 * ch), acc[h][ch]);
-        }
-      }
-      float* o = p.fwd_out + (base + n) * p.os;
+    weighted_rows(p, t0, nt, s, v, [&](int t, const __m512 (&acc)[H][CH]) {
+      float* o = p.fwd_out + (base + t0 + t) * p.os;
       for (int h = 0; h < H; ++h) {
         const __m512 il = _mm512_set1_ps(inv[t * H + h]);
         for (int ch = 0; ch < CH; ++ch)
           _mm512_storeu_ps(o + h * D + 16 * ch, _mm512_mul_ps(acc[h][ch], il));
       }
-    }
+    });
   }
 
   void backward_query_unit(const Problem& p, int64_t b, int64_t ci, float* __restrict sp,
@@ -769,26 +756,11 @@ class Avx512GroupedKernel {
       _mm512_storeu_ps(S + 16 * j,
                        _mm512_mul_ps(scale, _mm512_mul_ps(pv, _mm512_sub_ps(dp, delta))));
     }
-    for (int t = 0; t < nt; ++t) {
-      const int n = t0 + t;
-      const int c = p.counts[n];
-      const int32_t* nk = p.keys + static_cast<int64_t>(n) * K_;
-      __m512 acc[H][CH];
-      for (int h = 0; h < H; ++h)
-        for (int ch = 0; ch < CH; ++ch) acc[h][ch] = _mm512_setzero_ps();
-      for (int j = 0; j < c; ++j) {
-        const float* kr = k + nk[j] * p.qs;
-        const float* dj = S + 16 * j + t * H;
-        for (int h = 0; h < H; ++h) {
-          const __m512 dh = _mm512_set1_ps(dj[h]);
-          for (int ch = 0; ch < CH; ++ch)
-            acc[h][ch] = _mm512_fmadd_ps(dh, _mm512_loadu_ps(kr + h * D + 16 * ch), acc[h][ch]);
-        }
-      }
-      float* o = p.dq + (base + n) * p.gs;
+    weighted_rows(p, t0, nt, S, k, [&](int t, const __m512 (&acc)[H][CH]) {
+      float* o = p.dq + (base + t0 + t) * p.gs;
       for (int h = 0; h < H; ++h)
         for (int ch = 0; ch < CH; ++ch) store_grad(p, o + h * D + 16 * ch, acc[h][ch]);
-    }
+    });
   }
 
   void backward_key(const Problem& p, int64_t b, int m, const float* __restrict sp,
@@ -830,6 +802,52 @@ class Avx512GroupedKernel {
       _mm512_stream_ps(dst, x);
     else
       _mm512_storeu_ps(dst, x);
+  }
+
+  // For each token t of the chunk (t0 + t, t < nt), acc[h] = sum over its slots j, in slot
+  // order, of w[16 j + t H + h] * rows[key_j * qs + h D]; then emit(t, acc). One token's H x CH
+  // accumulators are too few chains to hide the FMA latency, so G tokens are summed side by
+  // side (each accumulator still in slot order: the same bits as one token at a time), up to
+  // their shortest key list, then each token's remaining slots alone.
+  template <class Emit>
+  GREVIT_ALWAYS_INLINE void weighted_rows(const Problem& p, int t0, int nt, const float* w,
+                                          const float* rows, Emit&& emit) const {
+    constexpr int G = std::max(1, std::min(T, 8 / (H * CH)));
+    for (int tg = 0; tg < nt; tg += G) {
+      const int ng = std::min(G, nt - tg);
+      const int32_t* nk[G];
+      int c[G];
+      int cmin = std::numeric_limits<int>::max();
+      for (int g = 0; g < G; ++g) {
+        const int n = t0 + tg + (g < ng ? g : 0);
+        nk[g] = p.keys + static_cast<int64_t>(n) * K_;
+        c[g] = g < ng ? p.counts[n] : 0;
+        if (g < ng) cmin = std::min(cmin, c[g]);
+      }
+      __m512 acc[G][H][CH];
+      for (int g = 0; g < G; ++g)
+        for (int h = 0; h < H; ++h)
+          for (int ch = 0; ch < CH; ++ch) acc[g][h][ch] = _mm512_setzero_ps();
+      const auto step = [&](int g, int j) GREVIT_ALWAYS_INLINE_LAMBDA {
+        const float* r = rows + nk[g][j] * p.qs;
+        const float* wj = w + 16 * j + (tg + g) * H;
+        for (int h = 0; h < H; ++h) {
+          const __m512 wh = _mm512_set1_ps(wj[h]);
+          for (int ch = 0; ch < CH; ++ch)
+            acc[g][h][ch] = _mm512_fmadd_ps(wh, _mm512_loadu_ps(r + h * D + 16 * ch), acc[g][h][ch]);
+        }
+      };
+      if (ng == G) {
+        for (int j = 0; j < cmin; ++j)
+          for (int g = 0; g < G; ++g) step(g, j);
+      } else {
+        cmin = 0;
+      }
+      for (int g = 0; g < ng; ++g) {
+        for (int j = cmin; j < c[g]; ++j) step(g, j);
+        emit(tg + g, acc[g]);
+      }
+    }
   }
 
   // For head_dim 16 the fixed side of the 9 (or 25) slot dot products of a chunk is unpacked

@@ -15,8 +15,20 @@
 // Eigen would open its own region wherever ours is inactive (a nested one, or one whose `if`
 // clause is false) and switch to its parallel GEMM there.
 #define EIGEN_DONT_PARALLELIZE
+// GCC 12 reports false uninitialized warnings inside its own AVX-512 intrinsic headers (the
+// _mm512_undefined_ps() idiom) once inlined; the suppression covers only those headers' lines,
+// which Eigen includes first.
+#pragma GCC diagnostic push
+#if !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #include <Eigen/Core>
 #include <unsupported/Eigen/SpecialFunctions>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+#pragma GCC diagnostic pop
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -702,6 +714,166 @@ LinearGrads linear_backward(const Tensor& x, const Tensor& weight, const Tensor&
 
 // ---- LayerNorm.
 
+namespace {
+
+#if defined(__AVX512F__)
+// out[l] lane r = in[r] lane l: a 16 x 16 transpose in four shuffle stages.
+inline void transpose16(const __m512 (&in)[16], __m512 (&out)[16]) {
+  __m512 a[16], b[16];
+  for (int i = 0; i < 8; ++i) {
+    a[2 * i] = _mm512_unpacklo_ps(in[2 * i], in[2 * i + 1]);
+    a[2 * i + 1] = _mm512_unpackhi_ps(in[2 * i], in[2 * i + 1]);
+  }
+  for (int i = 0; i < 4; ++i)
+    for (int j = 0; j < 2; ++j) {
+      const __m512d x = _mm512_castps_pd(a[4 * i + j]), y = _mm512_castps_pd(a[4 * i + j + 2]);
+      b[4 * i + j] = _mm512_castpd_ps(_mm512_unpacklo_pd(x, y));
+      b[4 * i + j + 2] = _mm512_castpd_ps(_mm512_unpackhi_pd(x, y));
+    }
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 4; ++j) {
+      a[8 * i + j] = _mm512_shuffle_f32x4(b[8 * i + j], b[8 * i + j + 4], _MM_SHUFFLE(2, 0, 2, 0));
+      a[8 * i + j + 4] = _mm512_shuffle_f32x4(b[8 * i + j], b[8 * i + j + 4], _MM_SHUFFLE(3, 1, 3, 1));
+    }
+  for (int j = 0; j < 8; ++j) {
+    b[j] = _mm512_shuffle_f32x4(a[j], a[j + 8], _MM_SHUFFLE(2, 0, 2, 0));
+    b[j + 8] = _mm512_shuffle_f32x4(a[j], a[j + 8], _MM_SHUFFLE(3, 1, 3, 1));
+  }
+  // b[l] is column kOrder[l]: the 64-bit unpacks leave columns 1 and 2 of each four swapped.
+  static constexpr int kOrder[16] = {0, 2, 1, 3, 4, 6, 5, 7, 8, 10, 9, 11, 12, 14, 13, 15};
+  for (int l = 0; l < 16; ++l) out[kOrder[l]] = b[l];
+}
+
+// Lane r = ((0 + v[r][0]) + v[r][1]) + ... + v[r][15]: each row's lanes summed left to right,
+// the order the per-row loop's vectorised reduction uses, for 16 rows at once.
+inline __m512 sum_lanes_in_order(const __m512 (&v)[16]) {
+  __m512 t[16];
+  transpose16(v, t);
+  __m512 s = _mm512_setzero_ps();
+  for (int l = 0; l < 16; ++l) s = _mm512_add_ps(s, t[l]);
+  return s;
+}
+
+// LayerNorm of 16 rows of D = 16 * C floats, bit for bit the per-row loop of layer_norm below
+// as GCC vectorises it with AVX-512 (lane partial sums over the row's vectors, then the lanes
+// in order; the variance from x - mean with FMAs; y = (x - mean) * rstd * gamma + beta), but with
+// the two reductions of 16 rows done together: the per-row loop is bound by those reductions'
+// serial scalar adds.
+template <int C>
+void layer_norm_16_rows(const float* x, const float* gamma, const float* beta, float eps, float* y, float* mean,
+                        float* rstd) {
+  constexpr int D = 16 * C;
+  __m512 part[16];
+  for (int r = 0; r < 16; ++r) {
+    __m512 a = _mm512_setzero_ps();
+    for (int c = 0; c < C; ++c) a = _mm512_add_ps(a, _mm512_loadu_ps(x + r * D + 16 * c));
+    part[r] = a;
+  }
+  const __m512 n = _mm512_set1_ps(static_cast<float>(D));
+  const __m512 m = _mm512_div_ps(sum_lanes_in_order(part), n);
+  alignas(64) float ms[16];
+  _mm512_store_ps(ms, m);
+  for (int r = 0; r < 16; ++r) {
+    const __m512 mr = _mm512_set1_ps(ms[r]);
+    __m512 a = _mm512_setzero_ps();
+    for (int c = 0; c < C; ++c) {
+      const __m512 d = _mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), mr);
+      a = _mm512_fmadd_ps(d, d, a);
+    }
+    part[r] = a;
+  }
+  const __m512 var = _mm512_add_ps(_mm512_div_ps(sum_lanes_in_order(part), n), _mm512_set1_ps(eps));
+  const __m512 rs = _mm512_div_ps(_mm512_set1_ps(1.0f), _mm512_sqrt_ps(var));
+  alignas(64) float rss[16];
+  _mm512_store_ps(rss, rs);
+  _mm512_storeu_ps(mean, m);
+  _mm512_storeu_ps(rstd, rs);
+  for (int r = 0; r < 16; ++r) {
+    const __m512 mr = _mm512_set1_ps(ms[r]), sr = _mm512_set1_ps(rss[r]);
+    for (int c = 0; c < C; ++c) {
+      const __m512 d = _mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), mr);
+      _mm512_storeu_ps(y + r * D + 16 * c, _mm512_fmadd_ps(_mm512_mul_ps(d, sr), _mm512_loadu_ps(gamma + 16 * c),
+                                                           _mm512_loadu_ps(beta + 16 * c)));
+    }
+  }
+}
+
+// The backward of 16 rows, bit for bit the per-row loop of layer_norm_backward below as GCC
+// vectorises it (gg = dy * gamma, s1 += gg, s2 += xhat * gg and the dgamma / dbeta partials
+// with FMAs, row after row; the two means' lanes in order; dx = rstd * (dy * gamma - s1 -
+// xhat * s2) with two FMAs), the reductions of 16 rows done together.
+template <int C>
+void layer_norm_backward_16_rows(const float* x, const float* gamma, const float* mean, const float* rstd,
+                                 const float* dy, float* dx, float* dgamma_partial, float* dbeta_partial) {
+  constexpr int D = 16 * C;
+  __m512 part1[16], part2[16];
+  __m512 pdg[C], pdb[C], g[C];
+  for (int c = 0; c < C; ++c) {
+    pdg[c] = _mm512_loadu_ps(dgamma_partial + 16 * c);
+    pdb[c] = _mm512_loadu_ps(dbeta_partial + 16 * c);
+    g[c] = _mm512_loadu_ps(gamma + 16 * c);
+  }
+  for (int r = 0; r < 16; ++r) {
+    const __m512 m = _mm512_set1_ps(mean[r]), rs = _mm512_set1_ps(rstd[r]);
+    __m512 a1 = _mm512_setzero_ps(), a2 = _mm512_setzero_ps();
+    for (int c = 0; c < C; ++c) {
+      const __m512 gr = _mm512_loadu_ps(dy + r * D + 16 * c);
+      const __m512 xhat = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), m), rs);
+      const __m512 gg = _mm512_mul_ps(gr, g[c]);
+      a1 = _mm512_add_ps(a1, gg);
+      a2 = _mm512_fmadd_ps(xhat, gg, a2);
+      pdg[c] = _mm512_fmadd_ps(xhat, gr, pdg[c]);
+      pdb[c] = _mm512_add_ps(pdb[c], gr);
+    }
+    part1[r] = a1;
+    part2[r] = a2;
+  }
+  for (int c = 0; c < C; ++c) {
+    _mm512_storeu_ps(dgamma_partial + 16 * c, pdg[c]);
+    _mm512_storeu_ps(dbeta_partial + 16 * c, pdb[c]);
+  }
+  const __m512 n = _mm512_set1_ps(static_cast<float>(D));
+  alignas(64) float s1[16], s2[16];
+  _mm512_store_ps(s1, _mm512_div_ps(sum_lanes_in_order(part1), n));
+  _mm512_store_ps(s2, _mm512_div_ps(sum_lanes_in_order(part2), n));
+  for (int r = 0; r < 16; ++r) {
+    const __m512 m = _mm512_set1_ps(mean[r]), rs = _mm512_set1_ps(rstd[r]);
+    const __m512 m1 = _mm512_set1_ps(s1[r]), m2 = _mm512_set1_ps(s2[r]);
+    for (int c = 0; c < C; ++c) {
+      const __m512 gr = _mm512_loadu_ps(dy + r * D + 16 * c);
+      const __m512 xhat = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), m), rs);
+      const __m512 t = _mm512_fnmadd_ps(xhat, m2, _mm512_fmsub_ps(gr, g[c], m1));
+      _mm512_storeu_ps(dx + r * D + 16 * c, _mm512_mul_ps(rs, t));
+    }
+  }
+}
+
+using LayerNormBackward16 = void (*)(const float*, const float*, const float*, const float*, const float*, float*,
+                                     float*, float*);
+LayerNormBackward16 layer_norm_backward_16_rows_for(int64_t D) {
+  switch (D) {
+    case 16: return layer_norm_backward_16_rows<1>;
+    case 32: return layer_norm_backward_16_rows<2>;
+    case 64: return layer_norm_backward_16_rows<4>;
+    case 128: return layer_norm_backward_16_rows<8>;
+    default: return nullptr;
+  }
+}
+
+using LayerNorm16 = void (*)(const float*, const float*, const float*, float, float*, float*, float*);
+LayerNorm16 layer_norm_16_rows_for(int64_t D) {
+  switch (D) {
+    case 16: return layer_norm_16_rows<1>;
+    case 32: return layer_norm_16_rows<2>;
+    case 64: return layer_norm_16_rows<4>;
+    case 128: return layer_norm_16_rows<8>;
+    default: return nullptr;
+  }
+}
+#endif
+
+}  // namespace
+
 LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& beta, float eps) {
   check_cpu(x, "layer_norm");
   check_cpu(gamma, "layer_norm");
@@ -717,7 +889,17 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
   float* py = r.y.data();
   float* pm = r.mean.data();
   float* ps = r.rstd.data();
-  parallel_for(rows, x.numel() > kParallelGrain, [&](int64_t i) {
+  int64_t done = 0;
+#if defined(__AVX512F__)
+  if (const LayerNorm16 block = layer_norm_16_rows_for(D)) {
+    done = rows / 16 * 16;
+    parallel_for(rows / 16, x.numel() > kParallelGrain, [&](int64_t b) {
+      block(px + b * 16 * D, pgm, pbt, eps, py + b * 16 * D, pm + b * 16, ps + b * 16);
+    });
+  }
+#endif
+  parallel_for(rows - done, (rows - done) * D > kParallelGrain, [&](int64_t i0) {
+    const int64_t i = done + i0;
     const float* xr = px + i * D;
     // omp simd: lets the compiler vectorise the reductions (a fixed order, so still deterministic).
     float m = 0.0f;
@@ -750,10 +932,19 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
   float* pdx = g.dx.data();
   const int64_t chunks = (rows + kRowChunk - 1) / kRowChunk;
   std::vector<float> partial(static_cast<size_t>(chunks * 2 * D), 0.0f);
+#if defined(__AVX512F__)
+  const LayerNormBackward16 block = layer_norm_backward_16_rows_for(D);
+#endif
   parallel_for(chunks, x.numel() > kParallelGrain, [&](int64_t c) {
     float* pdg = partial.data() + c * 2 * D;
     float* pdb = pdg + D;
-    for (int64_t i = c * kRowChunk; i < std::min(rows, (c + 1) * kRowChunk); ++i) {
+    int64_t i = c * kRowChunk;
+    const int64_t end = std::min(rows, (c + 1) * kRowChunk);
+#if defined(__AVX512F__)
+    if (block)
+      for (; i + 16 <= end; i += 16) block(px + i * D, pgm, pm + i, ps + i, pg + i * D, pdx + i * D, pdg, pdb);
+#endif
+    for (; i < end; ++i) {
       const float* xr = px + i * D;
       const float* gr = pg + i * D;
       const float m = pm[i], rs = ps[i];
