@@ -37,13 +37,22 @@ bool inside_parallel_region() {
 #endif
 }
 
-// Runs body(c) for every chunk, dynamically scheduled; the first exception (in chunk order) is
-// rethrown once all chunks have ended, since none may leave an OpenMP region.
+// Runs body(c) for every chunk, dynamically scheduled, the largest chunks (by rows) handed out
+// first: the last ones then are the smallest, so the region's closing barrier waits less for the
+// thread that took the last (a thread slowed by a busy core most of all). Which thread runs a
+// chunk, and when, changes no result. The first exception (in chunk order) is rethrown once all
+// chunks have ended, since none may leave an OpenMP region.
 template <class Body>
-void for_each_chunk(int64_t chunks, const Body& body) {
+void for_each_chunk(const std::vector<int64_t>& starts, const Body& body) {
+  const int64_t chunks = static_cast<int64_t>(starts.size()) - 1;
+  std::vector<int64_t> order(static_cast<size_t>(chunks));
+  for (int64_t c = 0; c < chunks; ++c) order[static_cast<size_t>(c)] = c;
+  const auto rows = [&](int64_t c) { return starts[static_cast<size_t>(c) + 1] - starts[static_cast<size_t>(c)]; };
+  std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return rows(a) > rows(b); });
   std::vector<std::exception_ptr> errors(static_cast<size_t>(chunks));
 #pragma omp parallel for schedule(dynamic, 1)
-  for (int64_t c = 0; c < chunks; ++c) {
+  for (int64_t i = 0; i < chunks; ++i) {
+    const int64_t c = order[static_cast<size_t>(i)];
     try {
       body(c);
     } catch (...) {
@@ -83,7 +92,7 @@ Variable run_chunks(const Variable& x, std::shared_ptr<const std::vector<int64_t
   Tensor value;
   float* value_data = nullptr;
   int64_t row_size = 0;
-  for_each_chunk(chunks, [&](int64_t c) {
+  for_each_chunk(*starts, [&](int64_t c) {
     ChunkScope scope(grad);
     const int64_t r0 = (*starts)[static_cast<size_t>(c)], r1 = (*starts)[static_cast<size_t>(c) + 1];
     Variable in = x.defined() ? Variable(x.value().rows(r0, r1), grad && x.requires_grad()) : Variable();
@@ -138,7 +147,7 @@ Variable run_chunks(const Variable& x, std::shared_ptr<const std::vector<int64_t
       dx = grads[0].data();
       dx_row_size = grads[0].numel() / std::max<int64_t>(rows, 1);
     }
-    for_each_chunk(chunks, [&](int64_t c) {
+    for_each_chunk(*starts, [&](int64_t c) {
       const Variable& out = graphs->outputs[static_cast<size_t>(c)];
       if (!out.requires_grad()) {
         const int64_t r0 = (*starts)[static_cast<size_t>(c)], r1 = (*starts)[static_cast<size_t>(c) + 1];

@@ -754,41 +754,47 @@ inline __m512 sum_lanes_in_order(const __m512 (&v)[16]) {
   return s;
 }
 
-// LayerNorm of 16 rows of D = 16 * C floats, bit for bit the per-row loop of layer_norm below
-// as GCC vectorises it with AVX-512 (lane partial sums over the row's vectors, then the lanes
-// in order; the variance from x - mean with FMAs; y = (x - mean) * rstd * gamma + beta), but with
-// the two reductions of 16 rows done together: the per-row loop is bound by those reductions'
-// serial scalar adds.
+// LayerNorm of n <= 16 rows of D = 16 * C floats in one fixed order: each row's lane partial
+// sums over its vectors, then its 16 lanes added left to right (the mean, then the variance
+// from x - mean with FMAs); y = (x - mean) * rstd * gamma + beta. That is the order in which GCC
+// vectorises the per-row loop below with AVX-512 at -O2 and above, so this gives the same bits
+// as that loop did before these functions existed; written out, it gives them at every
+// optimisation level. The per-row loop is bound by those reductions' serial scalar adds; here the
+// lane partials of 16 rows are transposed, so the same additions run as 16 vector adds.
 template <int C>
-void layer_norm_16_rows(const float* x, const float* gamma, const float* beta, float eps, float* y, float* mean,
-                        float* rstd) {
+void layer_norm_rows(const float* x, const float* gamma, const float* beta, float eps, float* y, float* mean,
+                     float* rstd, int n) {
   constexpr int D = 16 * C;
   __m512 part[16];
   for (int r = 0; r < 16; ++r) {
     __m512 a = _mm512_setzero_ps();
-    for (int c = 0; c < C; ++c) a = _mm512_add_ps(a, _mm512_loadu_ps(x + r * D + 16 * c));
+    if (r < n)
+      for (int c = 0; c < C; ++c) a = _mm512_add_ps(a, _mm512_loadu_ps(x + r * D + 16 * c));
     part[r] = a;
   }
-  const __m512 n = _mm512_set1_ps(static_cast<float>(D));
-  const __m512 m = _mm512_div_ps(sum_lanes_in_order(part), n);
+  const __m512 count = _mm512_set1_ps(static_cast<float>(D));
+  const __m512 m = _mm512_div_ps(sum_lanes_in_order(part), count);
   alignas(64) float ms[16];
   _mm512_store_ps(ms, m);
   for (int r = 0; r < 16; ++r) {
-    const __m512 mr = _mm512_set1_ps(ms[r]);
     __m512 a = _mm512_setzero_ps();
-    for (int c = 0; c < C; ++c) {
-      const __m512 d = _mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), mr);
-      a = _mm512_fmadd_ps(d, d, a);
+    if (r < n) {
+      const __m512 mr = _mm512_set1_ps(ms[r]);
+      for (int c = 0; c < C; ++c) {
+        const __m512 d = _mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), mr);
+        a = _mm512_fmadd_ps(d, d, a);
+      }
     }
     part[r] = a;
   }
-  const __m512 var = _mm512_add_ps(_mm512_div_ps(sum_lanes_in_order(part), n), _mm512_set1_ps(eps));
+  const __m512 var = _mm512_add_ps(_mm512_div_ps(sum_lanes_in_order(part), count), _mm512_set1_ps(eps));
   const __m512 rs = _mm512_div_ps(_mm512_set1_ps(1.0f), _mm512_sqrt_ps(var));
   alignas(64) float rss[16];
   _mm512_store_ps(rss, rs);
-  _mm512_storeu_ps(mean, m);
-  _mm512_storeu_ps(rstd, rs);
-  for (int r = 0; r < 16; ++r) {
+  const __mmask16 valid = static_cast<__mmask16>((1u << n) - 1u);
+  _mm512_mask_storeu_ps(mean, valid, m);
+  _mm512_mask_storeu_ps(rstd, valid, rs);
+  for (int r = 0; r < n; ++r) {
     const __m512 mr = _mm512_set1_ps(ms[r]), sr = _mm512_set1_ps(rss[r]);
     for (int c = 0; c < C; ++c) {
       const __m512 d = _mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), mr);
@@ -798,13 +804,12 @@ void layer_norm_16_rows(const float* x, const float* gamma, const float* beta, f
   }
 }
 
-// The backward of 16 rows, bit for bit the per-row loop of layer_norm_backward below as GCC
-// vectorises it (gg = dy * gamma, s1 += gg, s2 += xhat * gg and the dgamma / dbeta partials
-// with FMAs, row after row; the two means' lanes in order; dx = rstd * (dy * gamma - s1 -
-// xhat * s2) with two FMAs), the reductions of 16 rows done together.
+// The backward of n <= 16 rows in the per-row loop's order, likewise: gg = dy * gamma, s1 += gg,
+// s2 += xhat * gg and the dgamma / dbeta partials with FMAs, row after row; the two means' lanes
+// in order; dx = rstd * (dy * gamma - s1 - xhat * s2) with two FMAs.
 template <int C>
-void layer_norm_backward_16_rows(const float* x, const float* gamma, const float* mean, const float* rstd,
-                                 const float* dy, float* dx, float* dgamma_partial, float* dbeta_partial) {
+void layer_norm_backward_rows(const float* x, const float* gamma, const float* mean, const float* rstd,
+                              const float* dy, float* dx, float* dgamma_partial, float* dbeta_partial, int n) {
   constexpr int D = 16 * C;
   __m512 part1[16], part2[16];
   __m512 pdg[C], pdb[C], g[C];
@@ -814,16 +819,18 @@ void layer_norm_backward_16_rows(const float* x, const float* gamma, const float
     g[c] = _mm512_loadu_ps(gamma + 16 * c);
   }
   for (int r = 0; r < 16; ++r) {
-    const __m512 m = _mm512_set1_ps(mean[r]), rs = _mm512_set1_ps(rstd[r]);
     __m512 a1 = _mm512_setzero_ps(), a2 = _mm512_setzero_ps();
-    for (int c = 0; c < C; ++c) {
-      const __m512 gr = _mm512_loadu_ps(dy + r * D + 16 * c);
-      const __m512 xhat = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), m), rs);
-      const __m512 gg = _mm512_mul_ps(gr, g[c]);
-      a1 = _mm512_add_ps(a1, gg);
-      a2 = _mm512_fmadd_ps(xhat, gg, a2);
-      pdg[c] = _mm512_fmadd_ps(xhat, gr, pdg[c]);
-      pdb[c] = _mm512_add_ps(pdb[c], gr);
+    if (r < n) {
+      const __m512 m = _mm512_set1_ps(mean[r]), rs = _mm512_set1_ps(rstd[r]);
+      for (int c = 0; c < C; ++c) {
+        const __m512 gr = _mm512_loadu_ps(dy + r * D + 16 * c);
+        const __m512 xhat = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + r * D + 16 * c), m), rs);
+        const __m512 gg = _mm512_mul_ps(gr, g[c]);
+        a1 = _mm512_add_ps(a1, gg);
+        a2 = _mm512_fmadd_ps(xhat, gg, a2);
+        pdg[c] = _mm512_fmadd_ps(xhat, gr, pdg[c]);
+        pdb[c] = _mm512_add_ps(pdb[c], gr);
+      }
     }
     part1[r] = a1;
     part2[r] = a2;
@@ -832,11 +839,11 @@ void layer_norm_backward_16_rows(const float* x, const float* gamma, const float
     _mm512_storeu_ps(dgamma_partial + 16 * c, pdg[c]);
     _mm512_storeu_ps(dbeta_partial + 16 * c, pdb[c]);
   }
-  const __m512 n = _mm512_set1_ps(static_cast<float>(D));
+  const __m512 count = _mm512_set1_ps(static_cast<float>(D));
   alignas(64) float s1[16], s2[16];
-  _mm512_store_ps(s1, _mm512_div_ps(sum_lanes_in_order(part1), n));
-  _mm512_store_ps(s2, _mm512_div_ps(sum_lanes_in_order(part2), n));
-  for (int r = 0; r < 16; ++r) {
+  _mm512_store_ps(s1, _mm512_div_ps(sum_lanes_in_order(part1), count));
+  _mm512_store_ps(s2, _mm512_div_ps(sum_lanes_in_order(part2), count));
+  for (int r = 0; r < n; ++r) {
     const __m512 m = _mm512_set1_ps(mean[r]), rs = _mm512_set1_ps(rstd[r]);
     const __m512 m1 = _mm512_set1_ps(s1[r]), m2 = _mm512_set1_ps(s2[r]);
     for (int c = 0; c < C; ++c) {
@@ -848,25 +855,25 @@ void layer_norm_backward_16_rows(const float* x, const float* gamma, const float
   }
 }
 
-using LayerNormBackward16 = void (*)(const float*, const float*, const float*, const float*, const float*, float*,
-                                     float*, float*);
-LayerNormBackward16 layer_norm_backward_16_rows_for(int64_t D) {
+using LayerNormRows = void (*)(const float*, const float*, const float*, float, float*, float*, float*, int);
+LayerNormRows layer_norm_rows_for(int64_t D) {
   switch (D) {
-    case 16: return layer_norm_backward_16_rows<1>;
-    case 32: return layer_norm_backward_16_rows<2>;
-    case 64: return layer_norm_backward_16_rows<4>;
-    case 128: return layer_norm_backward_16_rows<8>;
+    case 16: return layer_norm_rows<1>;
+    case 32: return layer_norm_rows<2>;
+    case 64: return layer_norm_rows<4>;
+    case 128: return layer_norm_rows<8>;
     default: return nullptr;
   }
 }
 
-using LayerNorm16 = void (*)(const float*, const float*, const float*, float, float*, float*, float*);
-LayerNorm16 layer_norm_16_rows_for(int64_t D) {
+using LayerNormBackwardRows = void (*)(const float*, const float*, const float*, const float*, const float*, float*,
+                                       float*, float*, int);
+LayerNormBackwardRows layer_norm_backward_rows_for(int64_t D) {
   switch (D) {
-    case 16: return layer_norm_16_rows<1>;
-    case 32: return layer_norm_16_rows<2>;
-    case 64: return layer_norm_16_rows<4>;
-    case 128: return layer_norm_16_rows<8>;
+    case 16: return layer_norm_backward_rows<1>;
+    case 32: return layer_norm_backward_rows<2>;
+    case 64: return layer_norm_backward_rows<4>;
+    case 128: return layer_norm_backward_rows<8>;
     default: return nullptr;
   }
 }
@@ -889,17 +896,16 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
   float* py = r.y.data();
   float* pm = r.mean.data();
   float* ps = r.rstd.data();
-  int64_t done = 0;
 #if defined(__AVX512F__)
-  if (const LayerNorm16 block = layer_norm_16_rows_for(D)) {
-    done = rows / 16 * 16;
-    parallel_for(rows / 16, x.numel() > kParallelGrain, [&](int64_t b) {
-      block(px + b * 16 * D, pgm, pbt, eps, py + b * 16 * D, pm + b * 16, ps + b * 16);
+  if (const LayerNormRows block = layer_norm_rows_for(D)) {
+    parallel_for((rows + 15) / 16, x.numel() > kParallelGrain, [&](int64_t b) {
+      block(px + b * 16 * D, pgm, pbt, eps, py + b * 16 * D, pm + b * 16, ps + b * 16,
+            static_cast<int>(std::min<int64_t>(16, rows - b * 16)));
     });
+    return r;
   }
 #endif
-  parallel_for(rows - done, (rows - done) * D > kParallelGrain, [&](int64_t i0) {
-    const int64_t i = done + i0;
+  parallel_for(rows, x.numel() > kParallelGrain, [&](int64_t i) {
     const float* xr = px + i * D;
     // omp simd: lets the compiler vectorise the reductions (a fixed order, so still deterministic).
     float m = 0.0f;
@@ -933,7 +939,7 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
   const int64_t chunks = (rows + kRowChunk - 1) / kRowChunk;
   std::vector<float> partial(static_cast<size_t>(chunks * 2 * D), 0.0f);
 #if defined(__AVX512F__)
-  const LayerNormBackward16 block = layer_norm_backward_16_rows_for(D);
+  const LayerNormBackwardRows block = layer_norm_backward_rows_for(D);
 #endif
   parallel_for(chunks, x.numel() > kParallelGrain, [&](int64_t c) {
     float* pdg = partial.data() + c * 2 * D;
@@ -942,7 +948,9 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
     const int64_t end = std::min(rows, (c + 1) * kRowChunk);
 #if defined(__AVX512F__)
     if (block)
-      for (; i + 16 <= end; i += 16) block(px + i * D, pgm, pm + i, ps + i, pg + i * D, pdx + i * D, pdg, pdb);
+      for (; i < end; i += 16)
+        block(px + i * D, pgm, pm + i, ps + i, pg + i * D, pdx + i * D, pdg, pdb,
+              static_cast<int>(std::min<int64_t>(16, end - i)));
 #endif
     for (; i < end; ++i) {
       const float* xr = px + i * D;

@@ -2,6 +2,9 @@
 // of tensor/ops.cpp computing the same ops.
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <cstring>
+#include <vector>
 #include <cstdlib>
 #include <string>
 
@@ -62,6 +65,76 @@ TEST(CpuIsa, TheBuildsAgree) {
                         : active_cpu_isa() == CpuIsa::avx2 ? isa_avx2::linear(x, w, b, Tensor())
                                                            : reference_linear;
   EXPECT_EQ(max_abs_diff(linear(x, w, b), chosen), 0.0f);
+}
+
+// The AVX-512 build's LayerNorm at d = 16, 32, 64 and 128 sums in one written-out order (each
+// row's 16 lane partials over its vectors, then the lanes left to right; FMAs where the code
+// says so), the order GCC gave its per-row loop at -O2 and above before that order was written
+// out, so the shipped models' results stayed the same bits. Here that order is spelt in scalar
+// code (std::fma for each fused step) and compared bit for bit, forward and backward, at the
+// build's own optimisation level (the sanitizer build's included).
+TEST(CpuIsa, Avx512LayerNormSumsInItsWrittenOrder) {
+  if (best_supported_cpu_isa() < CpuIsa::avx512) GTEST_SKIP() << "no AVX-512 on this CPU";
+  Rng rng(18);
+  for (const int D : {16, 32, 64, 128}) {
+    const int R = 37;  // two blocks of 16 and a partial one
+    Tensor x = randn({R, D}, rng);
+    for (int i = 0; i < R; ++i)
+      for (int j = 0; j < D; ++j) x.data()[i * D + j] = x.data()[i * D + j] * (1.0f + 0.5f * (i % 3)) + 0.1f * (i % 4);
+    const Tensor gamma = randn({D}, rng), beta = randn({D}, rng), dy = randn({R, D}, rng);
+    const LayerNormResult f = isa_avx512::layer_norm(x, gamma, beta, 1e-5f);
+    const LayerNormGrads b = isa_avx512::layer_norm_backward(x, gamma, f.mean, f.rstd, dy);
+    // In the lanes' order: lane l of row i sums elements l, 16 + l, ... from zero, then the lanes.
+    const auto in_order = [&](const auto& element) {
+      float lanes[16];
+      for (int l = 0; l < 16; ++l) {
+        lanes[l] = 0.0f;
+        for (int c = 0; c < D / 16; ++c) lanes[l] = element(16 * c + l, lanes[l]);
+      }
+      float sum = 0.0f;
+      for (int l = 0; l < 16; ++l) sum += lanes[l];
+      return sum / static_cast<float>(D);
+    };
+    std::vector<float> dgamma(static_cast<size_t>(D), 0.0f), dbeta(static_cast<size_t>(D), 0.0f);
+    for (int i = 0; i < R; ++i) {
+      const float* xr = x.data() + i * D;
+      const float* gr = dy.data() + i * D;
+      const float m = in_order([&](int j, float acc) { return acc + xr[j]; });
+      const float var = in_order([&](int j, float acc) {
+        const float d = xr[j] - m;
+        return std::fma(d, d, acc);
+      });
+      const float rs = 1.0f / std::sqrt(var + 1e-5f);
+      ASSERT_EQ(std::memcmp(&m, f.mean.data() + i, sizeof(float)), 0) << "D " << D << " row " << i;
+      ASSERT_EQ(std::memcmp(&rs, f.rstd.data() + i, sizeof(float)), 0) << "D " << D << " row " << i;
+      for (int j = 0; j < D; ++j) {
+        const float t = (xr[j] - m) * rs;
+        const float y = std::fma(t, gamma.data()[j], beta.data()[j]);
+        ASSERT_EQ(std::memcmp(&y, f.y.data() + i * D + j, sizeof(float)), 0) << "D " << D << " y " << i << "," << j;
+      }
+      // The product rounded on its own, as the kernel's is (the compiler may not fuse it into
+      // the sum here: a volatile is never contracted).
+      const auto rounded_product = [](float a, float c) {
+        volatile float p = a * c;
+        return static_cast<float>(p);
+      };
+      const float s1 = in_order([&](int j, float acc) { return acc + rounded_product(gr[j], gamma.data()[j]); });
+      const float s2 = in_order([&](int j, float acc) {
+        const float gg = rounded_product(gr[j], gamma.data()[j]);
+        return std::fma((xr[j] - m) * rs, gg, acc);
+      });
+      for (int j = 0; j < D; ++j) {
+        const float xhat = (xr[j] - m) * rs;
+        const float t = std::fma(-xhat, s2, std::fma(gr[j], gamma.data()[j], -s1));
+        const float dx = rs * t;
+        ASSERT_EQ(std::memcmp(&dx, b.dx.data() + i * D + j, sizeof(float)), 0) << "D " << D << " dx " << i << "," << j;
+        dgamma[static_cast<size_t>(j)] = std::fma(xhat, gr[j], dgamma[static_cast<size_t>(j)]);
+        dbeta[static_cast<size_t>(j)] += gr[j];
+      }
+    }
+    ASSERT_EQ(std::memcmp(dgamma.data(), b.dgamma.data(), static_cast<size_t>(D) * sizeof(float)), 0) << "D " << D;
+    ASSERT_EQ(std::memcmp(dbeta.data(), b.dbeta.data(), static_cast<size_t>(D) * sizeof(float)), 0) << "D " << D;
+  }
 }
 #endif
 

@@ -323,13 +323,13 @@ TEST(LayerNorm, ForwardAndBackwardMatchDoubleReference) {
   }
 }
 
-// Rows normalised 16 at a time (the AVX-512 path) must equal, bit for bit, the same rows
-// normalised one per call (the per-row loop): a model's forward pass gives the same bits
-// whatever the batch, and did before the 16-row path existed.
-TEST(LayerNorm, SixteenRowBlocksMatchOneRowAtATimeBitForBit) {
+// A row's LayerNorm does not depend on the rows around it: a model's forward pass gives the same
+// bits whatever the batch. Row counts that are and are not multiples of 16 (the AVX-512 build
+// normalises 16 rows at a time).
+TEST(LayerNorm, EachRowIsNormalisedAloneBitForBit) {
   Rng rng(16);
-  for (const int64_t D : {16, 32, 64, 128}) {
-    const int64_t R = 35;  // two blocks of 16 and three rows of the per-row loop
+  for (const int64_t D : {16, 32, 64, 128, 24}) {
+    const int64_t R = 35;
     // Mixed scales and offsets, so that rounding differs from row to row.
     Tensor x = T::randn({R, D}, rng);
     for (int64_t i = 0; i < R; ++i)
@@ -337,48 +337,22 @@ TEST(LayerNorm, SixteenRowBlocksMatchOneRowAtATimeBitForBit) {
         float& e = x.data()[i * D + j];
         e = e * std::pow(10.0f, static_cast<float>(i % 5) - 2.0f) + static_cast<float>(i % 7) * 0.37f;
       }
-    const Tensor gamma = T::randn({D}, rng), beta = T::randn({D}, rng);
-    const T::LayerNormResult all = T::layer_norm(x, gamma, beta, 1e-5f);
-    for (int64_t i = 0; i < R; ++i) {
-      const Tensor row = Tensor::from_vector({1, D}, std::vector<float>(x.data() + i * D, x.data() + (i + 1) * D));
-      const T::LayerNormResult one = T::layer_norm(row, gamma, beta, 1e-5f);
-      ASSERT_EQ(std::memcmp(one.y.data(), all.y.data() + i * D, static_cast<size_t>(D) * sizeof(float)), 0)
-          << "D " << D << " row " << i;
-      ASSERT_EQ(std::memcmp(one.mean.data(), all.mean.data() + i, sizeof(float)), 0) << "D " << D << " row " << i;
-      ASSERT_EQ(std::memcmp(one.rstd.data(), all.rstd.data() + i, sizeof(float)), 0) << "D " << D << " row " << i;
-    }
-  }
-}
-
-// The backward likewise: dx of rows taken 16 at a time equals that of one row per call, and
-// dgamma / dbeta are the row-by-row FMA sums (one chunk of rows here) the per-row loop forms.
-TEST(LayerNorm, BackwardSixteenRowBlocksMatchOneRowAtATimeBitForBit) {
-  Rng rng(17);
-  for (const int64_t D : {16, 32, 64, 128}) {
-    const int64_t R = 37;
-    Tensor x = T::randn({R, D}, rng);
-    for (int64_t i = 0; i < R; ++i)
-      for (int64_t j = 0; j < D; ++j) x.data()[i * D + j] *= std::pow(3.0f, static_cast<float>(i % 4) - 1.0f);
     const Tensor gamma = T::randn({D}, rng), beta = T::randn({D}, rng), dy = T::randn({R, D}, rng);
-    const T::LayerNormResult f = T::layer_norm(x, gamma, beta, 1e-5f);
-    const T::LayerNormGrads all = T::layer_norm_backward(x, gamma, f.mean, f.rstd, dy);
-    std::vector<float> dgamma(static_cast<size_t>(D), 0.0f), dbeta(static_cast<size_t>(D), 0.0f);
+    const T::LayerNormResult all = T::layer_norm(x, gamma, beta, 1e-5f);
+    const T::LayerNormGrads grads = T::layer_norm_backward(x, gamma, all.mean, all.rstd, dy);
     for (int64_t i = 0; i < R; ++i) {
       const auto row = [&](const Tensor& t) {
         return Tensor::from_vector({1, D}, std::vector<float>(t.data() + i * D, t.data() + (i + 1) * D));
       };
-      const Tensor m = Tensor::from_vector({1}, {f.mean.data()[i]}), rs = Tensor::from_vector({1}, {f.rstd.data()[i]});
-      const T::LayerNormGrads one = T::layer_norm_backward(row(x), gamma, m, rs, row(dy));
-      ASSERT_EQ(std::memcmp(one.dx.data(), all.dx.data() + i * D, static_cast<size_t>(D) * sizeof(float)), 0)
+      const T::LayerNormResult one = T::layer_norm(row(x), gamma, beta, 1e-5f);
+      ASSERT_EQ(std::memcmp(one.y.data(), all.y.data() + i * D, static_cast<size_t>(D) * sizeof(float)), 0)
           << "D " << D << " row " << i;
-      for (int64_t j = 0; j < D; ++j) {
-        const float xhat = (x.data()[i * D + j] - f.mean.data()[i]) * f.rstd.data()[i];
-        dgamma[static_cast<size_t>(j)] = std::fma(xhat, dy.data()[i * D + j], dgamma[static_cast<size_t>(j)]);
-        dbeta[static_cast<size_t>(j)] += dy.data()[i * D + j];
-      }
+      ASSERT_EQ(std::memcmp(one.mean.data(), all.mean.data() + i, sizeof(float)), 0) << "D " << D << " row " << i;
+      ASSERT_EQ(std::memcmp(one.rstd.data(), all.rstd.data() + i, sizeof(float)), 0) << "D " << D << " row " << i;
+      const T::LayerNormGrads g = T::layer_norm_backward(row(x), gamma, one.mean, one.rstd, row(dy));
+      ASSERT_EQ(std::memcmp(g.dx.data(), grads.dx.data() + i * D, static_cast<size_t>(D) * sizeof(float)), 0)
+          << "D " << D << " row " << i;
     }
-    ASSERT_EQ(std::memcmp(dgamma.data(), all.dgamma.data(), static_cast<size_t>(D) * sizeof(float)), 0) << "D " << D;
-    ASSERT_EQ(std::memcmp(dbeta.data(), all.dbeta.data(), static_cast<size_t>(D) * sizeof(float)), 0) << "D " << D;
   }
 }
 
