@@ -855,26 +855,24 @@ void layer_norm_backward_rows(const float* x, const float* gamma, const float* m
   }
 }
 
-using LayerNormRows = void (*)(const float*, const float*, const float*, float, float*, float*, float*, int);
-LayerNormRows layer_norm_rows_for(int64_t D) {
-  switch (D) {
-    case 16: return layer_norm_rows<1>;
-    case 32: return layer_norm_rows<2>;
-    case 64: return layer_norm_rows<4>;
-    case 128: return layer_norm_rows<8>;
-    default: return nullptr;
-  }
+// The two kernels of one width (d = 16, 32, 64 or 128); both null for any other d, which takes
+// the per-row loops.
+struct LayerNormKernels {
+  void (*forward)(const float*, const float*, const float*, float, float*, float*, float*, int) = nullptr;
+  void (*backward)(const float*, const float*, const float*, const float*, const float*, float*, float*, float*,
+                   int) = nullptr;
+};
+template <int C>
+constexpr LayerNormKernels layer_norm_kernels_of() {
+  return {layer_norm_rows<C>, layer_norm_backward_rows<C>};
 }
-
-using LayerNormBackwardRows = void (*)(const float*, const float*, const float*, const float*, const float*, float*,
-                                       float*, float*, int);
-LayerNormBackwardRows layer_norm_backward_rows_for(int64_t D) {
+LayerNormKernels layer_norm_kernels_for(int64_t D) {
   switch (D) {
-    case 16: return layer_norm_backward_rows<1>;
-    case 32: return layer_norm_backward_rows<2>;
-    case 64: return layer_norm_backward_rows<4>;
-    case 128: return layer_norm_backward_rows<8>;
-    default: return nullptr;
+    case 16: return layer_norm_kernels_of<1>();
+    case 32: return layer_norm_kernels_of<2>();
+    case 64: return layer_norm_kernels_of<4>();
+    case 128: return layer_norm_kernels_of<8>();
+    default: return {};
   }
 }
 #endif
@@ -897,7 +895,7 @@ LayerNormResult layer_norm(const Tensor& x, const Tensor& gamma, const Tensor& b
   float* pm = r.mean.data();
   float* ps = r.rstd.data();
 #if defined(__AVX512F__)
-  if (const LayerNormRows block = layer_norm_rows_for(D)) {
+  if (const auto block = layer_norm_kernels_for(D).forward) {
     parallel_for((rows + 15) / 16, x.numel() > kParallelGrain, [&](int64_t b) {
       block(px + b * 16 * D, pgm, pbt, eps, py + b * 16 * D, pm + b * 16, ps + b * 16,
             static_cast<int>(std::min<int64_t>(16, rows - b * 16)));
@@ -939,7 +937,7 @@ LayerNormGrads layer_norm_backward(const Tensor& x, const Tensor& gamma, const T
   const int64_t chunks = (rows + kRowChunk - 1) / kRowChunk;
   std::vector<float> partial(static_cast<size_t>(chunks * 2 * D), 0.0f);
 #if defined(__AVX512F__)
-  const LayerNormBackwardRows block = layer_norm_backward_rows_for(D);
+  const auto block = layer_norm_kernels_for(D).backward;
 #endif
   parallel_for(chunks, x.numel() > kParallelGrain, [&](int64_t c) {
     float* pdg = partial.data() + c * 2 * D;
